@@ -1,0 +1,182 @@
+"""The autopilot process: wires the simulator link, the control loop, parameters, the flight log, and the
+ground-station interfaces (zenoh, MAVLink) around the core."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from autopilot import config as apconfig
+from autopilot.core import Autopilot
+from autopilot.flightlog import open_flight_log
+from autopilot.loop import ControlLoop
+from autopilot.params import PARAMS, ParamError, ParamStore
+from protocols.addresses import AUTOPILOT_COMPONENT_ID, Instance
+from protocols.mavlink_link import MavlinkLink, TlogWriter
+from protocols.scenarios import resolve_scenario
+from protocols.schema import ConfigError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="vtav autopilot", description="The autopilot process (MAVLink over UDP).")
+    ap.add_argument("--scenario", default="hover", help="scenario name or TOML file (its [autopilot] table)")
+    ap.add_argument("--controller", choices=("sac", "pid"), default=None, help="override the scenario's")
+    ap.add_argument("--estimator", choices=("imu", "truth"), default=None, help="override the scenario's")
+    ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    ap.add_argument("--rate", type=float, default=None, help="control rate in Hz (default: the scenario's sensor rate)")
+    ap.add_argument("--instance", type=int, default=0)
+    ap.add_argument("--connect", default=None, help="simulator link (default udpout:127.0.0.1:4560+instance)")
+    ap.add_argument("--params-file", default=None, help="persist parameters here (JSON, written atomically)")
+    ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="set a parameter")
+    ap.add_argument("--log-dir", default=None, help="write autopilot.csv, autopilot.tlog, autopilot.json here")
+    ap.add_argument("--vehicle-id", default=None, help="zenoh vehicle id (default v<instance>)")
+    ap.add_argument("--zenoh", default=None, metavar="ENDPOINT",
+                    help="zenoh listen endpoint (default tcp/127.0.0.1:7447+instance); 'off' disables")
+    ap.add_argument("--zenoh-connect", default=None, metavar="ENDPOINT", help="connect to a zenoh router instead")
+    ap.add_argument("--gcs-link", default=None,
+                    help="MAVLink GCS link (default udpout:127.0.0.1:14550+instance); 'off' disables")
+    ap.add_argument("--signing-key", default=None, help="file with a 32-byte key: sign and require signing")
+    ap.add_argument("--quiet", action="store_true")
+    return ap
+
+
+def _parse_param(text: str):
+    name, _, value = text.partition("=")
+    try:
+        v = float(value)
+    except ValueError:
+        raise ParamError(f"--param {text!r}: value must be a number") from None
+    return name.strip(), int(v) if v.is_integer() else v
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    say = (lambda s: None) if args.quiet else (lambda s: print(f"[autopilot] {s}", flush=True))
+    try:
+        path = resolve_scenario(args.scenario)
+        cfg = apconfig.load(path)
+        import tomllib
+
+        simtab = tomllib.loads(Path(path).read_text()).get("simulator", {}) or {}
+        kinematics = "paper" if simtab.get("kinematics") == "paper" else "rigid"
+        rate = args.rate or float(simtab.get("sensor_rate_hz", 1000.0))
+        if args.controller:
+            cfg.controller = args.controller
+        if args.estimator:
+            cfg.estimator = args.estimator
+        params = ParamStore(PARAMS, path=args.params_file)
+        params.apply_overrides(cfg.params, source=str(path))
+        if args.params_file and Path(args.params_file).exists():
+            params.load(args.params_file)  # what was set at run time wins over the scenario
+        for text in args.param:
+            name, value = _parse_param(text)
+            params.set(name, value)
+        params.set("CTL_TYPE", 0 if cfg.controller == "sac" else 1)
+        params.set("EST_MODE", 0 if cfg.estimator == "imu" else 1)
+    except (ConfigError, ParamError, FileNotFoundError, ValueError) as e:
+        print(f"vtav autopilot: {e}", file=sys.stderr)
+        return 2
+    inst = Instance(args.instance)
+    lockstep = args.mode == "lockstep"
+    core = Autopilot(cfg, params, rate, lockstep=lockstep, kinematics=kinematics, say=say)
+    problem = check_rate(core, rate)
+    if problem:
+        level, text = problem
+        if level == "refuse":
+            print(f"vtav autopilot: {text}", file=sys.stderr)
+            return 2
+        say(f"warning: {text}")
+    log_dir = Path(args.log_dir) if args.log_dir else None
+    if log_dir:
+        log_dir.mkdir(parents=True, exist_ok=True)
+    tlog = TlogWriter(str(log_dir / "autopilot.tlog")) if log_dir else None
+    key = Path(args.signing_key).read_bytes().strip()[:32] if args.signing_key else None
+    link = MavlinkLink(args.connect or inst.sim_connect(), inst.system_id, AUTOPILOT_COMPONENT_ID,
+                       accept_system=inst.system_id, tlog=tlog, signing_key=key)
+    flog = open_flight_log(log_dir) if log_dir else None
+    loop = ControlLoop(core, link, log=flog, say=say)
+    extras = start_interfaces(args, inst, core, loop, say, key)
+
+    def _stop(signum, frame):
+        loop.stop = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    say(f"{cfg.controller} controller, {cfg.estimator} estimator, {rate:g} Hz {args.mode}, "
+        f"K bound {core.k_limit:.0f}; simulator link {link.url}")
+    code = 0
+    reason = "stopped"
+    try:
+        loop.run()
+        reason = "simulator finished" if loop.sim_finished else "stopped by signal"
+    except Exception as e:  # report, flush the log, and exit non-zero
+        reason = f"crashed: {type(e).__name__}: {e}"
+        say(reason)
+        code = 1
+        raise
+    finally:
+        for x in extras:
+            try:
+                x.close()
+            except Exception:
+                pass
+        if flog is not None:
+            flog.close()
+        result = {"reason": reason, "controller": core.controller_kind, "estimator": core.estimator_mode,
+                  "rate_hz": rate, "k_limit": core.k_limit if math.isfinite(core.k_limit) else None,
+                  "loop": loop.stats.snapshot(), "link": link.stats.as_dict(),
+                  "trim_rad_s": list(core.mixer.trim_rad_s), "failsafe_trips": core.failsafe.trips, "commands": [list(c) for c in core.command_log]}
+        link.close()
+        if log_dir:
+            (log_dir / "autopilot.json").write_text(json.dumps(result, indent=2, default=str))
+    return code
+
+
+def check_rate(core: Autopilot, rate_hz: float):
+    """Refuse a rate at which K(0) is already beyond the discrete stability limit; warn when it is close."""
+    if core.controller_kind != "sac" or not math.isfinite(core.k_limit):
+        return None
+    k0 = core.params.get("SAC_K0")
+    lim = core.k_limit / max(core.params.get("SAC_KMAX_MRG"), 1e-9)
+    if lim <= k0:
+        return ("refuse", f"at {rate_hz:g} Hz the sampled loop is unstable for K above {lim:.0f}, "
+                f"below K(0) = {k0:g}: raise the rate (1000 Hz is the reference) or lower SAC_K0")
+    if lim < 400:
+        return ("warn", f"at {rate_hz:g} Hz the sampled loop is stable only for K below {lim:.0f}; the paper's "
+                f"perturbed cases need K of about 250 (use at least 400 Hz, 1000 Hz for a close match)")
+    return None
+
+
+def start_interfaces(args, inst, core, loop, say, key) -> list:
+    """Zenoh node and MAVLink GCS link, each on its own thread; both optional."""
+    out = []
+    if args.zenoh != "off":
+        try:
+            from autopilot.zenoh_node import ZenohNode
+        except ImportError:
+            ZenohNode = None
+        if ZenohNode is not None:
+            try:
+                out.append(ZenohNode(core, loop, vehicle_id=args.vehicle_id or inst.vehicle_id,
+                                     listen=args.zenoh or inst.zenoh_listen(), connect=args.zenoh_connect,
+                                     say=say))
+            except Exception as e:
+                say(f"zenoh interface not started: {e}")
+    if args.gcs_link != "off":
+        try:
+            from autopilot.gcs_link import GcsLink
+        except ImportError:
+            GcsLink = None
+        if GcsLink is not None:
+            try:
+                out.append(GcsLink(core, loop, url=args.gcs_link or inst.gcs_mavlink(), system_id=inst.system_id,
+                                   signing_key=key, say=say))
+            except Exception as e:
+                say(f"MAVLink GCS link not started: {e}")
+    _ = threading
+    return out

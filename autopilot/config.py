@@ -1,0 +1,60 @@
+"""The autopilot's section of a scenario file (``[autopilot]``): controller, estimator, arming, parameter
+overrides, failsafes; validated with errors that name the file, the key and what is accepted."""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from protocols.schema import ConfigError, Section
+
+
+@dataclass
+class AutopilotConfig:
+    controller: str = "sac"
+    estimator: str = "imu"
+    arm: str = "release"  # arm at release; "auto": as soon as the pre-arm checks pass; "manual"
+    params: dict = field(default_factory=dict)
+    attitude_failsafe: bool = True
+    estimator_failsafe: bool = True
+    source: str = "<defaults>"
+
+
+def parse(data: dict | None, source: str) -> AutopilotConfig:
+    from autopilot.params import PARAMS, ParamError, ParamStore
+
+    s = Section(data, source, "autopilot")
+    c = AutopilotConfig(source=source)
+    c.controller = s.choice("controller", c.controller, ("sac", "pid"))
+    c.estimator = s.choice("estimator", c.estimator, ("imu", "truth"))
+    c.arm = s.choice("arm", c.arm, ("release", "auto", "manual"))
+    f = s.sub("failsafe")
+    c.attitude_failsafe = f.boolean("attitude", c.attitude_failsafe)
+    c.estimator_failsafe = f.boolean("estimator", c.estimator_failsafe)
+    f.finish()
+    s.used.add("params")
+    raw = s.data.get("params", {})
+    if not isinstance(raw, dict):
+        raise ConfigError(source, "autopilot.params", raw, "a table of PARAMETER = value")
+    probe = ParamStore(PARAMS)
+    names = {d.name for d in PARAMS}
+    for k, v in raw.items():
+        if k not in names:
+            raise ConfigError(source, f"autopilot.params.{k}", v, "a declared parameter (see docs/parameters.md)")
+        try:
+            probe.set(k, v)
+        except ParamError as e:
+            raise ConfigError(source, f"autopilot.params.{k}", v, str(e)) from None
+    c.params = dict(raw)
+    s.finish()
+    return c
+
+
+def load(path: str | Path) -> AutopilotConfig:
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(str(path), "<file>", "", f"valid TOML ({e})") from None
+    return parse(data.get("autopilot"), str(path))

@@ -1,0 +1,111 @@
+"""The comparison PID of the paper for one axis: ``v = -(KP e + KI int e + KD edot)``.
+
+Same discretisation as :mod:`autopilot.control.sac`: ``e = y - r``, ``edot = rate - ref_rate`` (the measured
+rate, no numerical differentiation), and the integral is **forward Euler**, ``I[k+1] = I[k] + dt e[k]``, with
+``v[k] = -(KP e[k] + KI I[k] + KD edot[k])`` using the integral state before this step.
+
+Bumpless gain changes (:meth:`PidAxis.set_gains`): the integral state is re-set so that ``v`` evaluated with
+the last step's ``(e, edot)`` and the integral state the next step will use is unchanged,
+``I' = (KP e + KI I + KD edot - KP' e - KD' edot) / KI'``; when the new ``KI`` is 0 the integral is left as
+it is and the change is not bumpless. There is no anti-windup (the paper has none).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from autopilot.control._checks import check_dt, check_gain
+
+#: Table 2 of the paper (the comparison PID uses the filter's gains).
+PID_DEFAULTS: dict[str, float] = {"kp": 5.0, "ki": 0.5, "kd": 0.5}
+
+PID_GAIN_NAMES: tuple[str, ...] = ("kp", "ki", "kd")
+
+
+class PidAxis:
+    """One axis of the comparison PID.
+
+    Parameters
+    ----------
+    kp, ki, kd : float
+        Gains (1/s^2, 1/s^3, 1/s on the angle error), finite and >= 0.
+    """
+
+    __slots__ = ("_kp", "_ki", "_kd", "_integral", "_dt", "_e", "_edot", "_used_integral", "_v")
+
+    kind = "pid"
+
+    def __init__(self, kp: float = 5.0, ki: float = 0.5, kd: float = 0.5) -> None:
+        self._kp = check_gain("kp", kp)
+        self._ki = check_gain("ki", ki)
+        self._kd = check_gain("kd", kd)
+        self._dt = -1.0
+        self.reset()
+
+    def gains(self) -> dict[str, float]:
+        """Return the current gains as keyword arguments of the constructor."""
+        return {"kp": self._kp, "ki": self._ki, "kd": self._kd}
+
+    def set_gains(self, **kw: float) -> None:
+        """Change any of ``kp, ki, kd`` while flying, bumpless (see the module docstring).
+
+        All values are checked before any is applied; on a ValueError nothing changes.
+        """
+        unknown = sorted(set(kw) - set(PID_GAIN_NAMES))
+        if unknown:
+            raise ValueError(
+                f"set_gains: unknown gain(s) {', '.join(unknown)}; accepted: {', '.join(PID_GAIN_NAMES)}"
+            )
+        new = {name: check_gain(name, kw.get(name, old)) for name, old in self.gains().items()}
+        v_old = self._kp * self._e + self._ki * self._integral + self._kd * self._edot
+        self._kp, self._ki, self._kd = new["kp"], new["ki"], new["kd"]
+        if self._ki > 0.0:
+            self._integral = (v_old - self._kp * self._e - self._kd * self._edot) / self._ki
+
+    def reset(self) -> None:
+        """Return to the initial state: integral 0, snapshot zeroed."""
+        self._integral = 0.0
+        self._e = self._edot = self._used_integral = self._v = 0.0
+
+    def update(
+        self,
+        dt: float,
+        angle_rad: float,
+        rate_rad_s: float,
+        ref_rad: float = 0.0,
+        ref_rate_rad_s: float = 0.0,
+    ) -> float:
+        """Advance one control period and return the axis command ``v`` (rad/s^2).
+
+        Parameters and errors as :meth:`autopilot.control.sac.SacAxis.update`.
+        """
+        if dt != self._dt:
+            self._dt = check_dt(dt)
+        e = angle_rad - ref_rad
+        edot = rate_rad_s - ref_rate_rad_s
+        integral = self._integral
+        v = -(self._kp * e + self._ki * integral + self._kd * edot)
+        if not math.isfinite(v):
+            raise ValueError(
+                f"PidAxis.update: v is {v!r} (angle_rad={angle_rad!r}, rate_rad_s={rate_rad_s!r}, "
+                f"ref_rad={ref_rad!r}, ref_rate_rad_s={ref_rate_rad_s!r}, integral={integral!r}); "
+                "accepted: finite inputs and states (reset() after a divergence)"
+            )
+        self._integral = integral + dt * e
+        self._e = e
+        self._edot = edot
+        self._used_integral = integral
+        self._v = v
+        return v
+
+    def status(self) -> dict[str, Any]:
+        """Snapshot of the last step: ``e``, ``edot``, ``integral`` (the state that step used), ``v``,
+        and ``k: None`` (no adaptive gain)."""
+        return {
+            "e": self._e,
+            "edot": self._edot,
+            "integral": self._used_integral,
+            "v": self._v,
+            "k": None,
+        }

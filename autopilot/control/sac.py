@@ -1,0 +1,387 @@
+"""The paper's proposed attitude law, one axis: simple adaptive control with in-the-loop filter and PFC.
+
+Kumon et al. (IFAC 2011), Section 3, one axis of the decoupled double integrator ``y'' = v``:
+
+- in-the-loop filter ``F(s) = KP + KI/s + KD s`` on the error ``e = y - r``; the ``s`` term is taken from the
+  measured rate, ``edot = rate - ref_rate`` (no numerical differentiation);
+- parallel feedforward compensator ``G_PFC = q/(s + p)`` driven by the command ``v``;
+- augmented output ``y_a = F(s) e + G_PFC v`` and command ``v = -K y_a``;
+- adaptive gain ``dK/dt = gamma y_a^2 - sigma K``.
+
+Discretisation (one call of :meth:`SacAxis.update` is one control period ``dt``), in this order:
+
+1. ``y_a[k] = KP e[k] + KI I[k] + KD edot[k] + y_pfc[k]``, where ``I[k]`` and ``y_pfc[k]`` are the states
+   *before* this step (so ``y_a`` has direct feedthrough only through ``KP`` and ``KD``);
+2. ``v[k] = -K[k] y_a[k]``;
+3. integral, **forward Euler**: ``I[k+1] = I[k] + dt e[k]`` (the same rule as
+   :class:`~autopilot.control.pid.PidAxis` and the closed-loop model in :mod:`autopilot.control.stability`);
+4. PFC, exact zero-order-hold: ``y_pfc[k+1] = exp(-p dt) y_pfc[k] + q/p (1 - exp(-p dt)) v[k]``
+   (``q dt`` in place of ``q/p (1 - exp(-p dt))`` when ``p = 0``);
+5. adaptive gain, explicit (forward) Euler: ``K[k+1] = K[k] + dt (gamma y_a[k]^2 - sigma K[k])``, with no
+   ``gamma`` term while ``|y_a[k]| < dead_zone``, then clipped to ``[0, k_max]``; ``bound_active`` is true
+   for a step in which the clip acted.
+
+Bumpless gain changes (:meth:`SacAxis.set_gains`): after the new gains are in place the integral state is
+re-set so that the filter output ``KP e + KI I + KD edot``, evaluated with the last step's ``(e, edot)``
+and the integral state the next step will use, is the same as with the old gains:
+``I' = (KP e + KI I + KD edot - KP' e - KD' edot) / KI'``. The PFC state and ``K`` are not touched, so
+``y_a`` (and ``v = -K y_a``) computed from the last ``(e, edot)`` is continuous across the change. When the
+new ``KI`` is 0 the integral cannot absorb the change, is left as it is, and the change is not bumpless.
+Changing ``k0`` only affects :meth:`SacAxis.reset`; changing ``k_max`` below the current ``K`` clips ``K``.
+There is no integrator anti-windup (the paper has none).
+
+Frame: the paper's (roll ``phi``, pitch ``theta``, z up); converting from body FRD / NED is the caller's job.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from autopilot.control._checks import check_dt, check_gain
+
+#: Table 2 of the paper.
+SAC_DEFAULTS: dict[str, float] = {
+    "kp": 5.0,
+    "ki": 0.5,
+    "kd": 0.5,
+    "gamma": 1000.0,
+    "sigma": 1e-3,
+    "k0": 50.0,
+    "pfc_q": 0.1,
+    "pfc_p": 10.0,
+}
+
+SAC_GAIN_NAMES: tuple[str, ...] = (
+    "kp",
+    "ki",
+    "kd",
+    "gamma",
+    "sigma",
+    "k0",
+    "pfc_q",
+    "pfc_p",
+    "k_max",
+    "dead_zone",
+)
+
+
+def pfc_coefficients(dt: float, pfc_q: float, pfc_p: float) -> tuple[float, float]:
+    """Zero-order-hold discretisation of ``G_PFC = q/(s + p)``.
+
+    Parameters
+    ----------
+    dt : float
+        Sample period (s), > 0.
+    pfc_q, pfc_p : float
+        PFC gain ``q`` and pole ``p`` (1/s), both >= 0.
+
+    Returns
+    -------
+    (a, b) : tuple of float
+        ``y_pfc[k+1] = a y_pfc[k] + b v[k]`` with ``a = exp(-p dt)`` and ``b = q/p (1 - a)``
+        (``b = q dt`` when ``p = 0``).
+    """
+    a = math.exp(-pfc_p * dt)
+    if pfc_p > 0.0:
+        b = pfc_q / pfc_p * -math.expm1(-pfc_p * dt)
+    else:
+        b = pfc_q * dt
+    return a, b
+
+
+class Pfc:
+    """The parallel feedforward compensator ``q/(s + p)`` on its own, discretised exactly (ZOH).
+
+    Parameters
+    ----------
+    pfc_q, pfc_p : float
+        Gain ``q`` and pole ``p`` (1/s), both finite and >= 0.
+    """
+
+    __slots__ = ("_q", "_p", "_y", "_dt", "_a", "_b")
+
+    def __init__(self, pfc_q: float = 0.1, pfc_p: float = 10.0) -> None:
+        self._q = check_gain("pfc_q", pfc_q)
+        self._p = check_gain("pfc_p", pfc_p)
+        self._y = 0.0
+        self._dt = -1.0
+        self._a = self._b = 0.0
+
+    @property
+    def y(self) -> float:
+        """The current output (the state, before the next input is applied)."""
+        return self._y
+
+    def reset(self) -> None:
+        """Return the output to 0."""
+        self._y = 0.0
+
+    def update(self, dt: float, v: float) -> float:
+        """Return the output before this step, then advance the state by ``dt`` with input ``v`` held."""
+        if dt != self._dt:
+            self._dt = check_dt(dt)
+            self._a, self._b = pfc_coefficients(self._dt, self._q, self._p)
+        y = self._y
+        self._y = self._a * y + self._b * v
+        return y
+
+
+class SacAxis:
+    """One axis of the simple adaptive controller with in-the-loop PID filter and first-order PFC.
+
+    Parameters
+    ----------
+    kp, ki, kd : float
+        Filter gains ``F(s) = kp + ki/s + kd s`` (1, 1/s, s), finite and >= 0.
+    gamma : float
+        Adaptation gain ``gamma``, finite and >= 0.
+    sigma : float
+        Leakage ``sigma`` (1/s), finite and >= 0.
+    k0 : float
+        Initial adaptive gain ``K(0)``, finite and >= 0 (clipped to ``k_max``).
+    pfc_q, pfc_p : float
+        PFC ``q/(s + p)``, finite and >= 0.
+    k_max : float
+        Upper bound of ``K``, > 0 (``inf``: no bound).
+    dead_zone : float
+        No ``gamma`` term while ``|y_a| < dead_zone``; finite and >= 0 (0: no dead zone).
+
+    Notes
+    -----
+    The discretisation and the bumpless-transfer rule are documented in the module docstring.
+    """
+
+    __slots__ = (
+        "_kp",
+        "_ki",
+        "_kd",
+        "_gamma",
+        "_sigma",
+        "_k0",
+        "_q",
+        "_p",
+        "_k_max",
+        "_dead_zone",
+        "_integral",
+        "_y_pfc",
+        "_k",
+        "_dt",
+        "_pfc_a",
+        "_pfc_b",
+        "_e",
+        "_edot",
+        "_used_integral",
+        "_used_y_pfc",
+        "_y_a",
+        "_used_k",
+        "_v",
+        "_bound_active",
+    )
+
+    kind = "sac"
+
+    def __init__(
+        self,
+        kp: float = 5.0,
+        ki: float = 0.5,
+        kd: float = 0.5,
+        gamma: float = 1000.0,
+        sigma: float = 1e-3,
+        k0: float = 50.0,
+        pfc_q: float = 0.1,
+        pfc_p: float = 10.0,
+        k_max: float = math.inf,
+        dead_zone: float = 0.0,
+    ) -> None:
+        gains = _check_sac_gains(
+            {
+                "kp": kp,
+                "ki": ki,
+                "kd": kd,
+                "gamma": gamma,
+                "sigma": sigma,
+                "k0": k0,
+                "pfc_q": pfc_q,
+                "pfc_p": pfc_p,
+                "k_max": k_max,
+                "dead_zone": dead_zone,
+            }
+        )
+        self._assign(gains)
+        self._dt = -1.0
+        self._pfc_a = self._pfc_b = 0.0
+        self.reset()
+
+    # -- configuration -------------------------------------------------------------------------------
+
+    def _assign(self, g: dict[str, float]) -> None:
+        self._kp, self._ki, self._kd = g["kp"], g["ki"], g["kd"]
+        self._gamma, self._sigma, self._k0 = g["gamma"], g["sigma"], g["k0"]
+        self._q, self._p = g["pfc_q"], g["pfc_p"]
+        self._k_max, self._dead_zone = g["k_max"], g["dead_zone"]
+
+    def gains(self) -> dict[str, float]:
+        """Return the current gains as keyword arguments of the constructor."""
+        return {
+            "kp": self._kp,
+            "ki": self._ki,
+            "kd": self._kd,
+            "gamma": self._gamma,
+            "sigma": self._sigma,
+            "k0": self._k0,
+            "pfc_q": self._q,
+            "pfc_p": self._p,
+            "k_max": self._k_max,
+            "dead_zone": self._dead_zone,
+        }
+
+    def set_gains(self, **kw: float) -> None:
+        """Change any of the gains while flying, bumpless (see the module docstring).
+
+        Parameters
+        ----------
+        **kw : float
+            Any of ``kp, ki, kd, gamma, sigma, k0, pfc_q, pfc_p, k_max, dead_zone``. All are checked before
+            any is applied; on a ValueError nothing changes.
+        """
+        unknown = sorted(set(kw) - set(SAC_GAIN_NAMES))
+        if unknown:
+            raise ValueError(
+                f"set_gains: unknown gain(s) {', '.join(unknown)}; accepted: {', '.join(SAC_GAIN_NAMES)}"
+            )
+        merged = self.gains()
+        merged.update(kw)
+        new = _check_sac_gains(merged)
+        f_old = self._kp * self._e + self._ki * self._integral + self._kd * self._edot
+        self._assign(new)
+        if self._ki > 0.0:
+            self._integral = (f_old - self._kp * self._e - self._kd * self._edot) / self._ki
+        if "pfc_q" in kw or "pfc_p" in kw:
+            self._dt = -1.0  # recompute the PFC coefficients at the next step
+        if self._k > self._k_max:
+            self._k = self._k_max
+            self._bound_active = True
+
+    # -- running -------------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Return to the initial state: integral 0, PFC 0, ``K = min(k0, k_max)``, snapshot zeroed."""
+        self._integral = 0.0
+        self._y_pfc = 0.0
+        self._k = min(self._k0, self._k_max)
+        self._bound_active = self._k0 > self._k_max
+        self._e = self._edot = self._used_integral = self._used_y_pfc = self._y_a = self._v = 0.0
+        self._used_k = self._k
+
+    def update(
+        self,
+        dt: float,
+        angle_rad: float,
+        rate_rad_s: float,
+        ref_rad: float = 0.0,
+        ref_rate_rad_s: float = 0.0,
+    ) -> float:
+        """Advance one control period and return the axis command ``v`` (rad/s^2).
+
+        Parameters
+        ----------
+        dt : float
+            Control period (s), > 0.
+        angle_rad, rate_rad_s : float
+            Measured angle (rad) and its rate (rad/s), paper frame.
+        ref_rad, ref_rate_rad_s : float
+            Reference angle (rad) and reference rate (rad/s).
+
+        Returns
+        -------
+        float
+            ``v = -K y_a``, the command of the decoupled double integrator (rad/s^2).
+
+        Raises
+        ------
+        ValueError
+            If ``dt`` is not a finite positive number, or the inputs make ``y_a`` non-finite (NaN or inf
+            inputs); the state is then left unchanged.
+        """
+        if dt != self._dt:
+            self._set_dt(dt)
+        e = angle_rad - ref_rad
+        edot = rate_rad_s - ref_rate_rad_s
+        integral = self._integral
+        y_pfc = self._y_pfc
+        y_a = self._kp * e + self._ki * integral + self._kd * edot + y_pfc
+        if not math.isfinite(y_a):
+            raise ValueError(
+                f"SacAxis.update: y_a is {y_a!r} (angle_rad={angle_rad!r}, rate_rad_s={rate_rad_s!r}, "
+                f"ref_rad={ref_rad!r}, ref_rate_rad_s={ref_rate_rad_s!r}, integral={integral!r}, "
+                f"y_pfc={y_pfc!r}); accepted: finite inputs and states (reset() after a divergence)"
+            )
+        k = self._k
+        v = -k * y_a
+        self._integral = integral + dt * e
+        self._y_pfc = self._pfc_a * y_pfc + self._pfc_b * v
+        if y_a >= self._dead_zone or y_a <= -self._dead_zone:
+            k_new = k + dt * (self._gamma * y_a * y_a - self._sigma * k)
+        else:
+            k_new = k - dt * self._sigma * k
+        if k_new > self._k_max:
+            self._k = self._k_max
+            self._bound_active = True
+        elif k_new < 0.0:
+            self._k = 0.0
+            self._bound_active = True
+        else:
+            self._k = k_new
+            self._bound_active = False
+        self._e = e
+        self._edot = edot
+        self._used_integral = integral
+        self._used_y_pfc = y_pfc
+        self._y_a = y_a
+        self._used_k = k
+        self._v = v
+        return v
+
+    def _set_dt(self, dt: float) -> None:
+        self._dt = check_dt(dt)
+        self._pfc_a, self._pfc_b = pfc_coefficients(self._dt, self._q, self._p)
+
+    @property
+    def k(self) -> float:
+        """The current adaptive gain (the one the next step will use)."""
+        return self._k
+
+    @property
+    def bound_active(self) -> bool:
+        """True if the last step (or a ``k_max`` change) clipped ``K``."""
+        return self._bound_active
+
+    def status(self) -> dict[str, Any]:
+        """Snapshot of the last step, for telemetry.
+
+        Returns
+        -------
+        dict
+            ``e`` (rad), ``edot`` (rad/s), ``integral`` (rad s) and ``y_pfc``, the states that step used,
+            ``y_a``, ``k`` (the gain that step used, so ``v == -k * y_a``), ``v`` (rad/s^2),
+            ``bound_active`` (bool), and ``k_next``, the adapted gain the next step will use. After
+            :meth:`reset` all are 0 except ``k = k_next = min(k0, k_max)``.
+        """
+        return {
+            "e": self._e,
+            "edot": self._edot,
+            "integral": self._used_integral,
+            "y_pfc": self._used_y_pfc,
+            "y_a": self._y_a,
+            "k": self._used_k,
+            "v": self._v,
+            "bound_active": self._bound_active,
+            "k_next": self._k,
+        }
+
+
+def _check_sac_gains(g: dict[str, Any]) -> dict[str, float]:
+    out = {name: check_gain(name, g[name]) for name in SAC_GAIN_NAMES if name != "k_max"}
+    out["k_max"] = check_gain("k_max", g["k_max"], allow_inf=True, positive=True)
+    return out

@@ -1,0 +1,436 @@
+"""The autopilot's step: estimate -> outer loops -> attitude controller -> mixer -> outputs, plus arming,
+failsafes and the one validated path for parameters and commands. No sockets, no clocks of its own."""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+
+from autopilot.config import AutopilotConfig
+from autopilot.control import Mixer, make_controller
+from autopilot.control.stability import sac_gain_limit
+from autopilot.estimator import make_estimator
+from autopilot.failsafe import ACTIONS, Failsafe
+from autopilot.flightlog import IDX
+from autopilot.params import BY_NAME, ParamError, ParamStore, check_value
+from protocols import channels as ch
+
+CONTROLLERS = ("sac", "pid")
+
+
+class CommandError(ValueError):
+    """A refused command; the message says why."""
+
+
+@dataclass
+class Pending:
+    """A command waiting for the next step boundary; ``done`` is set with ``result`` or ``error``."""
+
+    kind: str
+    args: dict
+    source: str
+    done: threading.Event = field(default_factory=threading.Event)
+    result: object = None
+    error: str | None = None
+
+    def wait(self, timeout: float) -> object:
+        if not self.done.wait(timeout):
+            raise TimeoutError(f"command {self.kind} was not applied within {timeout:g} s (is the loop running?)")
+        if self.error is not None:
+            raise CommandError(self.error)
+        return self.result
+
+
+@dataclass
+class Sample:
+    """One HIL_SENSOR step as the core sees it (MAVLink frames: body FRD, NED)."""
+
+    time_usec: int
+    gyro: tuple
+    accel: tuple
+    mag: tuple
+    baro_alt_m: float
+
+
+class Autopilot:
+    def __init__(self, cfg: AutopilotConfig, params: ParamStore, rate_hz: float, *, lockstep: bool,
+                 kinematics: str = "rigid", say=print) -> None:
+        self.cfg = cfg
+        self.params = params
+        self.rate_hz = rate_hz
+        self.lockstep = lockstep
+        self.delay_samples = 0 if lockstep else 1
+        self.say = say
+        self.kinematics = kinematics
+        self.commands: queue.SimpleQueue[Pending] = queue.SimpleQueue()
+        self.command_log: list[tuple] = []
+        self.controller_kind = cfg.controller
+        self.estimator_mode = cfg.estimator
+        self.est = make_estimator("ekf" if self.estimator_mode == "imu" else "truth", **self._estimator_kwargs())
+        self.truth = None  # (roll, pitch, yaw, p, q, r) NED/FRD, when the simulator sends it
+        self.phase = ch.PHASE_WAITING
+        self.armed = False
+        self.arm_refusal: str | None = None
+        self.failsafe = Failsafe()
+        self.ref_roll = 0.0  # paper's frame
+        self.ref_pitch = 0.0
+        self.ref_height_m: float | None = None
+        self.release_usec: int | None = None
+        self.last_sensor_usec: int | None = None
+        self.sensor_count = 0
+        self.gps_origin = None
+        self.gps_count = 0
+        self.last_v = (0.0, 0.0, 0.0)
+        self.last_cmd = (0.0, 0.0, 0.0)
+        self.k_limit = math.inf
+        self._rebuild()
+        params.subscribe(self._on_param)
+        self._param_dirty = False
+
+    # --- construction from parameters ------------------------------------------------------------
+    def _estimator_kwargs(self) -> dict:
+        if self.estimator_mode == "truth":
+            return {}
+        p = self.params
+        return {"kinematics": self.kinematics, "gps_vel_std": p.get("EST_GPS_VEL_STD"),
+                "gps_pos_std": p.get("EST_GPS_POS_STD"), "mag_std": p.get("EST_MAG_STD"),
+                "gyro_noise": p.get("EST_GYR_NOISE"), "accel_noise": p.get("EST_ACC_NOISE"),
+                "gyro_bias_rw": p.get("EST_GBIAS_RW")}
+
+    def _rebuild(self, keep_state: bool = False) -> None:
+        """(Re)build mixer and controller from the parameter store."""
+        values = dict(self.params.as_dict())
+        self.mixer = Mixer.from_params(values)
+        self.k_limit = self._auto_k_limit(values)
+        if values["SAC_K_MAX"] <= 0:
+            values["SAC_K_MAX"] = self.k_limit
+        if keep_state and getattr(self, "controller", None) is not None:
+            return
+        self.controller = make_controller(self.controller_kind, values, rate_hz=self.rate_hz,
+                                          delay_samples=self.delay_samples)
+
+    def _auto_k_limit(self, v: dict) -> float:
+        """The adaptation bound: SAC_KMAX_MRG of the discrete stability limit at this rate and delay."""
+        try:
+            lim = sac_gain_limit(self.rate_hz, self.delay_samples, self.mixer.loop_gain(), v["SAC_KP"],
+                                 v["SAC_KI"], v["SAC_KD"], v["SAC_PFC_Q"], v["SAC_PFC_P"])
+        except Exception as e:  # a limit that cannot be computed must not stop the vehicle
+            self.say(f"could not compute the stability limit of K ({e}); the bound stays at SAC_K_MAX")
+            return math.inf
+        return v["SAC_KMAX_MRG"] * lim
+
+    def _on_param(self, name: str, old, new) -> None:
+        self._param_dirty = True
+
+    def _apply_param_change(self) -> None:
+        """Bumpless: gains go to the running controller; the model and trim rebuild the mixer."""
+        self._param_dirty = False
+        values = self.params.as_dict()
+        self.mixer = Mixer.from_params(values)
+        self.k_limit = self._auto_k_limit(values)
+        kmax = values["SAC_K_MAX"] if values["SAC_K_MAX"] > 0 else self.k_limit
+        if self.controller_kind == "sac":
+            self.controller.set_gains(kp=values["SAC_KP"], ki=values["SAC_KI"], kd=values["SAC_KD"],
+                                      gamma=values["SAC_GAMMA"], sigma=values["SAC_SIGMA"],
+                                      pfc_q=values["SAC_PFC_Q"], pfc_p=values["SAC_PFC_P"], k_max=kmax,
+                                      dead_zone=values["SAC_DEADZONE"])
+        else:
+            self.controller.set_gains(kp=values["PID_KP"], ki=values["PID_KI"], kd=values["PID_KD"])
+
+    # --- commands (from zenoh, the MAVLink GCS link, the CLI): one validated path -----------------
+    def submit(self, kind: str, source: str = "local", **args) -> Pending:
+        """Queue a command for the next step boundary; validates what can be validated at once."""
+        p = Pending(kind, args, source)
+        try:
+            self._validate(kind, args)
+        except (CommandError, ParamError) as e:
+            p.error = str(e)
+            p.done.set()
+            return p
+        self.commands.put(p)
+        return p
+
+    def _validate(self, kind: str, a: dict) -> None:
+        if kind == "param_set":
+            name = a.get("name")
+            if name not in BY_NAME:
+                self.params.definition(name)  # raises ParamError naming close matches
+            check_value(BY_NAME[name], a.get("value"))
+        elif kind == "controller":
+            if a.get("kind") not in CONTROLLERS:
+                raise CommandError(f"controller {a.get('kind')!r} is not known; accepted: sac, pid")
+        elif kind == "setpoint":
+            for key, lim in (("roll_rad", 0.8), ("pitch_rad", 0.8)):
+                v = a.get(key)
+                if v is not None and (not isinstance(v, (int, float)) or isinstance(v, bool)
+                                      or not math.isfinite(v) or abs(v) > lim):
+                    raise CommandError(f"setpoint {key} = {v!r} is not accepted; accepted: a number "
+                                       f"within +-{lim} rad")
+            h = a.get("height_m")
+            if h is not None:
+                if not isinstance(h, (int, float)) or isinstance(h, bool) or not math.isfinite(h):
+                    raise CommandError(f"setpoint height_m = {h!r} is not accepted; accepted: a finite number")
+                if self.params.get("HGT_HOLD_EN") < 0.5:
+                    raise CommandError("setpoint height_m refused: height hold is off (set HGT_HOLD_EN = 1)")
+        elif kind not in ("arm", "disarm", "reset_adaptation"):
+            raise CommandError(f"command {kind!r} is not known; accepted: arm, disarm, controller, "
+                               f"reset_adaptation, setpoint, param_set")
+
+    def process_commands(self, t_s: float) -> None:
+        """Apply every queued command at this step boundary, and log it."""
+        while True:
+            try:
+                p = self.commands.get_nowait()
+            except queue.Empty:
+                break
+            try:
+                p.result = self._apply(p.kind, p.args)
+            except (CommandError, ParamError, ValueError) as e:
+                p.error = str(e)
+            self.command_log.append((t_s, p.source, p.kind, dict(p.args), p.error or "ok"))
+            self.say(f"t={t_s:.3f} s {p.source}: {p.kind} {p.args} -> {p.error or 'ok'}")
+            p.done.set()
+        if self._param_dirty:
+            self._apply_param_change()
+
+    def _apply(self, kind: str, a: dict) -> object:
+        if kind == "param_set":
+            return self.params.set(a["name"], a["value"])
+        if kind == "arm":
+            reason = self.prearm_failure()
+            if reason:
+                raise CommandError(f"arming refused: {reason}")
+            self._arm()
+            return True
+        if kind == "disarm":
+            self.armed = False
+            return True
+        if kind == "controller":
+            if a["kind"] != self.controller_kind:
+                self.controller_kind = a["kind"]
+                self._rebuild()
+            return self.controller_kind
+        if kind == "reset_adaptation":
+            self.controller.reset()
+            return True
+        if kind == "setpoint":
+            if a.get("roll_rad") is not None:
+                self.ref_roll = float(a["roll_rad"])
+            if a.get("pitch_rad") is not None:
+                self.ref_pitch = float(a["pitch_rad"])
+            if a.get("height_m") is not None:
+                self.ref_height_m = float(a["height_m"])
+            return {"roll_rad": self.ref_roll, "pitch_rad": self.ref_pitch, "height_m": self.ref_height_m}
+        raise CommandError(f"command {kind!r} is not known")
+
+    # --- arming ----------------------------------------------------------------------------------
+    def prearm_failure(self) -> str | None:
+        """The first failing pre-arm check, named; None when all pass."""
+        if self.sensor_count == 0:
+            return "sensors: no HIL_SENSOR received"
+        if self.failsafe.active["sensor_timeout"]:
+            return "sensors: sensor data timed out"
+        if self.estimator_mode == "truth":
+            if self.truth is None:
+                return "estimator: truth mode but the simulator sends no ground truth (started with --no-truth?)"
+        else:
+            if self.gps_count == 0:
+                return "estimator: no GPS fix yet"
+            if not self.est.estimate().aligned:
+                rep = self.est.alignment_report() if hasattr(self.est, "alignment_report") else ""
+                return f"estimator: not aligned{' (' + str(rep) + ')' if rep else ''}"
+        return None
+
+    def _arm(self) -> None:
+        if not self.armed:
+            self.armed = True
+            self.controller.reset()
+
+    def try_arm(self, why: str, t_s: float) -> None:
+        reason = self.prearm_failure()
+        if reason is None:
+            self._arm()
+            self.arm_refusal = None
+            self.say(f"t={t_s:.3f} s armed ({why})")
+        elif reason != self.arm_refusal:
+            self.arm_refusal = reason
+            self.say(f"t={t_s:.3f} s arming refused: {reason}")
+
+    # --- inputs ----------------------------------------------------------------------------------
+    def on_phase(self, phase: int, t_s: float) -> None:
+        if phase == self.phase:
+            return
+        prev, self.phase = self.phase, phase
+        if phase == ch.PHASE_HOLD:
+            self.est.set_held(True)
+            if prev == ch.PHASE_FLIGHT:
+                self.armed = False if self.cfg.arm != "auto" else self.armed
+        elif phase == ch.PHASE_FLIGHT:
+            self.est.set_held(False)
+            self.release_usec = None  # set by the first flight sample
+            self.controller.reset()
+            if self.cfg.arm in ("release", "auto") and not self.armed:
+                self.try_arm("release", t_s)
+
+    def on_gps(self, t_s: float, lat_deg: float, lon_deg: float, alt_m: float, vel_ned) -> None:
+        if self.gps_origin is None:
+            self.gps_origin = (lat_deg, lon_deg, alt_m)
+        lat0, lon0, alt0 = self.gps_origin
+        n = math.radians(lat_deg - lat0) * 6378137.0
+        e = math.radians(lon_deg - lon0) * 6378137.0 * math.cos(math.radians(lat0))
+        d = -(alt_m - alt0)
+        self.gps_count += 1
+        if self.estimator_mode != "truth":
+            self.est.update_gps(t_s, (n, e, d), vel_ned)
+
+    def on_truth(self, t_s: float, roll, pitch, yaw, p, q, r) -> None:
+        self.truth = (roll, pitch, yaw, p, q, r)
+        if self.estimator_mode == "truth":
+            self.est.update_truth(t_s, roll, pitch, yaw, p, q, r)
+
+    # --- the step --------------------------------------------------------------------------------
+    def step(self, s: Sample, row) -> list[float]:
+        """One control step on one sensor sample; fills the flight-log ``row``; returns the 16 controls."""
+        t0 = time.perf_counter()
+        if self.last_sensor_usec is None or s.time_usec <= self.last_sensor_usec:
+            dt = 1.0 / self.rate_hz
+        else:
+            dt = (s.time_usec - self.last_sensor_usec) * 1e-6
+        self.last_sensor_usec = s.time_usec
+        self.sensor_count += 1
+        if self.phase == ch.PHASE_FLIGHT and self.release_usec is None:
+            self.release_usec = s.time_usec
+        t_s = (s.time_usec - self.release_usec) * 1e-6 if self.release_usec is not None else -1.0
+        self.process_commands(t_s)
+        if self.estimator_mode != "truth":
+            self.est.update_imu(s.time_usec * 1e-6, s.gyro, s.accel, s.mag, s.baro_alt_m)
+        if self.cfg.arm == "auto" and not self.armed and self.sensor_count % 100 == 0:
+            self.try_arm("auto", t_s)
+        e = self.est.estimate()
+        # MAVLink (NED/FRD) -> the paper's frame for the control laws
+        roll, pitch = e.roll, -e.pitch
+        p_rate, q_rate = e.p, -e.q
+        ref_roll, ref_pitch = self.ref_roll, self.ref_pitch
+        v_z = 0.0
+        hold_h = self.params.get("HGT_HOLD_EN") > 0.5
+        hold_v = self.params.get("VEL_HOLD_EN") > 0.5
+        if (hold_h or hold_v) and self.estimator_mode != "truth":
+            ref_roll, ref_pitch, v_z = self._outer_loops(e, hold_h, hold_v)
+        self._monitors(t_s, roll, pitch)
+        if self.armed:
+            v_roll, v_pitch = self.controller.update(dt, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch)
+            cmd = self.mixer.mix(v_roll, v_pitch, v_z)
+            if self.failsafe.any:
+                cmd = self._failsafe_output(cmd)
+        else:
+            v_roll = v_pitch = 0.0
+            cmd = (0.0, 0.0, 0.0)
+        self.last_v = (v_roll, v_pitch, v_z)
+        self.last_cmd = cmd
+        controls = [0.0] * ch.N_CONTROLS
+        controls[0] = ch.fan_channel(cmd[0])
+        controls[1] = ch.fan_channel(cmd[1])
+        controls[2] = ch.fan_channel(cmd[2])
+        if row is not None:
+            self._fill_row(row, s, t_s, e, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch, cmd, t0)
+        return controls
+
+    def _outer_loops(self, e, hold_h: bool, hold_v: bool):
+        """Height hold (through v_z) and horizontal velocity hold (attitude references), paper's frame."""
+        P = self.params
+        ref_roll, ref_pitch, v_z = self.ref_roll, self.ref_pitch, 0.0
+        vn, ve, vd = e.vel_ned
+        if hold_h:
+            pos = getattr(e, "pos_ned", None)
+            z_up = -pos[2] if pos is not None else 0.0
+            if self.ref_height_m is None:
+                self.ref_height_m = z_up
+            v_z = P.get("HGT_KP") * (self.ref_height_m - z_up) - P.get("HGT_KD") * (-vd)
+            v_z = max(-3.0, min(3.0, v_z)) / max(self.mixer.loop_gain(), 1e-6)
+        if hold_v:
+            # velocity in the paper's heading frame: x forward, y left
+            cy, sy = math.cos(e.yaw), math.sin(e.yaw)
+            vx = cy * vn + sy * ve
+            vy = -(-sy * vn + cy * ve)
+            kp, lim = P.get("VEL_KP"), P.get("VEL_MAX_TILT")
+            ref_pitch = max(-lim, min(lim, self.ref_pitch - kp * vx))
+            ref_roll = max(-lim, min(lim, self.ref_roll + kp * vy))
+        return ref_roll, ref_pitch, v_z
+
+    def _monitors(self, t_s: float, roll: float, pitch: float) -> None:
+        P = self.params
+        fs = self.failsafe
+        if self.cfg.attitude_failsafe and P.get("FS_ATT_EN") > 0.5 and self.phase == ch.PHASE_FLIGHT:
+            lim = P.get("FS_ATT_MAX")
+            msg = fs.set("attitude", max(abs(roll), abs(pitch)) > lim, t_s, f"tilt beyond {lim:g} rad")
+            if msg:
+                self.say(msg)
+        if (self.cfg.estimator_failsafe and P.get("FS_EST_EN") > 0.5 and self.estimator_mode != "truth"
+                and self.phase == ch.PHASE_FLIGHT):
+            lim = P.get("FS_EST_MAX")
+            val = self.est.innovation_check()
+            msg = fs.set("estimator", val > lim, t_s, f"normalised innovation {val:.3g} > {lim:g}")
+            if msg:
+                self.say(msg)
+
+    def sensor_timeout(self, tripped: bool, t_s: float, waited_s: float) -> None:
+        msg = self.failsafe.set("sensor_timeout", tripped, t_s, f"no HIL_SENSOR for {waited_s:.3f} s")
+        if msg:
+            self.say(msg)
+
+    def _failsafe_output(self, cmd):
+        action = ACTIONS.get(int(self.params.get("FS_ACTION")), "zero")
+        if action == "zero":
+            return (0.0, 0.0, 0.0)
+        if action == "trim":
+            return self.mixer.trim_rad_s
+        return self.last_cmd
+
+    def failsafe_controls(self) -> list[float]:
+        """What to send unsolicited while sensor data is missing (real time)."""
+        cmd = self._failsafe_output(self.last_cmd) if self.armed else (0.0, 0.0, 0.0)
+        controls = [0.0] * ch.N_CONTROLS
+        for i in range(3):
+            controls[i] = ch.fan_channel(cmd[i])
+        return controls
+
+    def _fill_row(self, r, s, t_s, e, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch, cmd, t0) -> None:
+        r[IDX["t_s"]] = t_s
+        r[IDX["time_usec"]] = s.time_usec
+        r[IDX["phase"]] = self.phase
+        r[IDX["armed"]] = 1.0 if self.armed else 0.0
+        r[IDX["failsafe"]] = 1.0 if self.failsafe.any else 0.0
+        r[IDX["controller"]] = 0.0 if self.controller_kind == "sac" else 1.0
+        r[IDX["est_roll_rad"]] = roll
+        r[IDX["est_pitch_rad"]] = pitch
+        r[IDX["est_yaw_rad"]] = -e.yaw
+        r[IDX["est_p_rad_s"]] = p_rate
+        r[IDX["est_q_rad_s"]] = q_rate
+        if self.truth is not None:
+            tr, tp = self.truth[0], -self.truth[1]
+            r[IDX["truth_roll_rad"]] = tr
+            r[IDX["truth_pitch_rad"]] = tp
+            r[IDX["est_err_rad"]] = math.hypot(roll - tr, pitch - tp)
+        else:
+            r[IDX["truth_roll_rad"]] = r[IDX["truth_pitch_rad"]] = r[IDX["est_err_rad"]] = math.nan
+        r[IDX["ref_roll_rad"]] = ref_roll
+        r[IDX["ref_pitch_rad"]] = ref_pitch
+        st = self.controller.status()
+        sr, sp = st["roll"], st["pitch"]
+        r[IDX["ya_roll"]] = sr.get("y_a", math.nan)
+        r[IDX["ya_pitch"]] = sp.get("y_a", math.nan)
+        kr, kp = sr.get("k"), sp.get("k")
+        r[IDX["k_roll"]] = kr if kr is not None else math.nan
+        r[IDX["k_pitch"]] = kp if kp is not None else math.nan
+        r[IDX["v_roll"]], r[IDX["v_pitch"]], r[IDX["v_z"]] = self.last_v
+        r[IDX["k_bound_active"]] = 1.0 if (sr.get("bound_active") or sp.get("bound_active")) else 0.0
+        r[IDX["cmd0_rad_s"]], r[IDX["cmd1_rad_s"]], r[IDX["cmd2_rad_s"]] = cmd
+        r[IDX["compute_us"]] = (time.perf_counter() - t0) * 1e6
+
+    def mode_flags(self) -> tuple[int, int]:
+        mode = ch.MODE_FLAG_HIL_ENABLED | (ch.MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        flags = ch.FLAG_LOCKSTEP if self.lockstep else 0
+        return mode, flags

@@ -1,0 +1,181 @@
+"""The fixed-rate loop: each HIL_SENSOR triggers one control step; lockstep replies once per step (a resend
+of a step is answered with the previous reply); real time watches the rate and the sensor timeout."""
+
+from __future__ import annotations
+
+import math
+import time
+
+from protocols import channels as ch
+from protocols import hil
+from protocols.addresses import SIMULATOR_COMPONENT_ID
+
+from autopilot.core import Autopilot, Sample
+
+
+class LoopStats:
+    """Period, jitter, compute time and late samples of the control loop (wall clock), for telemetry."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.nominal = 1.0 / rate_hz
+        self.cycles = 0
+        self.resends_answered = 0
+        self.late_samples = 0
+        self.time_jumps = 0
+        self._last = None
+        self._n = 0
+        self._sum = 0.0
+        self._sum2 = 0.0
+        self._csum = 0.0
+        self.compute_max_us = 0.0
+
+    def tick(self, now: float, compute_s: float) -> None:
+        self.cycles += 1
+        if self._last is not None:
+            d = now - self._last
+            self._n += 1
+            self._sum += d
+            self._sum2 += d * d
+            if d > 1.5 * self.nominal:
+                self.late_samples += 1
+        self._last = now
+        self._csum += compute_s
+        self.compute_max_us = max(self.compute_max_us, compute_s * 1e6)
+
+    def snapshot(self) -> dict:
+        n = max(self._n, 1)
+        mean = self._sum / n
+        var = max(self._sum2 / n - mean * mean, 0.0)
+        return {"cycles": self.cycles, "period_mean_s": mean, "jitter_s": math.sqrt(var),
+                "compute_mean_us": self._csum / max(self.cycles, 1) * 1e6, "compute_max_us": self.compute_max_us,
+                "late_samples": self.late_samples, "resends_answered": self.resends_answered,
+                "time_jumps": self.time_jumps}
+
+    def reset_window(self) -> None:
+        self._n = 0
+        self._sum = self._sum2 = 0.0
+
+
+class ControlLoop:
+    """Reads the simulator link, drives the core, answers with HIL_ACTUATOR_CONTROLS."""
+
+    def __init__(self, core: Autopilot, link, log=None, say=print) -> None:
+        self.core = core
+        self.link = link
+        self.log = log
+        self.say = say
+        self.stats = LoopStats(core.rate_hz)
+        self.last_reply: bytes | None = None
+        self.last_usec: int | None = None
+        self.stop = False
+        self.sim_finished = False
+        self.on_step = None  # telemetry hook: called after each step with the core
+        self._last_sensor_wall = None
+        self._last_hb = 0.0
+
+    def _heartbeat(self) -> None:
+        now = time.monotonic()
+        if now - self._last_hb >= 1.0:
+            self._last_hb = now
+            mode, _ = self.core.mode_flags()
+            self.link.send(hil.heartbeat(15, 0, mode, 0, 4 if self.core.armed else 3))
+
+    def handle(self, msgs) -> None:
+        """One datagram: phase, GPS and truth first, then the step on its HIL_SENSOR."""
+        core = self.core
+        sensor = None
+        for m in msgs:
+            t = m._type
+            if t == "HIL_SENSOR":
+                sensor = m
+            elif t == "HIL_GPS":
+                core.on_gps(m.time_usec * 1e-6, m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3,
+                            (m.vn * 0.01, m.ve * 0.01, m.vd * 0.01))
+            elif t == "HIL_STATE":
+                core.on_truth(m.time_usec * 1e-6, m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)
+            elif t == "HIL_STATE_QUATERNION":
+                if core.kinematics != "paper":
+                    from protocols.frames import quat_to_euler
+
+                    r, p, y = quat_to_euler(*m.attitude_quaternion)
+                    core.on_truth(m.time_usec * 1e-6, r, p, y, m.rollspeed, m.pitchspeed, m.yawspeed)
+            elif t == "HEARTBEAT" and m.get_srcComponent() == SIMULATOR_COMPONENT_ID:
+                phase = m.custom_mode
+                if phase == ch.PHASE_FINISHED:
+                    self.sim_finished = True
+                elif phase in (ch.PHASE_HOLD, ch.PHASE_FLIGHT):
+                    core.on_phase(phase, 0.0)
+        if sensor is not None:
+            self._step(sensor)
+
+    def _step(self, m) -> None:
+        t_us = m.time_usec
+        if t_us == self.last_usec and self.last_reply is not None:
+            # a resend of the same step: answer again, never step twice
+            self.link.send_bytes(self.last_reply)
+            self.stats.resends_answered += 1
+            return
+        if self.last_usec is not None and t_us < self.last_usec:
+            self.stats.time_jumps += 1
+            self.say(f"sensor time went back ({self.last_usec} -> {t_us} us): a new simulator session")
+            self.core.last_sensor_usec = None
+        t0 = time.perf_counter()
+        s = Sample(t_us, (m.xgyro, m.ygyro, m.zgyro), (m.xacc, m.yacc, m.zacc), (m.xmag, m.ymag, m.zmag),
+                   m.pressure_alt)
+        if self.core.failsafe.active["sensor_timeout"]:
+            self.core.sensor_timeout(False, 0.0, 0.0)
+        row = self.log.row if self.log is not None else None
+        controls = self.core.step(s, row)
+        mode, flags = self.core.mode_flags()
+        reply = hil.hil_actuator_controls(t_us, controls, mode, flags).pack(self.link.mav)
+        self.link.send_bytes(reply)
+        if self.link.tlog is not None:
+            self.link.tlog.write(reply)
+        self.last_reply = reply
+        self.last_usec = t_us
+        now = time.perf_counter()
+        self.stats.tick(now, now - t0)
+        self._last_sensor_wall = time.monotonic()
+        if self.log is not None:
+            self.log.write()
+        if self.on_step is not None:
+            self.on_step(self.core)
+
+    def run(self, connect_every_s: float = 0.5) -> None:
+        """Until stopped or the simulator finishes: wait for data, step, watch the sensor timeout."""
+        link = self.link
+        last_hello = 0.0
+        while not self.stop and not self.sim_finished:
+            msgs = link.recv(0.02)
+            now = time.monotonic()
+            if msgs is None:
+                if self._last_sensor_wall is None and now - last_hello > connect_every_s:
+                    # say hello so the simulator learns our address
+                    last_hello = now
+                    self._last_hb = 0.0
+                self._heartbeat()
+                self._idle(now)
+                continue
+            if msgs:
+                self.handle(msgs)
+            if now - self._last_hb >= 1.0:
+                self._heartbeat()
+
+    def _idle(self, now: float) -> None:
+        """No data: apply commands anyway, and (real time) the sensor timeout failsafe."""
+        core = self.core
+        core.process_commands(-1.0)
+        if self._last_sensor_wall is None:
+            return
+        waited = now - self._last_sensor_wall
+        to = core.params.get("FS_SENS_TO")
+        if waited > to:
+            if core.lockstep:
+                if not core.failsafe.active["sensor_timeout"]:
+                    self.say(f"no sensor data for {waited:.2f} s (lockstep: reported only)")
+                    core.failsafe.active["sensor_timeout"] = True
+            else:
+                core.sensor_timeout(True, -1.0, waited)
+                mode, flags = core.mode_flags()
+                t_us = self.last_usec or 0
+                self.link.send(hil.hil_actuator_controls(t_us, core.failsafe_controls(), mode, flags))

@@ -1,0 +1,312 @@
+"""The validated, thread-safe parameter store, with atomic JSON persistence and change observers."""
+
+from __future__ import annotations
+
+import difflib
+import json
+import math
+import numbers
+import os
+import tempfile
+import threading
+from collections.abc import Callable, Iterator, Mapping
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from autopilot.params.table import BY_NAME, PARAMS, ParamDef
+
+Observer = Callable[[str, Any, Any], None]
+
+
+class ParamError(ValueError):
+    """A refused parameter operation; the message names the parameter, the bad value and what is accepted."""
+
+
+class ParamEntry(NamedTuple):
+    """A declared parameter and its current value."""
+
+    definition: ParamDef
+    value: float | int
+
+
+def format_number(x: float | int, digits: int = 6) -> str:
+    """Short text for a number in messages and docs (``1e5``, ``0.001``, ``5.4249``), to ``digits`` digits."""
+    if isinstance(x, bool):
+        return repr(x)
+    if isinstance(x, int):
+        return str(x)
+    if math.isinf(x) or math.isnan(x):
+        return repr(x)
+    if x != 0.0 and (abs(x) >= 1e5 or abs(x) < 1e-4):
+        mant, exp = f"{x:.{digits - 1}e}".split("e")
+        mant = mant.rstrip("0").rstrip(".")
+        return f"{mant}e{int(exp)}"
+    return f"{x:.{digits}g}"
+
+
+def accepted_text(p: ParamDef) -> str:
+    """The accepted range of a parameter, as used in error messages."""
+    return f"{format_number(p.min)} .. {format_number(p.max)} ({p.type})"
+
+
+def check_value(p: ParamDef, value: object) -> float | int:
+    """Return ``value`` converted to the parameter's type, or raise :class:`ParamError`.
+
+    ``int`` parameters accept only integral numbers (``1`` or ``1.0``); ``float`` parameters accept any
+    finite real number. Booleans and strings are refused; so are values outside ``[min, max]``.
+    """
+    shown = (
+        format_number(value)
+        if isinstance(value, int | float) and not isinstance(value, bool)
+        else repr(value)
+    )
+    if isinstance(value, bool) or type(value).__name__ == "bool_" or not isinstance(value, numbers.Real):
+        raise ParamError(f"{p.name}: {shown} is not a number; accepted: {accepted_text(p)}")
+    x = float(value)
+    if not math.isfinite(x):
+        raise ParamError(f"{p.name}: {shown} is not finite; accepted: {accepted_text(p)}")
+    if p.type == "int":
+        if x != math.floor(x):
+            raise ParamError(f"{p.name}: {shown} is not a whole number; accepted: {accepted_text(p)}")
+        out: float | int = int(x)
+    else:
+        out = x
+    if not (p.min <= out <= p.max):
+        raise ParamError(f"{p.name}: {shown} is out of range; accepted: {accepted_text(p)}")
+    return out
+
+
+class ParamStore:
+    """Parameter values, validated against the declared table; safe to use from several threads.
+
+    Parameters
+    ----------
+    table : tuple of ParamDef
+        The declared parameters (default: :data:`autopilot.params.table.PARAMS`); its order is the index
+        order of the MAVLink parameter protocol.
+    path : str or Path, optional
+        When given, the store loads this JSON file if it exists, and every successful :meth:`set` rewrites
+        it atomically (temporary file in the same folder, fsync, ``os.replace``).
+
+    Notes
+    -----
+    Observers (:meth:`subscribe`) are called after a value has changed and been persisted, outside the
+    store's lock, in the thread that made the change, with ``(name, old, new)``.
+    """
+
+    def __init__(
+        self, table: tuple[ParamDef, ...] = PARAMS, path: str | os.PathLike[str] | None = None
+    ) -> None:
+        self._table = tuple(table)
+        self._defs = BY_NAME if table is PARAMS else {p.name: p for p in self._table}
+        if len(self._defs) != len(self._table):
+            raise ValueError("table: duplicate parameter names; accepted: unique names")
+        self._index = {p.name: i for i, p in enumerate(self._table)}
+        self._values: dict[str, float | int] = {p.name: p.default for p in self._table}
+        self._lock = threading.RLock()
+        self._observers: list[Observer] = []
+        self._path = Path(path) if path is not None else None
+        if self._path is not None and self._path.exists():
+            self._apply(self._read_json(self._path), source=str(self._path), persist=False, notify=False)
+
+    # -- reading ------------------------------------------------------------------------------------
+
+    @property
+    def path(self) -> Path | None:
+        """The persistence file, or None."""
+        return self._path
+
+    def definition(self, name: str) -> ParamDef:
+        """The declaration of ``name``; :class:`ParamError` with close matches when unknown."""
+        p = self._defs.get(name)
+        if p is None:
+            raise ParamError(self._unknown(name))
+        return p
+
+    def get(self, name: str) -> float | int:
+        """The current value of ``name``."""
+        with self._lock:
+            if name not in self._values:
+                raise ParamError(self._unknown(name))
+            return self._values[name]
+
+    def __getitem__(self, name: str) -> float | int:
+        return self.get(name)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._defs
+
+    def __len__(self) -> int:
+        return len(self._table)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(p.name for p in self._table)
+
+    def list(self) -> list[ParamEntry]:
+        """All definitions with their current values, in table order."""
+        with self._lock:
+            return [ParamEntry(p, self._values[p.name]) for p in self._table]
+
+    def as_dict(self) -> dict[str, float | int]:
+        """A copy of all values, name -> value, in table order."""
+        with self._lock:
+            return {p.name: self._values[p.name] for p in self._table}
+
+    def index_of(self, name: str) -> int:
+        """The stable index of ``name`` (table order), for the MAVLink parameter protocol."""
+        if name not in self._index:
+            raise ParamError(self._unknown(name))
+        return self._index[name]
+
+    def by_index(self, index: int) -> ParamEntry:
+        """The parameter at ``index`` (table order) with its current value."""
+        if isinstance(index, bool) or not isinstance(index, int) or not 0 <= index < len(self._table):
+            raise ParamError(
+                f"parameter index {index!r} is out of range; accepted: 0 .. {len(self._table) - 1} (int)"
+            )
+        p = self._table[index]
+        with self._lock:
+            return ParamEntry(p, self._values[p.name])
+
+    # -- writing ------------------------------------------------------------------------------------
+
+    def set(self, name: str, value: object) -> float | int:
+        """Validate and store ``value``; return the stored value (converted to the parameter's type).
+
+        Raises
+        ------
+        ParamError
+            Unknown name, wrong type, not finite, out of range, or the file could not be written; the
+            stored value is then unchanged.
+        """
+        return self._apply({name: value}, source=None, persist=True, notify=True)[name]
+
+    def apply_overrides(
+        self, overrides: Mapping[str, object], source: str = "overrides"
+    ) -> dict[str, float | int]:
+        """Validate every entry of ``overrides``, then apply them all (all or nothing).
+
+        Parameters
+        ----------
+        overrides : mapping
+            Name -> value.
+        source : str
+            Where the overrides came from, named in error messages (a file, a scenario, ...).
+
+        Returns
+        -------
+        dict
+            The stored values of the overridden parameters.
+        """
+        if not isinstance(overrides, Mapping):
+            raise ParamError(
+                f"{source}: {type(overrides).__name__} is not accepted; accepted: a name -> value mapping"
+            )
+        return self._apply(overrides, source=source, persist=True, notify=True)
+
+    def load(self, path: str | os.PathLike[str]) -> dict[str, float | int]:
+        """Apply the overrides of a JSON file ``{"NAME": value, ...}`` (all or nothing)."""
+        p = Path(path)
+        return self._apply(self._read_json(p), source=str(p), persist=True, notify=True)
+
+    def reset_defaults(self) -> None:
+        """Set every parameter back to its declared default."""
+        self._apply({p.name: p.default for p in self._table}, source="defaults", persist=True, notify=True)
+
+    def subscribe(self, callback: Observer) -> Callable[[], None]:
+        """Call ``callback(name, old, new)`` after each change of a value; returns an unsubscribe function.
+
+        An exception raised by a callback propagates to the caller of ``set`` (the value stays set) and the
+        later callbacks for that change are not called.
+        """
+        with self._lock:
+            self._observers.append(callback)
+
+        def unsubscribe() -> None:
+            with self._lock:
+                if callback in self._observers:
+                    self._observers.remove(callback)
+
+        return unsubscribe
+
+    # -- internals ----------------------------------------------------------------------------------
+
+    def _unknown(self, name: object) -> str:
+        close = difflib.get_close_matches(str(name).upper(), list(self._defs), n=3, cutoff=0.6)
+        hint = (
+            f"close matches: {', '.join(close)}" if close else "see docs/parameters.md for the declared names"
+        )
+        return f"unknown parameter {name!r}; {hint}"
+
+    def _apply(
+        self, updates: Mapping[str, object], *, source: str | None, persist: bool, notify: bool
+    ) -> dict[str, float | int]:
+        checked: dict[str, float | int] = {}
+        for name, value in updates.items():
+            try:
+                if not isinstance(name, str) or name not in self._defs:
+                    raise ParamError(self._unknown(name))
+                checked[name] = check_value(self._defs[name], value)
+            except ParamError as exc:
+                raise ParamError(f"{source}: key {name!r}: {exc}" if source else str(exc)) from None
+        with self._lock:
+            old = {name: self._values[name] for name in checked}
+            self._values.update(checked)
+            if persist and self._path is not None:
+                try:
+                    self._write_atomic(self._path)
+                except OSError as exc:
+                    self._values.update(old)
+                    names = ", ".join(checked)
+                    raise ParamError(
+                        f"{names}: could not save to {self._path} ({exc}); the old value is kept"
+                    ) from exc
+            observers = list(self._observers) if notify else []
+        for name, new in checked.items():
+            if old[name] != new:
+                for callback in observers:
+                    callback(name, old[name], new)
+        return checked
+
+    def _write_atomic(self, path: Path) -> None:
+        text = json.dumps({p.name: self._values[p.name] for p in self._table}, indent=1) + "\n"
+        folder = path.parent
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                f.write(text)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            try:
+                os.unlink(tmp)
+            except FileNotFoundError:
+                pass
+            raise
+        try:  # make the rename itself durable; not possible on every platform
+            dir_fd = os.open(folder, os.O_RDONLY)
+        except OSError:
+            return
+        try:
+            os.fsync(dir_fd)
+        except OSError:
+            pass
+        finally:
+            os.close(dir_fd)
+
+    @staticmethod
+    def _read_json(path: Path) -> dict[str, Any]:
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ParamError(f"{path}: cannot read the parameter file ({exc})") from exc
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ParamError(
+                f'{path}: not valid JSON ({exc}); accepted: an object {{"NAME": value}}'
+            ) from exc
+        if not isinstance(data, dict):
+            raise ParamError(f'{path}: a JSON {type(data).__name__}; accepted: an object {{"NAME": value}}')
+        return data

@@ -1,0 +1,188 @@
+"""The autopilot's parameter table, declared once as data (for the store, the MAVLink protocol, the docs)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+#: Group prefixes a parameter name may start with, and what each group is.
+GROUPS: dict[str, str] = {
+    "SAC_": "simple adaptive attitude controller (the paper's proposed law)",
+    "PID_": "comparison PID attitude controller",
+    "CTL_": "attitude control loop: law selection, decoupling, mixing, trim",
+    "VEH_": "the controller's belief about the vehicle (never the simulator's truth)",
+    "EST_": "attitude estimator",
+    "HGT_": "height hold (off in the paper's scenarios)",
+    "VEL_": "horizontal velocity hold (off in the paper's scenarios)",
+    "FS_": "failsafes",
+    "TEL_": "telemetry",
+    "COM_": "commander: arming and modes",
+}
+
+NAME_MAX_LEN = 16
+TYPES: tuple[str, ...] = ("float", "int")
+
+
+@dataclass(frozen=True)
+class ParamDef:
+    """One declared parameter.
+
+    Attributes
+    ----------
+    name : str
+        At most 16 characters, upper case, with a group prefix from :data:`GROUPS`.
+    type : {'float', 'int'}
+        ``'int'`` values are whole numbers (flags and enumerations are ints).
+    default, min, max : float or int
+        Default and inclusive range.
+    unit : str
+        Unit of the value (``''`` when dimensionless).
+    description : str
+        One line; enumerations list their values.
+    symbol : str, optional
+        The paper's symbol, where it has one.
+    """
+
+    name: str
+    type: str
+    default: float | int
+    min: float | int
+    max: float | int
+    unit: str
+    description: str
+    symbol: str | None = None
+
+    @property
+    def group(self) -> str:
+        """The group prefix (for example ``'SAC_'``)."""
+        return self.name.split("_", 1)[0] + "_"
+
+
+_A_M = 0.2 / math.sqrt(3.0)
+_TRIM_RAD_S = 5.4249
+_G = 9.81
+
+PARAMS: tuple[ParamDef, ...] = (
+    # --- simple adaptive control (Table 2) ---
+    ParamDef("SAC_KP", "float", 5.0, 0.0, 1000.0, "",
+             "In-the-loop filter F(s) proportional gain", "K_P"),
+    ParamDef("SAC_KI", "float", 0.5, 0.0, 1000.0, "1/s",
+             "In-the-loop filter F(s) integral gain", "K_I"),
+    ParamDef("SAC_KD", "float", 0.5, 0.0, 1000.0, "s",
+             "In-the-loop filter F(s) derivative gain (on the measured rate)", "K_D"),
+    ParamDef("SAC_GAMMA", "float", 1000.0, 0.0, 1e5, "",
+             "Adaptation gain of dK/dt = gamma y_a^2 - sigma K", "gamma"),
+    ParamDef("SAC_SIGMA", "float", 0.001, 0.0, 100.0, "1/s",
+             "Leakage of the adaptive gain", "sigma"),
+    ParamDef("SAC_K0", "float", 50.0, 0.0, 1e5, "",
+             "Initial adaptive gain (clipped to the bound)", "K(0)"),
+    ParamDef("SAC_PFC_Q", "float", 0.1, 0.0, 100.0, "1/s",
+             "Parallel feedforward compensator gain, q/(s+p)", "q"),
+    ParamDef("SAC_PFC_P", "float", 10.0, 0.0, 1e4, "1/s",
+             "Parallel feedforward compensator pole, q/(s+p)", "p"),
+    ParamDef("SAC_K_MAX", "float", 0.0, 0.0, 1e6, "",
+             "Upper bound of the adaptive gain; 0 = automatic (SAC_KMAX_MRG x discrete stability limit)"),
+    ParamDef("SAC_KMAX_MRG", "float", 0.7, 0.05, 1.0, "",
+             "Fraction of the discrete stability limit of K used as the automatic bound"),
+    ParamDef("SAC_DEADZONE", "float", 0.0, 0.0, 10.0, "",
+             "No adaptation (gamma term) while |y_a| is below this; 0 = no dead zone"),
+    # --- comparison PID ---
+    ParamDef("PID_KP", "float", 5.0, 0.0, 1000.0, "1/s^2",
+             "Comparison PID proportional gain", "K_P"),
+    ParamDef("PID_KI", "float", 0.5, 0.0, 1000.0, "1/s^3",
+             "Comparison PID integral gain", "K_I"),
+    ParamDef("PID_KD", "float", 0.5, 0.0, 1000.0, "1/s",
+             "Comparison PID derivative gain (on the measured rate)", "K_D"),
+    # --- control loop ---
+    ParamDef("CTL_TYPE", "int", 0, 0, 1, "",
+             "Attitude law: 0 = simple adaptive control (SAC), 1 = PID"),
+    ParamDef("CTL_DECOUPLE", "int", 0, 0, 1, "",
+             "Decoupling matrix: 0 = printed inv(2 alpha M) (B D = omega_t I), 1 = inv(B) (B D = I)"),
+    ParamDef("CTL_CLAMP", "int", 0, 0, 1, "",
+             "1 = clamp fan speed commands to [0, VEH_OMEGA_MAX]; 0 = pass them unclamped"),
+    ParamDef("CTL_RATE_HZ", "float", 1000.0, 50.0, 1e4, "Hz",
+             "Attitude control loop rate"),
+    ParamDef("CTL_TRIM0", "float", _TRIM_RAD_S, 0.0, 100.0, "rad/s",
+             "Believed trim speed of fan 0", "omega_0t"),
+    ParamDef("CTL_TRIM1", "float", _TRIM_RAD_S, 0.0, 100.0, "rad/s",
+             "Believed trim speed of fan 1", "omega_1t"),
+    ParamDef("CTL_TRIM2", "float", _TRIM_RAD_S, 0.0, 100.0, "rad/s",
+             "Believed trim speed of fan 2", "omega_2t"),
+    # --- vehicle belief (Table 1) ---
+    ParamDef("VEH_MASS", "float", 4.5, 0.01, 1000.0, "kg",
+             "Believed vehicle mass", "m"),
+    ParamDef("VEH_IXX", "float", 1.0 / 25.0, 1e-5, 100.0, "kg m^2",
+             "Believed roll inertia", "I_x"),
+    ParamDef("VEH_IYY", "float", 1.0 / 25.0, 1e-5, 100.0, "kg m^2",
+             "Believed pitch inertia", "I_y"),
+    ParamDef("VEH_IZZ", "float", 3.0 / 25.0, 1e-5, 100.0, "kg m^2",
+             "Believed yaw inertia", "I_z"),
+    ParamDef("VEH_ARM_A", "float", _A_M, 0.001, 10.0, "m",
+             "Distance of the rear fans behind the centre of mass", "a"),
+    ParamDef("VEH_ARM_B", "float", 0.2, 0.001, 10.0, "m",
+             "Lateral distance of the rear fans from the centre line", "b"),
+    ParamDef("VEH_ARM_L0", "float", 2.0 * _A_M, 0.001, 10.0, "m",
+             "Distance of the front fan ahead of the centre of mass", "l_0"),
+    ParamDef("VEH_ALPHA0", "float", 0.5, 1e-4, 100.0, "N s^2/rad^2",
+             "Believed thrust coefficient of fan 0", "alpha_0"),
+    ParamDef("VEH_ALPHA1", "float", 0.5, 1e-4, 100.0, "N s^2/rad^2",
+             "Believed thrust coefficient of fan 1", "alpha_1"),
+    ParamDef("VEH_ALPHA2", "float", 0.5, 1e-4, 100.0, "N s^2/rad^2",
+             "Believed thrust coefficient of fan 2", "alpha_2"),
+    ParamDef("VEH_OMEGA_MAX", "float", 10.0, 0.1, 1e5, "rad/s",
+             "Rotor speed upper bound", "Omega"),
+    # --- height and velocity hold (not in the paper) ---
+    ParamDef("HGT_HOLD_EN", "int", 0, 0, 1, "",
+             "1 = hold height with v_z; 0 = v_z = 0 as in the paper"),
+    ParamDef("HGT_KP", "float", 1.0, 0.0, 100.0, "1/s^2",
+             "Height hold gain: height error (m) to v_z (m/s^2)"),
+    ParamDef("HGT_KD", "float", 2.0, 0.0, 100.0, "1/s",
+             "Height hold gain: vertical speed (m/s) to v_z (m/s^2)"),
+    ParamDef("VEL_HOLD_EN", "int", 0, 0, 1, "",
+             "1 = hold horizontal velocity with the attitude reference"),
+    ParamDef("VEL_KP", "float", 0.1, 0.0, 2.0, "rad s/m",
+             "Velocity hold gain: velocity error to attitude reference"),
+    ParamDef("VEL_MAX_TILT", "float", 0.3, 0.0, 1.0, "rad",
+             "Largest attitude reference the velocity hold commands"),
+    # --- estimator ---
+    ParamDef("EST_MODE", "int", 0, 0, 1, "",
+             "Attitude source: 0 = estimator from IMU/mag/GPS, 1 = ground truth"),
+    ParamDef("EST_GPS_VEL_STD", "float", 0.1, 1e-4, 100.0, "m/s",
+             "Assumed GPS velocity noise (1 sigma)"),
+    ParamDef("EST_GPS_POS_STD", "float", 0.5, 1e-4, 1000.0, "m",
+             "Assumed GPS position noise (1 sigma)"),
+    ParamDef("EST_MAG_STD", "float", 0.005, 1e-6, 1.0, "gauss",
+             "Assumed magnetometer noise (1 sigma)"),
+    ParamDef("EST_GYR_NOISE", "float", 0.0003, 0.0, 1.0, "rad/s/sqrt(Hz)",
+             "Assumed gyro noise density"),
+    ParamDef("EST_ACC_NOISE", "float", 0.004, 0.0, 10.0, "m/s^2/sqrt(Hz)",
+             "Assumed accelerometer noise density"),
+    ParamDef("EST_GBIAS_RW", "float", 1e-5, 0.0, 1.0, "rad/s^2/sqrt(Hz)",
+             "Assumed gyro bias random walk"),
+    # --- failsafes ---
+    ParamDef("FS_SENS_TO", "float", 0.1, 0.001, 10.0, "s",
+             "Sensor timeout: the failsafe triggers when no sensor data arrive for this long"),
+    ParamDef("FS_ACTION", "int", 0, 0, 2, "",
+             "Failsafe action: 0 = zero thrust, 1 = trim thrust, 2 = hold the last command"),
+    ParamDef("FS_ATT_EN", "int", 1, 0, 1, "",
+             "1 = trigger the failsafe when |roll| or |pitch| exceeds FS_ATT_MAX"),
+    ParamDef("FS_ATT_MAX", "float", 1.0, 0.01, 1000.0, "rad",
+             "Attitude failsafe limit"),
+    ParamDef("FS_EST_EN", "int", 1, 0, 1, "",
+             "1 = trigger the failsafe when the estimator disagrees with itself"),
+    ParamDef("FS_EST_MAX", "float", 0.2, 0.001, 10.0, "rad",
+             "Estimator self-disagreement limit"),
+    # --- telemetry ---
+    ParamDef("TEL_RATE_HZ", "float", 50.0, 1.0, 1000.0, "Hz",
+             "Rate of the attitude/state telemetry stream"),
+    ParamDef("TEL_STATUS_HZ", "float", 2.0, 0.1, 50.0, "Hz",
+             "Rate of the status messages (system and controller status)"),
+    # --- commander ---
+    ParamDef("COM_AUTO_ARM", "int", 0, 0, 1, "",
+             "1 = arm automatically when the first sensor data arrive"),
+)
+
+#: Hover trim implied by the default belief, sqrt(m g / (3 alpha)); CTL_TRIM* defaults are its printed value.
+NOMINAL_TRIM_RAD_S = math.sqrt(4.5 * _G / (3 * 0.5))
+
+BY_NAME: dict[str, ParamDef] = {p.name: p for p in PARAMS}

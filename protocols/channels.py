@@ -1,0 +1,53 @@
+"""The HIL_ACTUATOR_CONTROLS channel map and the simulator's phase signalling, declared once.
+
+Fan channels carry ``omega_cmd / OMEGA_SCALE_RAD_S`` as any finite float (a documented departure from
+MAVLink's usual -1..1: the paper's unmodeled case needs commands of several times Omega to pass the
+rotor lag, so nothing on the wire may clamp them). Tilt channels carry ``tilt_rad / TILT_SCALE_RAD``.
+"""
+
+from __future__ import annotations
+
+import math
+
+N_CONTROLS = 16
+FAN_CHANNELS = (0, 1, 2)  # fan 0 (front), fan 1, fan 2 (rear pair, tiltable)
+TILT_CHANNELS = (3, 4)  # tilt of fan 1 and fan 2
+OMEGA_SCALE_RAD_S = 10.0  # the paper's Omega: a fan channel of 1.0 means 10 rad/s
+TILT_SCALE_RAD = math.pi / 2  # a tilt channel of 1.0 means 90 degrees
+
+# HIL_ACTUATOR_CONTROLS.mode: MAV_MODE_FLAG bits as PX4 sets them.
+MODE_FLAG_SAFETY_ARMED = 128
+MODE_FLAG_HIL_ENABLED = 32
+# HIL_ACTUATOR_CONTROLS.flags
+FLAG_LOCKSTEP = 1  # HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+
+# The simulator's HEARTBEAT (component SIMULATOR_COMPONENT_ID) carries its phase in custom_mode.
+# It is sent at 1 Hz and, at a phase change, in the same datagram as (before) the first HIL_SENSOR
+# of the new phase, so the autopilot knows the exact step of release.
+PHASE_WAITING = 0  # no autopilot yet
+PHASE_HOLD = 1  # vehicle held at its initial attitude; sensors are real; estimator aligns
+PHASE_FLIGHT = 2  # released: t = 0 of the run is the first HIL_SENSOR in this phase
+PHASE_FINISHED = 3  # the run reached its duration
+PHASE_NAMES = {PHASE_WAITING: "waiting", PHASE_HOLD: "hold", PHASE_FLIGHT: "flight", PHASE_FINISHED: "finished"}
+
+# HIL_SENSOR.fields_updated bits (common.xml HIL_SENSOR_UPDATED_FLAGS)
+SENSOR_ACCEL = 0b111
+SENSOR_GYRO = 0b111 << 3
+SENSOR_MAG = 0b111 << 6
+SENSOR_ABS_PRESSURE = 1 << 9
+SENSOR_DIFF_PRESSURE = 1 << 10
+SENSOR_PRESSURE_ALT = 1 << 11
+SENSOR_TEMPERATURE = 1 << 12
+SENSOR_RESET = 1 << 31
+SENSOR_ALL = (
+    SENSOR_ACCEL | SENSOR_GYRO | SENSOR_MAG | SENSOR_ABS_PRESSURE | SENSOR_DIFF_PRESSURE
+    | SENSOR_PRESSURE_ALT | SENSOR_TEMPERATURE
+)
+
+
+def fan_channel(omega_cmd_rad_s: float) -> float:
+    return omega_cmd_rad_s / OMEGA_SCALE_RAD_S
+
+
+def fan_command(channel_value: float) -> float:
+    return channel_value * OMEGA_SCALE_RAD_S

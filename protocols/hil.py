@@ -1,0 +1,117 @@
+"""HIL message construction and reading: units and clamping of small integer fields, declared once.
+
+Velocities in HIL_GPS / HIL_STATE(_QUATERNION) are int16 cm/s and overflow at 327.67 m/s; accelerations
+are int16 milli-g. Values beyond range are clamped, and every clamp is counted in ``ClampCounter`` so the
+simulator can report it (the float fields, which carry what the autopilot needs, are never clamped).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from protocols.channels import N_CONTROLS
+
+INT16_MIN, INT16_MAX = -32768, 32767
+UINT16_MAX = 65535
+G0 = 9.80665
+
+
+@dataclass
+class ClampCounter:
+    """How many integer fields had to be clamped (a 100 s fall passes 327 m/s)."""
+
+    fields: int = 0
+    messages: int = 0
+
+    def int16(self, v: float) -> int:
+        i = int(round(v)) if math.isfinite(v) else 0
+        if i > INT16_MAX:
+            self.fields += 1
+            return INT16_MAX
+        if i < INT16_MIN:
+            self.fields += 1
+            return INT16_MIN
+        return i
+
+    def uint16(self, v: float) -> int:
+        i = int(round(v)) if math.isfinite(v) else 0
+        if i > UINT16_MAX - 1:
+            self.fields += 1
+            return UINT16_MAX - 1
+        return max(i, 0)
+
+
+def hil_sensor(t_usec, acc, gyro, mag, abs_pressure_hpa, pressure_alt_m, temperature_c, fields, sensor_id=0):
+    """HIL_SENSOR: acc m/s^2, gyro rad/s, mag gauss (body FRD), pressure hPa, altitude m, temperature degC."""
+    return mavlink.MAVLink_hil_sensor_message(
+        t_usec, acc[0], acc[1], acc[2], gyro[0], gyro[1], gyro[2], mag[0], mag[1], mag[2],
+        abs_pressure_hpa, 0.0, pressure_alt_m, temperature_c, fields, sensor_id,
+    )
+
+
+def hil_gps(t_usec, lat_deg, lon_deg, alt_m, vel_ned, clamp: ClampCounter, eph_cm=30, epv_cm=50):
+    vn, ve, vd = (v * 100.0 for v in vel_ned)
+    ground = math.hypot(vn, ve)
+    cog = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0 if ground > 1.0 else UINT16_MAX
+    before = clamp.fields
+    msg = mavlink.MAVLink_hil_gps_message(
+        t_usec, 3, int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)), int(round(alt_m * 1000.0)),
+        eph_cm, epv_cm, clamp.uint16(ground), clamp.int16(vn), clamp.int16(ve), clamp.int16(vd),
+        int(cog) if cog != UINT16_MAX else UINT16_MAX, 10, 0, 0,
+    )
+    if clamp.fields != before:
+        clamp.messages += 1
+    return msg
+
+
+def _common_ints(vel_ned, acc_frd, clamp: ClampCounter):
+    v = [clamp.int16(c * 100.0) for c in vel_ned]
+    a = [clamp.int16(c / G0 * 1000.0) for c in acc_frd]
+    return v, a
+
+
+def hil_state_quaternion(t_usec, quat_ned, rates_frd, lat_deg, lon_deg, alt_m, vel_ned, acc_frd, clamp):
+    before = clamp.fields
+    v, a = _common_ints(vel_ned, acc_frd, clamp)
+    speed = clamp.uint16(math.sqrt(sum(c * c for c in vel_ned)) * 100.0)
+    msg = mavlink.MAVLink_hil_state_quaternion_message(
+        t_usec, list(quat_ned), rates_frd[0], rates_frd[1], rates_frd[2],
+        int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)), int(round(alt_m * 1000.0)),
+        v[0], v[1], v[2], speed, speed, a[0], a[1], a[2],
+    )
+    if clamp.fields != before:
+        clamp.messages += 1
+    return msg
+
+
+def hil_state(t_usec, euler_ned, rates_frd, lat_deg, lon_deg, alt_m, vel_ned, acc_frd, clamp):
+    """HIL_STATE: its float Euler angles carry the unwrapped angles under the paper's kinematics."""
+    before = clamp.fields
+    v, a = _common_ints(vel_ned, acc_frd, clamp)
+    msg = mavlink.MAVLink_hil_state_message(
+        t_usec, euler_ned[0], euler_ned[1], euler_ned[2], rates_frd[0], rates_frd[1], rates_frd[2],
+        int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)), int(round(alt_m * 1000.0)),
+        v[0], v[1], v[2], a[0], a[1], a[2],
+    )
+    if clamp.fields != before:
+        clamp.messages += 1
+    return msg
+
+
+def hil_actuator_controls(t_usec, controls, mode, flags):
+    c = list(controls) + [0.0] * (N_CONTROLS - len(controls))
+    return mavlink.MAVLink_hil_actuator_controls_message(t_usec, c, mode, flags)
+
+
+def heartbeat(mav_type, autopilot, base_mode, custom_mode, system_status):
+    return mavlink.MAVLink_heartbeat_message(mav_type, autopilot, base_mode, custom_mode, system_status, 3)
+
+
+def controls_finite(controls) -> bool:
+    for c in controls:
+        if not math.isfinite(c):
+            return False
+    return True

@@ -1,0 +1,261 @@
+"""MAVLink 2 over UDP, chosen by a pymavlink-style connection string, with counted (never fatal) bad input.
+
+``udpin:HOST:PORT`` binds and answers whoever spoke last; ``udpout:HOST:PORT`` sends to that address
+and receives the replies on the same socket. Several messages of one step travel in one datagram.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import socket
+import struct
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import common as mavlink
+
+UDP_MAX = 65535
+
+
+@dataclass
+class LinkStats:
+    """Counters of one link; bad input is counted here, never raised."""
+
+    datagrams_in: int = 0
+    datagrams_out: int = 0
+    messages_in: int = 0
+    bad_crc: int = 0
+    malformed: int = 0
+    unknown_message: int = 0
+    wrong_system: int = 0
+    unsigned_refused: int = 0
+    peer_changes: int = 0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def dropped(self) -> int:
+        return self.bad_crc + self.malformed + self.unknown_message + self.wrong_system + self.unsigned_refused
+
+    def as_dict(self) -> dict:
+        d = {k: v for k, v in self.__dict__.items() if k != "extra"}
+        d["dropped"] = self.dropped
+        d.update(self.extra)
+        return d
+
+
+def parse_connection(url: str) -> tuple[str, str, int]:
+    """Split ``udpin:HOST:PORT`` / ``udpout:HOST:PORT`` (``udp:`` means ``udpin:``) into its parts."""
+    try:
+        kind, host, port_s = url.split(":")
+        port = int(port_s)
+    except ValueError:
+        raise ValueError(
+            f"bad MAVLink connection string {url!r}: expected udpin:HOST:PORT or udpout:HOST:PORT"
+        ) from None
+    if kind == "udp":
+        kind = "udpin"
+    if kind not in ("udpin", "udpout"):
+        raise ValueError(f"bad MAVLink connection string {url!r}: transport {kind!r} is not one of udpin, udpout")
+    if not (0 <= port <= 65535):
+        raise ValueError(f"bad MAVLink connection string {url!r}: port must be 0..65535")
+    return kind, host, port
+
+
+class TlogWriter:
+    """Writes MAVLink frames in the .tlog format (8-byte big-endian microseconds, then the frame)."""
+
+    def __init__(self, path: str) -> None:
+        self._f = open(path, "ab", buffering=1 << 16)
+        self._last_flush = time.monotonic()
+
+    def write(self, frame: bytes, t_usec: int | None = None) -> None:
+        if t_usec is None:
+            t_usec = int(time.time() * 1e6)
+        self._f.write(struct.pack(">Q", t_usec) + frame)
+        now = time.monotonic()
+        if now - self._last_flush > 1.0:  # a crash loses at most the last second
+            self._f.flush()
+            self._last_flush = now
+
+    def close(self) -> None:
+        self._f.flush()
+        os.fsync(self._f.fileno())
+        self._f.close()
+
+
+class MavlinkLink:
+    """One MAVLink 2 UDP link: pack, send, receive, decode, filter by system id, count what is dropped."""
+
+    def __init__(
+        self,
+        url: str,
+        source_system: int,
+        source_component: int,
+        *,
+        accept_system: int | None = None,
+        tlog: TlogWriter | None = None,
+        signing_key: bytes | None = None,
+    ) -> None:
+        self.url = url
+        self.kind, host, port = parse_connection(url)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        if self.kind == "udpin":
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self.sock.bind((host, port))
+            self.peer: tuple[str, int] | None = None
+        else:
+            self.sock.bind(("0.0.0.0" if host not in ("127.0.0.1", "localhost") else "127.0.0.1", 0))
+            self.peer = (socket.gethostbyname(host), port)
+        self.sock.setblocking(False)
+        self.local_address = self.sock.getsockname()
+        self.mav = mavlink.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
+        self.mav.robust_parsing = True
+        self.accept_system = accept_system
+        self.stats = LinkStats()
+        self.tlog = tlog
+        self.signing = False
+        if signing_key is not None:
+            self.enable_signing(signing_key)
+        self.on_peer_change: Callable[[tuple[str, int]], None] | None = None
+
+    # --- signing -------------------------------------------------------------------------------
+    def enable_signing(self, key: bytes, link_id: int = 0) -> None:
+        """MAVLink 2 signing (pymavlink's): outgoing frames signed, unsigned or badly signed ones refused."""
+        if len(key) != 32:
+            raise ValueError(f"MAVLink signing key must be 32 bytes, got {len(key)}")
+        self.mav.signing.secret_key = key
+        self.mav.signing.link_id = link_id
+        self.mav.signing.timestamp = int((time.time() - 1420070400) * 100 * 1000)
+        self.mav.signing.sign_outgoing = True
+        self.mav.signing.allow_unsigned_callback = None
+        self.signing = True
+
+    # --- sending -------------------------------------------------------------------------------
+    def pack(self, msg) -> bytes:
+        return msg.pack(self.mav)
+
+    def send(self, *msgs) -> bytes:
+        """Pack the messages into one datagram and send it to the peer; returns the datagram."""
+        frames = [m.pack(self.mav) for m in msgs]
+        data = b"".join(frames)
+        self.send_bytes(data)
+        if self.tlog is not None:
+            for f in frames:
+                self.tlog.write(f)
+        return data
+
+    def send_bytes(self, data: bytes) -> bool:
+        if self.peer is None:
+            return False
+        try:
+            self.sock.sendto(data, self.peer)
+        except (BlockingIOError, ConnectionRefusedError, OSError):
+            # a peer that is gone is not our crash; lockstep resends, real time moves on
+            return False
+        self.stats.datagrams_out += 1
+        return True
+
+    # --- receiving -----------------------------------------------------------------------------
+    def _decode(self, data: bytes, addr) -> list:
+        st = self.stats
+        st.datagrams_in += 1
+        try:
+            msgs = self.mav.parse_buffer(data)
+        except Exception:  # pymavlink raises on some malformed input even in robust mode
+            st.malformed += 1
+            self._reset_parser()
+            return []
+        # a datagram is a whole set of frames: never let a broken one bleed into the next datagram
+        if self.mav.buf_len() != 0:
+            st.malformed += 1
+            self._reset_parser()
+        if not msgs:
+            return []
+        out = []
+        for m in msgs:
+            mtype = m._type
+            if mtype == "BAD_DATA":
+                reason = getattr(m, "reason", "")
+                if "CRC" in reason:
+                    st.bad_crc += 1
+                elif "unknown" in reason.lower():
+                    st.unknown_message += 1
+                elif "sign" in reason.lower():
+                    st.unsigned_refused += 1
+                else:
+                    st.malformed += 1
+                continue
+            if self.accept_system is not None and m.get_srcSystem() != self.accept_system:
+                st.wrong_system += 1
+                continue
+            out.append(m)
+        if out:
+            if self.kind == "udpin" and addr != self.peer:
+                if self.peer is not None:
+                    st.peer_changes += 1
+                self.peer = addr
+                if self.on_peer_change is not None:
+                    self.on_peer_change(addr)
+            st.messages_in += len(out)
+            if self.tlog is not None:
+                for m in out:
+                    self.tlog.write(bytes(m.get_msgbuf()))
+        return out
+
+    def _reset_parser(self) -> None:
+        self.mav.buf = bytearray()
+        self.mav.buf_index = 0
+        self.mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        self.mav.have_prefix_error = False
+
+    def recv_nowait(self) -> list | None:
+        """Decode one waiting datagram; None when nothing is waiting, [] when it held nothing usable."""
+        try:
+            data, addr = self.sock.recvfrom(UDP_MAX)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except ConnectionRefusedError:
+            return None
+        return self._decode(data, addr)
+
+    def recv(self, timeout: float, spin: float = 0.002) -> list | None:
+        """Wait up to ``timeout`` s for one datagram: busy-poll for ``spin`` s, then block in select."""
+        r = self.recv_nowait()
+        if r is not None:
+            return r
+        t0 = time.perf_counter()
+        deadline = t0 + timeout
+        spin_end = t0 + min(spin, timeout)
+        while time.perf_counter() < spin_end:
+            r = self.recv_nowait()
+            if r is not None:
+                return r
+        while True:
+            left = deadline - time.perf_counter()
+            if left <= 0:
+                return None
+            ready, _, _ = select.select([self.sock], [], [], left)
+            if ready:
+                r = self.recv_nowait()
+                if r is not None:
+                    return r
+
+    def drain(self) -> Iterable:
+        """Every message waiting now."""
+        while True:
+            r = self.recv_nowait()
+            if r is None:
+                return
+            yield from r
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def close(self) -> None:
+        self.sock.close()
+        if self.tlog is not None:
+            self.tlog.close()
+            self.tlog = None

@@ -1,0 +1,159 @@
+"""The simulator's section of a scenario file (``[simulator]``): parsed, validated, with named errors."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from protocols.schema import ConfigError, Section
+from simulator.sensors import SensorConfig
+from simulator.vehicle import VehicleParams
+
+OMEGA_TRIM_NOMINAL = math.sqrt(4.5 * 9.81 / 1.5)
+
+
+@dataclass
+class InitialState:
+    roll_rad: float = 0.0  # paper's frame
+    pitch_rad: float = 0.0
+    yaw_rad: float = 0.0
+    velocity_m_s: tuple = (0.0, 0.0, 0.0)
+    rates_rad_s: tuple = (0.0, 0.0, 0.0)
+    rotor_rad_s: tuple = (OMEGA_TRIM_NOMINAL,) * 3  # the lag starts at the controller's trim
+
+
+@dataclass
+class SimConfig:
+    kinematics: str = "quaternion"
+    sensor_rate_hz: float = 1000.0
+    physics_rate_hz: float = 1000.0
+    start_altitude_m: float = 50.0
+    ground: bool = True
+    hold_s: float = 2.0
+    hold_on_new_session: bool = False
+    truth: bool = True
+    duration_s: dict = field(default_factory=lambda: {"sac": 10.0, "pid": 10.0})
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    initial: InitialState = field(default_factory=InitialState)
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+    disturbance_rad_s: tuple = (0.0, 0.0, 0.0)
+    disturbance_start_s: float = 0.0
+    stale_timeout_s: float = 0.2
+    stale_action: str = "zero"  # or "hold"
+    lockstep_timeout_s: float = 0.05
+    max_angle_rad: float = 1e4
+    source: str = "<defaults>"
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.physics_rate_hz / self.sensor_rate_hz))
+
+    def duration_for(self, controller: str) -> float:
+        return self.duration_s.get(controller, max(self.duration_s.values()))
+
+
+def check_rates(physics_rate_hz: float, sensor_rate_hz: float, gps_rate_hz: float, source: str = "") -> None:
+    """The physics rate must be a whole multiple of the sensor rate, and the sensor rate of the GPS rate."""
+    ratio = physics_rate_hz / sensor_rate_hz
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ConfigError(source, "simulator.physics_rate_hz", physics_rate_hz,
+                          f"a whole multiple of sensor_rate_hz = {sensor_rate_hz:g} (for example "
+                          f"{sensor_rate_hz:g} or {2 * sensor_rate_hz:g})")
+    gr = sensor_rate_hz / gps_rate_hz
+    if abs(gr - round(gr)) > 1e-9 or round(gr) < 1:
+        raise ConfigError(source, "simulator.sensors.gps_rate_hz", gps_rate_hz,
+                          f"a whole divisor of sensor_rate_hz = {sensor_rate_hz:g} (for example 10)")
+
+
+def parse(data: dict | None, source: str) -> SimConfig:
+    """Build a SimConfig from the ``[simulator]`` table; raises ConfigError naming file, key and what is accepted."""
+    s = Section(data, source, "simulator")
+    c = SimConfig(source=source)
+    c.kinematics = s.choice("kinematics", c.kinematics, ("quaternion", "paper"))
+    c.sensor_rate_hz = s.number("sensor_rate_hz", c.sensor_rate_hz, 1.0, 20000.0)
+    c.physics_rate_hz = s.number("physics_rate_hz", c.sensor_rate_hz, 1.0, 100000.0)
+    c.start_altitude_m = s.number("start_altitude_m", c.start_altitude_m, -400.0, 20000.0)
+    c.ground = s.boolean("ground", c.ground)
+    c.hold_s = s.number("hold_s", c.hold_s, 0.0, 3600.0)
+    c.hold_on_new_session = s.boolean("hold_on_new_session", c.hold_on_new_session)
+    c.truth = s.boolean("truth", c.truth)
+    d = s.sub("duration_s")
+    c.duration_s = {"sac": d.number("sac", 10.0, 0.0, 1e6),
+                    "pid": d.number("pid", 10.0, 0.0, 1e6)}
+    d.finish()
+
+    v = s.sub("vehicle")
+    vp = VehicleParams()
+    vp.mass_kg = v.number("mass_kg", vp.mass_kg, 0.0, 1e4, lo_open=True)
+    vp.ixx = v.number("ixx", vp.ixx, 0.0, 1e4, lo_open=True)
+    vp.iyy = v.number("iyy", vp.iyy, 0.0, 1e4, lo_open=True)
+    vp.izz = v.number("izz", vp.izz, 0.0, 1e4, lo_open=True)
+    vp.arm_a_m = v.number("arm_a_m", vp.arm_a_m, 0.0, 100.0, lo_open=True)
+    vp.arm_b_m = v.number("arm_b_m", vp.arm_b_m, 0.0, 100.0, lo_open=True)
+    vp.arm_l0_m = v.number("arm_l0_m", vp.arm_l0_m, 0.0, 100.0, lo_open=True)
+    vp.alpha = v.vector("alpha", vp.alpha, 3, 0.0, 1e3)
+    vp.omega_max_rad_s = v.number("omega_max_rad_s", vp.omega_max_rad_s, 0.0, 1e5, lo_open=True)
+    vp.rotor_inertia = v.number("rotor_inertia", vp.rotor_inertia, 0.0, 10.0)
+    vp.gravity_m_s2 = v.number("gravity_m_s2", vp.gravity_m_s2, 0.0, 100.0)
+    vp.drag_kg_s = v.number("drag_kg_s", vp.drag_kg_s, 0.0, 1e3)
+    v.finish()
+    a = s.sub("actuators")
+    vp.lag_rad_s = a.number("lag_rad_s", 0.0, 0.0, 1e4)
+    vp.clip_command = a.boolean("clip_command", False)
+    a.finish()
+    vp.kinematics = c.kinematics
+    c.vehicle = vp
+
+    i = s.sub("initial")
+    c.initial = InitialState(
+        roll_rad=i.number("roll_rad", 0.0, -math.pi, math.pi),
+        pitch_rad=i.number("pitch_rad", 0.0, -math.pi / 2, math.pi / 2),
+        yaw_rad=i.number("yaw_rad", 0.0, -math.pi, math.pi),
+        velocity_m_s=i.vector("velocity_m_s", (0.0, 0.0, 0.0), 3, -1e3, 1e3),
+        rates_rad_s=i.vector("rates_rad_s", (0.0, 0.0, 0.0), 3, -100.0, 100.0),
+        rotor_rad_s=i.vector("rotor_rad_s", (OMEGA_TRIM_NOMINAL,) * 3, 3, -1e4, 1e4),
+    )
+    i.finish()
+
+    n = s.sub("sensors")
+    sc = SensorConfig()
+    sc.noise = n.boolean("noise", sc.noise)
+    for key in ("gyro_noise_density", "gyro_bias_rw", "gyro_turn_on_bias", "accel_noise_density",
+                "accel_bias_rw", "accel_turn_on_bias", "mag_noise_density", "baro_noise_m",
+                "gps_pos_noise_m", "gps_vel_noise_m_s"):
+        setattr(sc, key, n.number(key, getattr(sc, key), 0.0, 100.0))
+    sc.gyro_bias_tau_s = n.number("gyro_bias_tau_s", sc.gyro_bias_tau_s, 0.0, 1e9)
+    sc.accel_bias_tau_s = n.number("accel_bias_tau_s", sc.accel_bias_tau_s, 0.0, 1e9)
+    sc.gps_rate_hz = n.number("gps_rate_hz", sc.gps_rate_hz, 0.0, 1000.0, lo_open=True)
+    sc.mag_field_ned_gauss = n.vector("mag_field_ned_gauss", sc.mag_field_ned_gauss, 3, -2.0, 2.0)
+    sc.home_lat_deg = n.number("home_lat_deg", sc.home_lat_deg, -89.0, 89.0)
+    sc.home_lon_deg = n.number("home_lon_deg", sc.home_lon_deg, -180.0, 180.0)
+    sc.home_alt_amsl_m = n.number("home_alt_amsl_m", sc.home_alt_amsl_m, -400.0, 9000.0)
+    n.finish()
+    c.sensors = sc
+
+    di = s.sub("disturbance")
+    c.disturbance_rad_s = di.vector("rotor_offset_rad_s", (0.0, 0.0, 0.0), 3, -1e4, 1e4)
+    c.disturbance_start_s = di.number("start_s", 0.0, 0.0, 1e6)
+    di.finish()
+
+    rt = s.sub("realtime")
+    c.stale_timeout_s = rt.number("stale_timeout_s", c.stale_timeout_s, 0.0, 60.0, lo_open=True)
+    c.stale_action = rt.choice("stale_action", c.stale_action, ("zero", "hold"))
+    rt.finish()
+    c.lockstep_timeout_s = s.number("lockstep_timeout_s", c.lockstep_timeout_s, 0.001, 10.0)
+    s.finish()
+    check_rates(c.physics_rate_hz, c.sensor_rate_hz, c.sensors.gps_rate_hz, source)
+    return c
+
+
+def load(path: str | Path) -> SimConfig:
+    """Read the ``[simulator]`` table of a scenario file."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(str(path), "<file>", "", f"valid TOML ({e})") from None
+    return parse(data.get("simulator"), str(path))

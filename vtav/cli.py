@@ -1,0 +1,118 @@
+"""``vtav``: the one entry point (sim, autopilot, scenario, sitl, gcs)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _scenario(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="vtav scenario", description="Run the paper's scenarios in lockstep.")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("list", help="the scenarios, one line each")
+    for name in ("run", "compare"):
+        p = sub.add_parser(name, help="run one controller" if name == "run" else "run both and draw them side by side")
+        p.add_argument("name", help="scenario name or TOML file")
+        if name == "run":
+            p.add_argument("--controller", choices=("sac", "pid"), default=None)
+        p.add_argument("--estimator", choices=("imu", "truth"), default=None)
+        p.add_argument("--rate", type=float, default=None, help="control rate in Hz (= the sensor rate)")
+        p.add_argument("--duration", type=float, default=None, help="seconds after release")
+        p.add_argument("--seed", type=int, default=1)
+        p.add_argument("--out", default=None, help="output folder (default runs/NAME-CONTROLLER-ESTIMATOR)")
+        p.add_argument("--quiet", action="store_true", help="no progress line")
+    a = ap.parse_args(argv)
+    from protocols.schema import ConfigError
+    from vtav.runner.run import RunError, RunSpec, load_scenario, run
+
+    if a.cmd == "list":
+        from protocols.scenarios import available
+
+        for n in available():
+            try:
+                _, sim_cfg, ap_cfg, meta = load_scenario(n)
+                d = sim_cfg.duration_s
+                dur = f"sac {d['sac']:g} s / pid {d['pid']:g} s" if d["sac"] > 0 else "until stopped"
+                print(f"{n:12s} {meta.get('description', '')}  [{dur}]")
+            except (ConfigError, FileNotFoundError) as e:
+                print(f"{n:12s} INVALID: {e}")
+        return 0
+    try:
+        if a.cmd == "run":
+            m = run(RunSpec(a.name, a.controller, a.estimator, a.rate, a.duration, a.seed,
+                            Path(a.out) if a.out else None, progress=not a.quiet))
+            _report(m)
+            return 0
+        results = []
+        for c in ("sac", "pid"):
+            out = Path(a.out) / c if a.out else None
+            results.append(run(RunSpec(a.name, c, a.estimator, a.rate, a.duration, a.seed, out,
+                                       progress=not a.quiet)))
+            _report(results[-1])
+        from protocols.columnlog import read_log
+        from vtav.runner.figures import plot_runs
+
+        cols = []
+        for m in results:
+            d = Path(m["_out"])
+            ap_res = json.loads((d / "autopilot.json").read_text())
+            cols.append((f"{m['controller'].upper()}: {m['outcome']}", read_log(d / "simulator"),
+                         read_log(d / "autopilot"), tuple(ap_res["trim_rad_s"])))
+        target = Path(a.out) if a.out else Path("runs")
+        target.mkdir(parents=True, exist_ok=True)
+        png = plot_runs(cols, target / f"{results[0]['scenario']}-compare.png",
+                        f"scenario {results[0]['scenario']}: proposed (SAC) vs PID")
+        print(f"figure: {png}")
+        return 0
+    except (ConfigError, FileNotFoundError, RunError) as e:
+        print(f"vtav scenario: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("vtav scenario: interrupted; both processes stopped", file=sys.stderr)
+        return 130
+
+
+def _report(m: dict) -> None:
+    st = m["settling_time_s"]
+    gm = m["gain_max"]
+    print(f"{m['scenario']} {m['controller']}/{m['estimator']}: {m['outcome']}"
+          f"{' (' + m['_reason'] + ')' if m.get('_reason') else ''}; settling "
+          f"{'never' if st is None else f'{st:.2f} s'}; max |roll| {m['max_abs_roll_rad']:.3g}, max |pitch| "
+          f"{m['max_abs_pitch_rad']:.3g} rad; K max {('%.0f' % max(gm.values())) if gm else '-'}; "
+          f"{m['cycles']} cycles in {m['wall_time_s']:.1f} s; results in {m['_out']}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    cmds = {"sim": "the physics process", "autopilot": "the autopilot process",
+            "scenario": "run the paper's scenarios (list, run, compare)",
+            "sitl": "the full stack in real time, hovering", "gcs": "the zenoh ground station"}
+    if not argv or argv[0] in ("-h", "--help") or argv[0] not in cmds:
+        print("usage: vtav {sim,autopilot,scenario,sitl,gcs} ...\n")
+        for k, v in cmds.items():
+            print(f"  {k:10s} {v}")
+        return 0 if (argv and argv[0] in ("-h", "--help")) else 2
+    cmd, rest = argv[0], argv[1:]
+    if cmd == "sim":
+        from simulator.app import main as sim_main
+
+        return sim_main(rest)
+    if cmd == "autopilot":
+        from autopilot.app import main as ap_main
+
+        return ap_main(rest)
+    if cmd == "scenario":
+        return _scenario(rest)
+    if cmd == "sitl":
+        from vtav.runner.sitl import main as sitl_main
+
+        return sitl_main(rest)
+    from gcs.cli import main as gcs_main
+
+    return gcs_main(rest)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,183 @@
+"""Runs one scenario: validates the file, starts the simulator and the autopilot as two OS processes over
+real UDP in lockstep, shows progress, stops both cleanly, and writes metrics, logs and the figure."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from autopilot import config as apconfig
+from protocols.columnlog import read_log
+from protocols.scenarios import resolve_scenario
+from simulator import config as simconfig
+from simulator.app import LOG_COLUMNS
+from vtav.runner import metrics as metrics_mod
+
+
+class RunError(RuntimeError):
+    """A run that could not be completed; the message says which process and why."""
+
+
+@dataclass
+class RunSpec:
+    scenario: str
+    controller: str | None = None
+    estimator: str | None = None
+    rate_hz: float | None = None
+    duration_s: float | None = None
+    seed: int = 1
+    out: Path | None = None
+    progress: bool = True
+    pause_autopilot_s: float = 0.0  # stop the autopilot process (SIGSTOP) this long, mid-run (tests)
+    extra_ap_args: tuple = ()
+    extra_sim_args: tuple = ()
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def load_scenario(name: str):
+    """Validate both sections up front so a bad file fails before any process starts."""
+    path = resolve_scenario(name)
+    sim_cfg = simconfig.load(path)
+    ap_cfg = apconfig.load(path)
+    meta = tomllib.loads(path.read_text())
+    return path, sim_cfg, ap_cfg, meta
+
+
+def _tail(path: Path, n: int = 8) -> str:
+    try:
+        lines = path.read_text(errors="replace").strip().splitlines()
+    except FileNotFoundError:
+        return "(no output)"
+    return "\n".join("    " + ln for ln in lines[-n:])
+
+
+def run(spec: RunSpec) -> dict:
+    path, sim_cfg, ap_cfg, _ = load_scenario(spec.scenario)
+    controller = spec.controller or ap_cfg.controller
+    estimator = spec.estimator or ap_cfg.estimator
+    rate = spec.rate_hz or sim_cfg.sensor_rate_hz
+    duration = spec.duration_s if spec.duration_s is not None else sim_cfg.duration_for(controller)
+    if duration <= 0:
+        raise RunError(f"scenario {path.stem} has no fixed duration; pass --duration")
+    name = path.stem
+    out = Path(spec.out or Path("runs") / f"{name}-{controller}-{estimator}")
+    out.mkdir(parents=True, exist_ok=True)
+    for old in ("simulator.csv", "autopilot.csv", "simulator.bin", "autopilot.bin", "simulator.tlog",
+                "autopilot.tlog", "metrics.json"):
+        (out / old).unlink(missing_ok=True)
+    port = free_udp_port()
+    py = sys.executable
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    sim_cmd = [py, "-m", "simulator", "--scenario", str(path), "--controller", controller,
+               "--duration", repr(duration), "--seed", str(spec.seed), "--mode", "lockstep",
+               "--listen", f"udpin:127.0.0.1:{port}", "--log-dir", str(out), "--wait", "30", "--give-up", "10"]
+    if rate != sim_cfg.sensor_rate_hz:
+        raise RunError("--rate must equal the scenario's sensor rate in lockstep (each sensor sample is one "
+                       f"control step); the scenario has sensor_rate_hz = {sim_cfg.sensor_rate_hz:g}. "
+                       "Use a scenario file with another sensor_rate_hz")
+    if estimator != "truth":
+        sim_cmd.append("--no-truth")  # nothing but sensors reaches the autopilot
+    sim_cmd += list(spec.extra_sim_args)
+    ap_cmd = [py, "-m", "autopilot", "--scenario", str(path), "--controller", controller,
+              "--estimator", estimator, "--mode", "lockstep", "--rate", repr(rate),
+              "--connect", f"udpout:127.0.0.1:{port}", "--log-dir", str(out), "--zenoh", "off",
+              "--gcs-link", "off"] + list(spec.extra_ap_args)
+    sim_out = open(out / "simulator.log", "w")
+    ap_out = open(out / "autopilot.log", "w")
+    t0 = time.monotonic()
+    sim = subprocess.Popen(sim_cmd, stdout=sim_out, stderr=subprocess.STDOUT, env=env)
+    ap = subprocess.Popen(ap_cmd, stdout=ap_out, stderr=subprocess.STDOUT, env=env)
+    label = f"{name} {controller}/{estimator}"
+    interrupted = False
+    paused = spec.pause_autopilot_s <= 0
+    failure = None
+    try:
+        bin_path = out / "simulator.bin"
+        row_bytes = 8 * len(LOG_COLUMNS)
+        hold_rows = int(round(sim_cfg.hold_s * rate))
+        last_print = 0.0
+        while True:
+            rc_sim, rc_ap = sim.poll(), ap.poll()
+            if rc_sim is not None:
+                break
+            if rc_ap == 0:  # it saw the simulator's FINISHED heartbeat; the simulator is closing its log
+                try:
+                    sim.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    failure = "the simulator did not finish after the autopilot ended"
+                break
+            if rc_ap is not None:
+                failure = f"the autopilot exited with code {rc_ap} before the simulator finished:\n" + \
+                    _tail(out / "autopilot.log")
+                break
+            now = time.monotonic()
+            if bin_path.exists():
+                rows = bin_path.stat().st_size // row_bytes
+                t_sim = max(rows - hold_rows, 0) / rate
+                if not paused and t_sim > duration / 2:
+                    ap.send_signal(signal.SIGSTOP)
+                    time.sleep(spec.pause_autopilot_s)
+                    ap.send_signal(signal.SIGCONT)
+                    paused = True
+                if spec.progress and now - last_print > 0.5:
+                    last_print = now
+                    el = now - t0
+                    sys.stderr.write(f"\r[{label}] {t_sim:6.1f}/{duration:g} s simulated, "
+                                     f"{el:5.1f} s wall, {t_sim / max(el, 1e-9):4.1f}x real time ")
+                    sys.stderr.flush()
+            time.sleep(0.05)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        for p in (sim, ap):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in (sim, ap):
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        sim_out.close()
+        ap_out.close()
+        if spec.progress:
+            sys.stderr.write("\n")
+    wall = time.monotonic() - t0
+    if interrupted:
+        raise KeyboardInterrupt
+    if failure:
+        raise RunError(f"{label}: {failure}")
+    if sim.returncode not in (0, 3):
+        raise RunError(f"{label}: the simulator exited with code {sim.returncode}:\n" + _tail(out / "simulator.log"))
+    sim_res = json.loads((out / "simulator.json").read_text())
+    ap_res = json.loads((out / "autopilot.json").read_text()) if (out / "autopilot.json").exists() else {}
+    sim_df = read_log(out / "simulator")
+    ap_df = read_log(out / "autopilot")
+    trim = tuple(float(ap_res.get("trim_rad_s", [0, 0, 0])[i]) for i in range(3))
+    m = metrics_mod.compute(sim_df, ap_df, sim_res, ap_res, scenario=name, controller=controller,
+                            estimator=estimator, rate_hz=rate, kinematics=sim_cfg.kinematics, wall_time_s=wall,
+                            trim=trim)
+    reason = m.pop("diverged_reason", None)
+    (out / "metrics.json").write_text(json.dumps(m, indent=2))
+    from vtav.runner.figures import plot_runs
+
+    plot_runs([(f"{name}: {controller.upper()} ({estimator})", sim_df, ap_df, trim)], out / f"{name}.png",
+              f"vtav-sitl scenario {name}")
+    m["_reason"] = reason
+    m["_out"] = str(out)
+    return m
