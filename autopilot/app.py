@@ -37,7 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--vehicle-id", default=None, help="zenoh vehicle id (default v<instance>)")
     ap.add_argument("--zenoh", default=None, metavar="ENDPOINT",
                     help="zenoh listen endpoint (default tcp/127.0.0.1:7447+instance); 'off' disables")
-    ap.add_argument("--zenoh-connect", default=None, metavar="ENDPOINT", help="connect to a zenoh router instead")
+    ap.add_argument("--zenoh-connect", default=None, metavar="ENDPOINT",
+                    help="connect to a zenoh router (or peer); then listen only where --zenoh says")
     ap.add_argument("--gcs-link", default=None,
                     help="MAVLink GCS link (default udpout:127.0.0.1:14550+instance); 'off' disables")
     ap.add_argument("--signing-key", default=None, help="file with a 32-byte key: sign and require signing")
@@ -162,9 +163,9 @@ def start_interfaces(args, inst, core, loop, say, key) -> list:
             ZenohNode = None
         if ZenohNode is not None:
             try:
+                listen = args.zenoh or (None if args.zenoh_connect else inst.zenoh_listen())
                 out.append(ZenohNode(core, loop, vehicle_id=args.vehicle_id or inst.vehicle_id,
-                                     listen=args.zenoh or inst.zenoh_listen(), connect=args.zenoh_connect,
-                                     say=say))
+                                     listen=listen, connect=args.zenoh_connect, say=say))
             except Exception as e:
                 say(f"zenoh interface not started: {e}")
     if args.gcs_link != "off":

@@ -86,6 +86,7 @@ class Autopilot:
         self.last_v = (0.0, 0.0, 0.0)
         self.last_cmd = (0.0, 0.0, 0.0)
         self.k_limit = math.inf
+        self.pc = dict(params.as_dict())  # the loop's copy of the parameters, refreshed at step boundaries
         self._rebuild()
         params.subscribe(self._on_param)
         self._param_dirty = False
@@ -129,6 +130,7 @@ class Autopilot:
         """Bumpless: gains go to the running controller; the model and trim rebuild the mixer."""
         self._param_dirty = False
         values = self.params.as_dict()
+        self.pc = dict(values)
         self.mixer = Mixer.from_params(values)
         self.k_limit = self._auto_k_limit(values)
         kmax = values["SAC_K_MAX"] if values["SAC_K_MAX"] > 0 else self.k_limit
@@ -292,8 +294,8 @@ class Autopilot:
             self.est.update_truth(t_s, roll, pitch, yaw, p, q, r)
 
     # --- the step --------------------------------------------------------------------------------
-    def step(self, s: Sample, row) -> list[float]:
-        """One control step on one sensor sample; fills the flight-log ``row``; returns the 16 controls."""
+    def step(self, s: Sample) -> list[float]:
+        """One control step on one sensor sample; returns the 16 controls (then ``fill_row`` logs it)."""
         t0 = time.perf_counter()
         if self.last_sensor_usec is None or s.time_usec <= self.last_sensor_usec:
             dt = 1.0 / self.rate_hz
@@ -315,14 +317,22 @@ class Autopilot:
         p_rate, q_rate = e.p, -e.q
         ref_roll, ref_pitch = self.ref_roll, self.ref_pitch
         v_z = 0.0
-        hold_h = self.params.get("HGT_HOLD_EN") > 0.5
-        hold_v = self.params.get("VEL_HOLD_EN") > 0.5
+        pc = self.pc
+        hold_h = pc["HGT_HOLD_EN"] > 0.5
+        hold_v = pc["VEL_HOLD_EN"] > 0.5
         if (hold_h or hold_v) and self.estimator_mode != "truth":
             ref_roll, ref_pitch, v_z = self._outer_loops(e, hold_h, hold_v)
         self._monitors(t_s, roll, pitch)
         if self.armed:
-            v_roll, v_pitch = self.controller.update(dt, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch)
-            cmd = self.mixer.mix(v_roll, v_pitch, v_z)
+            try:
+                v_roll, v_pitch = self.controller.update(dt, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch)
+                cmd = self.mixer.mix(v_roll, v_pitch, v_z)
+            except ValueError as err:  # a non-finite estimate: the law refuses it and keeps its state
+                msg = self.failsafe.set("estimator", True, t_s, str(err)[:120])
+                if msg:
+                    self.say(msg)
+                v_roll = v_pitch = 0.0
+                cmd = self.last_cmd
             if self.failsafe.any:
                 cmd = self._failsafe_output(cmd)
         else:
@@ -334,13 +344,17 @@ class Autopilot:
         controls[0] = ch.fan_channel(cmd[0])
         controls[1] = ch.fan_channel(cmd[1])
         controls[2] = ch.fan_channel(cmd[2])
-        if row is not None:
-            self._fill_row(row, s, t_s, e, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch, cmd, t0)
+        self._compute_s = time.perf_counter() - t0
+        self._row_ctx = (s, t_s, e, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch, cmd, t0)
         return controls
+
+    def fill_row(self, row) -> None:
+        """The flight-log row of the last step; called after the reply is sent, off the critical path."""
+        self._fill_row(row, *self._row_ctx)
 
     def _outer_loops(self, e, hold_h: bool, hold_v: bool):
         """Height hold (through v_z) and horizontal velocity hold (attitude references), paper's frame."""
-        P = self.params
+        P = self.pc
         ref_roll, ref_pitch, v_z = self.ref_roll, self.ref_pitch, 0.0
         vn, ve, vd = e.vel_ned
         if hold_h:
@@ -348,29 +362,29 @@ class Autopilot:
             z_up = -pos[2] if pos is not None else 0.0
             if self.ref_height_m is None:
                 self.ref_height_m = z_up
-            v_z = P.get("HGT_KP") * (self.ref_height_m - z_up) - P.get("HGT_KD") * (-vd)
+            v_z = P["HGT_KP"] * (self.ref_height_m - z_up) - P["HGT_KD"] * (-vd)
             v_z = max(-3.0, min(3.0, v_z)) / max(self.mixer.loop_gain(), 1e-6)
         if hold_v:
             # velocity in the paper's heading frame: x forward, y left
             cy, sy = math.cos(e.yaw), math.sin(e.yaw)
             vx = cy * vn + sy * ve
             vy = -(-sy * vn + cy * ve)
-            kp, lim = P.get("VEL_KP"), P.get("VEL_MAX_TILT")
+            kp, lim = P["VEL_KP"], P["VEL_MAX_TILT"]
             ref_pitch = max(-lim, min(lim, self.ref_pitch - kp * vx))
             ref_roll = max(-lim, min(lim, self.ref_roll + kp * vy))
         return ref_roll, ref_pitch, v_z
 
     def _monitors(self, t_s: float, roll: float, pitch: float) -> None:
-        P = self.params
+        P = self.pc
         fs = self.failsafe
-        if self.cfg.attitude_failsafe and P.get("FS_ATT_EN") > 0.5 and self.phase == ch.PHASE_FLIGHT:
-            lim = P.get("FS_ATT_MAX")
+        if self.cfg.attitude_failsafe and P["FS_ATT_EN"] > 0.5 and self.phase == ch.PHASE_FLIGHT:
+            lim = P["FS_ATT_MAX"]
             msg = fs.set("attitude", max(abs(roll), abs(pitch)) > lim, t_s, f"tilt beyond {lim:g} rad")
             if msg:
                 self.say(msg)
-        if (self.cfg.estimator_failsafe and P.get("FS_EST_EN") > 0.5 and self.estimator_mode != "truth"
+        if (self.cfg.estimator_failsafe and P["FS_EST_EN"] > 0.5 and self.estimator_mode != "truth"
                 and self.phase == ch.PHASE_FLIGHT):
-            lim = P.get("FS_EST_MAX")
+            lim = P["FS_EST_MAX"]
             val = self.est.innovation_check()
             msg = fs.set("estimator", val > lim, t_s, f"normalised innovation {val:.3g} > {lim:g}")
             if msg:
@@ -428,7 +442,7 @@ class Autopilot:
         r[IDX["v_roll"]], r[IDX["v_pitch"]], r[IDX["v_z"]] = self.last_v
         r[IDX["k_bound_active"]] = 1.0 if (sr.get("bound_active") or sp.get("bound_active")) else 0.0
         r[IDX["cmd0_rad_s"]], r[IDX["cmd1_rad_s"]], r[IDX["cmd2_rad_s"]] = cmd
-        r[IDX["compute_us"]] = (time.perf_counter() - t0) * 1e6
+        r[IDX["compute_us"]] = self._compute_s * 1e6
 
     def mode_flags(self) -> tuple[int, int]:
         mode = ch.MODE_FLAG_HIL_ENABLED | (ch.MODE_FLAG_SAFETY_ARMED if self.armed else 0)

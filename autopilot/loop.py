@@ -6,11 +6,10 @@ from __future__ import annotations
 import math
 import time
 
+from autopilot.core import Autopilot, Sample
 from protocols import channels as ch
 from protocols import hil
 from protocols.addresses import SIMULATOR_COMPONENT_ID
-
-from autopilot.core import Autopilot, Sample
 
 
 class LoopStats:
@@ -124,8 +123,7 @@ class ControlLoop:
                    m.pressure_alt)
         if self.core.failsafe.active["sensor_timeout"]:
             self.core.sensor_timeout(False, 0.0, 0.0)
-        row = self.log.row if self.log is not None else None
-        controls = self.core.step(s, row)
+        controls = self.core.step(s)
         mode, flags = self.core.mode_flags()
         reply = hil.hil_actuator_controls(t_us, controls, mode, flags).pack(self.link.mav)
         self.link.send_bytes(reply)
@@ -137,6 +135,7 @@ class ControlLoop:
         self.stats.tick(now, now - t0)
         self._last_sensor_wall = time.monotonic()
         if self.log is not None:
+            self.core.fill_row(self.log.row)
             self.log.write()
         if self.on_step is not None:
             self.on_step(self.core)

@@ -67,20 +67,22 @@ def hil_gps(t_usec, lat_deg, lon_deg, alt_m, vel_ned, clamp: ClampCounter, eph_c
     return msg
 
 
-def _common_ints(vel_ned, acc_frd, clamp: ClampCounter):
-    v = [clamp.int16(c * 100.0) for c in vel_ned]
-    a = [clamp.int16(c / G0 * 1000.0) for c in acc_frd]
-    return v, a
+def _ints(vel_ned, acc_frd, clamp: ClampCounter) -> tuple:
+    """vx, vy, vz (cm/s) and xacc, yacc, zacc (milli-g), clamped to int16; clamps counted."""
+    vals = (vel_ned[0] * 100.0, vel_ned[1] * 100.0, vel_ned[2] * 100.0,
+            acc_frd[0] * (1000.0 / G0), acc_frd[1] * (1000.0 / G0), acc_frd[2] * (1000.0 / G0))
+    if -32767.0 < min(vals) and max(vals) < 32767.0:
+        return tuple(int(v) for v in vals)
+    return tuple(clamp.int16(v) for v in vals)
 
 
 def hil_state_quaternion(t_usec, quat_ned, rates_frd, lat_deg, lon_deg, alt_m, vel_ned, acc_frd, clamp):
     before = clamp.fields
-    v, a = _common_ints(vel_ned, acc_frd, clamp)
-    speed = clamp.uint16(math.sqrt(sum(c * c for c in vel_ned)) * 100.0)
+    vx, vy, vz, ax, ay, az = _ints(vel_ned, acc_frd, clamp)
+    speed = clamp.uint16(math.sqrt(vel_ned[0] ** 2 + vel_ned[1] ** 2 + vel_ned[2] ** 2) * 100.0)
     msg = mavlink.MAVLink_hil_state_quaternion_message(
-        t_usec, list(quat_ned), rates_frd[0], rates_frd[1], rates_frd[2],
-        int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)), int(round(alt_m * 1000.0)),
-        v[0], v[1], v[2], speed, speed, a[0], a[1], a[2],
+        t_usec, quat_ned, rates_frd[0], rates_frd[1], rates_frd[2],
+        int(lat_deg * 1e7), int(lon_deg * 1e7), int(alt_m * 1000.0), vx, vy, vz, speed, speed, ax, ay, az,
     )
     if clamp.fields != before:
         clamp.messages += 1
@@ -90,11 +92,10 @@ def hil_state_quaternion(t_usec, quat_ned, rates_frd, lat_deg, lon_deg, alt_m, v
 def hil_state(t_usec, euler_ned, rates_frd, lat_deg, lon_deg, alt_m, vel_ned, acc_frd, clamp):
     """HIL_STATE: its float Euler angles carry the unwrapped angles under the paper's kinematics."""
     before = clamp.fields
-    v, a = _common_ints(vel_ned, acc_frd, clamp)
+    vx, vy, vz, ax, ay, az = _ints(vel_ned, acc_frd, clamp)
     msg = mavlink.MAVLink_hil_state_message(
         t_usec, euler_ned[0], euler_ned[1], euler_ned[2], rates_frd[0], rates_frd[1], rates_frd[2],
-        int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)), int(round(alt_m * 1000.0)),
-        v[0], v[1], v[2], a[0], a[1], a[2],
+        int(lat_deg * 1e7), int(lon_deg * 1e7), int(alt_m * 1000.0), vx, vy, vz, ax, ay, az,
     )
     if clamp.fields != before:
         clamp.messages += 1

@@ -2,15 +2,22 @@
 
 ``udpin:HOST:PORT`` binds and answers whoever spoke last; ``udpout:HOST:PORT`` sends to that address
 and receives the replies on the same socket. Several messages of one step travel in one datagram.
+
+Signing (MAVLink 2, pymavlink's): with a key, outgoing frames are signed and incoming frames that are
+unsigned, badly signed or replayed are refused and counted in ``LinkStats.unsigned_refused``; frames of
+message ids this dialect does not know are counted as ``unknown_message`` and never delivered (pymavlink
+returns them before it checks a signature, so delivering them would let unsigned frames through).
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import select
 import socket
 import struct
 import time
+import types
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
@@ -36,7 +43,8 @@ class LinkStats:
 
     @property
     def dropped(self) -> int:
-        return self.bad_crc + self.malformed + self.unknown_message + self.wrong_system + self.unsigned_refused
+        return (self.bad_crc + self.malformed + self.unknown_message + self.wrong_system
+                + self.unsigned_refused)
 
     def as_dict(self) -> dict:
         d = {k: v for k, v in self.__dict__.items() if k != "extra"}
@@ -57,7 +65,8 @@ def parse_connection(url: str) -> tuple[str, str, int]:
     if kind == "udp":
         kind = "udpin"
     if kind not in ("udpin", "udpout"):
-        raise ValueError(f"bad MAVLink connection string {url!r}: transport {kind!r} is not one of udpin, udpout")
+        raise ValueError(
+            f"bad MAVLink connection string {url!r}: transport {kind!r} is not one of udpin, udpout")
     if not (0 <= port <= 65535):
         raise ValueError(f"bad MAVLink connection string {url!r}: port must be 0..65535")
     return kind, host, port
@@ -83,6 +92,34 @@ class TlogWriter:
         self._f.flush()
         os.fsync(self._f.fileno())
         self._f.close()
+
+
+def _check_signature(mav, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+    """pymavlink's ``MAVLink.check_signature`` with the order fixed: the signature is verified *before*
+    the stream's timestamp is advanced, so one forged frame with a far-future timestamp cannot lock the
+    real sender out (pymavlink 2.4 records the timestamp first). Timestamp rules are pymavlink's: a known
+    stream must move forward; a new stream may be at most 60 s behind our own timestamp."""
+    sig = mav.signing
+    if len(msgbuf) < 13:
+        return False
+    h = hashlib.sha256()
+    h.update(sig.secret_key)
+    h.update(msgbuf[:-6])
+    if h.digest()[:6] != bytes(msgbuf[-6:]):
+        return False
+    link_id = msgbuf[-13]
+    tlow, thigh = struct.unpack("<IH", bytes(msgbuf[-12:-6]))
+    timestamp = tlow + (thigh << 32)
+    key = (link_id, src_system, src_component)
+    last = sig.stream_timestamps.get(key)
+    if last is not None:
+        if timestamp <= last:
+            return False  # replayed or reordered
+    elif timestamp + 6000 * 1000 < sig.timestamp:
+        return False  # a new stream more than a minute in the past
+    sig.stream_timestamps[key] = timestamp
+    sig.timestamp = max(sig.timestamp, timestamp)
+    return True
 
 
 class MavlinkLink:
@@ -113,6 +150,7 @@ class MavlinkLink:
         self.local_address = self.sock.getsockname()
         self.mav = mavlink.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True
+        self.mav.check_signature = types.MethodType(_check_signature, self.mav)
         self.accept_system = accept_system
         self.stats = LinkStats()
         self.tlog = tlog
@@ -135,11 +173,14 @@ class MavlinkLink:
 
     # --- sending -------------------------------------------------------------------------------
     def pack(self, msg) -> bytes:
-        return msg.pack(self.mav)
+        """One frame, with the next sequence number (``msg.pack`` alone would leave ``seq`` at 0)."""
+        frame = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return frame
 
     def send(self, *msgs) -> bytes:
         """Pack the messages into one datagram and send it to the peer; returns the datagram."""
-        frames = [m.pack(self.mav) for m in msgs]
+        frames = [self.pack(m) for m in msgs]
         data = b"".join(frames)
         self.send_bytes(data)
         if self.tlog is not None:
@@ -162,16 +203,18 @@ class MavlinkLink:
     def _decode(self, data: bytes, addr) -> list:
         st = self.stats
         st.datagrams_in += 1
-        try:
-            msgs = self.mav.parse_buffer(data)
-        except Exception:  # pymavlink raises on some malformed input even in robust mode
-            st.malformed += 1
-            self._reset_parser()
-            return []
-        # a datagram is a whole set of frames: never let a broken one bleed into the next datagram
-        if self.mav.buf_len() != 0:
-            st.malformed += 1
-            self._reset_parser()
+        msgs = self._fast_decode(data)
+        if msgs is None:  # not a clean sequence of whole frames: let pymavlink's parser sort it out
+            try:
+                msgs = self.mav.parse_buffer(data)
+            except Exception:  # pymavlink raises on some malformed input even in robust mode
+                st.malformed += 1
+                self._reset_parser()
+                return []
+            # a datagram is a whole set of frames: never let a broken one bleed into the next datagram
+            if self.mav.buf_len() != 0:
+                st.malformed += 1
+                self._reset_parser()
         if not msgs:
             return []
         out = []
@@ -188,6 +231,10 @@ class MavlinkLink:
                 else:
                     st.malformed += 1
                 continue
+            if mtype.startswith("UNKNOWN_"):
+                # an id outside the dialect: its CRC and signature cannot be checked, so it is not used
+                st.unknown_message += 1
+                continue
             if self.accept_system is not None and m.get_srcSystem() != self.accept_system:
                 st.wrong_system += 1
                 continue
@@ -203,6 +250,26 @@ class MavlinkLink:
             if self.tlog is not None:
                 for m in out:
                     self.tlog.write(bytes(m.get_msgbuf()))
+        return out
+
+    def _fast_decode(self, data: bytes) -> list | None:
+        """Split a datagram of whole MAVLink 2 frames and decode each (CRC and signature checked by
+        pymavlink's ``decode``); None when it is not such a datagram. About half the cost of parse_buffer."""
+        out = []
+        n = len(data)
+        i = 0
+        decode = self.mav.decode
+        while i < n:
+            if data[i] != 0xFD or i + 10 > n:
+                return None
+            end = i + data[i + 1] + 12 + (13 if data[i + 2] & 1 else 0)
+            if end > n:
+                return None
+            try:
+                out.append(decode(bytearray(data[i:end])))
+            except Exception as e:  # pymavlink's MAVError and struct errors: classify like robust parsing
+                out.append(mavlink.MAVLink_bad_data(bytearray(data[i:end]), str(e)))
+            i = end
         return out
 
     def _reset_parser(self) -> None:

@@ -16,7 +16,7 @@ from protocols import channels as ch
 from protocols import hil
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, SIMULATOR_COMPONENT_ID, Instance
 from protocols.columnlog import ColumnLog
-from protocols.frames import euler_to_quat, quat_paper_to_ned
+from protocols.frames import euler_paper_to_ned, euler_to_quat, quat_paper_to_ned, vec_paper_to_ned
 from protocols.mavlink_link import MavlinkLink, TlogWriter
 from simulator import config as simconfig
 from simulator.integrate import advance
@@ -65,6 +65,7 @@ class Simulator:
         self._reset_vehicle(full=True)
         self.u = np.zeros(8)
         self.u[0:3] = cfg.initial.rotor_rad_s
+        self._warm_up()
         self.phase = ch.PHASE_WAITING
         self.k = 0  # sensor steps sent
         self.flight_k = 0  # steps integrated since release
@@ -82,6 +83,11 @@ class Simulator:
                                velocity_m_s=i.velocity_m_s if full else (0, 0, 0),
                                rates_rad_s=i.rates_rad_s if full else (0, 0, 0), rotor_rad_s=i.rotor_rad_s)
 
+    def _warm_up(self) -> None:
+        """Load the compiled kernels now, not on the first step (real time would see a 0.5 s gap)."""
+        advance(0.0, self.x.copy(), self.u.copy(), self.p, self.dt, self.cfg.substeps)
+        SensorSuite(self.cfg.sensors, self.cfg.sensor_rate_hz, 0).imu(self.x, self.u, self.p, False)
+
     def _on_peer_change(self, addr) -> None:
         self.counters["new_sessions"] += 1
         if self.k > 0:
@@ -97,36 +103,40 @@ class Simulator:
         return self.flight_k * self.dt
 
     # --- messages ------------------------------------------------------------------------------------
-    def _frames(self) -> bytes:
+    def _frames(self) -> list[bytes]:
+        """The frames of sensor step k: [HEARTBEAT], HIL_SENSOR, [HIL_GPS], [HIL_STATE_QUATERNION, HIL_STATE]."""
         x, p, k = self.x, self.p, self.k
         t_us = k * self.dt_us
         held = self.phase == ch.PHASE_HOLD
-        mav = self.link.mav
+        pk = self.link.pack
         out = []
         now = time.monotonic()
         if self._phase_announce or now - self._last_hb >= 1.0:
-            out.append(hil.heartbeat(0, 8, 0, self.phase, 4).pack(mav))  # MAV_TYPE_GENERIC, INVALID autopilot
+            out.append(pk(hil.heartbeat(0, 8, 0, self.phase, 4)))  # MAV_TYPE_GENERIC, INVALID autopilot
             self._phase_announce = False
             self._last_hb = now
-        s = self.sensors.imu(x, self.u, p, held)
-        out.append(hil.hil_sensor(t_us, s[0:3], s[3:6], s[6:9], s[9], s[10], s[11], ch.SENSOR_ALL).pack(mav))
+        s = self.sensors.imu(x, self.u, p, held).tolist()
+        acc = vec_paper_to_ned(s[0], s[1], s[2])  # body FLU -> FRD
+        gyro = vec_paper_to_ned(s[3], s[4], s[5])
+        mag = vec_paper_to_ned(s[6], s[7], s[8])
+        out.append(pk(hil.hil_sensor(t_us, acc, gyro, mag, s[9], s[10], s[11], ch.SENSOR_ALL)))
         if k % self.gps_div == 0:
             lat, lon, alt, vel = self.sensors.gps(x)
-            out.append(hil.hil_gps(t_us, lat, lon, alt, vel, self.clamp).pack(mav))
+            out.append(pk(hil.hil_gps(t_us, lat, lon, alt, vel, self.clamp)))
         if self.cfg.truth:
-            lat, lon, alt = self.sensors.geodetic(x)
-            vel_ned = (x[VEL], -x[VEL + 1], -x[VEL + 2])
-            rates = (0.0, 0.0, 0.0) if held else (x[RATES], -x[RATES + 1], -x[RATES + 2])
-            acc = s[0:3]
+            xl = x.tolist()
+            lat, lon, alt = self.sensors.geodetic(xl)
+            vel_ned = vec_paper_to_ned(*xl[VEL:VEL + 3])
+            rates = (0.0, 0.0, 0.0) if held else vec_paper_to_ned(*xl[RATES:RATES + 3])
             if self.vp.kinematics == "paper":
-                q = quat_paper_to_ned(*euler_to_quat(x[EULER], x[EULER + 1], x[EULER + 2]))
+                q = quat_paper_to_ned(*euler_to_quat(*xl[EULER:EULER + 3]))
             else:
-                q = quat_paper_to_ned(x[QUAT], x[QUAT + 1], x[QUAT + 2], x[QUAT + 3])
-            out.append(hil.hil_state_quaternion(t_us, q, rates, lat, lon, alt, vel_ned, acc, self.clamp).pack(mav))
+                q = quat_paper_to_ned(*xl[QUAT:QUAT + 4])
+            out.append(pk(hil.hil_state_quaternion(t_us, q, rates, lat, lon, alt, vel_ned, acc, self.clamp)))
             if self.vp.kinematics == "paper":
-                eul = (x[EULER], -x[EULER + 1], -x[EULER + 2])
-                out.append(hil.hil_state(t_us, eul, rates, lat, lon, alt, vel_ned, acc, self.clamp).pack(mav))
-        return b"".join(out)
+                eul = euler_paper_to_ned(*xl[EULER:EULER + 3])
+                out.append(pk(hil.hil_state(t_us, eul, rates, lat, lon, alt, vel_ned, acc, self.clamp)))
+        return out
 
     def _accept_controls(self, m) -> bool:
         """Take a HIL_ACTUATOR_CONTROLS; non-finite ones are dropped, counted, and the last command kept."""
@@ -164,25 +174,35 @@ class Simulator:
             if big > self.cfg.max_angle_rad:
                 raise StopRun(f"angle beyond {self.cfg.max_angle_rad:g} rad ({big:.4g})", 3)
 
-    def _log(self) -> None:
+    def _snapshot(self) -> tuple | None:
+        """What the log row of this step needs: (t_s, phase, x_k, u_k); written after the next send."""
+        if self.log is None:
+            return None
+        if self.phase == ch.PHASE_HOLD:
+            t_s = -(self._hold_steps_total() - self.hold_k) * self.dt
+        else:
+            t_s = self.run_time_s()
+        return (t_s, self.phase, self.x, self.u.copy())
+
+    def _log(self, snap: tuple | None = None) -> None:
+        """One row: the state x_k at t_k and the command u_k applied over [t_k, t_k+1]."""
         if self.log is None:
             return
-        x, r = self.x, self.log.row
-        hold_steps = self.hold_k
-        if self.phase == ch.PHASE_HOLD:
-            r[0] = -(self._hold_steps_total() - hold_steps) * self.dt
-        else:
-            r[0] = self.run_time_s()
-        r[1] = self.phase
+        if snap is None:
+            snap = self._snapshot()
+        t_s, phase, x, u = snap
+        r = self.log.row
+        r[0] = t_s
+        r[1] = phase
         r[2:15] = x[0:13]
         roll, pitch, yaw = truth_euler_paper(x, self.p)
         r[15], r[16], r[17] = roll, pitch, yaw
         if self.vp.lag_rad_s > 0:
             r[18:21] = x[ROTOR:ROTOR + 3]
         else:
-            r[18:21] = self.u[0:3] + self.u[5:8]
-        r[21:24] = self.u[0:3]
-        r[24:26] = self.u[3:5]
+            r[18:21] = u[0:3] + u[5:8]
+        r[21:24] = u[0:3]
+        r[24:26] = u[3:5]
         om = self.vp.omega_max_rad_s
         r[26] = 1.0 if (r[18] <= 0 or r[18] >= om or r[19] <= 0 or r[19] >= om or r[20] <= 0 or r[20] >= om) else 0.0
         if self.vp.kinematics == "paper":
@@ -245,12 +265,19 @@ class Simulator:
         resend_after = self.cfg.lockstep_timeout_s
         t_print = time.monotonic()
         link = self.link
+        pending = None
         while not self._stop:
-            datagram = self._frames()
+            frames = self._frames()
+            datagram = b"".join(frames)
             t_us = self.k * self.dt_us
             link.send_bytes(datagram)
+            # off the critical path: the autopilot is computing now
             if link.tlog is not None:
-                link.tlog.write(datagram)
+                for f in frames:
+                    link.tlog.write(f)
+            if pending is not None:
+                self._log(pending)
+                pending = None
             waited = 0.0
             got = False
             while not got:
@@ -282,7 +309,7 @@ class Simulator:
             if not got and self._new_session:
                 self._advance_phase()
                 continue
-            self._log()
+            pending = self._snapshot()
             self._integrate()
             self.counters["steps"] += 1
             if not self._advance_phase():
@@ -293,17 +320,20 @@ class Simulator:
                 if now - t_print > 1.0:
                     t_print = now
                     self._print_progress()
+        if pending is not None:
+            self._log(pending)
         self._finish()
 
     def run_realtime(self, wait_s: float = 0.0) -> None:
         """Sensor messages paced to the wall clock with absolute deadlines; the latest valid command held."""
         self._wait_for_autopilot(wait_s)
         self._start()
+        link = self.link
+        link.send_bytes(b"".join(self._frames()))
         t0 = time.monotonic()
         last_cmd = t0
         stale = False
         t_print = t0
-        link = self.link
         while not self._stop:
             deadline = t0 + self.k * self.dt
             while True:
@@ -331,7 +361,7 @@ class Simulator:
             if not self._advance_phase():
                 break
             self.k += 1
-            link.send_bytes(self._frames())
+            link.send_bytes(b"".join(self._frames()))
             if self.progress and now - t_print > 1.0:
                 t_print = now
                 self._print_progress()

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from protocols.frames import vec_ned_to_paper, vec_paper_to_ned
 from simulator.jit import njit
 from simulator.vehicle import EULER, P_G, P_KIN, RATES, VEL, rotation_columns, specific_force_body
 
@@ -52,8 +53,8 @@ def isa(h_m):
 
 
 @njit
-def imu_kernel(x, u, p, held, mag_ned, noise, sig, bias, dt, home_alt, out):
-    """One sample of accel, gyro, mag (FRD), pressure (hPa), pressure altitude (m), temperature (degC).
+def imu_kernel(x, u, p, held, mag_w, noise, sig, bias, dt, home_alt, out):
+    """One sample of accel, gyro, mag (paper's body frame), pressure (hPa), pressure altitude (m), temperature.
 
     ``sig``: white sigmas (accel, gyro, mag, baro), walk sigmas (gyro, accel), decays (gyro, accel);
     ``bias``: gyro (0:3) and accel (3:6) biases, advanced in place.
@@ -70,17 +71,14 @@ def imu_kernel(x, u, p, held, mag_ned, noise, sig, bias, dt, home_alt, out):
     for i in range(3):
         bias[i] = bias[i] * sig[6] + sig[4] * noise[6 + i]
         bias[3 + i] = bias[3 + i] * sig[7] + sig[5] * noise[9 + i]
-    # FLU -> FRD: (x, -y, -z)
-    sgn = (1.0, -1.0, -1.0)
     for i in range(3):
-        out[i] = sgn[i] * f[i] + bias[3 + i] + sig[0] * noise[i]
+        out[i] = f[i] + bias[3 + i] + sig[0] * noise[i]
         rate = 0.0 if held else x[RATES + i]
-        out[3 + i] = sgn[i] * rate + bias[i] + sig[1] * noise[3 + i]
-    # world NED field -> paper world (n, -e, -d) -> body R^T m -> FRD
-    mw0, mw1, mw2 = mag_ned[0], -mag_ned[1], -mag_ned[2]
+        out[3 + i] = rate + bias[i] + sig[1] * noise[3 + i]
+    # the Earth's field, given in the paper's world frame, seen in the body: R^T m
     for i in range(3):
-        mb = r[0, i] * mw0 + r[1, i] * mw1 + r[2, i] * mw2
-        out[6 + i] = sgn[i] * mb + sig[2] * noise[12 + i]
+        mb = r[0, i] * mag_w[0] + r[1, i] * mag_w[1] + r[2, i] * mag_w[2]
+        out[6 + i] = mb + sig[2] * noise[12 + i]
     h = home_alt + x[2] + sig[3] * noise[15]
     pa, t = isa(h)
     out[9] = pa / 100.0
@@ -114,25 +112,26 @@ class SensorSuite:
         self.bias = np.zeros(6)
         self.bias[0:3] = on * cfg.gyro_turn_on_bias * self.rng.standard_normal(3)
         self.bias[3:6] = on * cfg.accel_turn_on_bias * self.rng.standard_normal(3)
-        self.mag_ned = np.array(cfg.mag_field_ned_gauss, dtype=float)
+        self.mag_world = np.array(vec_ned_to_paper(*cfg.mag_field_ned_gauss), dtype=float)
         self.out = np.zeros(12)
         self._block = self.rng.standard_normal((self.BLOCK, N_NOISE))
         self._i = 0
 
     def imu(self, x, u, p, held: bool) -> np.ndarray:
+        """accel (m/s^2), gyro (rad/s), mag (gauss) in the paper's body frame; pressure hPa, altitude m, degC."""
         if self._i == self.BLOCK:
             self._block = self.rng.standard_normal((self.BLOCK, N_NOISE))
             self._i = 0
         noise = self._block[self._i]
         self._i += 1
-        imu_kernel(x, u, p, held, self.mag_ned, noise, self.sig, self.bias, self.dt,
+        imu_kernel(x, u, p, held, self.mag_world, noise, self.sig, self.bias, self.dt,
                    self.cfg.home_alt_amsl_m, self.out)
         return self.out
 
     def geodetic(self, x) -> tuple[float, float, float]:
         """lat, lon (deg), altitude AMSL (m) of the paper-frame position (x north, y west, z up)."""
         c = self.cfg
-        north, east = x[0], -x[1]
+        north, east, _ = vec_paper_to_ned(x[0], x[1], x[2])
         lat = c.home_lat_deg + math.degrees(north / EARTH_RADIUS_M)
         lon = c.home_lon_deg + math.degrees(east / (EARTH_RADIUS_M * math.cos(math.radians(c.home_lat_deg))))
         return lat, lon, c.home_alt_amsl_m + x[2]
@@ -147,8 +146,8 @@ class SensorSuite:
         noisy[1] += c.gps_pos_noise_m * n[1]
         noisy[2] += 1.5 * c.gps_pos_noise_m * n[2]
         lat, lon, alt = self.geodetic(noisy)
-        vel = (x[VEL] + c.gps_vel_noise_m_s * n[3], -x[VEL + 1] + c.gps_vel_noise_m_s * n[4],
-               -x[VEL + 2] + c.gps_vel_noise_m_s * n[5])
+        vn, ve, vd = vec_paper_to_ned(x[VEL], x[VEL + 1], x[VEL + 2])
+        vel = (vn + c.gps_vel_noise_m_s * n[3], ve + c.gps_vel_noise_m_s * n[4], vd + c.gps_vel_noise_m_s * n[5])
         return lat, lon, alt, vel
 
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from autopilot.control._checks import check_dt, check_gain
+from autopilot.control.sac import check_dt, check_gain
 
 #: Table 2 of the paper (the comparison PID uses the filter's gains).
 PID_DEFAULTS: dict[str, float] = {"kp": 5.0, "ki": 0.5, "kd": 0.5}

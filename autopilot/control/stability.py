@@ -20,8 +20,7 @@ import math
 
 import numpy as np
 
-from autopilot.control._checks import check_gain
-from autopilot.control.sac import pfc_coefficients
+from autopilot.control.sac import check_gain, pfc_coefficients
 
 _K_GRID_MIN = 1e-6
 _K_GRID_MAX = 1e9

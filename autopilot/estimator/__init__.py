@@ -1,4 +1,4 @@
-"""Attitude and body-rate estimators for the autopilot: the INS/GPS error-state EKF and the truth pass-through."""
+"""Attitude and rate estimators of the autopilot: the INS/GPS error-state EKF and a truth pass-through."""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""Loosely coupled INS/GPS error-state EKF for attitude and body rates (body FRD, world NED); docs/estimator.md.
+"""Loosely coupled INS/GPS error-state EKF for attitude and body rates (body FRD, world NED).
+
+Design, equations and tuning: docs/estimator.md.
 
 The nominal state (attitude, NED velocity and position, gyro bias, optional accelerometer bias) is propagated
 at the sensor rate with plain floats; the error-state covariance is propagated every ``cov_decimation``
@@ -131,7 +133,26 @@ class AttitudeEkf:
     cov_decimation : int
         IMU samples per covariance propagation step (and per held / magnetometer / baro update).
     accel_bias : bool
-        Estimate an accelerometer bias (3 more states); off by default (see docs/estimator.md).
+        Estimate an accelerometer bias (3 more states); off by default (see docs/estimator.md). Its
+        initial 1-sigma is ``accel_bias_std`` (m/s^2) and its random walk ``accel_bias_rw`` (m/s^3/sqrt(Hz));
+        a horizontal bias is not separable from tilt while the attitude is constant, so the tilt std
+        cannot fall below about accel_bias_std / g during a hold: raise ``align_tilt_std`` to match.
+    mag_declination_rad : float
+        Heading of the horizontal field when ``mag_ref_ned`` is None, rad.
+    baro_std : float
+        Baro altitude 1-sigma, m (fused at a tenth of the covariance rate; offset = the first mean).
+    innovation_gate : float
+        A GPS velocity / position, magnetometer or baro update whose largest normalised innovation exceeds
+        this (sigmas) is rejected.
+    gps_reset_s, mag_reset_s : float
+        After this long with every GPS (or baro) / magnetometer update rejected, velocity and position are
+        reset to the GPS fix (the baro offset is taken again) / the heading is reset from the field.
+    gps_vel_limit_m_s : float
+        A GPS velocity with a component at or beyond this (m/s) is taken as clamped (HIL_GPS carries int16
+        cm/s, 327.67 m/s at most) and only the position of that fix is used.
+    align_min_s, align_tilt_std, align_yaw_std, align_bias_std : float
+        :attr:`aligned` needs this much data (s) and 1-sigma tilt (rad), heading (rad) and largest gyro
+        bias (rad/s) at or below these.
     """
 
     def __init__(
@@ -150,12 +171,15 @@ class AttitudeEkf:
         baro_std: float = 0.5,
         accel_bias: bool = False,
         accel_bias_rw: float = 6e-3,
+        accel_bias_std: float = 0.1,
         innovation_gate: float = 5.0,
         gps_reset_s: float = 2.0,
+        mag_reset_s: float = 5.0,
+        gps_vel_limit_m_s: float = 327.0,
         align_min_s: float = 1.0,
-        align_tilt_std: float = 0.003,
+        align_tilt_std: float = 0.005,
         align_yaw_std: float = 0.05,
-        align_bias_std: float = 5e-4,
+        align_bias_std: float = 1e-3,
     ) -> None:
         if kinematics not in KINEMATICS:
             raise ValueError(f"kinematics {kinematics!r}: accepted {', '.join(KINEMATICS)}")
@@ -176,12 +200,15 @@ class AttitudeEkf:
         self._baro_var = float(baro_std) ** 2
         self._gate = float(innovation_gate)
         self._gps_reset_s = float(gps_reset_s)
+        self._mag_reset_s = float(mag_reset_s)
+        self._gps_vel_limit = float(gps_vel_limit_m_s)
         if mag_ref_ned is not None:
             self._mag_heading_ref = math.atan2(float(mag_ref_ned[1]), float(mag_ref_ned[0]))
         else:
             self._mag_heading_ref = float(mag_declination_rad)
         self._ndec = int(cov_decimation)
         self._accel_bias = bool(accel_bias)
+        self._accel_bias_var = float(accel_bias_std) ** 2
         self._n = 15 if accel_bias else 12
         n = self._n
         # continuous process noise densities on the diagonal (per second)
@@ -224,6 +251,8 @@ class AttitudeEkf:
         self._gps_init = False
         self._gps_vel_ok_t = 0.0
         self._gps_pos_ok_t = 0.0
+        self._mag_ok_t = 0.0
+        self._baro_ok_t = 0.0
         self._ratios = {"gps_vel": 0.0, "gps_pos": 0.0, "mag": 0.0, "baro": 0.0}
         self._aligned = False
         self._tilt_std = math.inf
@@ -313,10 +342,6 @@ class AttitudeEkf:
             m[1] += mag_frd[1]
             m[2] += mag_frd[2]
             m[3] += 1
-        if baro_alt_m is not None:
-            b = self._baro_acc
-            b[0] += baro_alt_m
-            b[1] += 1
         if not self._init:
             self._initialise(t_s, gyro_frd, accel_frd, mag_frd)
             return
@@ -414,6 +439,11 @@ class AttitudeEkf:
         pr[3] = wx
         pr[4] = wy
         pr[5] = wz
+        if baro_alt_m is not None:
+            # baro + p_down of the same instant: = offset - dp_down + noise, so it can be averaged
+            b = self._baro_acc
+            b[0] += baro_alt_m + s[9]
+            b[1] += 1
         acc = self._acc
         acc[0] += dt
         acc[1] += wx * dt
@@ -446,8 +476,8 @@ class AttitudeEkf:
         z_v = None if vel_ned_m_s is None else np.array(vel_ned_m_s, dtype=float)
         if not np.all(np.isfinite(z_p)):
             return
-        if z_v is not None and not np.all(np.isfinite(z_v)):
-            z_v = None
+        if z_v is not None and not (np.all(np.isfinite(z_v)) and np.all(np.abs(z_v) < self._gps_vel_limit)):
+            z_v = None  # not finite, or at the HIL_GPS int16 cm/s limit (clamped): position only
         if not self._gps_init:
             self._gps_init = True
             self._reset_block(7, z_p, self._gps_pos_var)
@@ -497,6 +527,7 @@ class AttitudeEkf:
             self._mag_seen = True
         self._set_attitude(roll, pitch, yaw)
         self._t = self._t0 = float(t_s)
+        self._mag_ok_t = self._baro_ok_t = self._t
         self._prev[0:3] = [float(g) for g in gyro_frd]
         R = euler_to_dcm(roll, pitch, yaw)
         self._prev[3:6] = (R @ np.asarray(accel_frd, dtype=float)).tolist()
@@ -508,7 +539,7 @@ class AttitudeEkf:
         P[6:9, 6:9] = np.eye(3) * 1.0
         P[9:12, 9:12] = np.eye(3) * 0.02**2
         if self._accel_bias:
-            P[12:15, 12:15] = np.eye(3) * 0.2**2
+            P[12:15, 12:15] = np.eye(3) * self._accel_bias_var
         self._P = P
         self._mag_acc[:] = [0.0, 0.0, 0.0, 0]
         self._baro_acc[:] = [0.0, 0]
@@ -559,8 +590,8 @@ class AttitudeEkf:
             cr, sr = math.cos(roll), math.sin(roll)
             J = np.empty((3, 3))
             J[:, 0] = R @ np.array((0.0, -dvb[2], dvb[1]))  # R (ex x dv_b)
-            ux, uy, uz = 0.0, cr, -sr  # Rx(roll)^T ey
-            J[:, 1] = R @ np.array((uy * dvb[2] - uz * dvb[1], uz * dvb[0] - ux * dvb[2], ux * dvb[1] - uy * dvb[0]))
+            uy, uz = cr, -sr  # u = Rx(roll)^T ey = (0, cos, -sin): d R / d pitch = R [u]x
+            J[:, 1] = R @ np.array((uy * dvb[2] - uz * dvb[1], uz * dvb[0], -uy * dvb[0]))
             J[:, 2] = (-dvw[1], dvw[0], 0.0)  # ez x dv_w
             Phi[3:6, 0:3] = J
             Phi[6:9, 0:3] = 0.5 * T * J
@@ -577,8 +608,14 @@ class AttitudeEkf:
             self._fuse_held(R, T, dvb, dth)
         m = self._mag_acc
         if m[3]:
+            # the mean field is the field at mid-interval: rotate it on by half the interval's delta angle,
+            # m(end) = m(mid) - 0.5 dtheta x m(mid): a world-fixed vector moves as -omega x m in the body
             k = 1.0 / m[3]
-            self._fuse_mag(m[0] * k, m[1] * k, m[2] * k, m[3])
+            mx, my, mz = m[0] * k, m[1] * k, m[2] * k
+            ax, ay, az = (0.5 * (dth[0] - s[10] * T), 0.5 * (dth[1] - s[11] * T), 0.5 * (dth[2] - s[12] * T))
+            if not self._rigid:  # Euler-angle increments -> body rotation vector, R^T [R ex, Rz ey, ez] de
+                ax, ay, az = (R.T @ (self._psi(R) @ np.array((ax, ay, az)))).tolist()
+            self._fuse_mag(mx - (ay * mz - az * my), my - (az * mx - ax * mz), mz - (ax * my - ay * mx), m[3])
             m[:] = [0.0, 0.0, 0.0, 0]
         b = self._baro_acc
         if b[1] and self._steps % 10 == 0:
@@ -630,63 +667,88 @@ class AttitudeEkf:
         self._fuse(H, nu, r)
 
     def _fuse_mag(self, mx: float, my: float, mz: float, count: int) -> None:
-        """Heading only: tilt-compensated heading of the mean field against the reference declination."""
-        roll, pitch, yaw = self._euler()
-        cp = math.cos(pitch)
-        if abs(cp) < 0.5:  # heading ill-defined near pitch +-90 deg: skip
-            return
-        cr, sr = math.cos(roll), math.sin(roll)
-        sp = math.sin(pitch)
-        y1 = cr * my - sr * mz
-        z1 = sr * my + cr * mz
-        hx = cp * mx + sp * z1
-        h_norm = math.hypot(hx, y1)
-        if h_norm < 1e-3:
-            return
+        """Heading: the mean field, projected to NED, must have no component across the magnetic meridian.
+
+        With ``m_w = R m_b`` and ``e`` the horizontal unit vector 90 deg east of the declination, the
+        measurement is ``y = e . m_w`` (0 when the attitude is right). Exactly linearised in the world-frame
+        rotation error, ``y = -(m_w x e) . dtheta``: mostly heading, plus the tilt about the meridian that a
+        tilt-compensated heading would silently mix in. One scalar, so the field's magnitude and dip
+        (inclination) never need to be known.
+        """
+        R = self._dcm()
+        mwx, mwy, mwz = (R @ np.array((mx, my, mz))).tolist()
+        h_norm = math.hypot(mwx, mwy)
+        if h_norm < 0.1 * math.sqrt(h_norm * h_norm + mwz * mwz):
+            return  # field almost vertical: no heading information
         self._mag_seen = True
-        yaw_meas = self._mag_heading_ref - math.atan2(y1, hx)
+        dec = self._mag_heading_ref
         if not self._yaw_init:
             self._yaw_init = True
-            self._set_attitude(roll, pitch, _wrap(yaw_meas))
+            self._rotate_yaw(_wrap(dec - math.atan2(mwy, mwx)))
             P = self._P
             P[2, :] = 0.0
             P[:, 2] = 0.0
             P[2, 2] = 0.2**2
             return
-        nu = _wrap(yaw_meas - yaw)
+        ce, se = math.cos(dec), math.sin(dec)
+        y = ce * mwy - se * mwx
+        hw = np.array((mwz * ce, mwz * se, -(mwx * ce + mwy * se)))
         h = np.zeros(self._n)
         if self._rigid:
-            # world-frame error: d(yaw) = dtheta_z + tan(pitch) (cos(yaw) dtheta_x + sin(yaw) dtheta_y)
-            tp = math.tan(pitch)
-            h[0] = math.cos(yaw) * tp
-            h[1] = math.sin(yaw) * tp
-        h[2] = 1.0
-        sig = self._mag_std / (h_norm * math.sqrt(count))
-        sig = max(sig, 0.003)  # floor: tilt error and field modelling leak into the heading
-        self._fuse_scalar(h, nu, sig * sig, "mag")
+            h[0:3] = hw
+        else:
+            h[0:3] = hw @ self._psi(R)  # Euler-angle errors to the world rotation error
+        sig = max(self._mag_std / math.sqrt(count), 5e-4)  # gauss; floor for averaging over a rotation
+        if self._fuse_scalar(h, y, sig * sig, "mag"):
+            self._mag_ok_t = self._t
+        elif self._t - self._mag_ok_t > self._mag_reset_s:
+            self._yaw_init = False  # rejected for too long: the next mean field resets the heading
+            self._mag_ok_t = self._t
 
-    def _fuse_baro(self, alt_m: float) -> None:
-        """Baro height against -p_down, offset taken at the first sample."""
-        s = self._s
+    def _psi(self, R: np.ndarray) -> np.ndarray:
+        """Paper kinematics: the world rotation vector of Euler increments, dtheta = [R ex, Rz ey, ez] de."""
+        cy, sy = math.cos(self._e[2]), math.sin(self._e[2])
+        return np.array(((R[0, 0], -sy, 0.0), (R[1, 0], cy, 0.0), (R[2, 0], 0.0, 1.0)))
+
+    def _rotate_yaw(self, d_yaw: float) -> None:
+        """Rotate the attitude about world down by d_yaw (rad)."""
+        if self._rigid:
+            c, sn = math.cos(0.5 * d_yaw), math.sin(0.5 * d_yaw)
+            qw, qx, qy, qz = self._s[0:4]
+            self._s[0:4] = [c * qw - sn * qz, c * qx - sn * qy, c * qy + sn * qx, c * qz + sn * qw]
+        else:
+            self._e[2] += d_yaw
+
+    def _fuse_baro(self, alt_plus_pd_m: float) -> None:
+        """Baro height: mean of (baro altitude + p_down) over the samples, against the offset (first mean).
+
+        The noise is that of one sample (baro errors are correlated in time, averaging does not shrink them).
+        """
         if self._baro_offset is None:
-            self._baro_offset = alt_m + s[9]
+            self._baro_offset = alt_plus_pd_m
             return
         h = np.zeros(self._n)
         h[8] = -1.0
-        nu = (alt_m - self._baro_offset) - (-s[9])
-        self._fuse_scalar(h, nu, self._baro_var, "baro")
+        nu = alt_plus_pd_m - self._baro_offset
+        if self._fuse_scalar(h, nu, self._baro_var, "baro"):
+            self._baro_ok_t = self._t
+        elif self._t - self._baro_ok_t > self._gps_reset_s:
+            self._baro_offset = None  # rejected for too long: take the offset again
+            self._baro_ok_t = self._t
 
-    def _fuse_scalar(self, h: np.ndarray, nu: float, r: float, name: str) -> None:
+    def _fuse_scalar(self, h: np.ndarray, nu: float, r: float, name: str) -> bool:
+        """One scalar measurement ``nu = h . dx + noise(r)``, gated; returns whether it was fused."""
         P = self._P
         Ph = P @ h
         S = float(h @ Ph) + r
         ratio = abs(nu) / math.sqrt(S)
         self._ratios[name] = ratio
         if ratio > self._gate:
-            return
+            return False
         K = Ph / S
         self._P = P - np.outer(K, Ph)
         self._inject(K * nu)
+        return True
 
     def _fuse_direct(self, i0: int, nu: np.ndarray, r: np.ndarray) -> None:
         """States i0..i0+m-1 observed directly with variances r."""

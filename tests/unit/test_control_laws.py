@@ -299,14 +299,16 @@ def test_axis_contract_validates_gains(kind: str, bad: object) -> None:
 
 
 def test_sac_k_max_must_be_positive() -> None:
-    with pytest.raises(ValueError, match=r"^k_max: 0.0 is out of range; accepted: a finite number > 0 or inf"):
+    message = r"^k_max: 0.0 is out of range; accepted: a finite number > 0 or inf"
+    with pytest.raises(ValueError, match=message):
         SacAxis(k_max=0.0)
     assert SacAxis(k_max=math.inf).gains()["k_max"] == math.inf
 
 
 def test_defaults_are_table_2_of_the_paper() -> None:
     assert SacAxis().gains() == {**SAC_DEFAULTS, "k_max": math.inf, "dead_zone": 0.0}
-    assert SAC_DEFAULTS == dict(kp=5.0, ki=0.5, kd=0.5, gamma=1000.0, sigma=1e-3, k0=50.0, pfc_q=0.1, pfc_p=10.0)
+    table_2 = dict(kp=5.0, ki=0.5, kd=0.5, gamma=1000.0, sigma=1e-3, k0=50.0, pfc_q=0.1, pfc_p=10.0)
+    assert SAC_DEFAULTS == table_2
     assert PidAxis().gains() == PID_DEFAULTS == dict(kp=5.0, ki=0.5, kd=0.5)
 
 

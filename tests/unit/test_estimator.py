@@ -9,8 +9,8 @@ import pytest
 
 from autopilot.estimator import AttitudeEkf, Estimate, TruthEstimator, make_estimator
 from tests.unit._trajectories import (
-    G,
     Flight,
+    G,
     Run,
     quat_dcm,
     rotation_error,
@@ -65,12 +65,12 @@ def test_alignment_during_hold():
     assert not ekf.aligned and ekf.alignment_report()
     run = run_filter(ekf, flight)
     i = _first_aligned(run)
-    assert run.idx[i] / RATE_HZ < 3.0
+    assert run.idx[i] / RATE_HZ < 3.0, f"aligned only at {run.idx[i] / RATE_HZ:.2f} s"
     assert ekf.aligned and ekf.alignment_report() == ""
     _, tilt = _errors(flight, run)
-    assert tilt[i:].max() < 0.005
+    assert tilt[i:].max() < 0.005, f"tilt error {tilt[i:].max():.5f} rad after alignment"
     bias_err = np.abs(run.gyro_bias[-1] - flight.gyro_bias[-1])
-    assert bias_err.max() < 1e-3
+    assert bias_err.max() < 1e-3, f"gyro bias error {bias_err} rad/s"
     assert np.abs(flight.gyro_bias[-1]).min() > 4e-3  # the bias was really there to be found
     est = ekf.estimate()
     assert est.tilt_std < 0.005 and est.aligned
@@ -92,13 +92,13 @@ def test_tilted_accelerating_flight_needs_and_gets_gps_aiding():
     flight = _tilted_flight(seed=12)
     run = run_filter(AttitudeEkf(), flight)
     i = _first_aligned(run)
-    rot, tilt = _errors(flight, run)
-    assert rot[i:].max() < 0.01
+    rot, _ = _errors(flight, run)
+    assert rot[i:].max() < 0.01, f"attitude error {rot[i:].max():.5f} rad"
     # the scenario is one where the accelerometer alone is wrong about the tilt
     fly = ~flight.held
     naive_roll = np.arctan2(-flight.accel[fly, 1], -flight.accel[fly, 2])
     naive_err = np.abs(naive_roll - flight.euler[fly, 0])
-    assert np.median(naive_err) > 0.1
+    assert np.median(naive_err) > 0.1, f"accel-as-gravity roll error only {np.median(naive_err):.3f} rad"
     lateral_acc = np.hypot(*np.gradient(flight.vel[fly, :2], 1.0 / RATE_HZ, axis=0).T)
     assert lateral_acc.min() > 1.5  # m/s^2: about g tan(0.2), sideways for the whole minute
 
@@ -120,7 +120,7 @@ def test_ten_minute_hover_with_bias_random_walk():
     run = run_filter(AttitudeEkf(), flight, every=20)
     i = _first_aligned(run)
     rot, _ = _errors(flight, run)
-    assert rot[i:].max() < 0.01
+    assert rot[i:].max() < 0.01, f"attitude error {rot[i:].max():.5f} rad"
     assert np.abs(run.gyro_bias[-1] - flight.gyro_bias[-1]).max() < 1e-3
     assert drift > 2e-4  # the random walk moved the bias
 
@@ -138,9 +138,31 @@ def test_paper_kinematics_tumble_tracks_unwrapped_roll():
     run = run_filter(AttitudeEkf(kinematics="paper"), flight)
     i = _first_aligned(run)
     err = np.abs(run.euler - flight.euler[run.idx])
-    assert err[i:, 0].max() < 0.02
-    assert err[i:].max() < 0.02
+    assert err[i:, 0].max() < 0.02, f"roll error {err[i:, 0].max():.5f} rad"
+    assert err[i:].max() < 0.02, f"Euler angle errors {err[i:].max(axis=0)} rad"
     assert run.euler[:, 0].max() > 3.5  # the output is unwrapped
+
+
+@pytest.mark.parametrize("kinematics", ["rigid", "paper"])
+def test_violent_tumble_while_falling_stays_consistent(kinematics):
+    """Rates up to ~7.5 rad/s, pitch through +-90 deg, falling past 250 m/s: accurate and no false alarms."""
+    t = _time(HOLD_S + 30.0)
+    e = np.tile(START, (t.size, 1))
+    ramp = smoothstep((t - HOLD_S) / 3.0)
+    for axis, amp, f_hz in ((0, 4.0, 0.3), (1, 2.5, 0.2), (2, 1.0, 0.1)):
+        e[:, axis] += amp * ramp * np.sin(2 * math.pi * f_hz * (t - HOLD_S))
+    flight = simulate(e, t < HOLD_S, np.random.default_rng(18), kinematics=kinematics,
+                      thrust_n=np.full(t.size, 4.5 * G))
+    assert np.abs(flight.rates).max() > 7.0 and np.abs(flight.vel[:, 2]).max() > 250.0
+    run = run_filter(AttitudeEkf(kinematics=kinematics), flight)
+    i = _first_aligned(run)
+    rot, _ = _errors(flight, run)
+    assert rot[i:].max() < 0.01, f"attitude error {rot[i:].max():.5f} rad"
+    if kinematics == "paper":
+        err = np.abs(run.euler - flight.euler[run.idx])
+        assert err[i:].max() < 0.01, f"Euler angle errors {err[i:].max(axis=0)} rad"
+    p99 = np.percentile(run.innovation[i:], 99)
+    assert p99 < 5.0, f"innovation p99 {p99:.2f} sigma: a failsafe would trip on a healthy estimate"
 
 
 def test_paper_and_rigid_differ_on_the_same_gyro():
@@ -172,11 +194,13 @@ def test_innovation_check_rises_on_inconsistent_gps_velocity():
     before = (t_rec > 10.0) & (t_rec < 19.95)
     during = (t_rec > 20.05) & (t_rec < 20.95)
     after = (t_rec > 23.0)
-    assert np.percentile(run.innovation[before], 99) < 5.0
-    assert run.innovation[during].min() > 10.0
+    quiet = np.percentile(run.innovation[before], 99)
+    assert quiet < 5.0, f"innovation {quiet:.2f} sigma with consistent GPS"
+    assert run.innovation[during].min() > 10.0, f"innovation only {run.innovation[during].min():.2f} sigma"
     assert np.percentile(run.innovation[after], 99) < 5.0
     rot, _ = _errors(flight, run)
-    assert rot[t_rec > HOLD_S + 1.0].max() < 0.01  # the glitch was gated out, not absorbed into tilt
+    worst = rot[t_rec > HOLD_S + 1.0].max()
+    assert worst < 0.01, f"attitude error {worst:.5f} rad: the glitch was absorbed instead of gated out"
 
 
 def test_truth_estimator_and_factory():
@@ -196,3 +220,18 @@ def test_truth_estimator_and_factory():
         make_estimator("kalman")
     with pytest.raises(ValueError, match="kinematics"):
         AttitudeEkf(kinematics="euler")
+
+
+def test_heading_from_a_late_magnetometer():
+    """No field for the first second of the hold: not aligned, then the first field sets the heading."""
+    flight = _hold_only(seed=17)
+    ekf = AttitudeEkf()
+    ekf.set_held(True)
+    for k in range(flight.t_s.size):
+        mag = tuple(flight.mag[k]) if k >= 1000 else None
+        ekf.update_imu(float(flight.t_s[k]), tuple(flight.gyro[k]), tuple(flight.accel[k]), mag)
+        if k == 999:
+            assert not ekf.aligned and "magnetometer" in ekf.alignment_report()
+    est = ekf.estimate()
+    assert ekf.aligned
+    assert abs(est.yaw - START[2]) < 0.03, f"yaw error {est.yaw - START[2]:.4f} rad"

@@ -1,0 +1,42 @@
+# vtav-sitl: `make sitl` runs the full stack, `make test` runs every test that needs no root or docker.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+DURATION ?= 0
+SCENARIO ?= hover
+
+.PHONY: sitl test test-unit test-sitl test-docker bench docs lint clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+sitl: $(STAMP)
+	$(VENV)/bin/vtav sitl --scenario $(SCENARIO) --duration $(DURATION)
+
+test: $(STAMP)
+	$(PY) -m pytest -m "not docker" -q
+
+test-unit: $(STAMP)
+	$(PY) -m pytest -m unit -q
+
+test-sitl: $(STAMP)
+	$(PY) -m pytest -m sitl -q
+
+test-docker: $(STAMP)
+	$(PY) -m pytest -m docker -q tests/compose
+
+bench: $(STAMP)
+	$(PY) -m bench.lockstep
+
+docs: $(STAMP)
+	$(PY) -m autopilot.params.docs
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

@@ -1,0 +1,277 @@
+"""What the MAVLink ground-station link sends: one builder per message, reading the core's state.
+
+Pure functions of the core (and the link's own counters), so they can be tested without sockets. The
+core is read from the GCS thread without a lock: each builder copies the few floats it needs (reads of
+Python floats and tuples are atomic under the GIL); a torn estimate would only be a display glitch.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from importlib import metadata
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from protocols import channels as ch
+from protocols.frames import euler_to_quat
+
+M = mavlink
+
+# --- identity ---------------------------------------------------------------------------------------
+MAV_TYPE = M.MAV_TYPE_TRICOPTER  # three fans
+MAV_AUTOPILOT = M.MAV_AUTOPILOT_GENERIC
+#: Parameter values travel C-cast into the float field (as ArduPilot), never bytewise (as PX4).
+CAPABILITIES = (
+    M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT  # the deprecated name of the same encoding, for older tools
+    | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+    | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+)
+FIRMWARE_VERSION_TYPE_DEV = 0
+
+# --- PWM display mapping of the rotor outputs ---------------------------------------------------------
+PWM_MIN, PWM_MAX, PWM_MID = 1000, 2000, 1500
+
+# custom_mode of HEARTBEAT: bits 8-15 simulator phase, 16-23 controller, 24-31 estimator; bits 0-7 are 0
+# (so tools that name small custom modes after ArduCopter's table, as MAVProxy does for a tricopter, show
+# a plain number rather than a wrong name)
+CONTROLLER_CODES = {"sac": 0, "pid": 1}
+ESTIMATOR_CODES = {"imu": 0, "truth": 1}
+
+INT32_MAX = 2**31 - 1
+FLOAT32_MAX = 3.4028234663852886e38
+
+
+def software_version() -> int:
+    """flight_sw_version of AUTOPILOT_VERSION: major<<24 | minor<<16 | patch<<8 | FIRMWARE_VERSION_TYPE."""
+    try:
+        text = metadata.version("vtav-sitl")
+    except metadata.PackageNotFoundError:
+        text = "0.0.0"
+    parts = []
+    for piece in text.split(".")[:3]:
+        digits = "".join(c for c in piece if c.isdigit())
+        parts.append(min(int(digits or 0), 255))
+    while len(parts) < 3:
+        parts.append(0)
+    return (parts[0] << 24) | (parts[1] << 16) | (parts[2] << 8) | FIRMWARE_VERSION_TYPE_DEV
+
+
+# --- float32 helpers -----------------------------------------------------------------------------------
+def to_float32(x: float) -> float:
+    """The value a float field carries on the wire (clamped to the float32 range)."""
+    if math.isnan(x):
+        return x
+    x = max(-FLOAT32_MAX, min(FLOAT32_MAX, x)) if math.isfinite(x) else x
+    return struct.unpack("<f", struct.pack("<f", x))[0]
+
+
+def from_wire_float(x: float) -> float:
+    """The shortest decimal that is this float32 (0.1f -> 0.1, not 0.10000000149011612).
+
+    A PARAM_SET of 0.1 arrives as the float32 nearest 0.1; storing its shortest decimal keeps the
+    parameter file and the logs as the user typed them, and echoes back the very same float32.
+    """
+    if not math.isfinite(x):
+        return x
+    target = to_float32(x)
+    for digits in range(1, 10):
+        cand = float(f"{target:.{digits}g}")
+        if to_float32(cand) == target:
+            return cand
+    return target
+
+
+# --- helpers -------------------------------------------------------------------------------------------
+def time_boot_ms(elapsed_s: float) -> int:
+    return int(elapsed_s * 1000.0) & 0xFFFFFFFF
+
+
+def u16(x: float) -> int:
+    return max(0, min(65535, int(x)))
+
+
+def fan_pwm(omega_rad_s: float) -> int:
+    """A fan command for display: omega/Omega clamped to 0..1 mapped to 1000..2000 us (Omega = 10 rad/s)."""
+    if not math.isfinite(omega_rad_s):
+        return PWM_MIN
+    u = max(0.0, min(1.0, omega_rad_s / ch.OMEGA_SCALE_RAD_S))
+    return int(round(PWM_MIN + (PWM_MAX - PWM_MIN) * u))
+
+
+def tilt_pwm(tilt_rad: float) -> int:
+    """A tilt command for display: tilt/(pi/2) clamped to -1..1 mapped to 1000..2000 us (1500 = 0 rad)."""
+    u = max(-1.0, min(1.0, tilt_rad / ch.TILT_SCALE_RAD)) if math.isfinite(tilt_rad) else 0.0
+    return int(round(PWM_MID + (PWM_MAX - PWM_MID) * u))
+
+
+def custom_mode(core) -> int:
+    phase = int(core.phase) & 0xFF
+    ctl = CONTROLLER_CODES.get(core.controller_kind, 0xFF)
+    est = ESTIMATOR_CODES.get(core.estimator_mode, 0xFF)
+    return (phase << 8) | (ctl << 16) | (est << 24)
+
+
+def base_mode(core) -> int:
+    mode = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+    if core.armed:
+        mode |= M.MAV_MODE_FLAG_SAFETY_ARMED
+    return mode
+
+
+def system_status(core) -> int:
+    """BOOT before the first sensor sample; CRITICAL while a failsafe is on; ACTIVE armed; else STANDBY."""
+    if core.sensor_count == 0:
+        return M.MAV_STATE_BOOT
+    if core.failsafe.any:
+        return M.MAV_STATE_CRITICAL
+    return M.MAV_STATE_ACTIVE if core.armed else M.MAV_STATE_STANDBY
+
+
+# --- builders ------------------------------------------------------------------------------------------
+def heartbeat(core):
+    return M.MAVLink_heartbeat_message(MAV_TYPE, MAV_AUTOPILOT, base_mode(core), custom_mode(core),
+                                       system_status(core), 3)
+
+
+S = M  # short alias for the sensor bits
+_SENSORS = (S.MAV_SYS_STATUS_SENSOR_3D_GYRO | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | S.MAV_SYS_STATUS_SENSOR_3D_MAG | S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE)
+_CONTROL = (S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+            | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+_PRESENT = (_SENSORS | S.MAV_SYS_STATUS_SENSOR_GPS | _CONTROL | S.MAV_SYS_STATUS_AHRS
+            | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+            | S.MAV_SYS_STATUS_PREARM_CHECK)
+
+
+def sys_status(core, loop, link_stats) -> object:
+    """Sensors/controls present-enabled-healthy, loop load, and the counters a GCS shows as link quality.
+
+    ``errors_comm``/``drop_rate_comm``: frames refused on this GCS link (bad CRC, malformed, unsigned, ...);
+    ``errors_count1``: late control-loop samples; ``errors_count2``: failsafe trips; ``errors_count3``:
+    frames refused on the simulator link. All saturate at 65535.
+    """
+    fs = core.failsafe.active
+    params = core.params
+    enabled = _SENSORS | S.MAV_SYS_STATUS_SENSOR_GPS | S.MAV_SYS_STATUS_AHRS | S.MAV_SYS_STATUS_PREARM_CHECK
+    if core.armed:
+        enabled |= _CONTROL
+        if params.get("HGT_HOLD_EN") > 0.5:
+            enabled |= S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+        if params.get("VEL_HOLD_EN") > 0.5:
+            enabled |= S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    health = 0
+    if core.sensor_count > 0 and not fs.get("sensor_timeout", False):
+        health |= _SENSORS
+    if core.gps_count > 0 or core.estimator_mode == "truth":
+        health |= S.MAV_SYS_STATUS_SENSOR_GPS
+    try:
+        aligned = bool(core.est.estimate().aligned)
+    except Exception:
+        aligned = False
+    if aligned and not fs.get("estimator", False):
+        health |= S.MAV_SYS_STATUS_AHRS
+    if not fs.get("attitude", False):
+        health |= (S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+                   | S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+                   | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+                   | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL)
+    if not core.failsafe.any:
+        health |= S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    if core.prearm_failure() is None:
+        health |= S.MAV_SYS_STATUS_PREARM_CHECK
+    snap = loop.stats.snapshot() if loop is not None else {}
+    period_us = 1e6 / core.rate_hz
+    load = u16(min(1000.0, 1000.0 * snap.get("compute_mean_us", 0.0) / period_us))
+    good = link_stats.messages_in
+    bad = link_stats.dropped + link_stats.extra.get("rate_limited", 0)
+    drop = u16(10000.0 * bad / (good + bad)) if good + bad else 0
+    sim_dropped = loop.link.stats.dropped if loop is not None and hasattr(loop, "link") else 0
+    return M.MAVLink_sys_status_message(
+        _PRESENT, enabled, health, load, 65535, -1, -1, min(drop, 10000), u16(bad),
+        u16(snap.get("late_samples", 0)), u16(core.failsafe.trips), u16(sim_dropped), 0)
+
+
+def attitude(core, t_boot_ms: int):
+    e = core.est.estimate()  # NED / FRD, as MAVLink requires
+    return M.MAVLink_attitude_message(t_boot_ms, e.roll, e.pitch, e.yaw, e.p, e.q, e.r)
+
+
+def attitude_quaternion(core, t_boot_ms: int):
+    e = core.est.estimate()
+    w, x, y, z = e.quaternion  # body FRD -> world NED
+    return M.MAVLink_attitude_quaternion_message(t_boot_ms, w, x, y, z, e.p, e.q, e.r, [1.0, 0.0, 0.0, 0.0])
+
+
+def attitude_target(core, t_boot_ms: int):
+    """The attitude reference the controller follows (roll; pitch back in NED), at the estimated yaw."""
+    yaw = core.est.estimate().yaw
+    q = euler_to_quat(core.ref_roll, -core.ref_pitch, yaw)
+    ignore = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+              | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+              | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+              | M.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
+    return M.MAVLink_attitude_target_message(t_boot_ms, ignore, list(q), 0.0, 0.0, 0.0, 0.0)
+
+
+def servo_output_raw(core, t_usec: int):
+    """Fans on servo1..3 (omega/Omega clamped to 1000..2000 us), tilts on servo4..5 (1500 = 0 rad)."""
+    c = core.last_cmd
+    return M.MAVLink_servo_output_raw_message(
+        t_usec & 0xFFFFFFFF, 0, fan_pwm(c[0]), fan_pwm(c[1]), fan_pwm(c[2]), tilt_pwm(0.0), tilt_pwm(0.0),
+        0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+
+
+def actuator_output_status(core, t_usec: int):
+    """The three fan commands in rad/s, unclamped (what the controller asked for)."""
+    c = core.last_cmd
+    values = [float(c[0]), float(c[1]), float(c[2])] + [0.0] * 29
+    return M.MAVLink_actuator_output_status_message(t_usec, 0b111, values)
+
+
+def autopilot_version(system_id: int):
+    uid = (0x56544156 << 32) | system_id  # 'VTAV' and the system id
+    return M.MAVLink_autopilot_version_message(
+        CAPABILITIES, software_version(), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid, [0] * 18)
+
+
+def param_value(entry, index: int, count: int):
+    """PARAM_VALUE, C-cast: the value as a float, INT32 or REAL32 as declared."""
+    d, value = entry
+    ptype = M.MAV_PARAM_TYPE_INT32 if d.type == "int" else M.MAV_PARAM_TYPE_REAL32
+    wire = to_float32(float(value))
+    return M.MAVLink_param_value_message(d.name.encode("ascii"), wire, ptype, count, index)
+
+
+def statustext(severity: int, text: str, chunk_id: int = 0) -> list:
+    """STATUSTEXT, split into 50-character chunks (MAVLink 2 ``id``/``chunk_seq``) when longer."""
+    raw = text.encode("ascii", errors="replace")[:200]
+    if len(raw) <= 50:
+        return [M.MAVLink_statustext_message(severity, raw, 0, 0)]
+    chunks = [raw[i:i + 50] for i in range(0, len(raw), 50)]
+    if len(chunks[-1]) == 50:
+        chunks.append(b"")  # a shorter (here empty) chunk ends the text
+    return [M.MAVLink_statustext_message(severity, c, chunk_id, i) for i, c in enumerate(chunks)]
+
+
+def message_interval(message_id: int, interval_us: int):
+    return M.MAVLink_message_interval_message(message_id, max(-1, min(INT32_MAX, interval_us)))
+
+
+# MAVFTP: the link answers every request with a NAK so FTP clients (MAVProxy tries @PARAM/param.pck)
+# fall back to the parameter protocol at once instead of after their timeouts.
+FTP_OP_NAK = 129
+FTP_ERR_UNKNOWN_COMMAND = 7
+
+
+def ftp_nak(request, system_id_of_requester: int, component_of_requester: int):
+    payload = bytes(request.payload)
+    if len(payload) < 12:
+        return None
+    seq, session, opcode = struct.unpack("<HBB", payload[:4])
+    head = struct.pack("<HBBBBBBI", (seq + 1) & 0xFFFF, session, FTP_OP_NAK, 1, opcode, 0, 0, 0)
+    body = head + bytes([FTP_ERR_UNKNOWN_COMMAND])
+    body = body + bytes(251 - len(body))
+    return M.MAVLink_file_transfer_protocol_message(0, system_id_of_requester, component_of_requester, body)

@@ -1,0 +1,317 @@
+"""The autopilot's zenoh side: telemetry and status streams, liveliness, and parameter/command/setpoint
+queryables, all off the control loop's thread and all through the core's one validated command path.
+
+The loop thread only runs :meth:`ZenohNode._on_step`: a counter, and at the telemetry rate a copy of a
+few numbers into a one-slot mailbox. A publisher thread encodes and publishes; a request thread serves
+the queries (zenoh's own threads only enqueue them). See docs/protocol.md.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+import time
+
+from protocols import channels as ch
+from protocols import zenoh_keys as zk
+from protocols.zenoh_session import open_session
+
+REQUEST_QUEUE = 64  # requests waiting beyond this are refused as busy
+LOG_REFUSALS = 50  # refusals logged one by one, then every 100th
+
+
+def telemetry_snapshot(core, loop) -> dict:
+    """The telemetry fields of the last step (no schema/vehicle/seq), in the paper's frame.
+
+    Called on the loop thread at the telemetry rate; plain float copies only.
+    """
+    e = core.est.estimate()
+    st = core.controller.status()
+    sr, sp = st["roll"], st["pitch"]
+    roll, pitch = float(e.roll), -float(e.pitch)
+    tr = core.truth
+    err = math.hypot(roll - tr[0], pitch + tr[1]) if tr is not None else None
+    v_roll, v_pitch, v_z = core.last_v
+    c0, c1, c2 = core.last_cmd
+    ls = loop.stats.snapshot()
+    rel = core.release_usec
+    t_us = core.last_sensor_usec or 0
+    return {
+        "wall_time_s": time.time(), "time_usec": t_us,
+        "t_s": (t_us - rel) * 1e-6 if rel is not None else -1.0,
+        "armed": bool(core.armed), "controller": core.controller_kind,
+        "roll_rad": roll, "pitch_rad": pitch, "yaw_rad": -float(e.yaw),
+        "p_rad_s": float(e.p), "q_rad_s": -float(e.q), "r_rad_s": -float(e.r),
+        "height_m": -float(e.pos_ned[2]),
+        "ref_roll_rad": core.ref_roll, "ref_pitch_rad": core.ref_pitch, "ref_height_m": core.ref_height_m,
+        "k_roll": sr.get("k"), "k_pitch": sp.get("k"),
+        "k_bound_active": bool(sr.get("bound_active") or sp.get("bound_active")),
+        "y_a_roll": sr.get("y_a"), "y_a_pitch": sp.get("y_a"),
+        "v_roll": v_roll, "v_pitch": v_pitch, "v_z": v_z,
+        "cmd0_rad_s": c0, "cmd1_rad_s": c1, "cmd2_rad_s": c2,
+        "est_err_rad": err, "tilt_std_rad": float(e.tilt_std),
+        "loop_cycles": ls["cycles"], "loop_period_s": ls["period_mean_s"], "loop_jitter_s": ls["jitter_s"],
+        "loop_compute_us": ls["compute_mean_us"], "loop_compute_max_us": ls["compute_max_us"],
+        "loop_late": ls["late_samples"],
+    }
+
+
+class ZenohNode:
+    """Zenoh peer of one vehicle; ``close()`` undeclares everything and stops both threads.
+
+    Parameters
+    ----------
+    core : autopilot.core.Autopilot
+    loop : autopilot.loop.ControlLoop
+        Its ``on_step`` hook is taken (and a previous hook still called).
+    vehicle_id : str
+        The key chunk ``vtav/<vehicle_id>/...``.
+    listen, connect : str or list of str, optional
+        Zenoh endpoints (``tcp/127.0.0.1:7447``); comma-separated lists are accepted.
+    request_timeout_s : float
+        How long a request waits for the step boundary that applies it.
+    """
+
+    def __init__(self, core, loop, *, vehicle_id: str, listen=None, connect=None, say=print,
+                 request_timeout_s: float = 2.0) -> None:
+        import zenoh
+
+        self.vid = zk.check_vehicle_id(vehicle_id)
+        self.core, self.loop, self.say = core, loop, say
+        self.request_timeout_s = request_timeout_s
+        self.refused = 0
+        self.last_refusal: str | None = None
+        self._closing = False
+        self._tel_seq = 0
+        self._status_seq = 0
+        self._count = 0
+        self._every = 1
+        self._slot: dict | None = None
+        self._wake = threading.Event()
+        self._requests: queue.Queue = queue.Queue(maxsize=REQUEST_QUEUE)
+        self._json = zenoh.Encoding.APPLICATION_JSON
+        self._set_rate()
+        self.session = open_session(listen=listen, connect=connect)
+        try:
+            s = self.session
+            self._tel_pub = s.declare_publisher(zk.telemetry_key(self.vid), encoding=self._json,
+                                                congestion_control=zenoh.CongestionControl.DROP, express=True)
+            self._status_pub = s.declare_publisher(zk.status_key(self.vid), encoding=self._json)
+            self._decls = [
+                s.declare_queryable(zk.param_query_key(self.vid), self._enqueue("param")),
+                s.declare_queryable(zk.command_key(self.vid), self._enqueue("command")),
+                s.declare_queryable(zk.setpoint_key(self.vid), self._enqueue("setpoint")),
+                s.declare_queryable(zk.status_key(self.vid), self._enqueue("status")),
+                s.declare_subscriber(zk.setpoint_key(self.vid), self._on_setpoint_put),
+            ]
+            self._unsubscribe = core.params.subscribe(self._on_param)
+            self._prev_hook = loop.on_step
+            loop.on_step = self._on_step
+            self._threads = [threading.Thread(target=self._publish, name="zenoh-publish", daemon=True),
+                             threading.Thread(target=self._serve, name="zenoh-requests", daemon=True)]
+            for t in self._threads:
+                t.start()
+            self._token = s.liveliness().declare_token(zk.alive_key(self.vid))
+        except Exception:
+            self.session.close()
+            raise
+        where = f"listening on {listen}" if listen else ""
+        if connect:
+            where += f"{', ' if where else ''}connecting to {connect}"
+        say(f"zenoh: vehicle {self.vid} {where}; telemetry every {self._every} steps on vtav/{self.vid}/...")
+
+    # --- the loop thread ---------------------------------------------------------------------------
+    def _on_step(self, core) -> None:
+        self._count += 1
+        if self._count >= self._every:
+            self._count = 0
+            self._slot = telemetry_snapshot(core, self.loop)
+            self._wake.set()
+        if self._prev_hook is not None:
+            self._prev_hook(core)
+
+    def _on_param(self, name: str, old, new) -> None:
+        if name == "TEL_RATE_HZ":
+            self._set_rate()
+
+    def _set_rate(self) -> None:
+        rate = self.core.params.get("TEL_RATE_HZ")
+        self._every = max(1, round(self.core.rate_hz / rate))
+
+    @property
+    def telemetry_rate_hz(self) -> float:
+        return self.core.rate_hz / self._every
+
+    # --- the publisher thread ----------------------------------------------------------------------
+    def _publish(self) -> None:
+        next_status = time.monotonic()
+        while not self._closing:
+            now = time.monotonic()
+            if now >= next_status:
+                try:
+                    self._status_pub.put(zk.encode(self.status()))
+                except Exception as e:  # a closing session; never crash the thread silently
+                    if not self._closing:
+                        self.say(f"zenoh: status not published: {e}")
+                next_status = now + 1.0 / max(self.core.params.get("TEL_STATUS_HZ"), 0.1)
+            if not self._wake.wait(timeout=max(0.0, min(next_status - now, 0.1))):
+                continue
+            self._wake.clear()
+            snap, self._slot = self._slot, None
+            if snap is None or self._closing:
+                continue
+            self._tel_seq += 1
+            msg = {"vehicle": self.vid, "seq": self._tel_seq, **snap}
+            try:
+                self._tel_pub.put(zk.encode(msg))
+            except Exception as e:
+                if not self._closing:
+                    self.say(f"zenoh: telemetry not published: {e}")
+
+    def status(self) -> dict:
+        """The status message (see protocols.zenoh_keys.STATUS_FIELDS)."""
+        core, loop = self.core, self.loop
+        self._status_seq += 1
+        seen = loop._last_sensor_wall
+        age = time.monotonic() - seen if seen is not None else None
+        aligned = bool(core.est.estimate().aligned) if core.sensor_count or core.truth is not None else False
+        return {
+            "vehicle": self.vid, "seq": self._status_seq, "wall_time_s": time.time(),
+            "armed": bool(core.armed), "phase": ch.PHASE_NAMES.get(core.phase, str(core.phase)),
+            "controller": core.controller_kind, "estimator": core.estimator_mode, "aligned": aligned,
+            "arm_refusal": core.arm_refusal, "failsafe": list(core.failsafe.names()),
+            "failsafe_trips": core.failsafe.trips, "height_hold": core.params.get("HGT_HOLD_EN") > 0.5,
+            "lockstep": bool(core.lockstep), "rate_hz": core.rate_hz, "tel_rate_hz": self.telemetry_rate_hz,
+            "sensor_age_s": age, "link_ok": age is not None and age <= core.params.get("FS_SENS_TO"),
+            "link": loop.link.stats.as_dict(), "commands_applied": len(core.command_log),
+            "requests_refused": self.refused, "last_refusal": self.last_refusal,
+        }
+
+    # --- requests ------------------------------------------------------------------------------------
+    def _enqueue(self, kind: str):
+        def callback(query) -> None:  # on a zenoh thread: hand over, nothing else
+            try:
+                self._requests.put_nowait((kind, query, None))
+            except queue.Full:
+                query.reply_err(zk.refusal("busy: too many requests waiting; try again"), encoding=self._json)
+                query.drop()
+        return callback
+
+    def _on_setpoint_put(self, sample) -> None:
+        try:
+            self._requests.put_nowait(("setpoint", None, sample.payload.to_bytes()))
+        except queue.Full:
+            self._refuse("setpoint (put)", "busy: too many requests waiting")
+
+    def _serve(self) -> None:
+        while not self._closing:
+            try:
+                item = self._requests.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            if item is None:
+                return
+            kind, query, data = item
+            try:
+                if query is not None:
+                    data = query.payload.to_bytes() if query.payload is not None else None
+                    if data is None and kind in ("param", "status"):
+                        data = zk.encode({})  # a bare `get` lists the parameters / reads the status
+                try:
+                    reply, ok = self.handle(kind, data), True
+                except (zk.PayloadError, ValueError, TimeoutError) as e:  # CommandError, ParamError too
+                    reply, ok = zk.refusal(str(e)), False
+                    self._refuse(kind if query is not None else f"{kind} (put)", str(e))
+                except Exception as e:  # never let one request stop the node
+                    reply, ok = zk.refusal(f"internal error: {type(e).__name__}: {e}"), False
+                    self._refuse(kind, f"internal error: {type(e).__name__}: {e}")
+                if query is not None:
+                    if ok:
+                        query.reply(query.key_expr, reply, encoding=self._json)
+                    else:
+                        query.reply_err(reply, encoding=self._json)
+            except Exception as e:
+                if not self._closing:
+                    self.say(f"zenoh: could not answer a {kind} request: {e}")
+            finally:
+                if query is not None:
+                    query.drop()  # sends the final reply, so the querier does not wait for its timeout
+
+    def _refuse(self, kind: str, message: str) -> None:
+        self.refused += 1
+        self.last_refusal = f"{kind}: {message}"
+        if self.refused <= LOG_REFUSALS or self.refused % 100 == 0:
+            self.say(f"zenoh: refused {kind} request #{self.refused}: {message}")
+
+    def handle(self, kind: str, data: bytes | None) -> bytes:
+        """Serve one request payload; returns the acknowledgement, raises with the reason of a refusal."""
+        msg = zk.decode(data, f"{kind} request")
+        if kind == "status":
+            return zk.ack(status=self.status())
+        if kind == "param":
+            return self._param(msg)
+        if kind == "command":
+            cmd, args = zk.parse_command_request(msg)
+            result = self._submit(cmd, **args)
+            return zk.ack(command=cmd, result=result)
+        if kind == "setpoint":
+            result = self._submit("setpoint", **zk.parse_setpoint(msg))
+            return zk.ack(command="setpoint", result=result)
+        raise zk.PayloadError(f"request kind {kind!r} is not served")
+
+    def _submit(self, command: str, /, **args):
+        """Through the core's one validated path; applied at the next step boundary and logged there."""
+        core = self.core
+        try:
+            pending = core.submit(command, source="zenoh", **args)
+        except TypeError as e:
+            if "multiple values" not in str(e):
+                raise
+            # Autopilot.submit(kind, ...) cannot take the controller command's own `kind` argument by
+            # keyword; do what it does (validate, queue) until its `kind` is positional-only.
+            from autopilot.core import CommandError, Pending
+            from autopilot.params import ParamError
+
+            pending = Pending(command, dict(args), "zenoh")
+            try:
+                core._validate(command, pending.args)
+            except (CommandError, ParamError) as err:
+                pending.error = str(err)
+                pending.done.set()
+            else:
+                core.commands.put(pending)
+        return pending.wait(self.request_timeout_s)
+
+    def _param(self, msg: dict) -> bytes:
+        op, name, value = zk.parse_param_request(msg)
+        params = self.core.params
+        if op == "list":
+            return zk.ack(params=[zk.param_meta(e.definition, e.value) for e in params.list()])
+        definition = params.definition(name)  # ParamError naming close matches when unknown
+        if op == "get":
+            return zk.ack(param=zk.param_meta(definition, params.get(name)))
+        old = params.get(name)
+        stored = self._submit("param_set", name=name, value=value)
+        return zk.ack(param=zk.param_meta(definition, stored), old=old)
+
+    # --- shutdown ------------------------------------------------------------------------------------
+    def close(self) -> None:
+        """Undeclare the token first (the GCS sees the vehicle go), then stop the threads and the session."""
+        if self._closing:
+            return
+        self._closing = True
+        if self.loop.on_step == self._on_step:
+            self.loop.on_step = self._prev_hook
+        self._unsubscribe()
+        try:
+            self._token.undeclare()
+        except Exception:
+            pass
+        self._wake.set()
+        for t in self._threads:
+            t.join(timeout=3.0)
+        try:
+            self.session.close()
+        except Exception as e:
+            self.say(f"zenoh: session close: {e}")

@@ -1,0 +1,227 @@
+"""`vtav gcs`: the zenoh ground station on the command line (built on gcs.client).
+
+Exit status: 0 acknowledged, 1 refused (by the vehicle or by the GCS's own check), 2 bad usage,
+3 no vehicle (or several and no --vehicle), 4 timeout, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+
+from protocols.zenoh_session import DEFAULT_CONNECT, EndpointError
+
+S = argparse.SUPPRESS
+
+
+def _common() -> argparse.ArgumentParser:
+    c = argparse.ArgumentParser(add_help=False)
+    c.add_argument("--connect", action="append", default=S, metavar="ENDPOINT",
+                   help="zenoh endpoint to connect to (repeatable, or comma-separated; default "
+                        f"{DEFAULT_CONNECT}, where a local `vtav sitl` listens)")
+    c.add_argument("--vehicle", default=S, metavar="ID",
+                   help="vehicle id (optional while one vehicle is alive)")
+    c.add_argument("--timeout", type=float, default=S, metavar="S",
+                   help="reply timeout in seconds (default 3)")
+    c.add_argument("--json", action="store_true", default=S, help="machine-readable output")
+    return c
+
+
+def build_parser() -> argparse.ArgumentParser:
+    common = _common()
+    ap = argparse.ArgumentParser(prog="vtav gcs", parents=[common], description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+
+    def add(name, help_text):
+        return sub.add_parser(name, parents=[common], help=help_text, description=help_text)
+
+    add("list", "the vehicles alive, with their status")
+    add("status", "the status of one vehicle")
+    w = add("watch", "a live table of one vehicle (--count N --json: N telemetry samples as JSON lines)")
+    w.add_argument("--count", type=int, default=None, help="stop after N telemetry samples")
+    p = add("param", "list, get or set parameters")
+    psub = p.add_subparsers(dest="op", required=True, metavar="OP")
+    pl = psub.add_parser("list", parents=[common], help="all parameters with value, range and unit")
+    pl.add_argument("prefix", nargs="?", default="", help="only names starting with this (e.g. SAC_)")
+    pg = psub.add_parser("get", parents=[common], help="one parameter")
+    pg.add_argument("name")
+    ps = psub.add_parser("set", parents=[common], help="set one parameter (checked here and by the vehicle)")
+    ps.add_argument("name")
+    ps.add_argument("value")
+    sp = add("setpoint", "attitude (and height) setpoint")
+    sp.add_argument("--roll-deg", type=float, default=None)
+    sp.add_argument("--pitch-deg", type=float, default=None)
+    sp.add_argument("--height-m", type=float, default=None, help="needs height hold (HGT_HOLD_EN = 1)")
+    add("arm", "arm (refused, with the reason, when a pre-arm check fails)")
+    add("disarm", "disarm")
+    c = add("controller", "select the attitude law")
+    c.add_argument("kind", choices=("sac", "pid"))
+    add("reset-adaptation", "reset the adaptive controller's state (K back to K(0))")
+    r = add("record", "record telemetry to FILE (.csv or .jsonl)")
+    r.add_argument("file")
+    r.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="seconds (default: until Ctrl-C)")
+    r.add_argument("--count", type=int, default=None, help="stop after N samples")
+    pt = add("plot", "draw a recorded file to a PNG")
+    pt.add_argument("file")
+    pt.add_argument("-o", "--output", required=True, metavar="PNG")
+    return ap
+
+
+def parse_value(text: str) -> object:
+    """A number from the command line (int when written as one); other text is passed on to be refused."""
+    t = text.strip()
+    for conv in (int, float):
+        try:
+            return conv(t)
+        except ValueError:
+            pass
+    return t
+
+
+def _fmt(x) -> str:
+    if isinstance(x, float):
+        return f"{x:.6g}"
+    return str(x)
+
+
+def _print_param(e: dict) -> None:
+    unit = f" {e['unit']}" if e.get("unit") else ""
+    print(f"{e['name']} = {_fmt(e['value'])}{unit}   ({e['type']}, {_fmt(e['min'])} .. {_fmt(e['max'])}, "
+          f"default {_fmt(e['default'])}) {e.get('description', '')}")
+
+
+def _emit(as_json: bool, obj, text: str | None = None) -> None:
+    if as_json:
+        print(json.dumps(obj))
+    elif text is not None:
+        print(text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    as_json = getattr(args, "json", False)
+    try:
+        return _run(args, as_json)
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:  # `vtav gcs watch --json | head`: the reader has had enough
+        try:
+            sys.stdout = open(os.devnull, "w")
+        except OSError:
+            pass
+        return 0
+    except EndpointError as e:
+        print(f"vtav gcs: {e}", file=sys.stderr)
+        _emit(as_json, {"ok": False, "error": str(e)})
+        return 2
+    except Exception as e:
+        from gcs.client import GcsError
+
+        if not isinstance(e, GcsError):
+            raise
+        print(f"vtav gcs: {e}", file=sys.stderr)
+        _emit(as_json, {"ok": False, "error": str(e), "exit_code": e.exit_code})
+        return e.exit_code
+
+
+def _run(args, as_json: bool) -> int:
+    if args.cmd == "plot":
+        from gcs.plot import plot
+
+        out = plot(args.file, args.output)
+        _emit(as_json, {"ok": True, "png": str(out)}, f"figure: {out}")
+        return 0
+    if args.cmd == "record":
+        from gcs.record import file_format
+
+        file_format(args.file)  # refuse a bad suffix before connecting
+    from gcs.client import Client
+
+    connect = getattr(args, "connect", None) or [DEFAULT_CONNECT]
+    with Client(connect, vehicle=getattr(args, "vehicle", None), timeout=getattr(args, "timeout", 3.0)) as cl:
+        return _command(cl, args, as_json)
+
+
+def _command(cl, args, as_json: bool) -> int:
+    from gcs.client import NoVehicle
+
+    cmd = args.cmd
+    if cmd == "list":
+        alive = cl.vehicles()
+        if not alive:
+            raise NoVehicle(f"no vehicle alive via {', '.join(cl.connect)} (is `vtav sitl` running?)")
+        st = cl.statuses()
+        rows = [{"vehicle": v, "status": st.get(v)} for v in alive]
+        if as_json:
+            print(json.dumps(rows))
+        for r in rows if not as_json else []:
+            s = r["status"] or {}
+            fs = ", ".join(s.get("failsafe") or []) or "none"
+            print(f"{r['vehicle']:12s} {'ARMED' if s.get('armed') else 'disarmed':9s} phase "
+                  f"{s.get('phase', '?'):9s} controller {s.get('controller', '?'):4s} failsafe "
+                  f"{fs:10s} link {'ok' if s.get('link_ok') else 'LOST'}")
+        return 0
+    if cmd == "status":
+        s = cl.status()
+        _emit(as_json, s, "\n".join(f"{k:18s} {_fmt(v)}" for k, v in s.items()))
+        return 0
+    if cmd == "watch":
+        from gcs.watch import watch_json, watch_table
+
+        (watch_json if as_json else watch_table)(cl, args.count)
+        return 0
+    if cmd == "param":
+        if args.op == "list":
+            entries = [e for e in cl.params() if e["name"].startswith(args.prefix.upper())]
+            if as_json:
+                print(json.dumps(entries))
+            else:
+                for e in entries:
+                    _print_param(e)
+            return 0
+        if args.op == "get":
+            e = cl.get_param(args.name)
+            _emit(as_json, e)
+            if not as_json:
+                _print_param(e)
+            return 0
+        e = cl.set_param(args.name, parse_value(args.value))
+        _emit(as_json, e, f"{cl.vehicle}: {e['name']} {_fmt(e['old'])} -> {_fmt(e['value'])}")
+        return 0
+    if cmd == "setpoint":
+        vals = {"roll_rad": args.roll_deg, "pitch_rad": args.pitch_deg}
+        vals = {k: math.radians(v) for k, v in vals.items() if v is not None}
+        if args.height_m is not None:
+            vals["height_m"] = args.height_m
+        if not vals:
+            print("vtav gcs setpoint: give --roll-deg, --pitch-deg and/or --height-m", file=sys.stderr)
+            return 2
+        res = cl.setpoint(**vals)
+        h = res.get("height_m")
+        _emit(as_json, res, f"{cl.vehicle}: setpoint roll {math.degrees(res['roll_rad']):+.2f} deg, pitch "
+              f"{math.degrees(res['pitch_rad']):+.2f} deg, height {'-' if h is None else f'{h:.2f} m'}")
+        return 0
+    if cmd in ("arm", "disarm", "reset-adaptation", "controller"):
+        if cmd == "controller":
+            res = cl.controller(args.kind)
+            text = f"{cl.vehicle}: controller {res}"
+        else:
+            res = getattr(cl, cmd.replace("-", "_"))()
+            text = f"{cl.vehicle}: {({'arm': 'armed', 'disarm': 'disarmed'}).get(cmd, 'adaptation reset')}"
+        _emit(as_json, {"ok": True, "vehicle": cl.vehicle, "command": cmd, "result": res}, text)
+        return 0
+    if cmd == "record":
+        from gcs.record import record
+
+        n = record(cl, args.file, duration=args.duration, count=args.count)
+        _emit(as_json, {"ok": n > 0, "file": args.file, "samples": n},
+              f"recorded {n} telemetry samples of {cl.vehicle} to {args.file}")
+        if n == 0:
+            raise NoVehicle(f"no telemetry from {cl.vehicle} was recorded")
+        return 0
+    raise AssertionError(cmd)

@@ -1,0 +1,307 @@
+"""The Python ground-station client over zenoh (the CLI is built on it): vehicles, parameters, commands,
+setpoints, telemetry and status. Every refusal, timeout or missing vehicle raises a GcsError."""
+
+from __future__ import annotations
+
+import math
+import queue
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+from protocols import zenoh_keys as zk
+from protocols.zenoh_session import DEFAULT_CONNECT, open_session
+
+
+class GcsError(RuntimeError):
+    """A failed ground-station operation; ``exit_code`` is what the CLI exits with."""
+
+    exit_code = 1
+
+
+class Refused(GcsError):
+    """The vehicle (or the client's own check) refused the request; the message says why."""
+
+    exit_code = 1
+
+
+class NoVehicle(GcsError):
+    """No (or no such, or more than one) vehicle is alive."""
+
+    exit_code = 3
+
+
+class Timeout(GcsError):
+    """The vehicle is alive but did not answer in time."""
+
+    exit_code = 4
+
+
+class Client:
+    """A zenoh session of the GCS, addressing one vehicle (``vehicle``, or the only one alive).
+
+    Parameters
+    ----------
+    connect : str or list of str
+        Endpoint(s) to connect to (default ``tcp/127.0.0.1:7447``, where a local ``vtav sitl`` listens);
+        comma-separated lists are accepted.
+    vehicle : str, optional
+        Vehicle id; without it, the only vehicle alive is used.
+    timeout : float
+        Seconds to wait for a reply.
+    """
+
+    def __init__(self, connect: str | list[str] | None = DEFAULT_CONNECT, *, vehicle: str | None = None,
+                 timeout: float = 3.0, listen: str | None = None) -> None:
+        if vehicle is not None:
+            zk.check_vehicle_id(vehicle)
+        self.connect = connect
+        self.timeout = float(timeout)
+        self._vehicle = vehicle
+        self._meta: dict[str, dict[str, dict]] = {}
+        self.session = open_session(connect=connect, listen=listen)
+
+    def close(self) -> None:
+        self.session.close()
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # --- vehicles ------------------------------------------------------------------------------------
+    def vehicles(self, timeout: float | None = None) -> list[str]:
+        """The ids of the vehicles alive (their liveliness tokens), sorted."""
+        t = self.timeout if timeout is None else timeout
+        found: set[str] = set()
+        deadline = time.monotonic() + min(t, 1.0)
+        for _attempt in range(3):  # a fresh session may need a moment before its first route exists
+            for reply in self.session.liveliness().get(zk.ALIVE_ANY, timeout=t):
+                if reply.ok is not None:
+                    vid = zk.vehicle_of(reply.ok.key_expr)
+                    if vid:
+                        found.add(vid)
+            if found or time.monotonic() >= deadline:
+                break
+            time.sleep(0.2)
+        return sorted(found)
+
+    def is_alive(self, vehicle: str) -> bool:
+        return vehicle in self.vehicles()
+
+    @property
+    def vehicle(self) -> str:
+        """The addressed vehicle id (resolved once: the only one alive when none was given)."""
+        if self._vehicle is None:
+            alive = self.vehicles()
+            if not alive:
+                raise NoVehicle(f"no vehicle alive via {_where(self.connect)} (is `vtav sitl` running? "
+                                "check --connect)")
+            if len(alive) > 1:
+                raise NoVehicle(f"{len(alive)} vehicles are alive ({', '.join(alive)}); choose one with "
+                                "--vehicle ID")
+            self._vehicle = alive[0]
+        return self._vehicle
+
+    def watch_vehicles(self, callback: Callable[[str, bool], None]):
+        """Call ``callback(vehicle_id, alive)`` as vehicles appear and vanish (those alive now first).
+
+        Returns the liveliness subscriber; ``undeclare()`` it to stop.
+        """
+        import zenoh
+
+        def on_sample(sample) -> None:
+            vid = zk.vehicle_of(sample.key_expr)
+            if vid:
+                callback(vid, sample.kind == zenoh.SampleKind.PUT)
+
+        return self.session.liveliness().declare_subscriber(zk.ALIVE_ANY, on_sample, history=True)
+
+    # --- requests ------------------------------------------------------------------------------------
+    def request(self, key: str, payload: bytes) -> dict:
+        """Send one query, return the decoded acknowledgement; Refused / Timeout / NoVehicle otherwise."""
+        for reply in self.session.get(key, payload=payload, timeout=self.timeout):
+            if reply.ok is not None:
+                return _decode_reply(reply.ok.payload, key)
+            body = _decode_reply(reply.err.payload, key, error=True)
+            raise Refused(body.get("error") or f"{key}: refused without a reason")
+        vid = zk.vehicle_of(key)
+        if vid and vid not in self.vehicles(timeout=min(self.timeout, 1.0)):
+            raise NoVehicle(f"vehicle {vid!r} is not alive via {_where(self.connect)}")
+        raise Timeout(f"{key}: no reply within {self.timeout:g} s (the vehicle is alive but did not answer)")
+
+    def status(self) -> dict:
+        """The vehicle's current status (see docs/protocol.md)."""
+        return self.request(zk.status_key(self.vehicle), zk.encode({}))["status"]
+
+    def statuses(self) -> dict[str, dict]:
+        """Status of every vehicle that answers, by id (one query to all)."""
+        out = {}
+        for reply in self.session.get(zk.STATUS_ANY, payload=zk.encode({}), timeout=self.timeout):
+            if reply.ok is not None:
+                try:
+                    st = _decode_reply(reply.ok.payload, zk.STATUS_ANY)["status"]
+                    out[st["vehicle"]] = st
+                except (GcsError, KeyError, TypeError):
+                    continue
+        return out
+
+    # --- parameters ----------------------------------------------------------------------------------
+    def params(self, refresh: bool = False) -> list[dict]:
+        """All parameters with their metadata and values (name, value, type, default, min, max, unit, ...)."""
+        reply = self.request(zk.param_query_key(self.vehicle), zk.param_request("list"))
+        entries = reply.get("params")
+        if not isinstance(entries, list):
+            raise Refused("param list: the reply has no parameter list")
+        self._meta[self.vehicle] = {e["name"]: e for e in entries}
+        return entries
+
+    def get_param(self, name: str) -> dict:
+        """One parameter with its metadata; Refused naming close matches when unknown."""
+        entry = self.request(zk.param_query_key(self.vehicle), zk.param_request("get", name))["param"]
+        self._meta.setdefault(self.vehicle, {})[name] = entry
+        return entry
+
+    def check_param(self, name: str, value: object) -> float | int:
+        """Validate ``value`` against the parameter's metadata from the vehicle (fetched once)."""
+        meta = self._meta.get(self.vehicle, {}).get(name) or self.get_param(name)
+        try:
+            return zk.check_param_value(meta, value)
+        except zk.PayloadError as e:
+            raise Refused(f"{e} (checked by the GCS; nothing was sent)") from None
+
+    def set_param(self, name: str, value: object, check: bool = True) -> dict:
+        """Set a parameter (checked here, then by the autopilot); returns the new entry and ``old``."""
+        if check:
+            value = self.check_param(name, value)
+        reply = self.request(zk.param_query_key(self.vehicle), zk.param_request("set", name, value))
+        entry = dict(reply["param"])
+        self._meta.setdefault(self.vehicle, {})[name] = entry
+        entry["old"] = reply.get("old")
+        return entry
+
+    # --- commands and setpoints ----------------------------------------------------------------------
+    def command(self, command: str, **args: Any) -> Any:
+        """Send a command; returns its result (arm/disarm/reset_adaptation: true, controller: the kind)."""
+        return self.request(zk.command_key(self.vehicle), zk.command_request(command, **args)).get("result")
+
+    def arm(self) -> Any:
+        return self.command("arm")
+
+    def disarm(self) -> Any:
+        return self.command("disarm")
+
+    def controller(self, kind: str) -> Any:
+        if kind not in zk.CONTROLLER_KINDS:
+            raise Refused(f"controller {kind!r} is not known; accepted: {', '.join(zk.CONTROLLER_KINDS)}")
+        return self.command("controller", kind=kind)
+
+    def reset_adaptation(self) -> Any:
+        return self.command("reset_adaptation")
+
+    def setpoint(self, roll_rad: float | None = None, pitch_rad: float | None = None,
+                 height_m: float | None = None) -> dict:
+        """Set roll/pitch (rad, paper frame) and/or height (m, needs height hold); returns what is in use."""
+        msg = {k: v for k, v in (("roll_rad", roll_rad), ("pitch_rad", pitch_rad), ("height_m", height_m))
+               if v is not None}
+        try:
+            zk.parse_setpoint(msg)
+        except zk.PayloadError as e:
+            raise Refused(f"{e} (checked by the GCS; nothing was sent)") from None
+        return self.request(zk.setpoint_key(self.vehicle), zk.setpoint_request(**msg)).get("result")
+
+    # --- streams -------------------------------------------------------------------------------------
+    def telemetry(self, count: int | None = None, duration: float | None = None,
+                  first_timeout: float | None = None) -> Iterator[dict]:
+        """Telemetry samples of the vehicle as they arrive, until ``count`` or ``duration`` (or forever).
+
+        Raises Timeout when no sample arrives for ``first_timeout`` (default: the client timeout).
+        """
+        yield from self._stream(zk.telemetry_key(self.vehicle), count, duration, first_timeout)
+
+    def status_stream(self, count: int | None = None, duration: float | None = None) -> Iterator[dict]:
+        """Status samples as they are published (TEL_STATUS_HZ)."""
+        yield from self._stream(zk.status_key(self.vehicle), count, duration, None)
+
+    def _stream(self, key: str, count, duration, first_timeout) -> Iterator[dict]:
+        q: queue.Queue = queue.Queue(maxsize=10000)
+
+        def on_sample(sample) -> None:
+            try:
+                q.put_nowait(sample.payload.to_bytes())
+            except queue.Full:
+                pass
+
+        sub = self.session.declare_subscriber(key, on_sample)
+        try:
+            n = 0
+            end = time.monotonic() + duration if duration is not None else math.inf
+            wait = self.timeout if first_timeout is None else first_timeout
+            while (count is None or n < count) and time.monotonic() < end:
+                try:
+                    data = q.get(timeout=max(0.0, min(wait, end - time.monotonic())))
+                except queue.Empty:
+                    if time.monotonic() >= end:
+                        break
+                    raise Timeout(f"{key}: no sample for {wait:g} s") from None
+                try:
+                    msg = zk.decode(data, key)
+                except zk.PayloadError:
+                    continue  # not ours to judge; skip it
+                n += 1
+                yield msg
+        finally:
+            sub.undeclare()
+
+
+def _where(connect) -> str:
+    if connect is None:
+        return "the zenoh network"
+    return ", ".join([connect] if isinstance(connect, str) else list(connect))
+
+
+def _decode_reply(zbytes, key: str, error: bool = False) -> dict:
+    try:
+        body = zk.decode(zbytes.to_bytes() if zbytes is not None else None, f"reply on {key}")
+    except zk.PayloadError as e:
+        raise Refused(f"unreadable reply: {e}") from None
+    if not error and body.get("ok") is not True:
+        raise Refused(body.get("error") or f"{key}: the reply is not an acknowledgement")
+    return body
+
+
+class Collector:
+    """Keeps the latest telemetry and status of a vehicle, from zenoh's callbacks (for the live table)."""
+
+    def __init__(self, client: Client) -> None:
+        self.client = client
+        self.telemetry: dict | None = None
+        self.status: dict | None = None
+        self.samples = 0
+        self._subs = []
+
+    def start(self) -> None:
+        s, vid = self.client.session, self.client.vehicle
+
+        def keep(attr):
+            def cb(sample) -> None:
+                try:
+                    msg = zk.decode(sample.payload.to_bytes())
+                except zk.PayloadError:
+                    return
+                setattr(self, attr, msg)
+                if attr == "telemetry":
+                    self.samples += 1
+            return cb
+
+        self._subs = [s.declare_subscriber(zk.telemetry_key(vid), keep("telemetry")),
+                      s.declare_subscriber(zk.status_key(vid), keep("status"))]
+        try:
+            self.status = self.status or self.client.status()  # do not wait for the first publication
+        except GcsError:
+            pass
+
+    def stop(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()

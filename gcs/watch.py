@@ -1,0 +1,95 @@
+"""`vtav gcs watch`: a live table of one vehicle refreshed in place, or telemetry as JSON lines."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from typing import TextIO
+
+from gcs.client import Client, Collector
+
+
+def _deg(x) -> str:
+    return f"{math.degrees(x):+8.2f}°" if isinstance(x, int | float) else f"{'-':>9s}"
+
+
+def _num(x, fmt: str = "8.2f") -> str:
+    return format(x, fmt) if isinstance(x, int | float) and not isinstance(x, bool) else f"{'-':>8s}"
+
+
+def render(tel: dict | None, status: dict | None) -> list[str]:
+    """The lines of the live table for the latest telemetry and status (either may be None)."""
+    lines = []
+    if status:
+        fs = ", ".join(status.get("failsafe") or []) or "none"
+        lines.append(f"vehicle {status.get('vehicle')}  {'ARMED' if status.get('armed') else 'disarmed'}  "
+                     f"phase {status.get('phase')}  controller {status.get('controller')}  "
+                     f"estimator {status.get('estimator')}  failsafe {fs}  "
+                     f"link {'ok' if status.get('link_ok') else 'LOST'}")
+    else:
+        lines.append("(no status yet)")
+    if not tel:
+        lines.append("(no telemetry yet)")
+        return lines
+    ref_h = tel.get("ref_height_m")
+    lines += [
+        f"seq {tel.get('seq')}  t {_num(tel.get('t_s'), '.2f')} s  (angles in the paper's frame)",
+        f"{'':12s}{'roll':>9s} {'pitch':>9s}",
+        f"{'attitude':12s}{_deg(tel.get('roll_rad'))} {_deg(tel.get('pitch_rad'))}   yaw "
+        f"{_deg(tel.get('yaw_rad'))}",
+        f"{'setpoint':12s}{_deg(tel.get('ref_roll_rad'))} {_deg(tel.get('ref_pitch_rad'))}   height "
+        f"{_num(tel.get('height_m'))} m (setpoint {_num(ref_h) if ref_h is not None else '-'} m)",
+        f"{'rate °/s':12s}{_deg(tel.get('p_rad_s'))} {_deg(tel.get('q_rad_s'))}",
+        f"{'K':12s} {_num(tel.get('k_roll'))}  {_num(tel.get('k_pitch'))}   bound "
+        f"{'active' if tel.get('k_bound_active') else 'no'}",
+        f"{'y_a':12s} {_num(tel.get('y_a_roll'), '8.4f')}  {_num(tel.get('y_a_pitch'), '8.4f')}",
+        f"{'v rad/s²':12s} {_num(tel.get('v_roll'), '8.3f')}  {_num(tel.get('v_pitch'), '8.3f')}   v_z "
+        f"{_num(tel.get('v_z'), '.3f')}",
+        f"{'rotors':12s} {_num(tel.get('cmd0_rad_s'))}  {_num(tel.get('cmd1_rad_s'))}  "
+        f"{_num(tel.get('cmd2_rad_s'))} rad/s",
+        f"{'estimator':12s} error {_deg(tel.get('est_err_rad'))}  tilt std {_deg(tel.get('tilt_std_rad'))}",
+        f"{'loop':12s} period {_num((tel.get('loop_period_s') or 0) * 1e3, '.3f')} ms  jitter "
+        f"{_num((tel.get('loop_jitter_s') or 0) * 1e3, '.3f')} ms  compute "
+        f"{_num(tel.get('loop_compute_us'), '.0f')} us (max {_num(tel.get('loop_compute_max_us'), '.0f')})"
+        f"  late {tel.get('loop_late')}",
+    ]
+    return lines
+
+
+def watch_json(client: Client, count: int | None, out: TextIO = sys.stdout) -> int:
+    """Print telemetry samples as JSON lines (``count`` of them, or until interrupted); returns how many."""
+    n = 0
+    for msg in client.telemetry(count=count):
+        out.write(json.dumps(msg) + "\n")
+        out.flush()
+        n += 1
+    return n
+
+
+def watch_table(client: Client, count: int | None, out: TextIO = sys.stdout, refresh_hz: float = 10.0) -> int:
+    """Redraw the table in place (on a terminal) at ``refresh_hz`` until ``count`` samples or interrupted."""
+    tty = out.isatty()
+    coll = Collector(client)
+    coll.start()
+    shown = 0
+    try:
+        deadline = time.monotonic() + client.timeout
+        while coll.telemetry is None:
+            if time.monotonic() > deadline:
+                from gcs.client import Timeout
+
+                raise Timeout(f"vehicle {client.vehicle}: no telemetry for {client.timeout:g} s")
+            time.sleep(0.05)
+        while count is None or coll.samples < count:
+            lines = render(coll.telemetry, coll.status)
+            if tty and shown:
+                out.write(f"\x1b[{shown}F\x1b[J")  # back to the table's first line, clear below
+            out.write("\n".join(lines) + "\n")
+            out.flush()
+            shown = len(lines) if tty else 0
+            time.sleep(1.0 / refresh_hz)
+    finally:
+        coll.stop()
+    return coll.samples

@@ -1,0 +1,339 @@
+"""Zenoh key expressions and JSON payload schemas (schema 1), declared once for the autopilot and the GCS.
+
+Every key is under ``vtav/<vehicle id>/``. Payloads are UTF-8 JSON objects with ``"schema": 1``; the
+encoders write non-finite floats as ``null`` and the decoders refuse, with a message that says why,
+anything that is not such an object or carries fields that are not accepted. docs/protocol.md describes
+every key and field.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import numbers
+import re
+from collections.abc import Mapping
+from typing import Any
+
+SCHEMA_VERSION = 1
+PREFIX = "vtav"
+MAX_PAYLOAD_BYTES = 65536
+SETPOINT_MAX_TILT_RAD = 0.8  # the autopilot refuses roll/pitch setpoints beyond this (autopilot/core.py)
+VEHICLE_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
+
+COMMANDS: dict[str, tuple[str, ...]] = {  # command -> its accepted arguments
+    "arm": (),
+    "disarm": (),
+    "controller": ("kind",),
+    "reset_adaptation": (),
+}
+CONTROLLER_KINDS = ("sac", "pid")
+PARAM_OPS = ("list", "get", "set")
+
+#: Telemetry fields in payload (and CSV column) order: name, unit, meaning. Angles in the paper's frame.
+TELEMETRY_FIELDS: tuple[tuple[str, str, str], ...] = (
+    ("schema", "", "payload schema version"),
+    ("vehicle", "", "vehicle id"),
+    ("seq", "", "sample counter since the autopilot started"),
+    ("wall_time_s", "s", "autopilot's wall clock (Unix time) when the sample was taken"),
+    ("time_usec", "us", "time of the sensor sample of the step (simulation clock)"),
+    ("t_s", "s", "time since release (-1 before release)"),
+    ("armed", "", "true when the outputs are live"),
+    ("controller", "", "attitude law: sac or pid"),
+    ("roll_rad", "rad", "estimated roll, paper frame (= NED roll)"),
+    ("pitch_rad", "rad", "estimated pitch, paper frame (= -NED pitch)"),
+    ("yaw_rad", "rad", "estimated yaw, paper frame (= -NED yaw)"),
+    ("p_rad_s", "rad/s", "estimated roll rate, paper frame (= FRD p)"),
+    ("q_rad_s", "rad/s", "estimated pitch rate, paper frame (= -FRD q)"),
+    ("r_rad_s", "rad/s", "estimated yaw rate, paper frame (= -FRD r)"),
+    ("height_m", "m", "estimated height above the first GPS fix (up)"),
+    ("ref_roll_rad", "rad", "operator roll setpoint, paper frame"),
+    ("ref_pitch_rad", "rad", "operator pitch setpoint, paper frame"),
+    ("ref_height_m", "m", "height setpoint (null until height hold has one)"),
+    ("k_roll", "", "adaptive gain K used in the last step, roll axis (null for PID)"),
+    ("k_pitch", "", "adaptive gain K used in the last step, pitch axis (null for PID)"),
+    ("k_bound_active", "", "true when K sits at its bound on either axis"),
+    ("y_a_roll", "", "augmented output y_a, roll axis (null for PID)"),
+    ("y_a_pitch", "", "augmented output y_a, pitch axis (null for PID)"),
+    ("v_roll", "rad/s^2", "controller output v, roll axis"),
+    ("v_pitch", "rad/s^2", "controller output v, pitch axis"),
+    ("v_z", "", "height-hold output to the mixer"),
+    ("cmd0_rad_s", "rad/s", "rotor speed command, fan 0 (front)"),
+    ("cmd1_rad_s", "rad/s", "rotor speed command, fan 1"),
+    ("cmd2_rad_s", "rad/s", "rotor speed command, fan 2"),
+    ("est_err_rad", "rad", "hypot of the roll and pitch estimation errors against the simulator's truth "
+                           "(null when the simulator sends no truth)"),
+    ("tilt_std_rad", "rad", "estimator's 1-sigma tilt uncertainty"),
+    ("loop_cycles", "", "control steps so far"),
+    ("loop_period_s", "s", "mean wall-clock period of the control loop"),
+    ("loop_jitter_s", "s", "standard deviation of the loop period"),
+    ("loop_compute_us", "us", "mean compute time of a step"),
+    ("loop_compute_max_us", "us", "longest compute time of a step"),
+    ("loop_late", "", "steps that came more than 1.5 periods after the previous one"),
+)
+TELEMETRY_NAMES: tuple[str, ...] = tuple(f[0] for f in TELEMETRY_FIELDS)
+
+#: Status fields: name, unit, meaning.
+STATUS_FIELDS: tuple[tuple[str, str, str], ...] = (
+    ("schema", "", "payload schema version"),
+    ("vehicle", "", "vehicle id"),
+    ("seq", "", "status counter since the autopilot started"),
+    ("wall_time_s", "s", "autopilot's wall clock (Unix time)"),
+    ("armed", "", "true when the outputs are live"),
+    ("phase", "", "simulator phase: waiting, hold, flight or finished"),
+    ("controller", "", "attitude law: sac or pid"),
+    ("estimator", "", "imu (the EKF) or truth"),
+    ("aligned", "", "true when the estimator has aligned"),
+    ("arm_refusal", "", "why the last automatic arming was refused (null when none)"),
+    ("failsafe", "", "names of the tripped failsafe monitors (empty list when none)"),
+    ("failsafe_trips", "", "failsafe trips so far"),
+    ("height_hold", "", "true when height hold (HGT_HOLD_EN) is on"),
+    ("lockstep", "", "true in lockstep, false in real time"),
+    ("rate_hz", "Hz", "control rate"),
+    ("tel_rate_hz", "Hz", "telemetry rate in use (TEL_RATE_HZ, at most the control rate)"),
+    ("sensor_age_s", "s", "wall time since the last sensor sample (null before the first)"),
+    ("link_ok", "", "true while sensor samples arrive within FS_SENS_TO"),
+    ("link", "", "simulator link counters (datagrams_in, datagrams_out, dropped, ...)"),
+    ("commands_applied", "", "commands applied at step boundaries so far (from every source)"),
+    ("requests_refused", "", "zenoh requests refused so far"),
+    ("last_refusal", "", "message of the last refused zenoh request (null when none)"),
+)
+STATUS_NAMES: tuple[str, ...] = tuple(f[0] for f in STATUS_FIELDS)
+
+
+class PayloadError(ValueError):
+    """A zenoh payload or request that is not accepted; the message says why and what is accepted."""
+
+
+# --- key expressions ----------------------------------------------------------------------------------
+
+def check_vehicle_id(vehicle_id: object) -> str:
+    """``vehicle_id`` if it can be one key chunk (letters, digits, ``_``, ``-``; 1..32), else PayloadError."""
+    if not isinstance(vehicle_id, str) or not VEHICLE_ID_RE.match(vehicle_id):
+        raise PayloadError(f"vehicle id {vehicle_id!r} is not accepted; accepted: 1 to 32 letters, digits, "
+                           "'_' or '-'")
+    return vehicle_id
+
+
+def _key(vehicle_id: str, leaf: str) -> str:
+    return f"{PREFIX}/{check_vehicle_id(vehicle_id)}/{leaf}"
+
+
+def alive_key(vehicle_id: str) -> str:
+    """Liveliness token of a vehicle."""
+    return _key(vehicle_id, "alive")
+
+
+def telemetry_key(vehicle_id: str) -> str:
+    """Telemetry stream (put) of a vehicle."""
+    return _key(vehicle_id, "telemetry")
+
+
+def status_key(vehicle_id: str) -> str:
+    """Status stream (put) of a vehicle; also a queryable answering with the current status."""
+    return _key(vehicle_id, "status")
+
+
+def param_query_key(vehicle_id: str) -> str:
+    """Parameter queryable (list, get, set) of a vehicle."""
+    return _key(vehicle_id, "param")
+
+
+def command_key(vehicle_id: str) -> str:
+    """Command queryable (arm, disarm, controller, reset_adaptation) of a vehicle."""
+    return _key(vehicle_id, "command")
+
+
+def setpoint_key(vehicle_id: str) -> str:
+    """Setpoint queryable (acknowledged) and subscriber (put, unacknowledged) of a vehicle."""
+    return _key(vehicle_id, "setpoint")
+
+
+ALIVE_ANY = f"{PREFIX}/*/alive"
+STATUS_ANY = f"{PREFIX}/*/status"
+
+
+def vehicle_of(key: object) -> str | None:
+    """The vehicle id in a ``vtav/<id>/...`` key, or None if the key is not one of ours."""
+    parts = str(key).split("/")
+    if len(parts) < 3 or parts[0] != PREFIX or not VEHICLE_ID_RE.match(parts[1]):
+        return None
+    return parts[1]
+
+
+# --- encoding -----------------------------------------------------------------------------------------
+
+def _finite(x: Any) -> Any:
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite(v) for v in x]
+    return x
+
+
+def encode(message: Mapping[str, Any]) -> bytes:
+    """UTF-8 JSON of ``message`` with ``"schema": 1`` first; non-finite floats become ``null``."""
+    body = {"schema": SCHEMA_VERSION}
+    body.update({k: v for k, v in message.items() if k != "schema"})
+    return json.dumps(_finite(body), separators=(",", ":"), allow_nan=False).encode("utf-8")
+
+
+def decode(data: bytes | bytearray | memoryview | str | None, what: str = "payload") -> dict[str, Any]:
+    """The JSON object in ``data``, checked: UTF-8, JSON, an object, ``schema`` 1, at most 64 KiB.
+
+    ``NaN``/``Infinity`` literals are read as floats, so that the field checks can name them.
+    """
+    if data is None:
+        raise PayloadError(f"{what}: empty; accepted: a UTF-8 JSON object with \"schema\": {SCHEMA_VERSION}")
+    raw = data.encode("utf-8") if isinstance(data, str) else bytes(data)
+    if len(raw) > MAX_PAYLOAD_BYTES:
+        raise PayloadError(f"{what}: {len(raw)} bytes is too large; accepted: at most {MAX_PAYLOAD_BYTES}")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise PayloadError(f"{what}: not UTF-8 ({e.reason} at byte {e.start})") from None
+    try:
+        obj = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise PayloadError(f"{what}: not JSON ({e.msg} at line {e.lineno} column {e.colno})") from None
+    except RecursionError:
+        raise PayloadError(f"{what}: nested too deeply") from None
+    if not isinstance(obj, dict):
+        raise PayloadError(f"{what}: a JSON {type(obj).__name__} is not accepted; accepted: a JSON object")
+    schema = obj.get("schema")
+    if isinstance(schema, bool) or schema != SCHEMA_VERSION:
+        raise PayloadError(f"{what}: schema {schema!r} is not accepted; accepted: "
+                           f"\"schema\": {SCHEMA_VERSION}")
+    return obj
+
+
+def _fields(msg: Mapping[str, Any], accepted: tuple[str, ...], what: str) -> None:
+    extra = sorted(set(msg) - set(accepted) - {"schema"})
+    if extra:
+        raise PayloadError(f"{what}: field(s) {', '.join(map(repr, extra))} are not accepted; accepted: "
+                           f"{', '.join(accepted) or 'none besides schema'}")
+
+
+def _number(v: object, name: str, lo: float = -math.inf, hi: float = math.inf, unit: str = "") -> float:
+    if isinstance(v, bool) or not isinstance(v, numbers.Real):
+        raise PayloadError(f"{name} = {v!r} is not a number; accepted: a number from {lo:g} to {hi:g} {unit}")
+    x = float(v)
+    if not math.isfinite(x) or not lo <= x <= hi:
+        raise PayloadError(f"{name} = {x!r} is not accepted; accepted: a finite number from {lo:g} to "
+                           f"{hi:g} {unit}".rstrip())
+    return x
+
+
+# --- requests (built by the GCS, parsed by the autopilot) ---------------------------------------------
+
+def param_request(op: str, name: str | None = None, value: object = None) -> bytes:
+    """A parameter request: ``list``, ``get`` NAME or ``set`` NAME VALUE."""
+    msg: dict[str, Any] = {"op": op}
+    if name is not None:
+        msg["name"] = name
+    if op == "set":
+        msg["value"] = value
+    return encode(msg)
+
+
+def parse_param_request(msg: Mapping[str, Any]) -> tuple[str, str | None, object]:
+    """``(op, name, value)`` of a decoded parameter request, or PayloadError. No payload means ``list``."""
+    op = msg.get("op", "list")
+    if op not in PARAM_OPS:
+        raise PayloadError(f"param request: op {op!r} is not accepted; accepted: {', '.join(PARAM_OPS)}")
+    _fields(msg, {"list": ("op",), "get": ("op", "name"), "set": ("op", "name", "value")}[op],
+            f"param {op} request")
+    if op == "list":
+        return op, None, None
+    name = msg.get("name")
+    if not isinstance(name, str) or not name:
+        raise PayloadError(f"param {op} request: name {name!r} is not accepted; accepted: a parameter name "
+                           "(a string)")
+    if op == "set" and "value" not in msg:
+        raise PayloadError("param set request: no value; accepted: {\"op\": \"set\", \"name\": ..., "
+                           "\"value\": number}")
+    return op, name, msg.get("value")
+
+
+def command_request(command: str, **args: Any) -> bytes:
+    """A command request: ``arm``, ``disarm``, ``controller`` (kind=sac|pid) or ``reset_adaptation``."""
+    return encode({"command": command, **args})
+
+
+def parse_command_request(msg: Mapping[str, Any]) -> tuple[str, dict[str, Any]]:
+    """``(command, args)`` of a decoded command request, or PayloadError."""
+    cmd = msg.get("command")
+    if not isinstance(cmd, str) or cmd not in COMMANDS:
+        raise PayloadError(f"command {cmd!r} is not known; accepted: {', '.join(COMMANDS)}")
+    _fields(msg, ("command",) + COMMANDS[cmd], f"command {cmd}")
+    args = {k: msg[k] for k in COMMANDS[cmd] if k in msg}
+    if cmd == "controller" and args.get("kind") not in CONTROLLER_KINDS:
+        raise PayloadError(f"command controller: kind {args.get('kind')!r} is not accepted; accepted: "
+                           f"{', '.join(CONTROLLER_KINDS)}")
+    return cmd, args
+
+
+def setpoint_request(roll_rad: float | None = None, pitch_rad: float | None = None,
+                     height_m: float | None = None) -> bytes:
+    """A setpoint: any of roll and pitch (rad, paper frame) and height (m, needs height hold)."""
+    msg = {k: v for k, v in (("roll_rad", roll_rad), ("pitch_rad", pitch_rad), ("height_m", height_m))
+           if v is not None}
+    return encode(msg)
+
+
+def parse_setpoint(msg: Mapping[str, Any]) -> dict[str, float]:
+    """The checked setpoint fields of a decoded setpoint message, or PayloadError."""
+    _fields(msg, ("roll_rad", "pitch_rad", "height_m"), "setpoint")
+    out = {}
+    for k in ("roll_rad", "pitch_rad"):
+        if msg.get(k) is not None:
+            out[k] = _number(msg[k], f"setpoint {k}", -SETPOINT_MAX_TILT_RAD, SETPOINT_MAX_TILT_RAD, "rad")
+    if msg.get("height_m") is not None:
+        out["height_m"] = _number(msg["height_m"], "setpoint height_m", -1e4, 1e4, "m")
+    if not out:
+        raise PayloadError("setpoint: no field; accepted: any of roll_rad, pitch_rad, height_m")
+    return out
+
+
+# --- replies --------------------------------------------------------------------------------------------
+
+def ack(**fields: Any) -> bytes:
+    """An acknowledgement: ``{"schema": 1, "ok": true, ...}``."""
+    return encode({"ok": True, **fields})
+
+
+def refusal(message: str) -> bytes:
+    """A refusal: ``{"schema": 1, "ok": false, "error": message}`` (sent as a zenoh error reply)."""
+    return encode({"ok": False, "error": str(message)})
+
+
+def param_meta(definition: Any, value: float | int) -> dict[str, Any]:
+    """The metadata of one parameter as sent in ``param`` replies (from a ParamDef and its value)."""
+    return {"name": definition.name, "value": value, "type": definition.type, "default": definition.default,
+            "min": definition.min, "max": definition.max, "unit": definition.unit,
+            "description": definition.description, "symbol": definition.symbol}
+
+
+def check_param_value(meta: Mapping[str, Any], value: object) -> float | int:
+    """``value`` converted to the type in ``meta`` (a param reply entry), or PayloadError saying why.
+
+    The GCS's check before it sends; the autopilot checks again (autopilot.params.check_value).
+    """
+    name, typ, lo, hi = meta["name"], meta["type"], meta["min"], meta["max"]
+    accepted = f"{lo:g} .. {hi:g} ({typ})"
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise PayloadError(f"{name}: {value!r} is not a number; accepted: {accepted}")
+    x = float(value)
+    if not math.isfinite(x):
+        raise PayloadError(f"{name}: {x!r} is not finite; accepted: {accepted}")
+    if typ == "int":
+        if x != math.floor(x):
+            raise PayloadError(f"{name}: {x:g} is not a whole number; accepted: {accepted}")
+        out: float | int = int(x)
+    else:
+        out = x
+    if not lo <= out <= hi:
+        raise PayloadError(f"{name}: {out:g} is out of range; accepted: {accepted}")
+    return out

@@ -1,0 +1,132 @@
+"""Small scripted MAVLink peers over real UDP sockets, for testing one process against a known partner."""
+
+from __future__ import annotations
+
+import math
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from protocols import channels as ch
+from protocols.addresses import AUTOPILOT_COMPONENT_ID, SIMULATOR_COMPONENT_ID
+
+TRIM = math.sqrt(4.5 * 9.81 / 1.5)
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class ScriptedAutopilot(threading.Thread):
+    """Answers every HIL_SENSOR with a fixed command; ``script`` maps a step index to misbehaviour:
+    'drop' (ignore the first copy), 'stall' (sleep 200 ms before answering), 'garbage' (send junk first),
+    'nan' (send a NaN command first), 'silent' (stop answering from this step on)."""
+
+    def __init__(self, port: int, script: dict | None = None, omega=(TRIM, TRIM, TRIM), system_id: int = 1,
+                 timeout_s: float = 60.0) -> None:
+        super().__init__(daemon=True)
+        self.port, self.script, self.omega, self.timeout_s = port, dict(script or {}), omega, timeout_s
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=AUTOPILOT_COMPONENT_ID)
+        self.bad = mavlink.MAVLink(None, srcSystem=system_id + 40, srcComponent=AUTOPILOT_COMPONENT_ID)
+        self.steps: list[int] = []  # time_usec of every distinct sensor step answered
+        self.copies: dict[int, int] = {}
+        self.index: dict[int, int] = {}
+        self._answered: set[int] = set()
+        self.phases: list[int] = []
+        self.finished = False
+        self.stop = False
+
+    def _send(self, data: bytes) -> None:
+        self.sock.sendto(data, ("127.0.0.1", self.port))
+
+    def run(self) -> None:
+        t0 = time.monotonic()
+        controls = [w / ch.OMEGA_SCALE_RAD_S for w in self.omega] + [0.0] * 13
+        hb = mavlink.MAVLink_heartbeat_message(15, 0, 0, 0, 3, 3).pack(self.mav)
+        seen_any = False
+        silent = False
+        while not self.stop and not self.finished and time.monotonic() - t0 < self.timeout_s:
+            if not seen_any:
+                self._send(hb)
+            try:
+                data, _ = self.sock.recvfrom(65535)
+            except TimeoutError:
+                continue
+            seen_any = True
+            for m in self.mav.parse_buffer(data) or []:
+                if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == SIMULATOR_COMPONENT_ID:
+                    self.phases.append(m.custom_mode)
+                    if m.custom_mode == ch.PHASE_FINISHED:
+                        self.finished = True
+                if m.get_type() != "HIL_SENSOR":
+                    continue
+                t = m.time_usec
+                n = self.copies.get(t, 0)
+                self.copies[t] = n + 1
+                if n == 0:
+                    self.index[t] = len(self.index)
+                k = self.index[t]
+                what = self.script.get(k)
+                if what == "silent" or silent:
+                    silent = True
+                    continue
+                if what == "drop" and n == 0:
+                    continue
+                if what == "stall" and n == 0:
+                    time.sleep(0.2)
+                if what == "garbage" and n == 0:
+                    self._send(b"\x00\xfd\x07garbage-that-is-not-mavlink")
+                    frame = bytearray(mavlink.MAVLink_hil_actuator_controls_message(t, controls, 0, 1).pack(self.mav))
+                    frame[-1] ^= 0xFF  # bad CRC
+                    self._send(bytes(frame))
+                    self._send(mavlink.MAVLink_hil_actuator_controls_message(t, [0.0] * 16, 0, 1).pack(self.bad))
+                if what == "nan" and n == 0:
+                    self._send(mavlink.MAVLink_hil_actuator_controls_message(t, [math.nan] * 16, 0, 1).pack(self.mav))
+                if t not in self._answered:
+                    self._answered.add(t)
+                    self.steps.append(t)
+                self._send(mavlink.MAVLink_hil_actuator_controls_message(t, controls, 128, 1).pack(self.mav))
+
+
+def write_scenario(path: Path, **over) -> Path:
+    """A small, noise-free scenario for link tests."""
+    sim = {"kinematics": "quaternion", "start_altitude_m": 100.0, "ground": False, "hold_s": 0.0,
+           "duration": 1.0, "noise": False, "truth": True}
+    sim.update(over)
+    path.write_text(f"""
+[simulator]
+kinematics = "{sim['kinematics']}"
+start_altitude_m = {sim['start_altitude_m']}
+ground = {str(sim['ground']).lower()}
+hold_s = {sim['hold_s']}
+truth = {str(sim['truth']).lower()}
+duration_s = {{ sac = {sim['duration']}, pid = {sim['duration']} }}
+[simulator.initial]
+roll_rad = 0.05
+[simulator.sensors]
+noise = {str(sim['noise']).lower()}
+[simulator.realtime]
+stale_timeout_s = 0.2
+stale_action = "zero"
+[autopilot]
+estimator = "truth"
+""")
+    return path
+
+
+def start_sim(scenario: Path, port: int, log_dir: Path, *args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "simulator", "--scenario", str(scenario), "--listen",
+                             f"udpin:127.0.0.1:{port}", "--log-dir", str(log_dir), "--wait", "20", "--give-up", "5",
+                             *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
