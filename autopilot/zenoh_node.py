@@ -92,6 +92,9 @@ class ZenohNode:
         self._requests: queue.Queue = queue.Queue(maxsize=REQUEST_QUEUE)
         self._json = zenoh.Encoding.APPLICATION_JSON
         self._set_rate()
+        # replies go out on the concrete key (a query may have used a wildcard such as vtav/*/status)
+        self._reply_key = {"param": zk.param_query_key(self.vid), "command": zk.command_key(self.vid),
+                           "setpoint": zk.setpoint_key(self.vid), "status": zk.status_key(self.vid)}
         self.session = open_session(listen=listen, connect=connect)
         try:
             s = self.session
@@ -177,7 +180,7 @@ class ZenohNode:
         age = time.monotonic() - seen if seen is not None else None
         aligned = bool(core.est.estimate().aligned) if core.sensor_count or core.truth is not None else False
         return {
-            "vehicle": self.vid, "seq": self._status_seq, "wall_time_s": time.time(),
+            "schema": zk.SCHEMA_VERSION, "vehicle": self.vid, "seq": self._status_seq, "wall_time_s": time.time(),
             "armed": bool(core.armed), "phase": ch.PHASE_NAMES.get(core.phase, str(core.phase)),
             "controller": core.controller_kind, "estimator": core.estimator_mode, "aligned": aligned,
             "arm_refusal": core.arm_refusal, "failsafe": list(core.failsafe.names()),
@@ -228,7 +231,7 @@ class ZenohNode:
                     self._refuse(kind, f"internal error: {type(e).__name__}: {e}")
                 if query is not None:
                     if ok:
-                        query.reply(query.key_expr, reply, encoding=self._json)
+                        query.reply(self._reply_key[kind], reply, encoding=self._json)
                     else:
                         query.reply_err(reply, encoding=self._json)
             except Exception as e:

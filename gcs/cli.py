@@ -203,7 +203,8 @@ def _command(cl, args, as_json: bool) -> int:
             return 2
         res = cl.setpoint(**vals)
         h = res.get("height_m")
-        _emit(as_json, res, f"{cl.vehicle}: setpoint roll {math.degrees(res['roll_rad']):+.2f} deg, pitch "
+        _emit(as_json, {"ok": True, "vehicle": cl.vehicle, "command": "setpoint", "result": res},
+              f"{cl.vehicle}: setpoint roll {math.degrees(res['roll_rad']):+.2f} deg, pitch "
               f"{math.degrees(res['pitch_rad']):+.2f} deg, height {'-' if h is None else f'{h:.2f} m'}")
         return 0
     if cmd in ("arm", "disarm", "reset-adaptation", "controller"):

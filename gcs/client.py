@@ -137,8 +137,11 @@ class Client:
 
     def statuses(self) -> dict[str, dict]:
         """Status of every vehicle that answers, by id (one query to all)."""
+        import zenoh
+
         out = {}
-        for reply in self.session.get(zk.STATUS_ANY, payload=zk.encode({}), timeout=self.timeout):
+        for reply in self.session.get(zk.STATUS_ANY, payload=zk.encode({}), timeout=self.timeout,
+                                      target=zenoh.QueryTarget.ALL):
             if reply.ok is not None:
                 try:
                     st = _decode_reply(reply.ok.payload, zk.STATUS_ANY)["status"]

@@ -203,6 +203,9 @@ class MavlinkLink:
     def _decode(self, data: bytes, addr) -> list:
         st = self.stats
         st.datagrams_in += 1
+        if not data:  # an empty datagram holds no frame: count it like any other bad input
+            st.malformed += 1
+            return []
         msgs = self._fast_decode(data)
         if msgs is None:  # not a clean sequence of whole frames: let pymavlink's parser sort it out
             try:

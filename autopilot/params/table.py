@@ -151,13 +151,13 @@ PARAMS: tuple[ParamDef, ...] = (
              "Assumed GPS velocity noise (1 sigma)"),
     ParamDef("EST_GPS_POS_STD", "float", 0.5, 1e-4, 1000.0, "m",
              "Assumed GPS position noise (1 sigma)"),
-    ParamDef("EST_MAG_STD", "float", 0.005, 1e-6, 1.0, "gauss",
-             "Assumed magnetometer noise (1 sigma)"),
+    ParamDef("EST_MAG_STD", "float", 0.0126, 1e-6, 1.0, "gauss",
+             "Assumed magnetometer noise per sample (1 sigma; the simulator's 4e-4 G/sqrt(Hz) at 1 kHz)"),
     ParamDef("EST_GYR_NOISE", "float", 0.0003, 0.0, 1.0, "rad/s/sqrt(Hz)",
              "Assumed gyro noise density"),
     ParamDef("EST_ACC_NOISE", "float", 0.004, 0.0, 10.0, "m/s^2/sqrt(Hz)",
              "Assumed accelerometer noise density"),
-    ParamDef("EST_GBIAS_RW", "float", 1e-5, 0.0, 1.0, "rad/s^2/sqrt(Hz)",
+    ParamDef("EST_GBIAS_RW", "float", 3.9e-5, 0.0, 1.0, "rad/s^2/sqrt(Hz)",
              "Assumed gyro bias random walk"),
     # --- failsafes ---
     ParamDef("FS_SENS_TO", "float", 0.1, 0.001, 10.0, "s",
@@ -170,8 +170,9 @@ PARAMS: tuple[ParamDef, ...] = (
              "Attitude failsafe limit"),
     ParamDef("FS_EST_EN", "int", 1, 0, 1, "",
              "1 = trigger the failsafe when the estimator disagrees with itself"),
-    ParamDef("FS_EST_MAX", "float", 0.2, 0.001, 10.0, "rad",
-             "Estimator self-disagreement limit"),
+    ParamDef("FS_EST_MAX", "float", 8.0, 1.0, 1000.0, "sigma",
+             "Estimator self-disagreement limit: the largest normalised innovation (standard deviations) "
+             "before the failsafe; about 1-3 when healthy"),
     # --- telemetry ---
     ParamDef("TEL_RATE_HZ", "float", 50.0, 1.0, 1000.0, "Hz",
              "Rate of the attitude/state telemetry stream"),

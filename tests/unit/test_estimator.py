@@ -193,7 +193,7 @@ def test_innovation_check_rises_on_inconsistent_gps_velocity():
     t_rec = run.idx / RATE_HZ
     before = (t_rec > 10.0) & (t_rec < 19.95)
     during = (t_rec > 20.05) & (t_rec < 20.95)
-    after = (t_rec > 23.0)
+    after = t_rec > 23.0
     quiet = np.percentile(run.innovation[before], 99)
     assert quiet < 5.0, f"innovation {quiet:.2f} sigma with consistent GPS"
     assert run.innovation[during].min() > 10.0, f"innovation only {run.innovation[during].min():.2f} sigma"

@@ -1,0 +1,531 @@
+"""The MAVLink ground-station link against running simulator/autopilot processes, with clients written by
+others: pymavlink's ``mavutil`` and MAVProxy (from PyPI, driven through its command shell on a pipe).
+
+Heartbeat and identity, a full parameter download, sets confirmed and refused by their echo, arm/disarm
+acknowledged, unknown commands refused, streams at the requested rate (counted over a window), attitude
+setpoints, a flood of hostile datagrams that leaves the control loop alone, and signing."""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from autopilot.params import PARAMS
+from protocols.frames import euler_to_quat, quat_to_euler
+
+pytestmark = pytest.mark.sitl
+
+REPO = Path(__file__).resolve().parents[2]
+PY = sys.executable
+M = mavutil.mavlink
+N_PARAMS = len(PARAMS)
+KEY = bytes(range(65, 97))  # 32 bytes, none of them whitespace (the key file is read with strip())
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Stack:
+    """An autopilot (and, unless ``sim=False``, a simulator) in real time, with its GCS link."""
+
+    def __init__(self, logdir: Path, name: str, gcs_url: str, *ap_args: str, sim: bool = True) -> None:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        sim_port = free_udp_port()
+        self.procs: list[subprocess.Popen] = []
+        self.ap_log_path = logdir / f"{name}-autopilot.log"
+        self._files = []
+        common = ["--scenario", "hover", "--mode", "realtime"]
+        if sim:
+            f = open(logdir / f"{name}-simulator.log", "w")
+            self._files.append(f)
+            self.procs.append(subprocess.Popen(
+                [PY, "-m", "simulator", *common, "--duration", "0", "--listen", f"udpin:127.0.0.1:{sim_port}",
+                 "--wait", "60"], stdout=f, stderr=subprocess.STDOUT, env=env, cwd=REPO))
+        f = open(self.ap_log_path, "w")
+        self._files.append(f)
+        self.ap = subprocess.Popen(
+            [PY, "-m", "autopilot", *common, "--connect", f"udpout:127.0.0.1:{sim_port}", "--zenoh", "off",
+             "--gcs-link", gcs_url, *ap_args], stdout=f, stderr=subprocess.STDOUT, env=env, cwd=REPO)
+        self.procs.insert(0, self.ap)
+
+    def log(self) -> str:
+        return self.ap_log_path.read_text(errors="replace")
+
+    def stop(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=5)
+        for f in self._files:
+            f.close()
+
+
+def connect(url: str, key: bytes | None = None, wait_s: float = 15.0, component: int = 190):
+    """A mavutil client; waits for the first message so it knows where to answer (udpin)."""
+    c = mavutil.mavlink_connection(url, source_system=255, source_component=component)
+    if key is not None:
+        c.setup_signing(key, sign_outgoing=True)
+    c.target_system, c.target_component = 1, 1
+    if url.startswith("udpin"):
+        assert c.recv_match(blocking=True, timeout=wait_s) is not None, "no message from the autopilot"
+    return c
+
+
+def wait_for(c, mtype, cond=lambda m: True, timeout: float = 3.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        m = c.recv_match(type=mtype, blocking=True, timeout=max(0.01, deadline - time.monotonic()))
+        if m is not None and cond(m):
+            return m
+    return None
+
+
+def drain(c) -> None:
+    while c.recv_match(blocking=False) is not None:
+        pass
+
+
+def command(c, cmd: int, *params: float, timeout: float = 3.0):
+    p = list(params) + [0.0] * (7 - len(params))
+    c.mav.command_long_send(1, 1, cmd, 0, *p)
+    return wait_for(c, "COMMAND_ACK", lambda m: m.command == cmd, timeout)
+
+
+def param_set(c, name: str, value: float, ptype: int = M.MAV_PARAM_TYPE_REAL32, timeout: float = 3.0):
+    c.mav.param_set_send(1, 1, name.encode(), value, ptype)
+    return wait_for(c, "PARAM_VALUE", lambda m: m.param_id == name, timeout)
+
+
+def count(c, seconds: float) -> dict:
+    """Messages of each type that arrive within a window of ``seconds``."""
+    n: dict[str, int] = {}
+    end = time.monotonic() + seconds
+    while True:
+        left = end - time.monotonic()
+        if left <= 0:
+            return n
+        m = c.recv_match(blocking=True, timeout=left)
+        if m is not None:
+            n[m.get_type()] = n.get(m.get_type(), 0) + 1
+
+
+# --- the stack: one simulator/autopilot pair for the module ---------------------------------------------
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    logdir = tmp_path_factory.mktemp("gcs-mavlink")
+    port = free_udp_port()
+    s = Stack(logdir, "main", f"udpout:127.0.0.1:{port}")
+    s.gcs_port = port
+    c = connect(f"udpin:127.0.0.1:{port}", wait_s=30.0)
+    try:  # armed (the hover scenario arms itself once the estimator has aligned)
+        hb = wait_for(c, "HEARTBEAT", lambda m: m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, timeout=30.0)
+        assert hb is not None, f"the vehicle did not arm:\n{s.log()[-3000:]}"
+    finally:
+        c.close()
+    yield s
+    s.stop()
+
+
+@pytest.fixture
+def gcs(stack):
+    c = connect(f"udpin:127.0.0.1:{stack.gcs_port}")
+    yield c
+    c.close()
+
+
+def test_heartbeat_and_autopilot_version(gcs):
+    hb = wait_for(gcs, "HEARTBEAT")
+    assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
+    assert (hb.type, hb.autopilot) == (M.MAV_TYPE_TRICOPTER, M.MAV_AUTOPILOT_GENERIC)
+    assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.system_status in (M.MAV_STATE_ACTIVE, M.MAV_STATE_CRITICAL)
+    assert (hb.custom_mode >> 8) & 0xFF == 2  # simulator phase: flight
+    ack = command(gcs, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+    assert (ack.target_system, ack.target_component) == (255, 190)
+    av = wait_for(gcs, "AUTOPILOT_VERSION")
+    assert av.capabilities & M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    assert not av.capabilities & M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    assert av.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    assert av.uid & 0xFF == 1 and av.uid >> 32 == 0x56544156  # 'VTAV' and the system id
+    # the deprecated request is still answered (GCSs send it)
+    assert command(gcs, 520, 1).result == M.MAV_RESULT_ACCEPTED
+    assert wait_for(gcs, "AUTOPILOT_VERSION") is not None
+
+
+def test_full_parameter_download_and_reads(gcs):
+    gcs.mav.param_request_list_send(1, 1)
+    got = {}
+    deadline = time.monotonic() + 10.0
+    while len(got) < N_PARAMS and time.monotonic() < deadline:
+        m = gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0)
+        if m is None:
+            break
+        assert m.param_count == N_PARAMS
+        got[m.param_index] = m
+    assert sorted(got) == list(range(N_PARAMS))
+    for i, d in enumerate(PARAMS):
+        m = got[i]
+        assert m.param_id == d.name
+        if d.type == "int":  # C-cast: the integer's value as a float, typed INT32
+            assert m.param_type == M.MAV_PARAM_TYPE_INT32
+            assert m.param_value == math.floor(m.param_value) and d.min <= m.param_value <= d.max
+        else:
+            assert m.param_type == M.MAV_PARAM_TYPE_REAL32
+    by_name = {m.param_id: m for m in got.values()}
+    assert by_name["SAC_GAMMA"].param_value == 1000.0
+    assert by_name["HGT_HOLD_EN"].param_value == 1.0  # the hover scenario's override
+    # read one by name and one by index
+    gcs.mav.param_request_read_send(1, 1, b"SAC_KP", -1)
+    m = wait_for(gcs, "PARAM_VALUE", lambda m: m.param_id == "SAC_KP")
+    assert m is not None and m.param_index == 0 and m.param_value == 5.0
+    idx = [d.name for d in PARAMS].index("FS_ACTION")
+    gcs.mav.param_request_read_send(1, 1, b"", idx)
+    m = wait_for(gcs, "PARAM_VALUE", lambda m: m.param_index == idx)
+    assert m is not None and m.param_id == "FS_ACTION" and m.param_type == M.MAV_PARAM_TYPE_INT32
+
+
+def test_param_set_is_confirmed_by_its_echo_and_a_refusal_echoes_the_old_value(gcs):
+    try:
+        m = param_set(gcs, "SAC_GAMMA", 900.0)
+        assert m is not None and m.param_value == 900.0 and m.param_type == M.MAV_PARAM_TYPE_REAL32
+        m = param_set(gcs, "SAC_SIGMA", 0.002)  # comes back as the very same float32
+        assert m is not None and m.param_value == pytest.approx(0.002, rel=1e-7)
+        drain(gcs)
+        m = param_set(gcs, "SAC_GAMMA", 1e6)  # beyond its range
+        assert m is not None and m.param_value == 900.0
+        t = wait_for(gcs, "STATUSTEXT", lambda t: "SAC_GAMMA" in t.text)
+        assert t is not None and "out of range" in t.text
+        m = param_set(gcs, "SAC_GAMMA", float("nan"))
+        assert m is not None and m.param_value == 900.0
+        # an int parameter: C-cast both ways; a fraction is refused with the old value
+        m = param_set(gcs, "COM_AUTO_ARM", 1.0, M.MAV_PARAM_TYPE_INT32)
+        assert m is not None and m.param_value == 1.0 and m.param_type == M.MAV_PARAM_TYPE_INT32
+        m = param_set(gcs, "COM_AUTO_ARM", 0.5, M.MAV_PARAM_TYPE_INT32)
+        assert m is not None and m.param_value == 1.0
+        gcs.mav.param_request_read_send(1, 1, b"SAC_GAMMA", -1)
+        assert wait_for(gcs, "PARAM_VALUE", lambda m: m.param_id == "SAC_GAMMA").param_value == 900.0
+        # an unknown name: nothing to echo, a STATUSTEXT says why
+        gcs.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 1.0, M.MAV_PARAM_TYPE_REAL32)
+        assert wait_for(gcs, "STATUSTEXT", lambda t: "unknown parameter" in t.text) is not None
+    finally:
+        param_set(gcs, "SAC_GAMMA", 1000.0)
+        param_set(gcs, "SAC_SIGMA", 0.001)
+        param_set(gcs, "COM_AUTO_ARM", 0.0, M.MAV_PARAM_TYPE_INT32)
+
+
+def test_disarm_and_arm_are_acknowledged(gcs):
+    ack = command(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+    ack = command(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+    hb = wait_for(gcs, "HEARTBEAT", timeout=2.5)
+    assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    # a bad param1 is refused; an unknown command is unsupported; both are answered
+    assert command(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, 2).result == M.MAV_RESULT_DENIED
+    assert command(gcs, 31999, 1).result == M.MAV_RESULT_UNSUPPORTED
+    assert command(gcs, M.MAV_CMD_DO_SET_MODE, 1, 4).result == M.MAV_RESULT_UNSUPPORTED
+    assert command(gcs, M.MAV_CMD_REQUEST_MESSAGE, 12345).result == M.MAV_RESULT_DENIED
+
+
+def test_streams_run_at_the_requested_rate(gcs):
+    att, quat = M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+    try:
+        assert command(gcs, M.MAV_CMD_SET_MESSAGE_INTERVAL, att, 40000).result == M.MAV_RESULT_ACCEPTED
+        assert command(gcs, M.MAV_CMD_GET_MESSAGE_INTERVAL, att).result == M.MAV_RESULT_ACCEPTED
+        assert wait_for(gcs, "MESSAGE_INTERVAL", lambda m: m.message_id == att).interval_us == 40000
+        drain(gcs)
+        n = count(gcs, 3.0)
+        assert 0.7 < n.get("ATTITUDE", 0) / 75.0 < 1.3, n  # 25 Hz
+        assert 0.7 < n.get("ATTITUDE_QUATERNION", 0) / 150.0 < 1.3, n  # default: TEL_RATE_HZ = 50 Hz
+        assert 2 <= n.get("HEARTBEAT", 0) <= 4, n  # 1 Hz
+        assert n.get("SYS_STATUS", 0) >= 3 and n.get("SERVO_OUTPUT_RAW", 0) >= 15, n
+        assert command(gcs, M.MAV_CMD_SET_MESSAGE_INTERVAL, att, 10000).result == M.MAV_RESULT_ACCEPTED
+        assert command(gcs, M.MAV_CMD_SET_MESSAGE_INTERVAL, quat, -1).result == M.MAV_RESULT_ACCEPTED
+        drain(gcs)
+        n = count(gcs, 2.0)
+        assert 0.7 < n.get("ATTITUDE", 0) / 200.0 < 1.3, n  # 100 Hz
+        assert n.get("ATTITUDE_QUATERNION", 0) <= 1, n  # off
+        # a message the link does not stream is refused
+        assert command(gcs, M.MAV_CMD_SET_MESSAGE_INTERVAL, 33, 1e5).result == M.MAV_RESULT_DENIED
+    finally:
+        command(gcs, M.MAV_CMD_SET_MESSAGE_INTERVAL, att, 0)
+        command(gcs, M.MAV_CMD_SET_MESSAGE_INTERVAL, quat, 0)
+    a = wait_for(gcs, "ATTITUDE")
+    q = wait_for(gcs, "ATTITUDE_QUATERNION")
+    assert abs(a.roll) < 0.5 and abs(a.pitch) < 0.5  # NED, hovering
+    assert math.sqrt(q.q1 ** 2 + q.q2 ** 2 + q.q3 ** 2 + q.q4 ** 2) == pytest.approx(1.0, abs=1e-4)
+    s = wait_for(gcs, "SERVO_OUTPUT_RAW")
+    assert all(1000 <= v <= 2000 for v in (s.servo1_raw, s.servo2_raw, s.servo3_raw))
+    assert 1000 < s.servo1_raw < 2000  # armed, hovering: about trim (5.42 rad/s of 10 -> 1542 us)
+
+
+def test_set_attitude_target_moves_the_reference(gcs):
+    tgt = M.MAVLINK_MSG_ID_ATTITUDE_TARGET
+
+    def send(roll, pitch_ned):
+        q = euler_to_quat(roll, pitch_ned, 0.3)  # yaw is not controlled and ignored
+        gcs.mav.set_attitude_target_send(0, 1, 1, M.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE, q, 0, 0, 0, 0)
+
+    def reference(cond):
+        m = wait_for(gcs, "ATTITUDE_TARGET", lambda m: cond(quat_to_euler(*m.q)), timeout=3.0)
+        return None if m is None else quat_to_euler(*m.q)
+
+    assert command(gcs, M.MAV_CMD_SET_MESSAGE_INTERVAL, tgt, 50000).result == M.MAV_RESULT_ACCEPTED
+    try:
+        send(0.05, -0.03)
+        r = reference(lambda e: abs(e[0] - 0.05) < 1e-3)
+        assert r is not None and r[1] == pytest.approx(-0.03, abs=1e-3)
+        send(1.2, 0.0)  # beyond the accepted +-0.8 rad: refused, the reference stays
+        t = wait_for(gcs, "STATUSTEXT", lambda t: "roll_rad" in t.text)
+        assert t is not None
+        assert reference(lambda e: True)[0] == pytest.approx(0.05, abs=1e-3)
+    finally:
+        send(0.0, 0.0)
+        assert reference(lambda e: abs(e[0]) < 1e-4 and abs(e[1]) < 1e-4) is not None
+        command(gcs, M.MAV_CMD_SET_MESSAGE_INTERVAL, tgt, -1)
+
+
+def _hostile(rng: random.Random, i: int) -> bytes:
+    """Junk, broken frames, and well-formed frames with hostile contents."""
+    mav = mavutil.mavlink.MAVLink(None, srcSystem=rng.randint(1, 255), srcComponent=rng.randint(0, 255))
+    k = i % 8
+    if k == 0:
+        return os.urandom(rng.randint(1, 280))
+    if k == 1:
+        return b"\xfd" + os.urandom(rng.randint(0, 280))
+    if k == 2:
+        f = bytearray(M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mav))
+        f[-1] ^= 0x5A  # bad CRC
+        return bytes(f)
+    if k == 3:
+        return M.MAVLink_param_request_list_message(1, 1).pack(mav)[: rng.randint(1, 10)]  # truncated
+    if k == 4:
+        return M.MAVLink_param_set_message(1, 1, os.urandom(16), float("nan"), 9).pack(mav)
+    if k == 5:
+        return M.MAVLink_command_long_message(1, 1, rng.choice([400, 511, 512, 510]), 0, float("nan"),
+                                              float("inf"), 0, 0, 0, 0, 0).pack(mav)
+    if k == 6:
+        return M.MAVLink_set_attitude_target_message(0, 1, 1, 0, [float("nan")] * 4, 0, 0, 0, 0).pack(mav)
+    return M.MAVLink_param_request_read_message(7, 1, b"SAC_KP", 3).pack(mav)  # for another system
+
+
+def _flood(target, n: int, rng: random.Random, c) -> dict:
+    """Send ``n`` hostile datagrams (paced a little, about 5000/s); count what the client gets meanwhile."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    seen: dict[str, int] = {}
+    texts = []
+    try:
+        for i in range(n):
+            s.sendto(_hostile(rng, i), target)
+            if i % 100 == 99:
+                time.sleep(0.02)
+                while (m := c.recv_match(blocking=False)) is not None:
+                    seen[m.get_type()] = seen.get(m.get_type(), 0) + 1
+                    if m.get_type() == "STATUSTEXT":
+                        texts.append(m.text)
+    finally:
+        s.close()
+    seen["texts"] = texts
+    return seen
+
+
+def _status(c):
+    drain(c)
+    return wait_for(c, "SYS_STATUS", timeout=3.0)
+
+
+def test_a_flood_of_hostile_datagrams_leaves_the_control_loop_alone(gcs):
+    autopilot = next(iter(gcs.clients))  # the autopilot's GCS socket (it sends from there)
+    rng = random.Random(11)
+    n = 2500
+    # the same flood at a port nobody listens on: what the flood itself costs this 2-core machine
+    a = _status(gcs)
+    t0 = time.monotonic()
+    _flood(("127.0.0.1", free_udp_port()), n, rng, gcs)
+    control_s = time.monotonic() - t0
+    b = _status(gcs)
+    t0 = time.monotonic()
+    seen = _flood(autopilot, n, rng, gcs)
+    flood_s = time.monotonic() - t0
+    c = _status(gcs)
+    assert a is not None and b is not None and c is not None
+    control_late = b.errors_count1 - a.errors_count1
+    flood_late = c.errors_count1 - b.errors_count1
+    # every hostile datagram was counted (robust parsing may count one several times)
+    assert c.errors_comm - b.errors_comm >= n or c.errors_comm == 65535, (b, c)
+    # the link kept streaming while flooded, and the loop kept its rate: no sensor timeout, no trip
+    assert seen.get("HEARTBEAT", 0) >= int(flood_s) - 1 and seen.get("ATTITUDE", 0) >= 10 * flood_s, seen
+    assert not [t for t in seen["texts"] if "sensor_timeout" in t], seen["texts"]
+    assert c.errors_count2 == b.errors_count2
+    assert flood_late <= 2 * control_late + 100, (control_late, flood_late, control_s, flood_s)
+    # and it still answers
+    gcs.mav.param_request_read_send(1, 1, b"SAC_GAMMA", -1)
+    assert wait_for(gcs, "PARAM_VALUE", lambda m: m.param_id == "SAC_GAMMA", timeout=2.0) is not None
+
+
+# --- MAVProxy ------------------------------------------------------------------------------------------
+class Shell:
+    """MAVProxy's command shell on a pipe: send a line, wait for a pattern in what it prints."""
+
+    def __init__(self, args: list[str], cwd: Path) -> None:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.p = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                  text=True, bufsize=1, env=env, cwd=cwd)
+        self.lines: list[str] = []
+        self.cv = threading.Condition()
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
+
+    def _read(self) -> None:
+        for line in self.p.stdout:
+            with self.cv:
+                self.lines.append(line.rstrip("\n"))
+                self.cv.notify_all()
+
+    def send(self, line: str) -> int:
+        with self.cv:
+            mark = len(self.lines)
+        self.p.stdin.write(line + "\n")
+        self.p.stdin.flush()
+        return mark
+
+    def expect(self, pattern: str, since: int = 0, timeout: float = 10.0) -> re.Match:
+        rx = re.compile(pattern)
+        deadline = time.monotonic() + timeout
+        with self.cv:
+            while True:
+                for line in self.lines[since:]:
+                    if m := rx.search(line):
+                        return m
+                left = deadline - time.monotonic()
+                if left <= 0 or self.p.poll() is not None:
+                    raise AssertionError(f"MAVProxy did not print {pattern!r}; it printed:\n"
+                                         + "\n".join(self.lines[-60:]))
+                self.cv.wait(min(left, 0.2))
+
+    def close(self) -> None:
+        if self.p.poll() is None:
+            try:
+                self.p.stdin.close()
+            except OSError:
+                pass
+            try:
+                self.p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.p.terminate()
+                try:
+                    self.p.wait(timeout=5)
+                except subprocess.TimeoutExpired:
+                    self.p.kill()
+                    self.p.wait(timeout=5)
+
+
+def mavproxy_command() -> list[str]:
+    script = shutil.which("mavproxy.py") or str(Path(PY).parent / "mavproxy.py")
+    if not Path(script).exists():
+        pytest.skip("MAVProxy is not installed (pip install mavproxy)")
+    return [PY, script]
+
+
+def test_mavproxy_downloads_sets_and_arms(stack, tmp_path):
+    cmd = mavproxy_command() + [f"--master=udpin:127.0.0.1:{stack.gcs_port}", "--no-state"]
+    sh = Shell(cmd, tmp_path)
+    try:
+        sh.expect(r"Detected vehicle 1:1", timeout=30)
+        n = int(sh.expect(r"Received (\d+) parameters", timeout=30).group(1))
+        assert n == N_PARAMS
+        mark = sh.send("param watch SAC_GAMMA")
+        sh.send("param set SAC_GAMMA 900")
+        sh.expect(r"^> SAC_GAMMA=900\.0+$", since=mark)  # the echo MAVProxy waited for
+        mark = sh.send("param show SAC_GAMMA")
+        sh.expect(r"SAC_GAMMA\s+900(\.0*)?\b", since=mark)
+        mark = sh.send("param set SAC_GAMMA 1000000")
+        sh.expect(r"AP: SAC_GAMMA: 1e6 is out of range", since=mark)
+        sh.expect(r"Failed to set SAC_GAMMA to 1000000 \(invalid returned value 900\.0\)", since=mark, timeout=15)
+        mark = sh.send("disarm")
+        sh.expect(r"Got COMMAND_ACK: COMPONENT_ARM_DISARM: ACCEPTED", since=mark)
+        mark = sh.send("arm throttle")
+        sh.expect(r"Got COMMAND_ACK: COMPONENT_ARM_DISARM: ACCEPTED", since=mark)
+        mark = sh.send("param set SAC_GAMMA 1000")
+        sh.expect(r"^> SAC_GAMMA=1000\.0+$", since=mark)
+    finally:
+        sh.close()
+
+
+def test_shutdown_reports_the_link_counters(stack):
+    stack.stop()
+    log = stack.log()
+    m = re.search(r"MAVLink GCS link closed: (\d+) messages in.*refused (\d+) .*handler_errors (\d+)", log)
+    assert m is not None, log[-2000:]
+    assert int(m.group(2)) >= 2500  # the flood, counted
+    assert int(m.group(3)) == 0  # and no handler ever raised
+
+
+# --- signing -------------------------------------------------------------------------------------------
+def test_signing_serves_the_signed_client_and_refuses_the_rest(tmp_path):
+    keyfile = tmp_path / "key.bin"
+    keyfile.write_bytes(KEY)
+    port = free_udp_port()
+    st = Stack(tmp_path, "signed", f"udpin:127.0.0.1:{port}", "--signing-key", str(keyfile), sim=False)
+    clients = []
+    try:
+        url = f"udpout:127.0.0.1:{port}"
+        deadline = time.monotonic() + 20
+        while "MAVLink GCS link" not in st.log() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        # an unsigned client and one with the wrong key: refused, so never become the peer, get nothing
+        for key, comp in ((None, 191), (bytes(range(1, 33)), 192)):
+            c = connect(url, key=key, component=comp)
+            clients.append(c)
+            for _ in range(5):
+                c.mav.heartbeat_send(6, 8, 0, 0, 0)
+                c.mav.param_request_read_send(1, 1, b"SAC_KP", -1)
+        time.sleep(1.5)
+        for c in clients:
+            assert count(c, 0.3) == {}, "a refused client was answered"
+        signed = connect(url, key=KEY, component=193)
+        clients.append(signed)
+        signed.mav.heartbeat_send(6, 8, 0, 0, 0)
+        hb = wait_for(signed, "HEARTBEAT", timeout=3.0)
+        assert hb is not None and hb._signed  # signed, and the signature checked with our key
+        signed.mav.param_request_read_send(1, 1, b"SAC_KP", -1)
+        p = wait_for(signed, "PARAM_VALUE", lambda m: m.param_id == "SAC_KP")
+        assert p is not None and p._signed and p.param_value == 5.0
+        # no simulator: arming is refused until sensor data arrives, and says why
+        ack = command(signed, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert ack is not None and ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED
+        t = wait_for(signed, "STATUSTEXT", lambda t: "arming refused" in t.text)
+        assert t is not None and "sensors" in t.text
+        s = wait_for(signed, "SYS_STATUS", timeout=3.0)
+        assert s.errors_comm >= 20  # the refused frames, counted
+        for c in clients[:2]:
+            assert count(c, 0.2) == {}
+    finally:
+        for c in clients:
+            c.close()
+        st.stop()
+    m = re.search(r"MAVLink GCS link closed: .*unsigned (\d+)\)", st.log())
+    assert m is not None and int(m.group(1)) >= 20, st.log()[-2000:]
