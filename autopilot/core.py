@@ -86,6 +86,7 @@ class Autopilot:
         self.last_v = (0.0, 0.0, 0.0)
         self.last_cmd = (0.0, 0.0, 0.0)
         self.k_limit = math.inf
+        self._arm_pending = False
         self.pc = dict(params.as_dict())  # the loop's copy of the parameters, refreshed at step boundaries
         self._rebuild()
         params.subscribe(self._on_param)
@@ -274,8 +275,7 @@ class Autopilot:
             self.est.set_held(False)
             self.release_usec = None  # set by the first flight sample
             self.controller.reset()
-            if self.cfg.arm in ("release", "auto") and not self.armed:
-                self.try_arm("release", t_s)
+            self._arm_pending = self.cfg.arm in ("release", "auto") and not self.armed
 
     def on_gps(self, t_s: float, lat_deg: float, lon_deg: float, alt_m: float, vel_ned) -> None:
         if self.gps_origin is None:
@@ -309,6 +309,9 @@ class Autopilot:
         self.process_commands(t_s)
         if self.estimator_mode != "truth":
             self.est.update_imu(s.time_usec * 1e-6, s.gyro, s.accel, s.mag, s.baro_alt_m)
+        if self._arm_pending:  # at release: on this very sample, once it has been taken in
+            self._arm_pending = False
+            self.try_arm("release", t_s)
         if self.cfg.arm == "auto" and not self.armed and self.sensor_count % 100 == 0:
             self.try_arm("auto", t_s)
         e = self.est.estimate()
@@ -389,6 +392,12 @@ class Autopilot:
             msg = fs.set("estimator", val > lim, t_s, f"normalised innovation {val:.3g} > {lim:g}")
             if msg:
                 self.say(msg)
+
+    def run_time_s(self) -> float:
+        """Time of the last sample since release (negative before it)."""
+        if self.release_usec is None or self.last_sensor_usec is None:
+            return -1.0
+        return (self.last_sensor_usec - self.release_usec) * 1e-6
 
     def sensor_timeout(self, tripped: bool, t_s: float, waited_s: float) -> None:
         msg = self.failsafe.set("sensor_timeout", tripped, t_s, f"no HIL_SENSOR for {waited_s:.3f} s")

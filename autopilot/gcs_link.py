@@ -48,6 +48,8 @@ ONE_SHOT = set(STREAMS) | {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, M.MAVLINK_MSG_ID_
 TICK_MAX_S = 0.010  # the thread wakes at least this often
 DECODE_BUDGET_S = 0.0006  # time to spend decoding datagrams in one tick
 DECODE_MAX = 32  # datagrams decoded in one tick at most
+DECODE_MIN = 4  # datagrams decoded in one tick whatever they cost
+FLOOD_TICKS = 3  # ticks in a row with datagrams left waiting before the rest is dropped
 DISCARD_BUDGET_S = 0.0003  # then read-and-drop (counted as rate_limited) for at most this long
 REST_S = 0.002  # after a tick that hit its budget, sleep this long
 PARAMS_PER_TICK = 8  # PARAM_VALUEs of a full list sent in one tick
@@ -82,7 +84,8 @@ class GcsLink:
         self.link = MavlinkLink(url, system_id, component_id, signing_key=signing_key)
         self.stats = self.link.stats
         for k in ("rate_limited", "not_for_us", "handler_errors", "stream_errors", "param_unknown",
-                  "commands", "commands_refused", "param_sets", "param_sets_refused", "setpoints"):
+                  "commands", "commands_refused", "param_sets", "param_sets_refused", "setpoints",
+                  "setpoints_refused"):
             self.stats.extra[k] = 0
         self.t0 = time.monotonic()
         self.stop = threading.Event()
@@ -101,6 +104,7 @@ class GcsLink:
         self._chunk_id = 0
         self._seen = self._state_now()
         self._errors_said = 0
+        self._backlog_ticks = 0
         self._unsubscribe = core.params.subscribe(self._on_param_change)
         self._thread = threading.Thread(target=self._run, name="gcs-mavlink", daemon=True)
         signing = ", signed" if signing_key is not None else ""
@@ -119,10 +123,10 @@ class GcsLink:
         except Exception:
             pass
         s = self.stats
+        extra = ", ".join(f"{k} {v}" for k, v in s.extra.items())
         self.say(f"MAVLink GCS link closed: {s.messages_in} messages in, {s.datagrams_out} out; refused "
                  f"{s.dropped} (bad_crc {s.bad_crc}, malformed {s.malformed}, unknown {s.unknown_message}, "
-                 f"unsigned {s.unsigned_refused}), rate_limited {s.extra['rate_limited']}, "
-                 f"handler_errors {s.extra['handler_errors']}")
+                 f"unsigned {s.unsigned_refused}); {extra}")
         self.link.close()
 
     def _run(self) -> None:
@@ -163,11 +167,18 @@ class GcsLink:
 
     # --- receiving -------------------------------------------------------------------------------
     def _read(self) -> bool:
+        """Decode what is waiting, within the tick's budget; True when more is left waiting.
+
+        At least DECODE_MIN datagrams are decoded whatever they cost. Only when the budget has run out
+        for FLOOD_TICKS ticks in a row (a flood, not a burst) is the rest read and dropped, for a bounded
+        time, and counted as ``rate_limited``; otherwise it waits in the socket for the next tick.
+        """
         t0 = time.perf_counter()
         n = 0
-        while n < DECODE_MAX and time.perf_counter() - t0 < DECODE_BUDGET_S:
+        while n < DECODE_MAX and (n < DECODE_MIN or time.perf_counter() - t0 < DECODE_BUDGET_S):
             msgs = self.link.recv_nowait()
             if msgs is None:
+                self._backlog_ticks = 0
                 return False
             n += 1
             for m in msgs:
@@ -175,15 +186,16 @@ class GcsLink:
                     self._handle(m)
                 except Exception as e:
                     self._count_error("handler_errors", e)
-        # over budget: drop what is waiting, for a bounded time, and count it
+        self._backlog_ticks += 1
+        if self._backlog_ticks < FLOOD_TICKS:
+            return True
         t1 = time.perf_counter()
         sock = self.link.sock
         while time.perf_counter() - t1 < DISCARD_BUDGET_S:
             try:
                 sock.recvfrom(UDP_MAX)
-            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
-                return True
-            except OSError:
+            except OSError:  # BlockingIOError: nothing left
+                self._backlog_ticks = 0
                 return True
             self.stats.datagrams_in += 1
             self.stats.extra["rate_limited"] += 1
@@ -354,6 +366,10 @@ class GcsLink:
             self._ack(m, cmd, self.set_interval(_int(p[0]), p[1]))
         elif cmd == M.MAV_CMD_GET_MESSAGE_INTERVAL:
             mid = _int(p[0])
+            if not 0 <= mid <= 0xFFFF:
+                self.stats.extra["commands_refused"] += 1
+                self._ack(m, cmd, M.MAV_RESULT_DENIED)
+                return
             self._ack(m, cmd, M.MAV_RESULT_ACCEPTED)
             self._reply(gs.message_interval(mid, self.interval_us(mid)))
         elif cmd == M.MAV_CMD_REQUEST_MESSAGE:
@@ -459,7 +475,7 @@ class GcsLink:
             return None
         if mid == M.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
             asked = _int(param2)
-            return gs.message_interval(asked, self.interval_us(asked))
+            return gs.message_interval(asked, self.interval_us(asked)) if 0 <= asked <= 0xFFFF else None
         return self._build(mid)
 
     def _streams(self, now: float) -> None:
@@ -517,6 +533,7 @@ class GcsLink:
         q = [float(v) for v in m.q]
         n = math.sqrt(sum(v * v for v in q)) if all(math.isfinite(v) for v in q) else 0.0
         if not 0.5 < n < 1.5:
+            self.stats.extra["setpoints_refused"] += 1
             self.text(M.MAV_SEVERITY_WARNING, "SET_ATTITUDE_TARGET refused: q is not a unit quaternion",
                       key="setpoint-q")
             return
@@ -538,6 +555,7 @@ class GcsLink:
         def done(result, error):
             self._setpoint_busy = False
             if error is not None:
+                self.stats.extra["setpoints_refused"] += 1
                 self.text(M.MAV_SEVERITY_WARNING, error, key="setpoint")
             self._setpoint_next = self._setpoint_next if self._setpoint_next != sp else None
             self._submit_setpoint()

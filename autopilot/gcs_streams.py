@@ -162,7 +162,7 @@ def sys_status(core, loop, link_stats) -> object:
             enabled |= S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
         if params.get("VEL_HOLD_EN") > 0.5:
             enabled |= S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-    health = 0
+    health = S.MAV_SYS_STATUS_GEOFENCE  # there is no fence, so it is never breached (MAVProxy reads this bit)
     if core.sensor_count > 0 and not fs.get("sensor_timeout", False):
         health |= _SENSORS
     if core.gps_count > 0 or core.estimator_mode == "truth":

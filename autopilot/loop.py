@@ -122,7 +122,7 @@ class ControlLoop:
         s = Sample(t_us, (m.xgyro, m.ygyro, m.zgyro), (m.xacc, m.yacc, m.zacc), (m.xmag, m.ymag, m.zmag),
                    m.pressure_alt)
         if self.core.failsafe.active["sensor_timeout"]:
-            self.core.sensor_timeout(False, 0.0, 0.0)
+            self.core.sensor_timeout(False, self.core.run_time_s(), 0.0)
         controls = self.core.step(s)
         mode, flags = self.core.mode_flags()
         reply = hil.hil_actuator_controls(t_us, controls, mode, flags).pack(self.link.mav)
@@ -174,7 +174,7 @@ class ControlLoop:
                     self.say(f"no sensor data for {waited:.2f} s (lockstep: reported only)")
                     core.failsafe.active["sensor_timeout"] = True
             else:
-                core.sensor_timeout(True, -1.0, waited)
+                core.sensor_timeout(True, core.run_time_s(), waited)
                 mode, flags = core.mode_flags()
                 t_us = self.last_usec or 0
                 self.link.send(hil.hil_actuator_controls(t_us, core.failsafe_controls(), mode, flags))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import queue
+import threading
 import time
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -61,8 +62,11 @@ class Client:
         self._meta: dict[str, dict[str, dict]] = {}
         self.session = open_session(connect=connect, listen=listen)
 
-    def close(self) -> None:
-        self.session.close()
+    def close(self, wait: float = 1.0) -> None:
+        """Close the session; waits at most ``wait`` s (a stopped peer can hold zenoh's close for ~10 s)."""
+        t = threading.Thread(target=self.session.close, name="zenoh-close", daemon=True)
+        t.start()
+        t.join(wait)
 
     def __enter__(self) -> Client:
         return self
@@ -124,7 +128,13 @@ class Client:
         for reply in self.session.get(key, payload=payload, timeout=self.timeout):
             if reply.ok is not None:
                 return _decode_reply(reply.ok.payload, key)
-            body = _decode_reply(reply.err.payload, key, error=True)
+            try:
+                body = zk.decode(reply.err.payload.to_bytes(), key)
+            except zk.PayloadError:  # not the vehicle's refusal: zenoh's own error (its query timeout)
+                text = reply.err.payload.to_string() if reply.err.payload is not None else ""
+                if "timeout" in text.lower():
+                    break
+                raise Refused(f"{key}: zenoh error: {text[:200]}") from None
             raise Refused(body.get("error") or f"{key}: refused without a reason")
         vid = zk.vehicle_of(key)
         if vid and vid not in self.vehicles(timeout=min(self.timeout, 1.0)):

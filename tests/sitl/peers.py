@@ -130,3 +130,94 @@ def start_sim(scenario: Path, port: int, log_dir: Path, *args: str) -> subproces
     return subprocess.Popen([sys.executable, "-m", "simulator", "--scenario", str(scenario), "--listen",
                              f"udpin:127.0.0.1:{port}", "--log-dir", str(log_dir), "--wait", "20", "--give-up", "5",
                              *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+class ScriptedSimulator(threading.Thread):
+    """Plays the simulator for one autopilot: waits for its heartbeat, then sends ``steps`` sensor steps of a
+    level, still vehicle (with ground truth, so the truth estimator can run), collecting the replies.
+    ``lockstep``: wait for each reply (resending after 50 ms); else pace at ``rate_hz`` and pause ``gap``
+    = (step, seconds) once. ``garbage_at``: steps before which junk datagrams are sent."""
+
+    def __init__(self, port: int, steps: int, lockstep: bool = True, rate_hz: float = 1000.0,
+                 gap: tuple | None = None, garbage_at: tuple = (), resend_at: tuple = (), system_id: int = 1) -> None:
+        super().__init__(daemon=True)
+        self.port, self.n, self.lockstep, self.rate_hz = port, steps, lockstep, rate_hz
+        self.gap, self.garbage_at, self.resend_at = gap, set(garbage_at), set(resend_at)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.settimeout(0.05)
+        self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=SIMULATOR_COMPONENT_ID)
+        self.replies: list = []  # (wall time, time_usec, controls, mode, flags)
+        self.peer = None
+        self.error: str | None = None
+
+    def _frames(self, k: int, phase: int) -> bytes:
+        t = k * 1000
+        frames = []
+        if k in (1, 2) or k % 1000 == 0:
+            frames.append(mavlink.MAVLink_heartbeat_message(0, 8, 0, phase, 4, 3).pack(self.mav))
+        frames.append(mavlink.MAVLink_hil_sensor_message(t, 0.0, 0.0, -9.81, 0.0, 0.0, 0.0, 0.21, 0.0, 0.42,
+                                                         950.0, 0.0, 500.0, 15.0, 0x1FFF, 0).pack(self.mav))
+        frames.append(mavlink.MAVLink_hil_state_message(t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 473977420, 85455940,
+                                                        500000, 0, 0, 0, 0, 0, -1000).pack(self.mav))
+        frames.append(mavlink.MAVLink_hil_state_quaternion_message(
+            t, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 473977420, 85455940, 500000, 0, 0, 0, 0, 0, 0, 0, -1000
+        ).pack(self.mav))
+        return b"".join(frames)
+
+    def _collect(self, until: float, want_t: int | None) -> bool:
+        while time.monotonic() < until:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except TimeoutError:
+                continue
+            self.peer = self.peer or addr
+            got = False
+            for m in self.mav.parse_buffer(data) or []:
+                if m.get_type() == "HIL_ACTUATOR_CONTROLS":
+                    self.replies.append((time.monotonic(), m.time_usec, list(m.controls), m.mode, m.flags))
+                    got = got or m.time_usec == want_t
+            if got:
+                return True
+        return False
+
+    def run(self) -> None:
+        t_end = time.monotonic() + 20.0
+        while self.peer is None and time.monotonic() < t_end:
+            try:
+                _, self.peer = self.sock.recvfrom(65535)
+            except TimeoutError:
+                pass
+        if self.peer is None:
+            self.error = "no autopilot heartbeat"
+            return
+        t0 = time.monotonic()
+        for k in range(1, self.n + 1):
+            if k in self.garbage_at:
+                self.sock.sendto(b"\xfd\x09\x00\x00\x00garbage!", self.peer)
+                self.sock.sendto(bytes(range(256)), self.peer)
+            data = self._frames(k, ch.PHASE_FLIGHT)
+            self.sock.sendto(data, self.peer)
+            if k in self.resend_at:
+                self.sock.sendto(data, self.peer)  # a resend of the same step
+            if self.lockstep:
+                while not self._collect(time.monotonic() + 0.05, k * 1000):
+                    if time.monotonic() > t_end + 40:
+                        self.error = f"no reply to step {k}"
+                        return
+                    self.sock.sendto(data, self.peer)
+            else:
+                if self.gap and k == self.gap[0]:
+                    self._collect(time.monotonic() + self.gap[1], None)
+                    t0 += self.gap[1]
+                self._collect(t0 + k / self.rate_hz, None)
+        self._collect(time.monotonic() + 0.2, None)
+        fin = mavlink.MAVLink_heartbeat_message(0, 8, 0, ch.PHASE_FINISHED, 4, 3).pack(self.mav)
+        for _ in range(3):
+            self.sock.sendto(fin, self.peer)
+
+
+def start_autopilot(scenario: str, port: int, log_dir: Path, *args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "autopilot", "--scenario", scenario, "--connect",
+                             f"udpout:127.0.0.1:{port}", "--log-dir", str(log_dir), "--zenoh", "off",
+                             "--gcs-link", "off", *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

@@ -92,18 +92,44 @@ def connect(url: str, key: bytes | None = None, wait_s: float = 15.0, component:
     return c
 
 
+TEXTS: dict[int, list[str]] = {}  # every STATUSTEXT a client has seen, whatever it was waiting for
+
+
+def texts(c) -> list[str]:
+    return TEXTS.setdefault(id(c), [])
+
+
+def _seen(c, m) -> None:
+    if m is not None and m.get_type() == "STATUSTEXT":
+        texts(c).append(m.text)
+
+
 def wait_for(c, mtype, cond=lambda m: True, timeout: float = 3.0):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        m = c.recv_match(type=mtype, blocking=True, timeout=max(0.01, deadline - time.monotonic()))
-        if m is not None and cond(m):
+        m = c.recv_match(blocking=True, timeout=max(0.01, deadline - time.monotonic()))
+        _seen(c, m)
+        if m is not None and m.get_type() == mtype and cond(m):
             return m
     return None
 
 
+def wait_text(c, needle: str, timeout: float = 3.0) -> str | None:
+    """A STATUSTEXT containing ``needle``, seen already or arriving within ``timeout``."""
+    deadline = time.monotonic() + timeout
+    while True:
+        for t in texts(c):
+            if needle in t:
+                texts(c).remove(t)
+                return t
+        if time.monotonic() > deadline:
+            return None
+        wait_for(c, "STATUSTEXT", lambda m: needle in m.text, timeout=min(0.2, timeout))
+
+
 def drain(c) -> None:
-    while c.recv_match(blocking=False) is not None:
-        pass
+    while (m := c.recv_match(blocking=False)) is not None:
+        _seen(c, m)
 
 
 def command(c, cmd: int, *params: float, timeout: float = 3.0):
@@ -126,6 +152,7 @@ def count(c, seconds: float) -> dict:
         if left <= 0:
             return n
         m = c.recv_match(blocking=True, timeout=left)
+        _seen(c, m)
         if m is not None:
             n[m.get_type()] = n.get(m.get_type(), 0) + 1
 
@@ -138,9 +165,10 @@ def stack(tmp_path_factory):
     s = Stack(logdir, "main", f"udpout:127.0.0.1:{port}")
     s.gcs_port = port
     c = connect(f"udpin:127.0.0.1:{port}", wait_s=30.0)
-    try:  # armed (the hover scenario arms itself once the estimator has aligned)
-        hb = wait_for(c, "HEARTBEAT", lambda m: m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, timeout=30.0)
-        assert hb is not None, f"the vehicle did not arm:\n{s.log()[-3000:]}"
+    try:  # released and armed (the hover scenario arms itself once the estimator has aligned)
+        hb = wait_for(c, "HEARTBEAT", lambda m: m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+                      and (m.custom_mode >> 8) & 0xFF == 2, timeout=30.0)
+        assert hb is not None, f"the vehicle did not arm and fly:\n{s.log()[-3000:]}"
     finally:
         c.close()
     yield s
@@ -216,8 +244,8 @@ def test_param_set_is_confirmed_by_its_echo_and_a_refusal_echoes_the_old_value(g
         drain(gcs)
         m = param_set(gcs, "SAC_GAMMA", 1e6)  # beyond its range
         assert m is not None and m.param_value == 900.0
-        t = wait_for(gcs, "STATUSTEXT", lambda t: "SAC_GAMMA" in t.text)
-        assert t is not None and "out of range" in t.text
+        t = wait_text(gcs, "SAC_GAMMA")
+        assert t is not None and "out of range" in t
         m = param_set(gcs, "SAC_GAMMA", float("nan"))
         assert m is not None and m.param_value == 900.0
         # an int parameter: C-cast both ways; a fraction is refused with the old value
@@ -229,7 +257,7 @@ def test_param_set_is_confirmed_by_its_echo_and_a_refusal_echoes_the_old_value(g
         assert wait_for(gcs, "PARAM_VALUE", lambda m: m.param_id == "SAC_GAMMA").param_value == 900.0
         # an unknown name: nothing to echo, a STATUSTEXT says why
         gcs.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 1.0, M.MAV_PARAM_TYPE_REAL32)
-        assert wait_for(gcs, "STATUSTEXT", lambda t: "unknown parameter" in t.text) is not None
+        assert wait_text(gcs, "unknown parameter") is not None
     finally:
         param_set(gcs, "SAC_GAMMA", 1000.0)
         param_set(gcs, "SAC_SIGMA", 0.001)
@@ -299,8 +327,7 @@ def test_set_attitude_target_moves_the_reference(gcs):
         r = reference(lambda e: abs(e[0] - 0.05) < 1e-3)
         assert r is not None and r[1] == pytest.approx(-0.03, abs=1e-3)
         send(1.2, 0.0)  # beyond the accepted +-0.8 rad: refused, the reference stays
-        t = wait_for(gcs, "STATUSTEXT", lambda t: "roll_rad" in t.text)
-        assert t is not None
+        assert wait_text(gcs, "roll_rad") is not None
         assert reference(lambda e: True)[0] == pytest.approx(0.05, abs=1e-3)
     finally:
         send(0.0, 0.0)
@@ -374,8 +401,9 @@ def test_a_flood_of_hostile_datagrams_leaves_the_control_loop_alone(gcs):
     assert a is not None and b is not None and c is not None
     control_late = b.errors_count1 - a.errors_count1
     flood_late = c.errors_count1 - b.errors_count1
-    # every hostile datagram was counted (robust parsing may count one several times)
-    assert c.errors_comm - b.errors_comm >= n or c.errors_comm == 65535, (b, c)
+    # every broken datagram was counted (robust parsing may count one several times); the well-formed
+    # hostile ones are refused one level up and counted there (see the shutdown test)
+    assert c.errors_comm - b.errors_comm >= n // 2 or c.errors_comm == 65535, (b, c)
     # the link kept streaming while flooded, and the loop kept its rate: no sensor timeout, no trip
     assert seen.get("HEARTBEAT", 0) >= int(flood_s) - 1 and seen.get("ATTITUDE", 0) >= 10 * flood_s, seen
     assert not [t for t in seen["texts"] if "sensor_timeout" in t], seen["texts"]
@@ -455,11 +483,12 @@ def test_mavproxy_downloads_sets_and_arms(stack, tmp_path):
     sh = Shell(cmd, tmp_path)
     try:
         sh.expect(r"Detected vehicle 1:1", timeout=30)
+        sh.expect(r"^ARMED$", timeout=10)
         n = int(sh.expect(r"Received (\d+) parameters", timeout=30).group(1))
         assert n == N_PARAMS
         mark = sh.send("param watch SAC_GAMMA")
         sh.send("param set SAC_GAMMA 900")
-        sh.expect(r"^> SAC_GAMMA=900\.0+$", since=mark)  # the echo MAVProxy waited for
+        sh.expect(r"> SAC_GAMMA=900\.0+$", since=mark)  # the echo MAVProxy waited for
         mark = sh.send("param show SAC_GAMMA")
         sh.expect(r"SAC_GAMMA\s+900(\.0*)?\b", since=mark)
         mark = sh.send("param set SAC_GAMMA 1000000")
@@ -470,7 +499,8 @@ def test_mavproxy_downloads_sets_and_arms(stack, tmp_path):
         mark = sh.send("arm throttle")
         sh.expect(r"Got COMMAND_ACK: COMPONENT_ARM_DISARM: ACCEPTED", since=mark)
         mark = sh.send("param set SAC_GAMMA 1000")
-        sh.expect(r"^> SAC_GAMMA=1000\.0+$", since=mark)
+        sh.expect(r"> SAC_GAMMA=1000\.0+$", since=mark)
+        assert not [line for line in sh.lines if "fence breach" in line or "Traceback" in line]
     finally:
         sh.close()
 
@@ -478,10 +508,15 @@ def test_mavproxy_downloads_sets_and_arms(stack, tmp_path):
 def test_shutdown_reports_the_link_counters(stack):
     stack.stop()
     log = stack.log()
-    m = re.search(r"MAVLink GCS link closed: (\d+) messages in.*refused (\d+) .*handler_errors (\d+)", log)
+    m = re.search(r"MAVLink GCS link closed: (\d+) messages in.*refused (\d+) \(.*\); (.*)$", log, re.M)
     assert m is not None, log[-2000:]
-    assert int(m.group(2)) >= 2500  # the flood, counted
-    assert int(m.group(3)) == 0  # and no handler ever raised
+    extra = {k: int(v) for k, v in (item.rsplit(" ", 1) for item in m.group(3).split(", "))}
+    # the flood, every datagram counted: broken frames as refused, well-formed hostile ones one level up
+    # (refused commands, unknown parameters, bad setpoints, not for us), or dropped unread as rate-limited
+    kinds = ("rate_limited", "not_for_us", "commands_refused", "param_unknown", "setpoints_refused")
+    assert int(m.group(2)) + sum(extra[k] for k in kinds) >= 2500
+    assert all(extra[k] > 0 for k in kinds[1:]), extra
+    assert extra["handler_errors"] == 0 and extra["stream_errors"] == 0  # nothing ever raised
 
 
 # --- signing -------------------------------------------------------------------------------------------
@@ -517,8 +552,8 @@ def test_signing_serves_the_signed_client_and_refuses_the_rest(tmp_path):
         # no simulator: arming is refused until sensor data arrives, and says why
         ack = command(signed, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         assert ack is not None and ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED
-        t = wait_for(signed, "STATUSTEXT", lambda t: "arming refused" in t.text)
-        assert t is not None and "sensors" in t.text
+        t = wait_text(signed, "arming refused")
+        assert t is not None and "sensors" in t
         s = wait_for(signed, "SYS_STATUS", timeout=3.0)
         assert s.errors_comm >= 20  # the refused frames, counted
         for c in clients[:2]:

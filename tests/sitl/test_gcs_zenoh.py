@@ -304,14 +304,21 @@ def test_two_vehicles_are_kept_apart(v1, v2):
 
 
 def test_a_stopped_vehicle_times_out_and_a_closed_one_vanishes(v1, v2):
-    from gcs.client import Client
+    from gcs.client import Client, Timeout
 
     both = ["--connect", v1.endpoint, "--connect", v2.endpoint]
-    v2.ap.send_signal(signal.SIGSTOP)
-    try:
-        r = gcs(*both, "--vehicle", "vtest2", "--timeout", "1", "param", "get", "SAC_KP")
-    finally:
-        v2.ap.send_signal(signal.SIGCONT)
+    with Client([v1.endpoint, v2.endpoint], vehicle="vtest2", timeout=1.0) as c:
+        assert c.get_param("SAC_KP")["name"] == "SAC_KP"
+        v2.ap.send_signal(signal.SIGSTOP)  # alive (its token stays) but answering nothing
+        try:
+            t0 = time.monotonic()
+            with pytest.raises(Timeout, match="no reply within 1 s"):
+                c.get_param("SAC_KP")
+            assert time.monotonic() - t0 < 5
+            r = gcs(*both, "--vehicle", "vtest2", "--timeout", "1", "arm")
+        finally:
+            v2.ap.send_signal(signal.SIGCONT)
+    # a fresh session may not even finish its handshake with the stopped peer: timeout or not alive
     assert r.returncode in (3, 4) and ("no reply within 1 s" in r.stderr or "not alive" in r.stderr), r.stderr
     events: list[tuple[str, bool]] = []
     with Client([v1.endpoint, v2.endpoint]) as c:

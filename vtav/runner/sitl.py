@@ -84,6 +84,10 @@ def main(argv: list[str] | None = None) -> int:
             if sim.poll() is not None:
                 code = sim.returncode
                 break
+            if apn.poll() == 0:  # it saw the simulator finish
+                sim.wait(timeout=15)
+                code = sim.returncode
+                break
             if apn.poll() is not None:
                 print(f"\nvtav sitl: the autopilot exited with code {apn.returncode}; see {out / 'autopilot.log'}")
                 code = apn.returncode or 1

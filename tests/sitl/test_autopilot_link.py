@@ -1,0 +1,85 @@
+"""The autopilot process against a small scripted simulator over real UDP: one reply per step and none twice,
+resends answered without stepping, bad datagrams counted, the sensor-timeout failsafe, bad parameters."""
+
+import json
+import subprocess
+import sys
+
+import pandas as pd
+import pytest
+
+from tests.sitl.peers import ScriptedSimulator, free_udp_port, start_autopilot
+
+pytestmark = pytest.mark.sitl
+
+
+def run_pair(tmp_path, name, sim_kw, *ap_args, scenario="nominal"):
+    port = free_udp_port()
+    sim = ScriptedSimulator(port, **sim_kw)
+    sim.start()
+    out = tmp_path / name
+    ap = start_autopilot(scenario, port, out, *ap_args)
+    sim.join(timeout=90)
+    try:
+        text, _ = ap.communicate(timeout=30)
+    finally:
+        if ap.poll() is None:
+            ap.kill()
+    assert sim.error is None, sim.error
+    return sim, text, json.loads((out / "autopilot.json").read_text()), pd.read_csv(out / "autopilot.csv")
+
+
+def test_one_reply_per_step_and_a_resend_never_steps_twice(tmp_path):
+    sim, text, res, log = run_pair(tmp_path, "ls", {"steps": 600, "garbage_at": (100,), "resend_at": (200, 201)},
+                                   "--estimator", "truth", "--controller", "sac")
+    times = [r[1] for r in sim.replies]
+    assert sorted(set(times)) == [k * 1000 for k in range(1, 601)]
+    # every resend (the two scripted ones, and any the peer made on its 50 ms timeout) was answered again ...
+    assert res["loop"]["resends_answered"] >= 2 and len(times) == 600 + res["loop"]["resends_answered"]
+    assert res["loop"]["cycles"] == 600  # ... without stepping the controller twice
+    assert len(log) == 600 and log["time_usec"].is_unique
+    assert res["link"]["malformed"] >= 1  # the junk was counted
+    assert all(r[4] & 1 for r in sim.replies)  # HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+    armed = [r for r in sim.replies if r[3] & 128]
+    assert armed and all(abs(r[2][0] * 10.0 - 5.4249) < 0.5 for r in armed)  # level: near trim
+
+
+def test_sensor_timeout_enters_and_leaves_failsafe_with_its_action_in_the_outputs(tmp_path):
+    sim, text, res, log = run_pair(tmp_path, "rt", {"steps": 1500, "lockstep": False, "gap": (700, 0.5)},
+                                   "--estimator", "truth", "--mode", "realtime", "--param", "FS_ACTION=0")
+    assert "failsafe sensor_timeout entered" in text and "failsafe sensor_timeout cleared" in text, text
+    assert res["failsafe_trips"] >= 1
+    gap_t0 = sim.replies[699][0] if len(sim.replies) > 699 else None
+    during = [r for r in sim.replies if r[1] == 700 * 1000 - 1000 or (gap_t0 and gap_t0 + 0.15 < r[0] < gap_t0 + 0.45)]
+    unsolicited = [r for r in during if r[2][0] == 0.0]
+    assert unsolicited, "no zero-thrust command was sent while sensor data were missing"
+    after = [r for r in sim.replies if 800 * 1000 < r[1] < 1500 * 1000]
+    bad = [(r[1], r[2][0], r[3]) for r in after if r[2][0] <= 0.3]
+    assert after and not bad, (bad[:5], text)  # flying again on fresh data
+
+
+def test_bad_parameters_are_refused_with_a_clear_message(tmp_path):
+    base = [sys.executable, "-m", "autopilot", "--scenario", "nominal", "--zenoh", "off", "--gcs-link", "off"]
+    for arg, needle in (("SAC_GAMMA=1e12", "out of range"), ("SAC_GAMA=3", "close matches: SAC_GAMMA"),
+                        ("SAC_GAMMA=nan", "not finite")):
+        p = subprocess.run(base + ["--param", arg], capture_output=True, text=True, timeout=30)
+        assert p.returncode == 2 and needle in (p.stderr + p.stdout), p.stderr
+
+
+def test_a_rate_the_sampled_loop_cannot_work_at_is_refused_or_warned(tmp_path):
+    base = [sys.executable, "-m", "autopilot", "--scenario", "nominal", "--zenoh", "off", "--gcs-link", "off"]
+    p = subprocess.run(base + ["--rate", "50"], capture_output=True, text=True, timeout=30)
+    assert p.returncode == 2 and "unstable for K above" in p.stderr
+    port = free_udp_port()
+    ap = subprocess.Popen(base + ["--rate", "300", "--connect", f"udpout:127.0.0.1:{port}"], stdout=subprocess.PIPE,
+                          stderr=subprocess.STDOUT, text=True)
+    try:
+        line = ""
+        for _ in range(5):
+            line += ap.stdout.readline()
+            if "warning" in line:
+                break
+    finally:
+        ap.terminate()
+        ap.wait(timeout=10)
+    assert "warning: at 300 Hz" in line and "at least 400 Hz" in line
