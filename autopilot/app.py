@@ -42,6 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--gcs-link", default=None,
                     help="MAVLink GCS link (default udpout:127.0.0.1:14550+instance); 'off' disables")
     ap.add_argument("--signing-key", default=None, help="file with a 32-byte key: sign and require signing")
+    ap.add_argument("--health-file", default=None, metavar="PATH",
+                    help="rewrite this JSON file every second (for `python -m autopilot.health PATH`)")
     ap.add_argument("--quiet", action="store_true")
     return ap
 
@@ -102,6 +104,10 @@ def main(argv: list[str] | None = None) -> int:
     flog = open_flight_log(log_dir) if log_dir else None
     loop = ControlLoop(core, link, log=flog, say=say)
     extras = start_interfaces(args, inst, core, loop, say, key)
+    if args.health_file:
+        from autopilot.health import HealthWriter
+
+        extras.append(HealthWriter(args.health_file, loop, core))
 
     def _stop(signum, frame):
         loop.stop = True

@@ -16,6 +16,8 @@ class AutopilotConfig:
     estimator: str = "imu"
     arm: str = "release"  # arm at release; "auto": as soon as the pre-arm checks pass; "manual"
     params: dict = field(default_factory=dict)
+    reference_roll_rad: float = 0.0  # the paper's frame
+    reference_pitch_rad: float = 0.0
     attitude_failsafe: bool = True
     estimator_failsafe: bool = True
     source: str = "<defaults>"
@@ -29,6 +31,10 @@ def parse(data: dict | None, source: str) -> AutopilotConfig:
     c.controller = s.choice("controller", c.controller, ("sac", "pid"))
     c.estimator = s.choice("estimator", c.estimator, ("imu", "truth"))
     c.arm = s.choice("arm", c.arm, ("release", "auto", "manual"))
+    r = s.sub("reference")
+    c.reference_roll_rad = r.number("roll_rad", 0.0, -0.8, 0.8)
+    c.reference_pitch_rad = r.number("pitch_rad", 0.0, -0.8, 0.8)
+    r.finish()
     f = s.sub("failsafe")
     c.attitude_failsafe = f.boolean("attitude", c.attitude_failsafe)
     c.estimator_failsafe = f.boolean("estimator", c.estimator_failsafe)

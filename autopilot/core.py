@@ -3,6 +3,7 @@ failsafes and the one validated path for parameters and commands. No sockets, no
 
 from __future__ import annotations
 
+import functools
 import math
 import queue
 import threading
@@ -17,8 +18,14 @@ from autopilot.failsafe import ACTIONS, Failsafe
 from autopilot.flightlog import IDX
 from autopilot.params import BY_NAME, ParamError, ParamStore, check_value
 from protocols import channels as ch
+from protocols.frames import euler_ned_to_paper, vec_ned_to_paper
 
 CONTROLLERS = ("sac", "pid")
+
+
+@functools.lru_cache(maxsize=64)
+def _gain_limit(*args) -> float:
+    return sac_gain_limit(*args)
 
 
 class CommandError(ValueError):
@@ -75,8 +82,8 @@ class Autopilot:
         self.armed = False
         self.arm_refusal: str | None = None
         self.failsafe = Failsafe()
-        self.ref_roll = 0.0  # paper's frame
-        self.ref_pitch = 0.0
+        self.ref_roll = cfg.reference_roll_rad  # paper's frame
+        self.ref_pitch = cfg.reference_pitch_rad
         self.ref_height_m: float | None = None
         self.release_usec: int | None = None
         self.last_sensor_usec: int | None = None
@@ -87,6 +94,10 @@ class Autopilot:
         self.last_cmd = (0.0, 0.0, 0.0)
         self.k_limit = math.inf
         self._arm_pending = False
+        self.operator_disarmed = False
+        self.eff_ref = (0.0, 0.0)
+        self.att_paper = (0.0, 0.0, 0.0)  # the estimate used by the laws, paper's frame
+        self.rates_paper = (0.0, 0.0, 0.0)  # the reference the controller used last (after velocity hold), paper frame
         self.pc = dict(params.as_dict())  # the loop's copy of the parameters, refreshed at step boundaries
         self._rebuild()
         params.subscribe(self._on_param)
@@ -114,10 +125,10 @@ class Autopilot:
         self.controller = make_controller(self.controller_kind, values, rate_hz=self.rate_hz,
                                           delay_samples=self.delay_samples)
 
-    def _auto_k_limit(self, v: dict) -> float:
+    def _auto_k_limit(self, v: dict, mixer: Mixer | None = None) -> float:
         """The adaptation bound: SAC_KMAX_MRG of the discrete stability limit at this rate and delay."""
         try:
-            lim = sac_gain_limit(self.rate_hz, self.delay_samples, self.mixer.loop_gain(), v["SAC_KP"],
+            lim = _gain_limit(self.rate_hz, self.delay_samples, (mixer or self.mixer).loop_gain(), v["SAC_KP"],
                                  v["SAC_KI"], v["SAC_KD"], v["SAC_PFC_Q"], v["SAC_PFC_P"])
         except Exception as e:  # a limit that cannot be computed must not stop the vehicle
             self.say(f"could not compute the stability limit of K ({e}); the bound stays at SAC_K_MAX")
@@ -127,11 +138,29 @@ class Autopilot:
     def _on_param(self, name: str, old, new) -> None:
         self._param_dirty = True
 
+    def _switch_controller(self, kind: str) -> None:
+        if kind != self.controller_kind:
+            self.controller_kind = kind
+            self._rebuild()
+
+    def _precompute_limit(self, name: str, value) -> None:
+        """Compute (and cache) the stability limit a gain change will need, on the caller's thread, so the
+        control loop does not spend milliseconds on it at the step boundary."""
+        if not (name.startswith("SAC_") or name.startswith("VEH_") or name.startswith("CTL_")):
+            return
+        values = dict(self.params.as_dict())
+        values[name] = value
+        try:
+            self._auto_k_limit(values, Mixer.from_params(values))
+        except Exception:
+            pass
+
     def _apply_param_change(self) -> None:
         """Bumpless: gains go to the running controller; the model and trim rebuild the mixer."""
         self._param_dirty = False
         values = self.params.as_dict()
         self.pc = dict(values)
+        self._switch_controller(CONTROLLERS[int(values["CTL_TYPE"])])
         self.mixer = Mixer.from_params(values)
         self.k_limit = self._auto_k_limit(values)
         kmax = values["SAC_K_MAX"] if values["SAC_K_MAX"] > 0 else self.k_limit
@@ -139,16 +168,19 @@ class Autopilot:
             self.controller.set_gains(kp=values["SAC_KP"], ki=values["SAC_KI"], kd=values["SAC_KD"],
                                       gamma=values["SAC_GAMMA"], sigma=values["SAC_SIGMA"],
                                       pfc_q=values["SAC_PFC_Q"], pfc_p=values["SAC_PFC_P"], k_max=kmax,
+                                      k0=values["SAC_K0"],
                                       dead_zone=values["SAC_DEADZONE"])
         else:
             self.controller.set_gains(kp=values["PID_KP"], ki=values["PID_KI"], kd=values["PID_KD"])
 
     # --- commands (from zenoh, the MAVLink GCS link, the CLI): one validated path -----------------
-    def submit(self, kind: str, source: str = "local", **args) -> Pending:
+    def submit(self, kind: str, /, source: str = "local", **args) -> Pending:
         """Queue a command for the next step boundary; validates what can be validated at once."""
         p = Pending(kind, args, source)
         try:
             self._validate(kind, args)
+            if kind == "param_set":
+                self._precompute_limit(args["name"], args["value"])
         except (CommandError, ParamError) as e:
             p.error = str(e)
             p.done.set()
@@ -159,6 +191,8 @@ class Autopilot:
     def _validate(self, kind: str, a: dict) -> None:
         if kind == "param_set":
             name = a.get("name")
+            if not isinstance(name, str):
+                raise CommandError(f"parameter name {name!r} is not accepted; accepted: a parameter name (text)")
             if name not in BY_NAME:
                 self.params.definition(name)  # raises ParamError naming close matches
             check_value(BY_NAME[name], a.get("value"))
@@ -166,7 +200,7 @@ class Autopilot:
             if a.get("kind") not in CONTROLLERS:
                 raise CommandError(f"controller {a.get('kind')!r} is not known; accepted: sac, pid")
         elif kind == "setpoint":
-            for key, lim in (("roll_rad", 0.8), ("pitch_rad", 0.8)):
+            for key, lim in (("roll_rad", ch.SETPOINT_MAX_TILT_RAD), ("pitch_rad", ch.SETPOINT_MAX_TILT_RAD)):
                 v = a.get(key)
                 if v is not None and (not isinstance(v, (int, float)) or isinstance(v, bool)
                                       or not math.isfinite(v) or abs(v) > lim):
@@ -206,15 +240,17 @@ class Autopilot:
             reason = self.prearm_failure()
             if reason:
                 raise CommandError(f"arming refused: {reason}")
+            self.operator_disarmed = False
             self._arm()
             return True
         if kind == "disarm":
             self.armed = False
+            self.operator_disarmed = True  # auto-arming stays off until an operator arms again
             return True
         if kind == "controller":
-            if a["kind"] != self.controller_kind:
-                self.controller_kind = a["kind"]
-                self._rebuild()
+            self._switch_controller(a["kind"])
+            if self.params.get("CTL_TYPE") != CONTROLLERS.index(a["kind"]):
+                self.params.set("CTL_TYPE", CONTROLLERS.index(a["kind"]))
             return self.controller_kind
         if kind == "reset_adaptation":
             self.controller.reset()
@@ -275,7 +311,7 @@ class Autopilot:
             self.est.set_held(False)
             self.release_usec = None  # set by the first flight sample
             self.controller.reset()
-            self._arm_pending = self.cfg.arm in ("release", "auto") and not self.armed
+            self._arm_pending = self.cfg.arm in ("release", "auto") and not self.armed and not self.operator_disarmed
 
     def on_gps(self, t_s: float, lat_deg: float, lon_deg: float, alt_m: float, vel_ned) -> None:
         if self.gps_origin is None:
@@ -312,12 +348,14 @@ class Autopilot:
         if self._arm_pending:  # at release: on this very sample, once it has been taken in
             self._arm_pending = False
             self.try_arm("release", t_s)
-        if self.cfg.arm == "auto" and not self.armed and self.sensor_count % 100 == 0:
+        if self.cfg.arm == "auto" and not self.armed and not self.operator_disarmed and self.sensor_count % 100 == 0:
             self.try_arm("auto", t_s)
         e = self.est.estimate()
         # MAVLink (NED/FRD) -> the paper's frame for the control laws
-        roll, pitch = e.roll, -e.pitch
-        p_rate, q_rate = e.p, -e.q
+        roll, pitch, yaw = euler_ned_to_paper(e.roll, e.pitch, e.yaw)
+        p_rate, q_rate, r_rate = vec_ned_to_paper(e.p, e.q, e.r)
+        self.att_paper = (roll, pitch, yaw)
+        self.rates_paper = (p_rate, q_rate, r_rate)
         ref_roll, ref_pitch = self.ref_roll, self.ref_pitch
         v_z = 0.0
         pc = self.pc
@@ -325,6 +363,7 @@ class Autopilot:
         hold_v = pc["VEL_HOLD_EN"] > 0.5
         if (hold_h or hold_v) and self.estimator_mode != "truth":
             ref_roll, ref_pitch, v_z = self._outer_loops(e, hold_h, hold_v)
+        self.eff_ref = (ref_roll, ref_pitch)
         self._monitors(t_s, roll, pitch)
         if self.armed:
             try:
@@ -359,22 +398,23 @@ class Autopilot:
         """Height hold (through v_z) and horizontal velocity hold (attitude references), paper's frame."""
         P = self.pc
         ref_roll, ref_pitch, v_z = self.ref_roll, self.ref_pitch, 0.0
-        vn, ve, vd = e.vel_ned
+        vx, vy, vz = vec_ned_to_paper(*e.vel_ned)
         if hold_h:
-            pos = getattr(e, "pos_ned", None)
-            z_up = -pos[2] if pos is not None else 0.0
+            z_up = vec_ned_to_paper(*e.pos_ned)[2]
             if self.ref_height_m is None:
                 self.ref_height_m = z_up
-            v_z = P["HGT_KP"] * (self.ref_height_m - z_up) - P["HGT_KD"] * (-vd)
+            v_z = P["HGT_KP"] * (self.ref_height_m - z_up) - P["HGT_KD"] * vz
             v_z = max(-3.0, min(3.0, v_z)) / max(self.mixer.loop_gain(), 1e-6)
         if hold_v:
-            # velocity in the paper's heading frame: x forward, y left
-            cy, sy = math.cos(e.yaw), math.sin(e.yaw)
-            vx = cy * vn + sy * ve
-            vy = -(-sy * vn + cy * ve)
+            # velocity in the heading frame (x forward, y left): pitching nose down (theta > 0 in the
+            # paper's frame) accelerates forward, rolling right (phi > 0) accelerates to the right (-y)
+            yaw = self.att_paper[2]
+            cy, sy = math.cos(yaw), math.sin(yaw)
+            fwd = cy * vx + sy * vy
+            left = -sy * vx + cy * vy
             kp, lim = P["VEL_KP"], P["VEL_MAX_TILT"]
-            ref_pitch = max(-lim, min(lim, self.ref_pitch - kp * vx))
-            ref_roll = max(-lim, min(lim, self.ref_roll + kp * vy))
+            ref_pitch = max(-lim, min(lim, self.ref_pitch - kp * fwd))
+            ref_roll = max(-lim, min(lim, self.ref_roll + kp * left))
         return ref_roll, ref_pitch, v_z
 
     def _monitors(self, t_s: float, roll: float, pitch: float) -> None:
@@ -392,6 +432,12 @@ class Autopilot:
             msg = fs.set("estimator", val > lim, t_s, f"normalised innovation {val:.3g} > {lim:g}")
             if msg:
                 self.say(msg)
+
+    def truth_paper(self) -> tuple[float, float, float] | None:
+        """The simulator's attitude (roll, pitch, yaw) in the paper's frame, when it sends it."""
+        if self.truth is None:
+            return None
+        return euler_ned_to_paper(*self.truth[0:3])
 
     def run_time_s(self) -> float:
         """Time of the last sample since release (negative before it)."""
@@ -429,11 +475,11 @@ class Autopilot:
         r[IDX["controller"]] = 0.0 if self.controller_kind == "sac" else 1.0
         r[IDX["est_roll_rad"]] = roll
         r[IDX["est_pitch_rad"]] = pitch
-        r[IDX["est_yaw_rad"]] = -e.yaw
+        r[IDX["est_yaw_rad"]] = self.att_paper[2]
         r[IDX["est_p_rad_s"]] = p_rate
         r[IDX["est_q_rad_s"]] = q_rate
         if self.truth is not None:
-            tr, tp = self.truth[0], -self.truth[1]
+            tr, tp, _ = self.truth_paper()
             r[IDX["truth_roll_rad"]] = tr
             r[IDX["truth_pitch_rad"]] = tp
             r[IDX["est_err_rad"]] = math.hypot(roll - tr, pitch - tp)

@@ -62,6 +62,7 @@ COMMAND_TIMEOUT_S = 3.0
 TEXT_MIN_GAP_S = 0.5  # the same refusal text at most this often
 
 MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+TIMED_OUT = f"not applied within {COMMAND_TIMEOUT_S:g} s (is the control loop running?)"
 
 
 @dataclass
@@ -85,7 +86,7 @@ class GcsLink:
         self.stats = self.link.stats
         for k in ("rate_limited", "not_for_us", "handler_errors", "stream_errors", "param_unknown",
                   "commands", "commands_refused", "param_sets", "param_sets_refused", "setpoints",
-                  "setpoints_refused"):
+                  "setpoints_refused", "tick_cpu_max_us", "cpu_ms"):
             self.stats.extra[k] = 0
         self.t0 = time.monotonic()
         self.stop = threading.Event()
@@ -130,12 +131,21 @@ class GcsLink:
         self.link.close()
 
     def _run(self) -> None:
+        ticks = 0
+        extra = self.stats.extra
         while not self.stop.is_set():
+            c0 = time.thread_time()
             try:
                 busy = self.tick()
             except Exception as e:  # never let the link thread die; count and go on
                 busy = True
                 self._count_error("handler_errors", e)
+            # the CPU time of one tick bounds how long the control loop can wait for the GIL because of us
+            used_us = int((time.thread_time() - c0) * 1e6)
+            ticks += 1
+            if ticks > 20 and used_us > extra["tick_cpu_max_us"]:  # after the warm-up
+                extra["tick_cpu_max_us"] = used_us
+            extra["cpu_ms"] = int(time.thread_time() * 1e3)
             if busy:
                 self.stop.wait(REST_S)
 
@@ -265,7 +275,7 @@ class GcsLink:
                 if p.done.is_set():
                     w.done(p.result, p.error)
                 elif now > w.deadline:
-                    w.done(None, f"not applied within {COMMAND_TIMEOUT_S:g} s (is the control loop running?)")
+                    w.done(None, TIMED_OUT)
                 else:
                     still.append(w)
             except Exception as e:
@@ -401,8 +411,13 @@ class GcsLink:
                 self._ack(m, cmd, M.MAV_RESULT_ACCEPTED)
                 return
             self.stats.extra["commands_refused"] += 1
-            permanent = "no ground truth" in error
-            self._ack(m, cmd, M.MAV_RESULT_DENIED if permanent else M.MAV_RESULT_TEMPORARILY_REJECTED)
+            if error == TIMED_OUT:
+                result = M.MAV_RESULT_FAILED
+            elif "no ground truth" in error:  # cannot pass in this run
+                result = M.MAV_RESULT_DENIED
+            else:  # a pre-arm check that will pass (sensors, GPS, alignment), or too many requests
+                result = M.MAV_RESULT_TEMPORARILY_REJECTED
+            self._ack(m, cmd, result)
             self.text(M.MAV_SEVERITY_CRITICAL if kind == "arm" else M.MAV_SEVERITY_WARNING,
                       error if error.startswith("arming") else f"{kind} refused: {error}", key=f"cmd-{kind}")
 
@@ -539,7 +554,8 @@ class GcsLink:
             return
         roll, pitch_ned, _ = quat_to_euler(*(v / n for v in q))
         self.stats.extra["setpoints"] += 1
-        self._setpoint_next = (roll, -pitch_ned)  # the paper's frame: pitch changes sign
+        # the paper's frame (pitch changes sign); 1e-7 rad is below the float32 noise of the quaternion
+        self._setpoint_next = (round(roll, 7) + 0.0, round(-pitch_ned, 7) + 0.0)
         self._submit_setpoint()
 
     def _submit_setpoint(self) -> None:

@@ -72,6 +72,11 @@ class ControlLoop:
         self._last_sensor_wall = None
         self._last_hb = 0.0
 
+    def last_sensor_age_s(self) -> float | None:
+        """Seconds since the last sensor sample (wall clock); None before the first."""
+        seen = self._last_sensor_wall
+        return None if seen is None else time.monotonic() - seen
+
     def _heartbeat(self) -> None:
         now = time.monotonic()
         if now - self._last_hb >= 1.0:

@@ -8,6 +8,7 @@ the queries (zenoh's own threads only enqueue them). See docs/protocol.md.
 
 from __future__ import annotations
 
+import itertools
 import math
 import queue
 import threading
@@ -15,6 +16,7 @@ import time
 
 from protocols import channels as ch
 from protocols import zenoh_keys as zk
+from protocols.frames import vec_ned_to_paper
 from protocols.zenoh_session import open_session
 
 REQUEST_QUEUE = 64  # requests waiting beyond this are refused as busy
@@ -29,9 +31,10 @@ def telemetry_snapshot(core, loop) -> dict:
     e = core.est.estimate()
     st = core.controller.status()
     sr, sp = st["roll"], st["pitch"]
-    roll, pitch = float(e.roll), -float(e.pitch)
-    tr = core.truth
-    err = math.hypot(roll - tr[0], pitch + tr[1]) if tr is not None else None
+    roll, pitch, yaw = (float(a) for a in core.att_paper)
+    p_rate, q_rate, r_rate = (float(w) for w in core.rates_paper)
+    tr = core.truth_paper()
+    err = math.hypot(roll - tr[0], pitch - tr[1]) if tr is not None else None
     v_roll, v_pitch, v_z = core.last_v
     c0, c1, c2 = core.last_cmd
     ls = loop.stats.snapshot()
@@ -41,10 +44,10 @@ def telemetry_snapshot(core, loop) -> dict:
         "wall_time_s": time.time(), "time_usec": t_us,
         "t_s": (t_us - rel) * 1e-6 if rel is not None else -1.0,
         "armed": bool(core.armed), "controller": core.controller_kind,
-        "roll_rad": roll, "pitch_rad": pitch, "yaw_rad": -float(e.yaw),
-        "p_rad_s": float(e.p), "q_rad_s": -float(e.q), "r_rad_s": -float(e.r),
-        "height_m": -float(e.pos_ned[2]),
-        "ref_roll_rad": core.ref_roll, "ref_pitch_rad": core.ref_pitch, "ref_height_m": core.ref_height_m,
+        "roll_rad": roll, "pitch_rad": pitch, "yaw_rad": yaw,
+        "p_rad_s": p_rate, "q_rad_s": q_rate, "r_rad_s": r_rate,
+        "height_m": float(vec_ned_to_paper(*e.pos_ned)[2]),
+        "ref_roll_rad": core.eff_ref[0], "ref_pitch_rad": core.eff_ref[1], "ref_height_m": core.ref_height_m,
         "k_roll": sr.get("k"), "k_pitch": sp.get("k"),
         "k_bound_active": bool(sr.get("bound_active") or sp.get("bound_active")),
         "y_a_roll": sr.get("y_a"), "y_a_pitch": sp.get("y_a"),
@@ -81,10 +84,11 @@ class ZenohNode:
         self.core, self.loop, self.say = core, loop, say
         self.request_timeout_s = request_timeout_s
         self.refused = 0
+        self.snapshot_errors = 0
+        self._status_seqs = itertools.count(1)
         self.last_refusal: str | None = None
         self._closing = False
         self._tel_seq = 0
-        self._status_seq = 0
         self._count = 0
         self._every = 1
         self._slot: dict | None = None
@@ -96,8 +100,13 @@ class ZenohNode:
         self._reply_key = {"param": zk.param_query_key(self.vid), "command": zk.command_key(self.vid),
                            "setpoint": zk.setpoint_key(self.vid), "status": zk.status_key(self.vid)}
         self.session = open_session(listen=listen, connect=connect)
+        self._prev_hook = loop.on_step
         try:
             s = self.session
+            for reply in s.liveliness().get(zk.alive_key(self.vid), timeout=1.0):
+                if reply.ok is not None:  # commands for this id would reach both vehicles
+                    raise zk.PayloadError(f"vehicle id {self.vid!r} is already alive on this zenoh network; "
+                                          "choose another with --vehicle-id")
             self._tel_pub = s.declare_publisher(zk.telemetry_key(self.vid), encoding=self._json,
                                                 congestion_control=zenoh.CongestionControl.DROP, express=True)
             self._status_pub = s.declare_publisher(zk.status_key(self.vid), encoding=self._json)
@@ -109,7 +118,6 @@ class ZenohNode:
                 s.declare_subscriber(zk.setpoint_key(self.vid), self._on_setpoint_put),
             ]
             self._unsubscribe = core.params.subscribe(self._on_param)
-            self._prev_hook = loop.on_step
             loop.on_step = self._on_step
             self._threads = [threading.Thread(target=self._publish, name="zenoh-publish", daemon=True),
                              threading.Thread(target=self._serve, name="zenoh-requests", daemon=True)]
@@ -117,6 +125,11 @@ class ZenohNode:
                 t.start()
             self._token = s.liveliness().declare_token(zk.alive_key(self.vid))
         except Exception:
+            self._closing = True
+            if loop.on_step == self._on_step:
+                loop.on_step = self._prev_hook
+            if hasattr(self, "_unsubscribe"):
+                self._unsubscribe()
             self.session.close()
             raise
         where = f"listening on {listen}" if listen else ""
@@ -129,8 +142,14 @@ class ZenohNode:
         self._count += 1
         if self._count >= self._every:
             self._count = 0
-            self._slot = telemetry_snapshot(core, self.loop)
-            self._wake.set()
+            try:
+                self._slot = telemetry_snapshot(core, self.loop)
+            except Exception as e:  # telemetry must never stop the loop
+                self.snapshot_errors += 1
+                if self.snapshot_errors == 1:
+                    self.say(f"zenoh: telemetry snapshot failed ({type(e).__name__}: {e}); skipping samples")
+            else:
+                self._wake.set()
         if self._prev_hook is not None:
             self._prev_hook(core)
 
@@ -175,12 +194,11 @@ class ZenohNode:
     def status(self) -> dict:
         """The status message (see protocols.zenoh_keys.STATUS_FIELDS)."""
         core, loop = self.core, self.loop
-        self._status_seq += 1
-        seen = loop._last_sensor_wall
-        age = time.monotonic() - seen if seen is not None else None
-        aligned = bool(core.est.estimate().aligned) if core.sensor_count or core.truth is not None else False
+        age = loop.last_sensor_age_s()
+        aligned = bool(getattr(core.est, "aligned", False))
         return {
-            "schema": zk.SCHEMA_VERSION, "vehicle": self.vid, "seq": self._status_seq, "wall_time_s": time.time(),
+            "schema": zk.SCHEMA_VERSION, "vehicle": self.vid, "seq": next(self._status_seqs),
+            "wall_time_s": time.time(),
             "armed": bool(core.armed), "phase": ch.PHASE_NAMES.get(core.phase, str(core.phase)),
             "controller": core.controller_kind, "estimator": core.estimator_mode, "aligned": aligned,
             "arm_refusal": core.arm_refusal, "failsafe": list(core.failsafe.names()),

@@ -36,12 +36,15 @@ def one(scenario: str, duration: float, zenoh_on: bool) -> dict:
     received = [0]
     stop = threading.Event()
 
+    def count(_sample) -> None:
+        received[0] += 1
+
     def gcs() -> None:  # subscribe as soon as the autopilot's node is up, count until the run ends
         from gcs.client import Client
         from protocols.zenoh_keys import telemetry_key
 
         with Client(endpoint, vehicle="vbench", timeout=1.0) as c:
-            sub = c.session.declare_subscriber(telemetry_key("vbench"), lambda s: received.__setitem__(0, received[0] + 1))
+            sub = c.session.declare_subscriber(telemetry_key("vbench"), count)
             stop.wait(duration * 20 + 60)
             sub.undeclare()
 
@@ -74,11 +77,12 @@ def main(argv: list[str] | None = None) -> int:
             got = f", GCS received {r['received']} samples" if r["received"] is not None else ""
             print(f"run {i + 1} zenoh {key:3s}: jitter {r['jitter_s'] * 1e6:8.1f} us, period "
                   f"{r['period_s'] * 1e6:8.1f} us, late {r['late']}, {r['cycles']} cycles{got}", flush=True)
-    med = {k: {m: statistics.median(r[m] for r in v) for m in ("jitter_s", "period_s")} for k, v in res.items()}
-    print(f"median jitter: off {med['off']['jitter_s'] * 1e6:.1f} us, on (200 Hz) {med['on']['jitter_s'] * 1e6:.1f}"
-          f" us, ratio {med['on']['jitter_s'] / med['off']['jitter_s']:.2f}")
-    print(f"median period: off {med['off']['period_s'] * 1e6:.1f} us, on (200 Hz) {med['on']['period_s'] * 1e6:.1f}"
-          f" us, ratio {med['on']['period_s'] / med['off']['period_s']:.2f}")
+    med = {k: {m: statistics.median(r[m] for r in v) for m in ("jitter_s", "period_s")}
+           for k, v in res.items()}
+    for m in ("jitter_s", "period_s"):
+        off, on = med["off"][m], med["on"][m]
+        print(f"median {m}: zenoh off {off * 1e6:.1f} us, telemetry at 200 Hz {on * 1e6:.1f} us, "
+              f"ratio on/off {on / off:.2f}")
     return 0
 
 

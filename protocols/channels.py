@@ -30,6 +30,9 @@ PHASE_FLIGHT = 2  # released: t = 0 of the run is the first HIL_SENSOR in this p
 PHASE_FINISHED = 3  # the run reached its duration
 PHASE_NAMES = {PHASE_WAITING: "waiting", PHASE_HOLD: "hold", PHASE_FLIGHT: "flight", PHASE_FINISHED: "finished"}
 
+# Attitude setpoints beyond this are refused (roll and pitch, the paper's frame)
+SETPOINT_MAX_TILT_RAD = 0.8
+
 # HIL_SENSOR.fields_updated bits (common.xml HIL_SENSOR_UPDATED_FLAGS)
 SENSOR_ACCEL = 0b111
 SENSOR_GYRO = 0b111 << 3

@@ -291,18 +291,22 @@ class MavlinkLink:
             return None
         return self._decode(data, addr)
 
-    def recv(self, timeout: float, spin: float = 0.002) -> list | None:
-        """Wait up to ``timeout`` s for one datagram: busy-poll for ``spin`` s, then block in select."""
+    def recv(self, timeout: float, spin: float = 0.001) -> list | None:
+        """Wait up to ``timeout`` s for one datagram: busy-poll for ``spin`` s (a lockstep reply usually comes
+        within it, and waking from a blocking call costs more than the round trip), yielding the core to
+        anything else runnable between polls, then block in select."""
         r = self.recv_nowait()
         if r is not None:
             return r
         t0 = time.perf_counter()
         deadline = t0 + timeout
         spin_end = t0 + min(spin, timeout)
+        yield_ = os.sched_yield
         while time.perf_counter() < spin_end:
             r = self.recv_nowait()
             if r is not None:
                 return r
+            yield_()
         while True:
             left = deadline - time.perf_counter()
             if left <= 0:

@@ -15,10 +15,11 @@ import re
 from collections.abc import Mapping
 from typing import Any
 
+from protocols.channels import SETPOINT_MAX_TILT_RAD  # the autopilot refuses setpoints beyond this
+
 SCHEMA_VERSION = 1
 PREFIX = "vtav"
 MAX_PAYLOAD_BYTES = 65536
-SETPOINT_MAX_TILT_RAD = 0.8  # the autopilot refuses roll/pitch setpoints beyond this (autopilot/core.py)
 VEHICLE_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 
 COMMANDS: dict[str, tuple[str, ...]] = {  # command -> its accepted arguments
@@ -177,7 +178,11 @@ def encode(message: Mapping[str, Any]) -> bytes:
     """UTF-8 JSON of ``message`` with ``"schema": 1`` first; non-finite floats become ``null``."""
     body = {"schema": SCHEMA_VERSION}
     body.update({k: v for k, v in message.items() if k != "schema"})
-    return json.dumps(_finite(body), separators=(",", ":"), allow_nan=False).encode("utf-8")
+    try:
+        text = json.dumps(body, separators=(",", ":"), allow_nan=False)
+    except ValueError:  # a NaN or infinity somewhere: write it as null
+        text = json.dumps(_finite(body), separators=(",", ":"), allow_nan=False)
+    return text.encode("utf-8")
 
 
 def decode(data: bytes | bytearray | memoryview | str | None, what: str = "payload") -> dict[str, Any]:

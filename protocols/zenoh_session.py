@@ -69,4 +69,9 @@ def open_session(**kw: Any):
     try:
         return zenoh.open(cfg)
     except zenoh.ZError as e:
-        raise EndpointError(f"could not open a zenoh session ({config_dict(**kw)}): {e}") from None
+        d = config_dict(**kw)
+        where = ", ".join(f"{k} {' '.join(d[k]['endpoints'])}" for k in ("listen", "connect") if k in d)
+        why = re.sub(r" at \S+\.rs:\d+\.?", "", str(e)).strip()
+        hint = " (another vehicle with the same --instance? choose --instance or --zenoh)" \
+            if "in use" in why else ""
+        raise EndpointError(f"could not open a zenoh session ({where}): {why}{hint}") from None

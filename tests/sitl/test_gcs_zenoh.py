@@ -219,7 +219,8 @@ def test_malformed_requests_from_any_peer_are_refused_and_the_vehicle_flies_on(v
             assert replies[0].err is not None, payload
             body = json.loads(replies[0].err.payload.to_string())
             assert body["schema"] == 1 and body["ok"] is False and needle in body["error"], (payload, body)
-        s.put(zk.setpoint_key("vtest1"), b'{"schema":1,"roll_rad":"up"}', encoding=zenoh.Encoding.APPLICATION_JSON)
+        s.put(zk.setpoint_key("vtest1"), b'{"schema":1,"roll_rad":"up"}',
+              encoding=zenoh.Encoding.APPLICATION_JSON)
     deadline = time.monotonic() + 5
     while gcs_json("status", stack=v1)["requests_refused"] < refused0 + len(bad) + 1:
         assert time.monotonic() < deadline, "the refused put was not counted"

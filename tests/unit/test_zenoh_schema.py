@@ -208,9 +208,10 @@ def test_record_formats():
 
 
 def _sample(i: int) -> dict:
-    m = {name: 0.01 * i for name, unit, _ in zk.TELEMETRY_FIELDS if unit or name.startswith(("k_", "y_a", "v_"))}
-    m.update(schema=1, vehicle="v0", seq=i, armed=True, controller="sac", k_bound_active=False, ref_height_m=None,
-             t_s=0.02 * i, wall_time_s=1000.0 + 0.02 * i, loop_late=0, loop_cycles=20 * i)
+    m = {name: 0.01 * i for name, unit, _ in zk.TELEMETRY_FIELDS
+         if unit or name.startswith(("k_", "y_a", "v_"))}
+    m.update(schema=1, vehicle="v0", seq=i, armed=True, controller="sac", k_bound_active=False,
+             ref_height_m=None, t_s=0.02 * i, wall_time_s=1000.0 + 0.02 * i, loop_late=0, loop_cycles=20 * i)
     return m
 
 
@@ -348,3 +349,14 @@ def test_node_close_makes_the_vehicle_vanish(node):
             time.sleep(0.02)
         sub.undeclare()
     assert events[:1] == [("vunit", True)] and ("vunit", False) in events
+
+
+def test_a_second_node_with_the_same_vehicle_id_is_refused(node):
+    from autopilot.loop import ControlLoop
+    from autopilot.zenoh_node import ZenohNode
+
+    n, core, _, ep = node
+    loop2 = ControlLoop(core, _Link(), say=lambda s: None)
+    with pytest.raises(zk.PayloadError, match="'vunit' is already alive"):
+        ZenohNode(core, loop2, vehicle_id="vunit", connect=ep, say=lambda s: None)
+    assert loop2.on_step is None  # the failed node left the loop as it was

@@ -86,10 +86,9 @@ def run(spec: RunSpec) -> dict:
     sim_cmd = [py, "-m", "simulator", "--scenario", str(path), "--controller", controller,
                "--duration", repr(duration), "--seed", str(spec.seed), "--mode", "lockstep",
                "--listen", f"udpin:127.0.0.1:{port}", "--log-dir", str(out), "--wait", "30", "--give-up", "10"]
-    if rate != sim_cfg.sensor_rate_hz:
-        raise RunError("--rate must equal the scenario's sensor rate in lockstep (each sensor sample is one "
-                       f"control step); the scenario has sensor_rate_hz = {sim_cfg.sensor_rate_hz:g}. "
-                       "Use a scenario file with another sensor_rate_hz")
+    if rate != sim_cfg.sensor_rate_hz:  # each sensor sample is one control step: both follow --rate
+        simconfig.set_sensor_rate(sim_cfg, rate)
+        sim_cmd += ["--rate", repr(rate)]
     if estimator != "truth":
         sim_cmd.append("--no-truth")  # nothing but sensors reaches the autopilot
     sim_cmd += list(spec.extra_sim_args)

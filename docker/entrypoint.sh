@@ -1,0 +1,113 @@
+#!/bin/sh
+# The image's entry point: one image, every role (see docs/docker.md).
+#
+#   entrypoint simulator [EXTRA vtav sim ARGS]        the physics, real time, until stopped
+#   entrypoint autopilot [EXTRA vtav autopilot ARGS]  the autopilot, real time, zenoh + MAVLink GCS link
+#   entrypoint gcs COMMAND [ARGS]                     `vtav gcs COMMAND --connect $VTAV_GCS_CONNECT ...`
+#   entrypoint healthcheck simulator|autopilot        exit 0 when that role is healthy (compose healthcheck)
+#   entrypoint COMMAND [ARGS]                         anything else: run it (`vtav ...`, `bash`, `python`)
+#
+# Configuration, all optional (defaults in brackets):
+#   VTAV_SCENARIO [hover]        scenario name or a TOML file (mount it, e.g. under /data)
+#   VTAV_INSTANCE [0]            pair index: ports 4560/7447/14550 + index, MAVLink system id 1 + index
+#   VTAV_VEHICLE_ID [v<index>]   the autopilot's zenoh vehicle id
+#   VTAV_SIM_HOST [simulator]    where the autopilot finds its simulator (a compose service name)
+#   VTAV_GCS_HOST [host.docker.internal]  where the autopilot sends MAVLink (QGroundControl's machine)
+#   VTAV_GCS_LINK [udpout:$VTAV_GCS_HOST:14550+index]  the whole MAVLink GCS link, or "off"
+#   VTAV_GCS_CONNECT [tcp/autopilot:7447+index]  the zenoh endpoint `gcs` commands connect to
+#   VTAV_PARAMS_FILE [/data/params.json]  parameters set at run time persist here (JSON)
+#   VTAV_PARAMS []               "NAME=VALUE NAME=VALUE": set at every start (wins over the saved ones)
+#   VTAV_LOGS [on]               "off": no flight logs
+#   VTAV_LOG_DIR [/data/logs]    logs go to <dir>/<simulator|autopilot>/<UTC start time>/
+#   VTAV_SIM_ARGS, VTAV_AUTOPILOT_ARGS []  more arguments for `vtav sim` / `vtav autopilot`
+#   VTAV_HEALTH_FILE [/tmp/vtav-autopilot-health.json], VTAV_HEALTH_MAX_AGE [3]
+set -eu
+
+inst="${VTAV_INSTANCE:-0}"
+case "$inst" in ''|*[!0-9]*) echo "entrypoint: VTAV_INSTANCE must be a number 0..99, got '$inst'" >&2; exit 2;; esac
+sim_port=$((4560 + inst))
+zenoh_port=$((7447 + inst))
+gcs_port=$((14550 + inst))
+scenario="${VTAV_SCENARIO:-hover}"
+data="${VTAV_DATA:-/data}"
+health="${VTAV_HEALTH_FILE:-/tmp/vtav-autopilot-health.json}"
+
+logs_on() {
+    case "${VTAV_LOGS:-on}" in off|OFF|0|no|false) return 1;; esac
+    return 0
+}
+
+log_dir() {  # $1: simulator|autopilot -> a new folder for this start
+    d="${VTAV_LOG_DIR:-$data/logs}/$1/$(date -u +%Y%m%dT%H%M%SZ)"
+    mkdir -p "$d"
+    echo "$d"
+}
+
+has_connect() {
+    for a in "$@"; do
+        case "$a" in --connect|--connect=*) return 0;; esac
+    done
+    return 1
+}
+
+role="${1:-}"
+[ $# -gt 0 ] && shift
+case "$role" in
+simulator|sim)
+    # shellcheck disable=SC2086  # VTAV_SIM_ARGS is split into words on purpose
+    set -- vtav sim --scenario "$scenario" --mode realtime --duration 0 --instance "$inst" \
+        --listen "udpin:0.0.0.0:$sim_port" --hold-on-new-session ${VTAV_SIM_ARGS:-} "$@"
+    if logs_on; then set -- "$@" --log-dir "$(log_dir simulator)"; fi
+    echo "entrypoint: $*"
+    exec "$@"
+    ;;
+autopilot)
+    mkdir -p "$(dirname "${VTAV_PARAMS_FILE:-$data/params.json}")"
+    extra=""
+    for p in ${VTAV_PARAMS:-}; do extra="$extra --param $p"; done
+    # shellcheck disable=SC2086
+    set -- vtav autopilot --scenario "$scenario" --mode realtime --instance "$inst" \
+        --connect "udpout:${VTAV_SIM_HOST:-simulator}:$sim_port" \
+        --zenoh "tcp/0.0.0.0:$zenoh_port" \
+        --gcs-link "${VTAV_GCS_LINK:-udpout:${VTAV_GCS_HOST:-host.docker.internal}:$gcs_port}" \
+        --vehicle-id "${VTAV_VEHICLE_ID:-v$inst}" \
+        --params-file "${VTAV_PARAMS_FILE:-$data/params.json}" \
+        --health-file "$health" $extra ${VTAV_AUTOPILOT_ARGS:-} "$@"
+    if logs_on; then set -- "$@" --log-dir "$(log_dir autopilot)"; fi
+    rm -f "$health"
+    echo "entrypoint: $*"
+    exec "$@"
+    ;;
+gcs)
+    if has_connect "$@"; then
+        exec vtav gcs "$@"
+    fi
+    # --connect first: `vtav gcs` takes it before the command, and every subcommand keeps it
+    exec vtav gcs --connect "${VTAV_GCS_CONNECT:-tcp/autopilot:$zenoh_port}" "$@"
+    ;;
+healthcheck)
+    case "${1:-}" in
+    autopilot)
+        exec python -m autopilot.health "$health" --max-age "${VTAV_HEALTH_MAX_AGE:-3}"
+        ;;
+    simulator|sim)
+        # the simulator has bound its UDP port (the autopilot's check says whether it steps)
+        hex=$(printf '%04X' "$sim_port")
+        if grep -q "^ *[0-9]*: [0-9A-F]*:$hex " /proc/net/udp /proc/net/udp6 2>/dev/null; then
+            echo "ok: udp port $sim_port bound"; exit 0
+        fi
+        echo "udp port $sim_port not bound"; exit 1
+        ;;
+    *)
+        echo "entrypoint: healthcheck simulator|autopilot" >&2; exit 2
+        ;;
+    esac
+    ;;
+'')
+    echo "entrypoint: give a role (simulator, autopilot, gcs, healthcheck) or a command" >&2
+    exit 2
+    ;;
+*)
+    exec "$role" "$@"
+    ;;
+esac

@@ -1,0 +1,65 @@
+"""The flight logs of a run are readable by standard tools: pymavlink's mavlogdump.py for the .tlog files,
+pandas for the columnar logs; and a bad scenario file fails with the file, the key and what is accepted."""
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from autopilot.flightlog import COLUMNS
+from vtav.runner.run import RunSpec, run
+
+pytestmark = pytest.mark.sitl
+
+
+def mavlogdump(path: Path, kind: str) -> list[str]:
+    exe = shutil.which("mavlogdump.py", path=str(Path(sys.executable).parent)) or "mavlogdump.py"
+    p = subprocess.run([sys.executable, exe, "--types", kind, str(path)], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    return [ln for ln in p.stdout.splitlines() if kind in ln]
+
+
+def test_tlogs_and_columnar_logs_open_in_standard_tools(tmp_path):
+    m = run(RunSpec("nominal", "sac", "truth", None, 1.0, 1, tmp_path, progress=False))
+    steps = m["cycles"]
+    assert steps == 3000  # 2 s hold + 1 s flight
+    assert len(mavlogdump(tmp_path / "autopilot.tlog", "HIL_ACTUATOR_CONTROLS")) == steps
+    assert len(mavlogdump(tmp_path / "simulator.tlog", "HIL_SENSOR")) == steps
+    assert len(mavlogdump(tmp_path / "simulator.tlog", "HIL_STATE")) >= steps
+    ap = pd.read_csv(tmp_path / "autopilot.csv")
+    assert list(ap.columns) == COLUMNS and len(ap) == steps
+    assert ap["k_roll"].iloc[-1] > 50.0
+    sim = pd.read_csv(tmp_path / "simulator.csv")
+    assert len(sim) == steps + 1
+    assert (tmp_path / "nominal.png").stat().st_size > 10000
+
+
+def test_a_bad_scenario_file_names_file_key_value_and_accepted(tmp_path):
+    bad = tmp_path / "bad.toml"
+    text = (Path(__file__).resolve().parents[2] / "vtav" / "scenarios" / "nominal.toml").read_text()
+    bad.write_text(text.replace("lag_rad_s = 0.0", "lag_rad_s = -2.0"))
+    p = subprocess.run([sys.executable, "-m", "vtav.cli", "scenario", "run", str(bad), "--quiet"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2
+    assert f"{bad}: simulator.actuators.lag_rad_s = -2.0 is not valid; accepted: a number in [0 .. 10000]" in p.stderr
+    bad.write_text(text.replace('controller = "sac"', 'controller = "lqr"'))
+    p = subprocess.run([sys.executable, "-m", "vtav.cli", "scenario", "run", str(bad), "--quiet"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "autopilot.controller = 'lqr'" in p.stderr and "'sac', 'pid'" in p.stderr
+    bad.write_text(text.replace("CTL_TRIM0 = 5.4249", "CTL_TRIM0 = 1e9"))
+    p = subprocess.run([sys.executable, "-m", "vtav.cli", "scenario", "run", str(bad), "--quiet"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "autopilot.params.CTL_TRIM0" in p.stderr and "out of range" in p.stderr
+
+
+def test_scenario_list_shows_every_scenario_on_one_line():
+    p = subprocess.run([sys.executable, "-m", "vtav.cli", "scenario", "list"], capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 0
+    lines = p.stdout.strip().splitlines()
+    names = [ln.split()[0] for ln in lines]
+    assert {"nominal", "parametric", "unmodeled", "hover", "tilted"} <= set(names)
+    assert not any("INVALID" in ln for ln in lines)
