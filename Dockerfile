@@ -56,7 +56,6 @@ RUN chmod 0755 /usr/local/bin/vtav-entrypoint \
  && chown -R vtav:vtav /opt/numba-cache
 USER vtav
 WORKDIR /data
-VOLUME ["/data"]
 EXPOSE 7447/tcp 4560/udp
 ENTRYPOINT ["/usr/local/bin/vtav-entrypoint"]
 CMD ["vtav", "--help"]

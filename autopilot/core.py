@@ -294,7 +294,7 @@ class Autopilot:
             self._arm()
             self.arm_refusal = None
             self.say(f"t={t_s:.3f} s armed ({why})")
-        elif reason != self.arm_refusal:
+        elif self.arm_refusal is None or reason.split(" (")[0] != self.arm_refusal.split(" (")[0]:
             self.arm_refusal = reason
             self.say(f"t={t_s:.3f} s arming refused: {reason}")
 

@@ -49,7 +49,7 @@ TICK_MAX_S = 0.010  # the thread wakes at least this often
 DECODE_BUDGET_S = 0.0006  # time to spend decoding datagrams in one tick
 DECODE_MAX = 32  # datagrams decoded in one tick at most
 DECODE_MIN = 4  # datagrams decoded in one tick whatever they cost
-FLOOD_TICKS = 3  # ticks in a row with datagrams left waiting before the rest is dropped
+FLOOD_DATAGRAMS = 256  # datagrams decoded without the socket running empty before the rest is dropped
 DISCARD_BUDGET_S = 0.0003  # then read-and-drop (counted as rate_limited) for at most this long
 REST_S = 0.002  # after a tick that hit its budget, sleep this long
 PARAMS_PER_TICK = 8  # PARAM_VALUEs of a full list sent in one tick
@@ -105,7 +105,7 @@ class GcsLink:
         self._chunk_id = 0
         self._seen = self._state_now()
         self._errors_said = 0
-        self._backlog_ticks = 0
+        self._backlog = 0  # datagrams decoded since the socket was last found empty
         self._unsubscribe = core.params.subscribe(self._on_param_change)
         self._thread = threading.Thread(target=self._run, name="gcs-mavlink", daemon=True)
         signing = ", signed" if signing_key is not None else ""
@@ -179,16 +179,17 @@ class GcsLink:
     def _read(self) -> bool:
         """Decode what is waiting, within the tick's budget; True when more is left waiting.
 
-        At least DECODE_MIN datagrams are decoded whatever they cost. Only when the budget has run out
-        for FLOOD_TICKS ticks in a row (a flood, not a burst) is the rest read and dropped, for a bounded
-        time, and counted as ``rate_limited``; otherwise it waits in the socket for the next tick.
+        At least DECODE_MIN datagrams are decoded whatever they cost. Only when datagrams have been left
+        waiting tick after tick for more than FLOOD_DATAGRAMS of them (a flood, not a burst such as a
+        parameter upload) is the rest read and dropped, for a bounded time, and counted as
+        ``rate_limited``; otherwise it waits in the socket for the next tick.
         """
         t0 = time.perf_counter()
         n = 0
         while n < DECODE_MAX and (n < DECODE_MIN or time.perf_counter() - t0 < DECODE_BUDGET_S):
             msgs = self.link.recv_nowait()
             if msgs is None:
-                self._backlog_ticks = 0
+                self._backlog = 0
                 return False
             n += 1
             for m in msgs:
@@ -196,8 +197,8 @@ class GcsLink:
                     self._handle(m)
                 except Exception as e:
                     self._count_error("handler_errors", e)
-        self._backlog_ticks += 1
-        if self._backlog_ticks < FLOOD_TICKS:
+        self._backlog += n
+        if self._backlog < FLOOD_DATAGRAMS:
             return True
         t1 = time.perf_counter()
         sock = self.link.sock
@@ -205,7 +206,7 @@ class GcsLink:
             try:
                 sock.recvfrom(UDP_MAX)
             except OSError:  # BlockingIOError: nothing left
-                self._backlog_ticks = 0
+                self._backlog = 0
                 return True
             self.stats.datagrams_in += 1
             self.stats.extra["rate_limited"] += 1

@@ -50,6 +50,8 @@ TELEMETRY_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("height_m", "m", "estimated height above the first GPS fix (up)"),
     ("ref_roll_rad", "rad", "operator roll setpoint, paper frame"),
     ("ref_pitch_rad", "rad", "operator pitch setpoint, paper frame"),
+    ("ctl_ref_roll_rad", "rad", "roll reference the controller used (setpoint plus velocity hold), paper frame"),
+    ("ctl_ref_pitch_rad", "rad", "pitch reference the controller used (setpoint plus velocity hold), paper frame"),
     ("ref_height_m", "m", "height setpoint (null until height hold has one)"),
     ("k_roll", "", "adaptive gain K used in the last step, roll axis (null for PID)"),
     ("k_pitch", "", "adaptive gain K used in the last step, pitch axis (null for PID)"),

@@ -181,6 +181,65 @@ def test_display_mapping_and_wire_floats():
     assert len(gs.statustext(M.MAV_SEVERITY_INFO, "x" * 100, chunk_id=8)) == 3  # an empty chunk ends it
 
 
+def test_in_process_link_answers_even_when_the_loop_does_not_apply(monkeypatch):
+    """A real core and link in this process, no control loop: commands time out (FAILED), parameter sets
+    beyond the outstanding bound are refused at once, and all are answered; then a stand-in loop applies."""
+    from autopilot import config as apconfig
+    from autopilot import gcs_link
+    from autopilot.core import Autopilot
+    from autopilot.params import ParamStore
+    from protocols.scenarios import resolve_scenario
+
+    core = Autopilot(apconfig.load(resolve_scenario("hover")), ParamStore(PARAMS), 1000.0, lockstep=False,
+                     say=lambda s: None)
+    monkeypatch.setattr(gcs_link, "COMMAND_TIMEOUT_S", 0.4)
+    port = free_udp_port()
+    link = gcs_link.GcsLink(core, None, url=f"udpout:127.0.0.1:{port}", system_id=1, say=lambda s: None)
+    c = connect(f"udpin:127.0.0.1:{port}")
+    try:
+        hb = wait_for(c, "HEARTBEAT")
+        assert hb.system_status == M.MAV_STATE_BOOT and not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+        t0 = time.monotonic()
+        ack = command(c, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert ack is not None and ack.result == M.MAV_RESULT_FAILED and time.monotonic() - t0 > 0.35
+        assert wait_text(c, "not applied within") is not None
+        for i in range(gcs_link.MAX_OUTSTANDING + 4):
+            c.mav.param_set_send(1, 1, b"SAC_KP", 6.0 + i, M.MAV_PARAM_TYPE_REAL32)
+        echoes = []
+        deadline = time.monotonic() + 3.0
+        while len(echoes) < gcs_link.MAX_OUTSTANDING + 4 and time.monotonic() < deadline:
+            m = wait_for(c, "PARAM_VALUE", lambda m: m.param_id == "SAC_KP", timeout=0.5)
+            if m is not None:
+                echoes.append(m.param_value)
+        assert echoes == [5.0] * (gcs_link.MAX_OUTSTANDING + 4)  # every one answered, none applied
+        assert wait_text(c, "too many requests") is not None
+        # a stand-in for the control loop applies what is queued at its step boundaries
+        stop = threading.Event()
+
+        def loop():
+            while not stop.is_set():
+                core.process_commands(0.0)
+                time.sleep(0.001)
+
+        t = threading.Thread(target=loop, daemon=True)
+        t.start()
+        try:
+            # the queue still held the sets that timed out: applied now, and each change is broadcast
+            last = 6.0 + gcs_link.MAX_OUTSTANDING - 1
+            assert wait_for(c, "PARAM_VALUE", lambda m: m.param_value == last) is not None
+            assert core.params.get("SAC_KP") == last
+            c.mav.param_set_send(1, 1, b"SAC_KP", 4.5, M.MAV_PARAM_TYPE_REAL32)
+            assert wait_for(c, "PARAM_VALUE", lambda m: m.param_value == 4.5) is not None
+            assert core.params.get("SAC_KP") == 4.5
+        finally:
+            stop.set()
+            t.join(timeout=2)
+    finally:
+        c.close()
+        link.close()
+    assert link.stats.extra["handler_errors"] == 0
+
+
 # --- the stack: one simulator/autopilot pair for the module ---------------------------------------------
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):

@@ -235,16 +235,11 @@ def test_malformed_requests_from_any_peer_are_refused_and_the_vehicle_flies_on(v
 def test_commands_are_acknowledged_and_take_effect(v1):
     r = gcs("disarm", stack=v1)
     assert r.returncode == 0 and "vtest1: disarmed" in r.stdout
-    # The hover scenario arms by itself (arm = "auto") within 100 steps, so the disarmed spell may fall
-    # between two telemetry samples; the log shows it: the disarm applied, then the automatic re-arm.
-    deadline = time.monotonic() + 5
-    while True:
-        log = v1.log()
-        at = log.rfind("zenoh: disarm {} -> ok")
-        if at >= 0 and "armed (auto)" in log[at:]:
-            break
-        assert time.monotonic() < deadline, log
-        time.sleep(0.05)
+    # An operator's disarm sticks: the hover scenario's automatic arming does not undo it.
+    assert "zenoh: disarm {} -> ok" in v1.log()
+    time.sleep(0.5)
+    assert gcs_json("status", stack=v1)["armed"] is False
+    assert all(s["armed"] is False for s in samples(v1, 3))
     r = gcs("arm", stack=v1)
     assert r.returncode == 0, r.stderr
     assert gcs_json("status", stack=v1)["armed"] is True
