@@ -76,9 +76,10 @@ else
     step "wheelhouse: downloading into $wheels"
     "$PY" -m pip download --quiet --only-binary=:all: -c "$constraints" --dest "$wheels" \
         "setuptools>=68" wheel pip
-    # the project's dependencies (binary wheels; a package with only a source release is built into a wheel)
-    "$PY" -m pip wheel --quiet -c "$constraints" --wheel-dir "$wheels" .
-    rm -f "$wheels"/vtav_sitl-*.whl
+    # the project's dependencies as binary wheels (or, if one has only a source release, built into wheels)
+    "$PY" -m pip download --quiet --only-binary=:all: -c "$constraints" --dest "$wheels" . \
+        || "$PY" -m pip wheel --quiet -c "$constraints" --wheel-dir "$wheels" .
+    rm -f "$wheels"/vtav_sitl-*
     check_offline || { step "wheelhouse still incomplete"; exit 1; }
     step "wheelhouse: $((SECONDS - s)) s"
 fi

@@ -83,3 +83,54 @@ def test_a_rate_the_sampled_loop_cannot_work_at_is_refused_or_warned(tmp_path):
         ap.terminate()
         ap.wait(timeout=10)
     assert "warning: at 300 Hz" in line and "at least 400 Hz" in line
+
+
+def test_parameters_set_in_flight_survive_a_restart(tmp_path):
+    """A gain set over zenoh is persisted atomically; a restarted autopilot flies with it."""
+    from gcs.client import Client, Refused
+
+    params_file = tmp_path / "params.json"
+    zport = free_udp_port()
+    endpoint = f"tcp/127.0.0.1:{zport}"
+
+    def start(name):
+        port = free_udp_port()
+        sim = ScriptedSimulator(port, steps=4000, lockstep=False)
+        sim.start()
+        ap = subprocess.Popen([sys.executable, "-m", "autopilot", "--scenario", "nominal", "--estimator", "truth",
+                               "--mode", "realtime", "--connect", f"udpout:127.0.0.1:{port}", "--zenoh", endpoint,
+                               "--vehicle-id", "vpersist", "--gcs-link", "off", "--params-file", str(params_file),
+                               "--log-dir", str(tmp_path / name)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                              text=True)
+        return sim, ap
+
+    def wait_alive(c):
+        import time
+
+        deadline = time.monotonic() + 30
+        while "vpersist" not in c.vehicles(timeout=1.0):
+            assert ap.poll() is None and time.monotonic() < deadline, "the autopilot did not come up"
+
+    sim, ap = start("first")
+    try:
+        with Client(endpoint, vehicle="vpersist", timeout=10.0) as c:
+            wait_alive(c)
+            assert c.get_param("SAC_GAMMA")["value"] == 1000
+            c.set_param("SAC_GAMMA", 700.0)
+            with pytest.raises(Refused):
+                c.set_param("SAC_GAMMA", 1e12, check=False)  # refused by the autopilot itself
+            assert c.get_param("SAC_GAMMA")["value"] == 700.0
+        assert json.loads(params_file.read_text())["SAC_GAMMA"] == 700.0
+    finally:
+        ap.terminate()
+        ap.wait(timeout=20)
+        sim.join(timeout=10)
+    sim, ap = start("second")
+    try:
+        with Client(endpoint, vehicle="vpersist", timeout=10.0) as c:
+            wait_alive(c)
+            assert c.get_param("SAC_GAMMA")["value"] == 700.0
+    finally:
+        ap.terminate()
+        ap.wait(timeout=20)
+        sim.join(timeout=10)
