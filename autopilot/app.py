@@ -137,7 +137,8 @@ def main(argv: list[str] | None = None) -> int:
         result = {"reason": reason, "controller": core.controller_kind, "estimator": core.estimator_mode,
                   "rate_hz": rate, "k_limit": core.k_limit if math.isfinite(core.k_limit) else None,
                   "loop": loop.stats.snapshot(), "link": link.stats.as_dict(),
-                  "trim_rad_s": list(core.mixer.trim_rad_s), "failsafe_trips": core.failsafe.trips, "commands": [list(c) for c in core.command_log]}
+                  "trim_rad_s": list(core.mixer.trim_rad_s), "failsafe_trips": core.failsafe.trips,
+                  "commands": [list(c) for c in core.command_log]}
         link.close()
         if log_dir:
             (log_dir / "autopilot.json").write_text(json.dumps(result, indent=2, default=str))

@@ -86,7 +86,7 @@ class GcsLink:
         self.stats = self.link.stats
         for k in ("rate_limited", "not_for_us", "handler_errors", "stream_errors", "param_unknown",
                   "commands", "commands_refused", "param_sets", "param_sets_refused", "setpoints",
-                  "setpoints_refused", "tick_cpu_max_us", "cpu_ms"):
+                  "setpoints_refused", "ticks", "ticks_over_5ms", "tick_cpu_max_us", "cpu_ms"):
             self.stats.extra[k] = 0
         self.t0 = time.monotonic()
         self.stop = threading.Event()
@@ -143,8 +143,11 @@ class GcsLink:
             # the CPU time of one tick bounds how long the control loop can wait for the GIL because of us
             used_us = int((time.thread_time() - c0) * 1e6)
             ticks += 1
-            if ticks > 20 and used_us > extra["tick_cpu_max_us"]:  # after the warm-up
-                extra["tick_cpu_max_us"] = used_us
+            extra["ticks"] = ticks
+            if ticks > 20:  # after the warm-up
+                extra["tick_cpu_max_us"] = max(extra["tick_cpu_max_us"], used_us)
+                if used_us > 5000:  # CPython's switch interval (a garbage collection may land in a tick)
+                    extra["ticks_over_5ms"] += 1
             extra["cpu_ms"] = int(time.thread_time() * 1e3)
             if busy:
                 self.stop.wait(REST_S)
@@ -212,10 +215,11 @@ class GcsLink:
             self.stats.extra["rate_limited"] += 1
         return True
 
-    def _for_us(self, m, with_component: bool = True) -> bool:
+    def _for_us(self, m) -> bool:
+        """Addressed to this vehicle (or to all) and to its autopilot (or to all components); else counted."""
         ts = getattr(m, "target_system", 0)
         tc = getattr(m, "target_component", 0)
-        ok = ts in (0, self.system_id) and (not with_component or tc in (0, self.component_id))
+        ok = ts in (0, self.system_id) and tc in (0, self.component_id)
         if not ok:
             self.stats.extra["not_for_us"] += 1
         return ok
@@ -403,7 +407,8 @@ class GcsLink:
         if p[0] not in (0.0, 1.0):
             self.stats.extra["commands_refused"] += 1
             self._ack(m, cmd, M.MAV_RESULT_DENIED)
-            self.text(M.MAV_SEVERITY_WARNING, f"arm/disarm: param1 must be 1 (arm) or 0 (disarm): {p[0]!r}")
+            self.text(M.MAV_SEVERITY_WARNING, f"arm/disarm: param1 must be 1 (arm) or 0 (disarm): {p[0]!r}",
+                      key="cmd-arm-param")
             return
         kind = "arm" if p[0] == 1.0 else "disarm"
 

@@ -62,6 +62,8 @@ class Simulator:
         self.clamp = hil.ClampCounter()
         self.counters = {"resends": 0, "late_replies": 0, "nonfinite_controls": 0, "stale_events": 0,
                          "steps": 0, "new_sessions": 0}
+        self._paper = self.vp.kinematics == "paper"
+        self._disturbed = False
         self._reset_vehicle(full=True)
         self.u = np.zeros(8)
         self.u[0:3] = cfg.initial.rotor_rad_s
@@ -157,8 +159,9 @@ class Simulator:
         """Advance one sensor step (in flight), then apply ground and bounds."""
         if self.phase != ch.PHASE_FLIGHT:
             return
-        if self.run_time_s() >= self.cfg.disturbance_start_s:
+        if not self._disturbed and self.run_time_s() >= self.cfg.disturbance_start_s:
             self.u[5:8] = self.cfg.disturbance_rad_s
+            self._disturbed = True
         x = advance(self.k * self.dt, self.x, self.u, self.p, self.dt, self.cfg.substeps)
         if self.cfg.ground and x[POS + 2] < 0.0:
             x[POS + 2] = 0.0
@@ -166,10 +169,10 @@ class Simulator:
                 x[VEL:VEL + 3] = 0.0
         self.x = x
         self.flight_k += 1
-        if not np.all(np.isfinite(x)):
+        if not math.isfinite(x.sum()):  # NaN and inf propagate through the sum
             bad = [LOG_COLUMNS[2 + i] for i in range(len(x)) if not math.isfinite(x[i])]
             raise StopRun(f"state not finite ({', '.join(bad[:4])})", 3)
-        if self.vp.kinematics == "paper":
+        if self._paper:
             big = max(abs(x[EULER]), abs(x[EULER + 1]), abs(x[EULER + 2]))
             if big > self.cfg.max_angle_rad:
                 raise StopRun(f"angle beyond {self.cfg.max_angle_rad:g} rad ({big:.4g})", 3)

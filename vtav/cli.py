@@ -77,10 +77,11 @@ def _scenario(argv: list[str]) -> int:
 def _report(m: dict) -> None:
     st = m["settling_time_s"]
     gm = m["gain_max"]
+    kmax = f"{max(gm.values()):.0f}" if gm else "-"
     print(f"{m['scenario']} {m['controller']}/{m['estimator']}: {m['outcome']}"
           f"{' (' + m['_reason'] + ')' if m.get('_reason') else ''}; settling "
           f"{'never' if st is None else f'{st:.2f} s'}; max |roll| {m['max_abs_roll_rad']:.3g}, max |pitch| "
-          f"{m['max_abs_pitch_rad']:.3g} rad; K max {('%.0f' % max(gm.values())) if gm else '-'}; "
+          f"{m['max_abs_pitch_rad']:.3g} rad; K max {kmax}; "
           f"{m['cycles']} cycles in {m['wall_time_s']:.1f} s; results in {m['_out']}")
 
 

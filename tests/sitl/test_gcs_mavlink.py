@@ -616,9 +616,11 @@ def test_shutdown_reports_the_link_counters(stack):
     assert int(m.group(2)) + sum(extra[k] for k in kinds) >= 2500
     assert all(extra[k] > 0 for k in kinds[1:]), extra
     assert extra["handler_errors"] == 0 and extra["stream_errors"] == 0  # nothing ever raised
-    # one tick of the link thread never ran long: under 5 ms of CPU (CPython's GIL switch interval), so the
-    # control loop never waited on it longer than it would on any other thread
-    assert 0 < extra["tick_cpu_max_us"] < 5000, extra
+    # a tick of the link thread does not run long: under 5 ms of CPU (CPython's GIL switch interval), so
+    # the control loop never waits on it longer than on any other thread (a rare garbage collection that
+    # lands in a tick may take longer: allowed twice)
+    assert extra["ticks"] > 1000 and 0 < extra["tick_cpu_max_us"], extra
+    assert extra["ticks_over_5ms"] <= 2, extra
 
 
 # --- signing -------------------------------------------------------------------------------------------

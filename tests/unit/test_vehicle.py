@@ -7,7 +7,16 @@ import pytest
 
 from simulator.integrate import advance, rk4_step
 from simulator.vehicle import (
-    EULER, QUAT, RATES, ROTOR, VEL, VehicleParams, body_wrench, derivative, fan_positions_flu, initial_state,
+    EULER,
+    QUAT,
+    RATES,
+    ROTOR,
+    VEL,
+    VehicleParams,
+    body_wrench,
+    derivative,
+    fan_positions_flu,
+    initial_state,
 )
 
 pytestmark = pytest.mark.unit
@@ -175,4 +184,5 @@ def test_rk4_step_matches_advance_with_one_substep():
     vp = VehicleParams()
     x = initial_state(vp, 0.1, 0.0, 0.0)
     u = u_of([5.0, 6.0, 5.5])
-    np.testing.assert_array_equal(rk4_step(0.0, x, u, vp.as_array(), 0.001), advance(0.0, x, u, vp.as_array(), 0.001, 1))
+    p = vp.as_array()
+    np.testing.assert_array_equal(rk4_step(0.0, x, u, p, 0.001), advance(0.0, x, u, p, 0.001, 1))
