@@ -17,7 +17,7 @@ from autopilot.flightlog import open_flight_log
 from autopilot.loop import ControlLoop
 from autopilot.params import PARAMS, ParamError, ParamStore
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, Instance
-from protocols.mavlink_link import MavlinkLink, TlogWriter
+from protocols.mavlink_link import MavlinkLink, TlogWriter, load_signing_key
 from protocols.scenarios import resolve_scenario
 from protocols.schema import ConfigError
 
@@ -98,12 +98,17 @@ def main(argv: list[str] | None = None) -> int:
     if log_dir:
         log_dir.mkdir(parents=True, exist_ok=True)
     tlog = TlogWriter(str(log_dir / "autopilot.tlog")) if log_dir else None
-    key = Path(args.signing_key).read_bytes().strip()[:32] if args.signing_key else None
+    try:
+        key = load_signing_key(args.signing_key) if args.signing_key else None
+    except (OSError, ValueError) as e:
+        print(f"vtav autopilot: {e}", file=sys.stderr)
+        return 2
     link = MavlinkLink(args.connect or inst.sim_connect(), inst.system_id, AUTOPILOT_COMPONENT_ID,
                        accept_system=inst.system_id, tlog=tlog, signing_key=key)
     flog = open_flight_log(log_dir) if log_dir else None
     loop = ControlLoop(core, link, log=flog, say=say)
     extras = start_interfaces(args, inst, core, loop, say, key)
+    saver = ParamSaver(core, say)
     if args.health_file:
         from autopilot.health import HealthWriter
 
@@ -127,6 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         code = 1
         raise
     finally:
+        saver.close()
         for x in extras:
             try:
                 x.close()
@@ -138,11 +144,43 @@ def main(argv: list[str] | None = None) -> int:
                   "rate_hz": rate, "k_limit": core.k_limit if math.isfinite(core.k_limit) else None,
                   "loop": loop.stats.snapshot(), "link": link.stats.as_dict(),
                   "trim_rad_s": list(core.mixer.trim_rad_s), "failsafe_trips": core.failsafe.trips,
-                  "commands": [list(c) for c in core.command_log]}
+                  "commands": [list(c) for c in core.command_log],
+                  "interfaces": {type(x).__name__: x.stats.as_dict() for x in extras
+                                 if hasattr(getattr(x, "stats", None), "as_dict")}}
         link.close()
         if log_dir:
             (log_dir / "autopilot.json").write_text(json.dumps(result, indent=2, default=str))
     return code
+
+
+class ParamSaver:
+    """Writes the parameter file when a run-time change asks for it, on its own thread: the control loop
+    never waits for the disk."""
+
+    def __init__(self, core: Autopilot, say) -> None:
+        self.core, self.say = core, say
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, name="param-saver", daemon=True)
+        self._thread.start()
+
+    def _save(self) -> None:
+        try:
+            self.core.params.save()
+        except ParamError as e:
+            self.say(f"parameters not saved: {e}")
+
+    def _run(self) -> None:
+        ev = self.core.save_needed
+        while not self._stop:
+            if ev.wait(0.5):
+                ev.clear()
+                self._save()
+
+    def close(self) -> None:
+        self._stop = True
+        self._thread.join(timeout=2)
+        if self.core.save_needed.is_set():
+            self._save()
 
 
 def check_rate(core: Autopilot, rate_hz: float):
@@ -186,5 +224,4 @@ def start_interfaces(args, inst, core, loop, say, key) -> list:
                                    signing_key=key, say=say))
             except Exception as e:
                 say(f"MAVLink GCS link not started: {e}")
-    _ = threading
     return out

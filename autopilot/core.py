@@ -73,6 +73,8 @@ class Autopilot:
         self.say = say
         self.kinematics = kinematics
         self.commands: queue.SimpleQueue[Pending] = queue.SimpleQueue()
+        self.save_needed = threading.Event()  # set when parameters changed and the file must be written
+        self._said = [0.0, 0, 0]  # rate limit of command messages: window start, count, suppressed
         self.command_log: list[tuple] = []
         self.controller_kind = cfg.controller
         self.estimator_mode = cfg.estimator
@@ -161,6 +163,12 @@ class Autopilot:
         values = self.params.as_dict()
         self.pc = dict(values)
         self._switch_controller(CONTROLLERS[int(values["CTL_TYPE"])])
+        mode = ("imu", "truth")[int(values["EST_MODE"])]
+        if mode != self.estimator_mode and not self.armed:
+            self.estimator_mode = mode
+            self.est = make_estimator("ekf" if mode == "imu" else "truth", **self._estimator_kwargs())
+            self.est.set_held(self.phase == ch.PHASE_HOLD)
+            self.say(f"estimator switched to {mode}")
         self.mixer = Mixer.from_params(values)
         self.k_limit = self._auto_k_limit(values)
         kmax = values["SAC_K_MAX"] if values["SAC_K_MAX"] > 0 else self.k_limit
@@ -218,6 +226,8 @@ class Autopilot:
 
     def process_commands(self, t_s: float) -> None:
         """Apply every queued command at this step boundary, and log it."""
+        if self.commands.empty() and not self._param_dirty:
+            return
         while True:
             try:
                 p = self.commands.get_nowait()
@@ -228,14 +238,34 @@ class Autopilot:
             except (CommandError, ParamError, ValueError) as e:
                 p.error = str(e)
             self.command_log.append((t_s, p.source, p.kind, dict(p.args), p.error or "ok"))
-            self.say(f"t={t_s:.3f} s {p.source}: {p.kind} {p.args} -> {p.error or 'ok'}")
+            self._say_command(f"t={t_s:.3f} s {p.source}: {p.kind} {p.args} -> {p.error or 'ok'}")
             p.done.set()
         if self._param_dirty:
             self._apply_param_change()
 
+    def _say_command(self, text: str) -> None:
+        """Every command is in the command log; at most 10 a second are also printed."""
+        now = time.monotonic()
+        w = self._said
+        if now - w[0] > 1.0:
+            if w[2]:
+                self.say(f"({w[2]} more commands applied; all are in the command log)")
+            w[0], w[1], w[2] = now, 0, 0
+        if w[1] < 10:
+            w[1] += 1
+            self.say(text)
+        else:
+            w[2] += 1
+
     def _apply(self, kind: str, a: dict) -> object:
         if kind == "param_set":
-            return self.params.set(a["name"], a["value"])
+            if a["name"] == "EST_MODE" and a["value"] != self.params.get("EST_MODE"):
+                if self.armed:
+                    raise CommandError("EST_MODE can change only while disarmed (the estimator restarts)")
+            # stored now; written to disk by the saver thread, never by the control loop
+            value = self.params.set(a["name"], a["value"], persist=False)
+            self.save_needed.set()
+            return value
         if kind == "arm":
             reason = self.prearm_failure()
             if reason:

@@ -65,6 +65,7 @@ class ControlLoop:
         self.say = say
         self.stats = LoopStats(core.rate_hz)
         self.last_reply: bytes | None = None
+        self.last_msg = None
         self.last_usec: int | None = None
         self.stop = False
         self.sim_finished = False
@@ -115,7 +116,10 @@ class ControlLoop:
     def _step(self, m) -> None:
         t_us = m.time_usec
         if t_us == self.last_usec and self.last_reply is not None:
-            # a resend of the same step: answer again, never step twice
+            # a resend of the same step: answer again, never step twice (signed links sign afresh, or
+            # the simulator would refuse the copy as a replay)
+            if self.link.signing:
+                self.last_reply = self.link.pack(self.last_msg)
             self.link.send_bytes(self.last_reply)
             self.stats.resends_answered += 1
             return
@@ -130,7 +134,8 @@ class ControlLoop:
             self.core.sensor_timeout(False, self.core.run_time_s(), 0.0)
         controls = self.core.step(s)
         mode, flags = self.core.mode_flags()
-        reply = hil.hil_actuator_controls(t_us, controls, mode, flags).pack(self.link.mav)
+        self.last_msg = hil.hil_actuator_controls(t_us, controls, mode, flags)
+        reply = self.link.pack(self.last_msg)
         self.link.send_bytes(reply)
         if self.link.tlog is not None:
             self.link.tlog.write(reply)

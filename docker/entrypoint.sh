@@ -15,7 +15,8 @@
 #   VTAV_GCS_HOST [host.docker.internal]  where the autopilot sends MAVLink (QGroundControl's machine)
 #   VTAV_GCS_LINK [udpout:$VTAV_GCS_HOST:14550+index]  the whole MAVLink GCS link, or "off"
 #   VTAV_GCS_CONNECT [tcp/autopilot:7447+index]  the zenoh endpoint `gcs` commands connect to
-#   VTAV_PARAMS_FILE [/data/params.json]  parameters set at run time persist here (JSON)
+#   VTAV_PARAMS_FILE [/data/params/<scenario>.json]  parameters set at run time persist here (JSON);
+#                                one file per scenario, so another scenario starts from its own values
 #   VTAV_PARAMS []               "NAME=VALUE NAME=VALUE": set at every start (wins over the saved ones)
 #   VTAV_LOGS [on]               "off": no flight logs
 #   VTAV_LOG_DIR [/data/logs]    logs go to <dir>/<simulator|autopilot>/<UTC start time>/
@@ -31,6 +32,7 @@ gcs_port=$((14550 + inst))
 scenario="${VTAV_SCENARIO:-hover}"
 data="${VTAV_DATA:-/data}"
 health="${VTAV_HEALTH_FILE:-/tmp/vtav-autopilot-health.json}"
+params_file="${VTAV_PARAMS_FILE:-$data/params/$(basename "$scenario" .toml).json}"
 
 logs_on() {
     case "${VTAV_LOGS:-on}" in off|OFF|0|no|false) return 1;; esac
@@ -62,7 +64,7 @@ simulator|sim)
     exec "$@"
     ;;
 autopilot)
-    mkdir -p "$(dirname "${VTAV_PARAMS_FILE:-$data/params.json}")"
+    mkdir -p "$(dirname "$params_file")"
     extra=""
     for p in ${VTAV_PARAMS:-}; do extra="$extra --param $p"; done
     # shellcheck disable=SC2086
@@ -71,7 +73,7 @@ autopilot)
         --zenoh "tcp/0.0.0.0:$zenoh_port" \
         --gcs-link "${VTAV_GCS_LINK:-udpout:${VTAV_GCS_HOST:-host.docker.internal}:$gcs_port}" \
         --vehicle-id "${VTAV_VEHICLE_ID:-v$inst}" \
-        --params-file "${VTAV_PARAMS_FILE:-$data/params.json}" \
+        --params-file "$params_file" \
         --health-file "$health" $extra ${VTAV_AUTOPILOT_ARGS:-} "$@"
     if logs_on; then set -- "$@" --log-dir "$(log_dir autopilot)"; fi
     rm -f "$health"

@@ -25,6 +25,54 @@ from pymavlink.dialects.v20 import common as mavlink
 
 UDP_MAX = 65535
 
+try:  # pymavlink uses fastcrc too when it is installed; this path needs it
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except ImportError:  # pragma: no cover
+    _mcrf4xx = None
+
+
+class _HotType:
+    """Precomputed decoding of one message type without strings (the messages of every lockstep step)."""
+
+    def __init__(self, cls) -> None:
+        self.cls = cls
+        self.crc_extra = bytes((cls.crc_extra,))
+        self.unpacker = cls.unpacker
+        self.size = cls.unpacker.size
+        lengths = cls.array_lengths
+        starts = [sum(max(n, 1) for n in lengths[:i]) for i in range(len(lengths))]
+        # for each field in declaration order: (start in the wire tuple, length or 0 for a scalar)
+        self.fields = [(starts[o], lengths[o]) for o in cls.orders]
+
+
+_HOT = {cls.id: _HotType(cls) for cls in (
+    mavlink.MAVLink_hil_sensor_message, mavlink.MAVLink_hil_actuator_controls_message,
+    mavlink.MAVLink_hil_state_message, mavlink.MAVLink_hil_state_quaternion_message,
+    mavlink.MAVLink_hil_gps_message, mavlink.MAVLink_heartbeat_message)}
+
+
+def decode_hot(frame: bytes):
+    """Decode an unsigned MAVLink 2 frame of a hot type with its CRC checked, about twice as fast as
+    pymavlink's general ``decode``; None for anything else (the caller then uses pymavlink's)."""
+    if _mcrf4xx is None or frame[2] != 0:
+        return None
+    plen = frame[1]
+    ht = _HOT.get(frame[7] | (frame[8] << 8) | (frame[9] << 16))
+    if ht is None or len(frame) != plen + 12:
+        return None
+    if _mcrf4xx(frame[1:10 + plen] + ht.crc_extra) != (frame[10 + plen] | (frame[11 + plen] << 8)):
+        return None  # let pymavlink classify the bad CRC
+    payload = frame[10:10 + plen]
+    if plen < ht.size:
+        payload += bytes(ht.size - plen)
+    t = ht.unpacker.unpack(payload[:ht.size])
+    args = [t[a] if n == 0 else list(t[a:a + n]) for a, n in ht.fields]
+    m = ht.cls(*args)
+    m._msgbuf = frame
+    m._crc = frame[10 + plen] | (frame[11 + plen] << 8)
+    m._header = mavlink.MAVLink_header(m.id, 0, frame[3], plen, frame[4], frame[5], frame[6])
+    return m
+
 
 @dataclass
 class LinkStats:
@@ -70,6 +118,25 @@ def parse_connection(url: str) -> tuple[str, str, int]:
     if not (0 <= port <= 65535):
         raise ValueError(f"bad MAVLink connection string {url!r}: port must be 0..65535")
     return kind, host, port
+
+
+def load_signing_key(path: str) -> bytes:
+    """A MAVLink 2 signing key from a file: 32 raw bytes, or 64 hexadecimal digits, or else a passphrase
+    whose SHA-256 is the key (MAVProxy's ``signing key PASSPHRASE`` convention)."""
+    import hashlib
+
+    raw = open(path, "rb").read()
+    if len(raw) == 32:
+        return raw
+    text = raw.decode("utf-8", errors="replace").strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text)
+        except ValueError:
+            pass
+    if not text:
+        raise ValueError(f"signing key file {path} is empty; accepted: 32 bytes, 64 hex digits, or a passphrase")
+    return hashlib.sha256(text.encode()).digest()
 
 
 class TlogWriter:
@@ -262,12 +329,19 @@ class MavlinkLink:
         n = len(data)
         i = 0
         decode = self.mav.decode
+        hot = not self.signing
         while i < n:
             if data[i] != 0xFD or i + 10 > n:
                 return None
             end = i + data[i + 1] + 12 + (13 if data[i + 2] & 1 else 0)
             if end > n:
                 return None
+            if hot:
+                m = decode_hot(data[i:end])
+                if m is not None:
+                    out.append(m)
+                    i = end
+                    continue
             try:
                 out.append(decode(bytearray(data[i:end])))
             except Exception as e:  # pymavlink's MAVError and struct errors: classify like robust parsing

@@ -17,7 +17,7 @@ from protocols import hil
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, SIMULATOR_COMPONENT_ID, Instance
 from protocols.columnlog import ColumnLog
 from protocols.frames import euler_paper_to_ned, euler_to_quat, quat_paper_to_ned, vec_paper_to_ned
-from protocols.mavlink_link import MavlinkLink, TlogWriter
+from protocols.mavlink_link import MavlinkLink, TlogWriter, load_signing_key
 from simulator import config as simconfig
 from simulator.integrate import advance
 from simulator.sensors import SensorSuite, truth_euler_paper
@@ -44,7 +44,7 @@ class Simulator:
 
     def __init__(self, cfg: simconfig.SimConfig, *, controller: str, duration_s: float | None, seed: int,
                  listen: str, system_id: int, log_dir: Path | None, quiet: bool = False,
-                 progress: bool = False) -> None:
+                 progress: bool = False, signing_key: bytes | None = None) -> None:
         self.cfg = cfg
         self.duration_s = cfg.duration_for(controller) if duration_s is None else duration_s
         self.vp = cfg.vehicle
@@ -56,7 +56,8 @@ class Simulator:
         self.system_id = system_id
         self.quiet, self.progress = quiet, progress
         tlog = TlogWriter(str(log_dir / "simulator.tlog")) if log_dir else None
-        self.link = MavlinkLink(listen, system_id, SIMULATOR_COMPONENT_ID, accept_system=system_id, tlog=tlog)
+        self.link = MavlinkLink(listen, system_id, SIMULATOR_COMPONENT_ID, accept_system=system_id, tlog=tlog,
+                                signing_key=signing_key)
         self.link.on_peer_change = self._on_peer_change
         self.log = ColumnLog(log_dir / "simulator", LOG_COLUMNS) if log_dir else None
         self.clamp = hil.ClampCounter()
@@ -106,25 +107,26 @@ class Simulator:
 
     # --- messages ------------------------------------------------------------------------------------
     def _frames(self) -> list[bytes]:
-        """The frames of sensor step k: [HEARTBEAT], HIL_SENSOR, [HIL_GPS], [HIL_STATE_QUATERNION, HIL_STATE]."""
+        """The frames of sensor step k: [HEARTBEAT], HIL_SENSOR, [HIL_GPS], [HIL_STATE_QUATERNION, HIL_STATE].
+        The message objects stay in ``self.last_msgs`` so that a signed link can sign a resend afresh."""
         x, p, k = self.x, self.p, self.k
         t_us = k * self.dt_us
         held = self.phase == ch.PHASE_HOLD
-        pk = self.link.pack
-        out = []
+        msgs = []
+        pk = msgs.append
         now = time.monotonic()
         if self._phase_announce or now - self._last_hb >= 1.0:
-            out.append(pk(hil.heartbeat(0, 8, 0, self.phase, 4)))  # MAV_TYPE_GENERIC, INVALID autopilot
+            pk(hil.heartbeat(0, 8, 0, self.phase, 4))  # MAV_TYPE_GENERIC, INVALID autopilot
             self._phase_announce = False
             self._last_hb = now
         s = self.sensors.imu(x, self.u, p, held).tolist()
         acc = vec_paper_to_ned(s[0], s[1], s[2])  # body FLU -> FRD
         gyro = vec_paper_to_ned(s[3], s[4], s[5])
         mag = vec_paper_to_ned(s[6], s[7], s[8])
-        out.append(pk(hil.hil_sensor(t_us, acc, gyro, mag, s[9], s[10], s[11], ch.SENSOR_ALL)))
+        pk(hil.hil_sensor(t_us, acc, gyro, mag, s[9], s[10], s[11], ch.SENSOR_ALL))
         if k % self.gps_div == 0:
             lat, lon, alt, vel = self.sensors.gps(x)
-            out.append(pk(hil.hil_gps(t_us, lat, lon, alt, vel, self.clamp)))
+            pk(hil.hil_gps(t_us, lat, lon, alt, vel, self.clamp))
         if self.cfg.truth:
             xl = x.tolist()
             lat, lon, alt = self.sensors.geodetic(xl)
@@ -134,11 +136,12 @@ class Simulator:
                 q = quat_paper_to_ned(*euler_to_quat(*xl[EULER:EULER + 3]))
             else:
                 q = quat_paper_to_ned(*xl[QUAT:QUAT + 4])
-            out.append(pk(hil.hil_state_quaternion(t_us, q, rates, lat, lon, alt, vel_ned, acc, self.clamp)))
+            pk(hil.hil_state_quaternion(t_us, q, rates, lat, lon, alt, vel_ned, acc, self.clamp))
             if self.vp.kinematics == "paper":
                 eul = euler_paper_to_ned(*xl[EULER:EULER + 3])
-                out.append(pk(hil.hil_state(t_us, eul, rates, lat, lon, alt, vel_ned, acc, self.clamp)))
-        return out
+                pk(hil.hil_state(t_us, eul, rates, lat, lon, alt, vel_ned, acc, self.clamp))
+        self.last_msgs = msgs
+        return [self.link.pack(m) for m in msgs]
 
     def _accept_controls(self, m) -> bool:
         """Take a HIL_ACTUATOR_CONTROLS; non-finite ones are dropped, counted, and the last command kept."""
@@ -297,6 +300,8 @@ class Simulator:
                                  f"(resends so far: {self.counters['resends']})")
                     if self._new_session:  # a restarted autopilot: re-announce the phase
                         break
+                    if link.signing:  # the same bytes again would be refused as a replay
+                        datagram = b"".join(link.pack(m) for m in self.last_msgs)
                     link.send_bytes(datagram)
                     continue
                 for m in msgs:
@@ -379,9 +384,8 @@ class Simulator:
     def _finish(self) -> None:
         self._log()  # the final state, at t = duration
         self.phase = ch.PHASE_FINISHED
-        hb = hil.heartbeat(0, 8, 0, ch.PHASE_FINISHED, 4).pack(self.link.mav)
         for _ in range(3):
-            self.link.send_bytes(hb)
+            self.link.send_bytes(self.link.pack(hil.heartbeat(0, 8, 0, ch.PHASE_FINISHED, 4)))
 
     def result(self, outcome: str, reason: str) -> dict:
         return {"outcome": outcome, "reason": reason, "sim_time_s": self.run_time_s(), "steps": self.k,
@@ -412,6 +416,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--log-dir", default=None, help="write simulator.csv, simulator.tlog, simulator.json here")
     ap.add_argument("--wait", type=float, default=0.0, help="give up after this long without an autopilot")
     ap.add_argument("--give-up", type=float, default=10.0, help="lockstep: stop after this long without a reply")
+    ap.add_argument("--signing-key", default=None,
+                    help="file with the MAVLink 2 signing key (32 bytes, 64 hex digits or a passphrase)")
     ap.add_argument("--progress", action="store_true")
     ap.add_argument("--quiet", action="store_true")
     return ap
@@ -434,12 +440,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.hold_on_new_session:
         cfg.hold_on_new_session = True
     inst = Instance(args.instance)
+    try:
+        key = load_signing_key(args.signing_key) if args.signing_key else None
+    except (OSError, ValueError) as e:
+        print(f"vtav sim: {e}", file=sys.stderr)
+        return 2
     log_dir = Path(args.log_dir) if args.log_dir else None
     if log_dir:
         log_dir.mkdir(parents=True, exist_ok=True)
     sim = Simulator(cfg, controller=args.controller, duration_s=args.duration, seed=args.seed,
                     listen=args.listen or inst.sim_listen(), system_id=inst.system_id, log_dir=log_dir,
-                    quiet=args.quiet, progress=args.progress)
+                    quiet=args.quiet, progress=args.progress, signing_key=key)
 
     def _stop(signum, frame):
         sim._stop = True

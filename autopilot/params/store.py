@@ -170,7 +170,7 @@ class ParamStore:
 
     # -- writing ------------------------------------------------------------------------------------
 
-    def set(self, name: str, value: object) -> float | int:
+    def set(self, name: str, value: object, persist: bool = True) -> float | int:
         """Validate and store ``value``; return the stored value (converted to the parameter's type).
 
         Raises
@@ -179,7 +179,18 @@ class ParamStore:
             Unknown name, wrong type, not finite, out of range, or the file could not be written; the
             stored value is then unchanged.
         """
-        return self._apply({name: value}, source=None, persist=True, notify=True)[name]
+        return self._apply({name: value}, source=None, persist=persist, notify=True)[name]
+
+    def save(self) -> None:
+        """Write the whole store to its file now (atomically); for callers that set with ``persist=False``
+        on a thread that must not wait for the disk."""
+        if self._path is None:
+            return
+        with self._lock:
+            try:
+                self._write_atomic(self._path)
+            except OSError as exc:
+                raise ParamError(f"could not save to {self._path} ({exc})") from exc
 
     def apply_overrides(
         self, overrides: Mapping[str, object], source: str = "overrides"
