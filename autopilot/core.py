@@ -78,7 +78,7 @@ class Autopilot:
         self.command_log: list[tuple] = []
         self.controller_kind = cfg.controller
         self.estimator_mode = cfg.estimator
-        self.est = make_estimator("ekf" if self.estimator_mode == "imu" else "truth", **self._estimator_kwargs())
+        self.est = self._make_estimator()
         self.truth = None  # (roll, pitch, yaw, p, q, r) NED/FRD, when the simulator sends it
         self.phase = ch.PHASE_WAITING
         self.armed = False
@@ -106,6 +106,11 @@ class Autopilot:
         self._param_dirty = False
 
     # --- construction from parameters ------------------------------------------------------------
+    def _make_estimator(self):
+        est = make_estimator("ekf" if self.estimator_mode == "imu" else "truth", **self._estimator_kwargs())
+        est.defer_covariance = True  # the loop calls after_reply() -> est.post_step()
+        return est
+
     def _estimator_kwargs(self) -> dict:
         if self.estimator_mode == "truth":
             return {}
@@ -166,7 +171,7 @@ class Autopilot:
         mode = ("imu", "truth")[int(values["EST_MODE"])]
         if mode != self.estimator_mode and not self.armed:
             self.estimator_mode = mode
-            self.est = make_estimator("ekf" if mode == "imu" else "truth", **self._estimator_kwargs())
+            self.est = self._make_estimator()
             self.est.set_held(self.phase == ch.PHASE_HOLD)
             self.say(f"estimator switched to {mode}")
         self.mixer = Mixer.from_params(values)
@@ -420,9 +425,12 @@ class Autopilot:
         self._row_ctx = (s, t_s, e, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch, cmd, t0)
         return controls
 
-    def fill_row(self, row) -> None:
-        """The flight-log row of the last step; called after the reply is sent, off the critical path."""
-        self._fill_row(row, *self._row_ctx)
+    def after_reply(self, row) -> None:
+        """What the step does not need before its reply: the estimator's deferred covariance step, and
+        the flight-log row (``row`` may be None). Called by the loop once the reply is sent."""
+        self.est.post_step()
+        if row is not None:
+            self._fill_row(row, *self._row_ctx)
 
     def _outer_loops(self, e, hold_h: bool, hold_v: bool):
         """Height hold (through v_z) and horizontal velocity hold (attitude references), paper's frame."""

@@ -3,7 +3,7 @@
 Separate from the simulator link, on its own thread and socket: ``udpout:HOST:PORT`` (default
 ``udpout:127.0.0.1:14550`` + instance, as PX4 SITL) sends to the ground station and takes its replies on
 the socket it sends from; ``udpin:HOST:PORT`` listens and answers whoever spoke last. What it streams,
-answers and refuses is in docs/protocol-mavlink.md.
+answers and refuses is in docs/protocol.md (section MAVLink).
 
 Everything the ground station asks of the vehicle goes through ``core.submit`` (the one validated path,
 applied at a step boundary); the thread never waits on it, it polls the pending commands each tick and

@@ -144,8 +144,8 @@ class ControlLoop:
         now = time.perf_counter()
         self.stats.tick(now, now - t0)
         self._last_sensor_wall = time.monotonic()
+        self.core.after_reply(self.log.row if self.log is not None else None)
         if self.log is not None:
-            self.core.fill_row(self.log.row)
             self.log.write()
         if self.on_step is not None:
             self.on_step(self.core)

@@ -207,6 +207,8 @@ class AttitudeEkf:
         else:
             self._mag_heading_ref = float(mag_declination_rad)
         self._ndec = int(cov_decimation)
+        self.defer_covariance = False
+        self._cov_due = False
         self._accel_bias = bool(accel_bias)
         self._accel_bias_var = float(accel_bias_std) ** 2
         self._n = 15 if accel_bias else 12
@@ -457,6 +459,16 @@ class AttitudeEkf:
         acc[9] += gz * dt
         acc[10] += 1
         if acc[10] >= self._ndec:
+            if self.defer_covariance:
+                self._cov_due = True  # run by post_step(), after the caller has used the estimate
+            else:
+                self._covariance_step()
+
+    def post_step(self) -> None:
+        """The deferred covariance step and low-rate updates (``defer_covariance``): the control loop calls
+        this after its reply is sent, so the slow part of the filter is off the critical path."""
+        if self._cov_due:
+            self._cov_due = False
             self._covariance_step()
 
     def update_gps(

@@ -44,6 +44,9 @@ class TruthEstimator:
     def update_gps(self, t_s: float, pos_ned_m, vel_ned_m_s) -> None:
         """Ignored."""
 
+    def post_step(self) -> None:
+        """Nothing deferred: the truth needs no filtering."""
+
     def set_held(self, held: bool) -> None:
         """Ignored."""
 

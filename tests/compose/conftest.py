@@ -149,11 +149,12 @@ class Stack:
         raise AssertionError(f"{service} not healthy within {timeout:g} s; state {info.get('State')}\n"
                              f"health {health}\nlogs:\n{logs.stdout[-6000:]}")
 
-    def gcs_host(self, *args, port: int | None = None, timeout: float = 60, check: bool = True):
-        """`vtav gcs ...` of the host's environment, connected to the published zenoh port."""
+    def gcs_host(self, *args, port: int | None = None, connect: str | None = None, timeout: float = 60,
+                 check: bool = True):
+        """`vtav gcs ...` of the host's environment, connected to the published zenoh port (or ``connect``)."""
         exe = Path(sys.executable).with_name("vtav")
         cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "vtav.cli"]
-        ep = f"tcp/127.0.0.1:{port or self.zenoh_port}"
+        ep = connect or f"tcp/127.0.0.1:{port or self.zenoh_port}"
         return run([*cmd, "gcs", *args, "--connect", ep], timeout=timeout, check=check)
 
     def gcs_container(self, *args, files=None, extra=(), timeout: float = 120, check: bool = True):

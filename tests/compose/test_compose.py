@@ -1,0 +1,195 @@
+"""`docker compose up` for real: the image built offline, the stack up, a GCS in a container and on the host,
+a gain change, a crashed autopilot restarted with its parameters, a second vehicle, `down` leaving nothing.
+
+The tests run in this order and share one compose project (module fixture ``stack``); each checks one thing.
+Needs root and dockerd (started if needed); `make test-docker` runs them. Set VTAV_COMPOSE="docker compose"
+to drive compose v2 instead of docker-compose 1.29.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import time
+
+import pytest
+
+from tests.compose.conftest import MULTI, PROJECT, run, say
+
+pytestmark = pytest.mark.docker
+
+KP_NEW = 5.5  # SAC_KP: 5 by default; a small, safe change
+
+
+def json_lines(text: str) -> list[dict]:
+    return [json.loads(x) for x in text.splitlines() if x.strip().startswith("{")]
+
+
+def check_flying(samples: list[dict], vehicle: str = "v0") -> None:
+    assert samples, "no telemetry"
+    for t in samples:
+        assert t["vehicle"] == vehicle
+        assert t["armed"] is True, t
+        assert abs(t["roll_rad"]) < 0.2 and abs(t["pitch_rad"]) < 0.2, t
+    seqs = [t["seq"] for t in samples]
+    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs), seqs
+
+
+def wait_status(stack, want_phase: str = "flight", timeout: float = 60, port: int | None = None) -> dict:
+    """Poll `vtav gcs status` (host) until armed and in the phase."""
+    deadline = time.monotonic() + timeout
+    last = None
+    while time.monotonic() < deadline:
+        p = stack.gcs_host("status", "--json", "--timeout", "3", port=port, timeout=30, check=False)
+        if p.returncode == 0:
+            last = json.loads(p.stdout)
+            if last.get("armed") and last.get("phase") == want_phase:
+                return last
+        time.sleep(1)
+    raise AssertionError(f"not armed in phase {want_phase} within {timeout:g} s; last status {last}")
+
+
+def test_compose_files_are_valid(dockerd):
+    """Both compose front ends accept the files (1.29 reads the spec-less format, profiles included)."""
+    for files in (["-f", "docker-compose.yml"], MULTI):
+        p = run(["docker-compose", *files, "config", "-q"], timeout=60)
+        assert p.returncode == 0
+    v2 = run(["docker", "compose", "version"], timeout=30, check=False)
+    if v2.returncode == 0:
+        run(["docker", "compose", *MULTI, "config", "-q"], timeout=60)
+
+
+def test_compose_build_offline(stack):
+    """`docker compose build` with the offline override works too (here: from the layer cache)."""
+    t0 = time.monotonic()
+    stack.compose("build", "simulator", timeout=900)
+    say(stack.config, f"compose build (offline override): {time.monotonic() - t0:.0f} s")
+
+
+def test_stack_healthy(stack):
+    """Both long-running services healthy; the autopilot's check says why."""
+    cid = stack.container("autopilot")
+    p = run(["docker", "exec", cid, "vtav-entrypoint", "healthcheck", "autopilot"], timeout=30)
+    assert p.stdout.startswith("ok:"), p.stdout
+    info = stack.inspect(cid)
+    assert info["HostConfig"]["Init"] is True
+    assert info["HostConfig"]["RestartPolicy"]["Name"] == "unless-stopped"
+    assert info["Config"]["User"] == "vtav"
+
+
+def test_gcs_container_watch(stack):
+    """`docker compose run --rm gcs watch`: the gcs CLI in a container reaches the autopilot by name."""
+    p = stack.gcs_container("watch", "--count", "5", "--json", timeout=120)
+    check_flying(json_lines(p.stdout))
+
+
+def test_host_gcs_watch(stack):
+    """The host's `vtav gcs` through the published zenoh port."""
+    p = stack.gcs_host("watch", "--count", "5", "--json")
+    samples = json_lines(p.stdout)
+    assert len(samples) == 5
+    check_flying(samples)
+
+
+def test_mavlink_gcs_link_reaches_host(stack):
+    """The MAVLink GCS link's target is configurable: HEARTBEATs of system 1 reach a port on the host
+    (where QGroundControl would listen) through host.docker.internal."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    mav = mavlink.MAVLink(None)
+    mav.robust_parsing = True
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("0.0.0.0", stack.mavlink_port))
+        s.settimeout(1.0)
+        deadline = time.monotonic() + 20
+        beats = 0
+        while time.monotonic() < deadline and beats < 2:
+            try:
+                data, _ = s.recvfrom(65535)
+            except TimeoutError:
+                continue
+            for m in mav.parse_buffer(data) or []:
+                if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1:
+                    beats += 1
+    assert beats >= 2, f"no HEARTBEAT from system 1 on host UDP port {stack.mavlink_port} in 20 s"
+
+
+def test_param_set_acknowledged_and_in_effect(stack):
+    """A gain set from the gcs container is acknowledged (exit 0) and read back by the host's GCS."""
+    p = stack.gcs_container("param", "set", "SAC_KP", str(KP_NEW), "--json")
+    ack = json_lines(p.stdout)[-1]
+    assert ack["name"] == "SAC_KP" and math.isclose(ack["value"], KP_NEW), ack
+    got = json.loads(stack.gcs_host("param", "get", "SAC_KP", "--json").stdout)
+    assert math.isclose(got["value"], KP_NEW), got
+    check_flying(json_lines(stack.gcs_host("watch", "--count", "3", "--json").stdout))
+
+
+def test_crashed_autopilot_restarts_with_its_params(stack):
+    """SIGKILL the autopilot process (a crash): the restart policy brings the container back, the
+    parameters come back from the volume, the simulator holds for the new session and it flies again.
+    (`docker kill` itself would not do: Docker never restarts a container that it was told to kill.)"""
+    got = json.loads(stack.gcs_host("param", "get", "SAC_KP", "--json").stdout)
+    assert math.isclose(got["value"], KP_NEW), "the previous test's change is not there"
+    cid = stack.container("autopilot")
+    before = stack.inspect(cid).get("RestartCount", 0)
+    top = run(["docker", "top", cid, "-eo", "pid,args"], timeout=30).stdout.splitlines()
+    pids = [int(line.split()[0]) for line in top[1:] if "vtav autopilot" in line]
+    assert len(pids) == 1, top
+    t0 = time.monotonic()
+    os.kill(pids[0], signal.SIGKILL)
+    stack.wait_healthy("autopilot", timeout=120, restarts=before + 1)
+    st = wait_status(stack, "flight", timeout=90)
+    say(stack.config, f"autopilot back, healthy and flying {time.monotonic() - t0:.0f} s after the crash")
+    assert st["vehicle"] == "v0"
+    got = json.loads(stack.gcs_host("param", "get", "SAC_KP", "--json").stdout)
+    assert math.isclose(got["value"], KP_NEW), got
+    check_flying(json_lines(stack.gcs_host("watch", "--count", "5", "--json").stdout))
+    logs = stack.compose("logs", "--no-color", "simulator", timeout=30).stdout
+    assert "new autopilot session" in logs and "back in the hold phase" in logs, logs[-3000:]
+
+
+def test_second_vehicle(stack):
+    """docker-compose.multi.yml adds a second pair: vehicle v1 on its own port, system id and volume."""
+    stack.compose("up", "-d", files=MULTI, timeout=180)
+    stack.wait_healthy("autopilot-1", timeout=150, files=MULTI)
+    st = wait_status(stack, "flight", timeout=90, port=stack.zenoh_port_1)
+    assert st["vehicle"] == "v1"
+    both = f"tcp/127.0.0.1:{stack.zenoh_port},tcp/127.0.0.1:{stack.zenoh_port_1}"
+    p = stack.gcs_host("list", "--json", connect=both)
+    assert sorted(r["vehicle"] for r in json.loads(p.stdout)) == ["v0", "v1"], p.stdout
+    # its own parameters (its own volume): SAC_KP still the default; the gcs container reaches it by name
+    p = stack.gcs_container("param", "get", "SAC_KP", "--json", files=MULTI,
+                            extra=("-e", "VTAV_GCS_CONNECT=tcp/autopilot-1:7448"))
+    assert math.isclose(json_lines(p.stdout)[-1]["value"], 5.0), p.stdout
+    # the first vehicle flies on
+    assert stack.wait_healthy("autopilot", timeout=30)
+
+
+def test_down_stops_everything(stack):
+    """`down` stops every container within seconds (SIGTERM handled: the flight logs are closed cleanly),
+    leaves nothing running, and the parameters and logs stay in the volume."""
+    t0 = time.monotonic()
+    p = stack.down(timeout=120)
+    took = time.monotonic() - t0
+    say(stack.config, f"docker-compose down: {took:.1f} s")
+    assert p.returncode == 0, p.stderr
+    assert took < 30, f"down took {took:.1f} s"
+    assert stack.leftovers() == []
+    nets = run(["docker", "network", "ls", "--filter", f"label=com.docker.compose.project={PROJECT}", "-q"],
+               timeout=30).stdout.split()
+    assert nets == []
+    vol = f"{PROJECT}_vtav-data"
+    script = ("import json, pathlib; d = pathlib.Path('/data'); "
+              "print(json.dumps({'kp': json.loads((d / 'params/hover.json').read_text())['SAC_KP'], "
+              "'ap': sorted(p.name for p in (d / 'logs/autopilot').iterdir() if (p / 'autopilot.csv').exists()), "
+              "'ap_all': sorted(p.name for p in (d / 'logs/autopilot').iterdir()), "
+              "'sim': sorted(p.name for p in (d / 'logs/simulator').iterdir() if (p / 'simulator.json').exists())}))")
+    out = run(["docker", "run", "--rm", "-v", f"{vol}:/data", "--entrypoint", "python", stack.env["VTAV_IMAGE"],
+               "-c", script], timeout=60).stdout
+    kept = json.loads(out)
+    assert math.isclose(kept["kp"], KP_NEW), kept
+    assert len(kept["ap_all"]) >= 2, kept  # one log folder per start: the crash did not overwrite the first
+    assert kept["ap"] and kept["sim"], kept  # closed by SIGTERM: CSV and result written
