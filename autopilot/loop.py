@@ -119,7 +119,7 @@ class ControlLoop:
             # a resend of the same step: answer again, never step twice (signed links sign afresh, or
             # the simulator would refuse the copy as a replay)
             if self.link.signing:
-                self.last_reply = self.link.pack(self.last_msg)
+                self.last_reply = hil.hil_actuator_controls_frame(self.link, *self.last_msg)
             self.link.send_bytes(self.last_reply)
             self.stats.resends_answered += 1
             return
@@ -134,8 +134,8 @@ class ControlLoop:
             self.core.sensor_timeout(False, self.core.run_time_s(), 0.0)
         controls = self.core.step(s)
         mode, flags = self.core.mode_flags()
-        self.last_msg = hil.hil_actuator_controls(t_us, controls, mode, flags)
-        reply = self.link.pack(self.last_msg)
+        self.last_msg = (t_us, controls, mode, flags)
+        reply = hil.hil_actuator_controls_frame(self.link, t_us, controls, mode, flags)
         self.link.send_bytes(reply)
         if self.link.tlog is not None:
             self.link.tlog.write(reply)

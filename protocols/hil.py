@@ -8,6 +8,7 @@ simulator can report it (the float fields, which carry what the autopilot needs,
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -116,3 +117,64 @@ def controls_finite(controls) -> bool:
         if not math.isfinite(c):
             return False
     return True
+
+
+# --- frames of the per-step messages, packed directly (same bytes as pymavlink's, a third of the cost) -----
+_SENSOR = struct.Struct("<QfffffffffffffIB")
+_ACTUATOR = struct.Struct("<QQ16fB")
+_STATE = struct.Struct("<Qffffffiiihhhhhh")
+_STATE_Q = struct.Struct("<Q4ffffiiihhhHHhhh")
+_X_SENSOR = bytes((mavlink.MAVLink_hil_sensor_message.crc_extra,))
+_X_ACTUATOR = bytes((mavlink.MAVLink_hil_actuator_controls_message.crc_extra,))
+_X_STATE = bytes((mavlink.MAVLink_hil_state_message.crc_extra,))
+_X_STATE_Q = bytes((mavlink.MAVLink_hil_state_quaternion_message.crc_extra,))
+
+
+def hil_sensor_frame(link, t_usec, acc, gyro, mag, abs_pressure_hpa, pressure_alt_m, temperature_c, fields,
+                     sensor_id=0) -> bytes:
+    f = link.frame(107, _X_SENSOR, _SENSOR.pack(
+        t_usec, acc[0], acc[1], acc[2], gyro[0], gyro[1], gyro[2], mag[0], mag[1], mag[2],
+        abs_pressure_hpa, 0.0, pressure_alt_m, temperature_c, fields, sensor_id))
+    if f is None:
+        f = link.pack(hil_sensor(t_usec, acc, gyro, mag, abs_pressure_hpa, pressure_alt_m, temperature_c, fields,
+                                 sensor_id))
+    return f
+
+
+def hil_actuator_controls_frame(link, t_usec, controls, mode, flags) -> bytes:
+    c = list(controls) + [0.0] * (N_CONTROLS - len(controls))
+    f = link.frame(93, _X_ACTUATOR, _ACTUATOR.pack(t_usec, flags, *c, mode))
+    if f is None:
+        f = link.pack(hil_actuator_controls(t_usec, c, mode, flags))
+    return f
+
+
+def hil_state_frame(link, t_usec, euler_ned, rates_frd, lat_deg, lon_deg, alt_m, vel_ned, acc_frd, clamp):
+    before = clamp.fields
+    vx, vy, vz, ax, ay, az = _ints(vel_ned, acc_frd, clamp)
+    if clamp.fields != before:
+        clamp.messages += 1
+    f = link.frame(90, _X_STATE, _STATE.pack(
+        t_usec, euler_ned[0], euler_ned[1], euler_ned[2], rates_frd[0], rates_frd[1], rates_frd[2],
+        int(lat_deg * 1e7), int(lon_deg * 1e7), int(alt_m * 1000.0), vx, vy, vz, ax, ay, az))
+    if f is None:
+        f = link.pack(mavlink.MAVLink_hil_state_message(
+            t_usec, euler_ned[0], euler_ned[1], euler_ned[2], rates_frd[0], rates_frd[1], rates_frd[2],
+            int(lat_deg * 1e7), int(lon_deg * 1e7), int(alt_m * 1000.0), vx, vy, vz, ax, ay, az))
+    return f
+
+
+def hil_state_quaternion_frame(link, t_usec, quat_ned, rates_frd, lat_deg, lon_deg, alt_m, vel_ned, acc_frd,
+                               clamp):
+    before = clamp.fields
+    vx, vy, vz, ax, ay, az = _ints(vel_ned, acc_frd, clamp)
+    speed = clamp.uint16(math.sqrt(vel_ned[0] ** 2 + vel_ned[1] ** 2 + vel_ned[2] ** 2) * 100.0)
+    if clamp.fields != before:
+        clamp.messages += 1
+    args = (t_usec, quat_ned[0], quat_ned[1], quat_ned[2], quat_ned[3], rates_frd[0], rates_frd[1], rates_frd[2],
+            int(lat_deg * 1e7), int(lon_deg * 1e7), int(alt_m * 1000.0), vx, vy, vz, speed, speed, ax, ay, az)
+    f = link.frame(115, _X_STATE_Q, _STATE_Q.pack(*args))
+    if f is None:
+        f = link.pack(mavlink.MAVLink_hil_state_quaternion_message(
+            args[0], list(args[1:5]), *args[5:]))
+    return f

@@ -245,6 +245,22 @@ class MavlinkLink:
         self.mav.seq = (self.mav.seq + 1) % 256
         return frame
 
+    _HDR = struct.Struct("<BBBBBBBHB")
+    _CRC = struct.Struct("<H")
+
+    def frame(self, msg_id: int, crc_extra: bytes, payload: bytes) -> bytes | None:
+        """A MAVLink 2 frame from a payload already packed in wire order (the per-step messages, where
+        building a pymavlink message object costs more than the rest); None on a signed link."""
+        if self.signing or _mcrf4xx is None:
+            return None
+        payload = payload.rstrip(b"\x00") or b"\x00"  # MAVLink 2 truncates trailing zero bytes
+        mav = self.mav
+        hdr = self._HDR.pack(0xFD, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+                             msg_id & 0xFFFF, msg_id >> 16)
+        mav.seq = (mav.seq + 1) & 255
+        body = hdr + payload
+        return body + self._CRC.pack(_mcrf4xx(body[1:] + crc_extra))
+
     def send(self, *msgs) -> bytes:
         """Pack the messages into one datagram and send it to the peer; returns the datagram."""
         frames = [self.pack(m) for m in msgs]

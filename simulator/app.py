@@ -31,6 +31,10 @@ LOG_COLUMNS = (
 )
 
 
+def _pack_msg(link, msg) -> bytes:
+    return link.pack(msg)
+
+
 class StopRun(Exception):
     """The run ended early; ``reason`` says why."""
 
@@ -108,40 +112,42 @@ class Simulator:
     # --- messages ------------------------------------------------------------------------------------
     def _frames(self) -> list[bytes]:
         """The frames of sensor step k: [HEARTBEAT], HIL_SENSOR, [HIL_GPS], [HIL_STATE_QUATERNION, HIL_STATE].
-        The message objects stay in ``self.last_msgs`` so that a signed link can sign a resend afresh."""
+        What each frame was built from stays in ``self.last_build`` so that a signed link can sign a resend
+        afresh (the same bytes again would be refused as a replay)."""
         x, p, k = self.x, self.p, self.k
+        link = self.link
         t_us = k * self.dt_us
         held = self.phase == ch.PHASE_HOLD
-        msgs = []
-        pk = msgs.append
+        build = []
         now = time.monotonic()
         if self._phase_announce or now - self._last_hb >= 1.0:
-            pk(hil.heartbeat(0, 8, 0, self.phase, 4))  # MAV_TYPE_GENERIC, INVALID autopilot
+            build.append((_pack_msg, (hil.heartbeat(0, 8, 0, self.phase, 4),)))  # MAV_TYPE_GENERIC
             self._phase_announce = False
             self._last_hb = now
         s = self.sensors.imu(x, self.u, p, held).tolist()
         acc = vec_paper_to_ned(s[0], s[1], s[2])  # body FLU -> FRD
         gyro = vec_paper_to_ned(s[3], s[4], s[5])
         mag = vec_paper_to_ned(s[6], s[7], s[8])
-        pk(hil.hil_sensor(t_us, acc, gyro, mag, s[9], s[10], s[11], ch.SENSOR_ALL))
+        build.append((hil.hil_sensor_frame, (t_us, acc, gyro, mag, s[9], s[10], s[11], ch.SENSOR_ALL)))
         if k % self.gps_div == 0:
             lat, lon, alt, vel = self.sensors.gps(x)
-            pk(hil.hil_gps(t_us, lat, lon, alt, vel, self.clamp))
+            build.append((_pack_msg, (hil.hil_gps(t_us, lat, lon, alt, vel, self.clamp),)))
         if self.cfg.truth:
             xl = x.tolist()
             lat, lon, alt = self.sensors.geodetic(xl)
             vel_ned = vec_paper_to_ned(*xl[VEL:VEL + 3])
             rates = (0.0, 0.0, 0.0) if held else vec_paper_to_ned(*xl[RATES:RATES + 3])
-            if self.vp.kinematics == "paper":
+            if self._paper:
                 q = quat_paper_to_ned(*euler_to_quat(*xl[EULER:EULER + 3]))
             else:
                 q = quat_paper_to_ned(*xl[QUAT:QUAT + 4])
-            pk(hil.hil_state_quaternion(t_us, q, rates, lat, lon, alt, vel_ned, acc, self.clamp))
-            if self.vp.kinematics == "paper":
+            build.append((hil.hil_state_quaternion_frame,
+                          (t_us, q, rates, lat, lon, alt, vel_ned, acc, self.clamp)))
+            if self._paper:
                 eul = euler_paper_to_ned(*xl[EULER:EULER + 3])
-                pk(hil.hil_state(t_us, eul, rates, lat, lon, alt, vel_ned, acc, self.clamp))
-        self.last_msgs = msgs
-        return [self.link.pack(m) for m in msgs]
+                build.append((hil.hil_state_frame, (t_us, eul, rates, lat, lon, alt, vel_ned, acc, self.clamp)))
+        self.last_build = build
+        return [fn(link, *args) for fn, args in build]
 
     def _accept_controls(self, m) -> bool:
         """Take a HIL_ACTUATOR_CONTROLS; non-finite ones are dropped, counted, and the last command kept."""
@@ -301,7 +307,7 @@ class Simulator:
                     if self._new_session:  # a restarted autopilot: re-announce the phase
                         break
                     if link.signing:  # the same bytes again would be refused as a replay
-                        datagram = b"".join(link.pack(m) for m in self.last_msgs)
+                        datagram = b"".join(fn(link, *args) for fn, args in self.last_build)
                     link.send_bytes(datagram)
                     continue
                 for m in msgs:

@@ -31,10 +31,12 @@ MULTI = FILES + ["-f", "docker-compose.multi.yml"]
 def say(config, text: str) -> None:
     """A line on the terminal even while pytest captures output (timings, progress)."""
     tr = config.pluginmanager.get_plugin("terminalreporter")
-    if tr is not None:
-        tr.write_line(f"[compose] {text}")
-    else:
+    cap = config.pluginmanager.get_plugin("capturemanager")
+    if tr is None or cap is None:
         print(f"[compose] {text}", file=sys.stderr)
+        return
+    with cap.global_and_fixture_disabled():
+        tr.write_line(f"[compose] {text}")
 
 
 def run(cmd, *, timeout: float, check: bool = True, env=None, **kw) -> subprocess.CompletedProcess:
@@ -117,6 +119,8 @@ class Stack:
             "VTAV_GCS_LINK_1": "off",
         })
         self.env = env
+        self.kp_set = False  # what the tests did, for the last one's checks of the volume
+        self.crashed = False
 
     def compose(self, *args, files=None, timeout: float = 120, check: bool = True):
         return run([*COMPOSE, "-p", PROJECT, *(files or FILES), *args], timeout=timeout, check=check, env=self.env)

@@ -1,7 +1,8 @@
 """`docker compose up` for real: the image built offline, the stack up, a GCS in a container and on the host,
 a gain change, a crashed autopilot restarted with its parameters, a second vehicle, `down` leaving nothing.
 
-The tests run in this order and share one compose project (module fixture ``stack``); each checks one thing.
+The tests share one compose project (module fixture ``stack``) and run in this order; each checks one thing
+and the last one checks the volume for what the earlier ones did (when they ran).
 Needs root and dockerd (started if needed); `make test-docker` runs them. Set VTAV_COMPOSE="docker compose"
 to drive compose v2 instead of docker-compose 1.29.
 """
@@ -124,6 +125,7 @@ def test_param_set_acknowledged_and_in_effect(stack):
     assert ack["name"] == "SAC_KP" and math.isclose(ack["value"], KP_NEW), ack
     got = json.loads(stack.gcs_host("param", "get", "SAC_KP", "--json").stdout)
     assert math.isclose(got["value"], KP_NEW), got
+    stack.kp_set = True
     check_flying(json_lines(stack.gcs_host("watch", "--count", "3", "--json").stdout))
 
 
@@ -140,6 +142,7 @@ def test_crashed_autopilot_restarts_with_its_params(stack):
     assert len(pids) == 1, top
     t0 = time.monotonic()
     os.kill(pids[0], signal.SIGKILL)
+    stack.crashed = True
     stack.wait_healthy("autopilot", timeout=120, restarts=before + 1)
     st = wait_status(stack, "flight", timeout=90)
     say(stack.config, f"autopilot back, healthy and flying {time.monotonic() - t0:.0f} s after the crash")
@@ -190,6 +193,8 @@ def test_down_stops_everything(stack):
     out = run(["docker", "run", "--rm", "-v", f"{vol}:/data", "--entrypoint", "python", stack.env["VTAV_IMAGE"],
                "-c", script], timeout=60).stdout
     kept = json.loads(out)
-    assert math.isclose(kept["kp"], KP_NEW), kept
-    assert len(kept["ap_all"]) >= 2, kept  # one log folder per start: the crash did not overwrite the first
     assert kept["ap"] and kept["sim"], kept  # closed by SIGTERM: CSV and result written
+    if stack.kp_set:
+        assert math.isclose(kept["kp"], KP_NEW), kept
+    if stack.crashed:
+        assert len(kept["ap_all"]) >= 2, kept  # one log folder per start: the crash did not overwrite the first
