@@ -8,6 +8,7 @@
 ARG BASE_IMAGE=python:3.11-slim
 
 FROM ${BASE_IMAGE} AS build
+LABEL org.opencontainers.image.title="vtav-sitl" vtav-sitl.stage="build"
 # extra pip arguments; docker/build-offline.sh installs from docker/wheelhouse only
 ARG PIP_ARGS=""
 ENV PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1 PIP_ROOT_USER_ACTION=ignore PYTHONDONTWRITEBYTECODE=1

@@ -3,7 +3,7 @@
 #   docker compose -f docker-compose.yml -f docker-compose.multi.yml up
 #   vtav gcs list --connect tcp/127.0.0.1:7447,tcp/127.0.0.1:7448
 #   docker compose -f docker-compose.yml -f docker-compose.multi.yml run --rm \
-#       -e VTAV_GCS_CONNECT=tcp/autopilot-1:7448 gcs watch
+#       -e VTAV_GCS_CONNECT=tcp/autopilot-1:7448 gcs watch --vehicle v1
 # A third vehicle: copy the two services with 2 in place of 1 (instance 2, ports 4562, 7449, 14552).
 # With the offline image add -f docker-compose.offline.yml, or set VTAV_IMAGE=vtav-sitl:offline.
 

@@ -37,6 +37,8 @@ def sim(port: int, n: int) -> None:
                 data, _ = s.recvfrom(65535)
             except BlockingIOError:
                 continue
+            if data == b"hello":  # a late greeting of the peer, not MAVLink
+                continue
             msgs = mav.parse_buffer(data)
             if msgs and msgs[0].time_usec == k:
                 break
@@ -52,7 +54,8 @@ def autopilot(port: int) -> None:
     controls = [0.5] * 16
     last_hello = 0.0
     started = False
-    while True:
+    t_end = time.perf_counter() + 120.0  # bounded: stops by itself even if the other side never says STOP
+    while time.perf_counter() < t_end:
         if not started and time.perf_counter() - last_hello > 0.01:
             s.sendto(b"hello", ("127.0.0.1", port))  # until the simulator is there
             last_hello = time.perf_counter()

@@ -26,7 +26,11 @@ def ceiling(n: int) -> float:
         out = subprocess.run([sys.executable, "-m", "bench.ceiling_peer", "sim", str(port), str(n)],
                              capture_output=True, text=True, timeout=120, check=True)
     finally:
-        ap.wait(timeout=10) if ap.poll() is None else None
+        try:
+            ap.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            ap.kill()
+            ap.wait()
     return float(out.stdout.strip())
 
 

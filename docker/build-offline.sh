@@ -91,8 +91,10 @@ cp -l "$wheels"/* docker/wheelhouse/ 2>/dev/null || cp "$wheels"/* docker/wheelh
 # --- 3. the image ---------------------------------------------------------------------------------------
 s=$SECONDS
 step "docker build --network none -t $TAG (base $BASE)"
-docker build --network none \
-    --build-arg BASE_IMAGE="$BASE" \
-    --build-arg PIP_ARGS="--no-index --find-links /wheelhouse" \
-    -t "$TAG" . >&2
+args=(--network none --build-arg BASE_IMAGE="$BASE" --build-arg PIP_ARGS="--no-index --find-links /wheelhouse")
+# the build stage tagged too, so that its layers (the installed dependencies) stay as the next build's cache
+docker build "${args[@]}" --target build -t "$TAG-build" . >&2
+docker build "${args[@]}" -t "$TAG" . >&2
+# the images these tags pointed to before (untagged now); the layers still in use stay
+docker image prune --force --filter "label=org.opencontainers.image.title=vtav-sitl" >/dev/null || true
 step "docker build: $((SECONDS - s)) s; total $((SECONDS - t0)) s"

@@ -39,12 +39,14 @@ def check_flying(samples: list[dict], vehicle: str = "v0") -> None:
     assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs), seqs
 
 
-def wait_status(stack, want_phase: str = "flight", timeout: float = 60, port: int | None = None) -> dict:
+def wait_status(stack, want_phase: str = "flight", timeout: float = 60, port: int | None = None,
+                vehicle: str = "v0") -> dict:
     """Poll `vtav gcs status` (host) until armed and in the phase."""
     deadline = time.monotonic() + timeout
     last = None
     while time.monotonic() < deadline:
-        p = stack.gcs_host("status", "--json", "--timeout", "3", port=port, timeout=30, check=False)
+        p = stack.gcs_host("status", "--json", "--timeout", "3", "--vehicle", vehicle, port=port, timeout=30,
+                           check=False)
         if p.returncode == 0:
             last = json.loads(p.stdout)
             if last.get("armed") and last.get("phase") == want_phase:
@@ -158,13 +160,14 @@ def test_second_vehicle(stack):
     """docker-compose.multi.yml adds a second pair: vehicle v1 on its own port, system id and volume."""
     stack.compose("up", "-d", files=MULTI, timeout=180)
     stack.wait_healthy("autopilot-1", timeout=150, files=MULTI)
-    st = wait_status(stack, "flight", timeout=90, port=stack.zenoh_port_1)
+    st = wait_status(stack, "flight", timeout=90, port=stack.zenoh_port_1, vehicle="v1")
     assert st["vehicle"] == "v1"
     both = f"tcp/127.0.0.1:{stack.zenoh_port},tcp/127.0.0.1:{stack.zenoh_port_1}"
     p = stack.gcs_host("list", "--json", connect=both)
     assert sorted(r["vehicle"] for r in json.loads(p.stdout)) == ["v0", "v1"], p.stdout
-    # its own parameters (its own volume): SAC_KP still the default; the gcs container reaches it by name
-    p = stack.gcs_container("param", "get", "SAC_KP", "--json", files=MULTI,
+    # its own parameters (its own volume): SAC_KP still the default; the gcs container reaches it by name.
+    # (--vehicle: zenoh's gossip links the two vehicles once a GCS has connected to both, as `list` just did)
+    p = stack.gcs_container("param", "get", "SAC_KP", "--vehicle", "v1", "--json", files=MULTI,
                             extra=("-e", "VTAV_GCS_CONNECT=tcp/autopilot-1:7448"))
     assert math.isclose(json_lines(p.stdout)[-1]["value"], 5.0), p.stdout
     # the first vehicle flies on

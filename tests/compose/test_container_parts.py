@@ -1,0 +1,143 @@
+"""The container's parts that need no docker: the autopilot's health file and checker, the entry point's
+command lines (with a stand-in `vtav` on PATH). These run in `make test`."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+from autopilot import health
+
+pytestmark = pytest.mark.unit
+
+ROOT = Path(__file__).resolve().parents[2]
+ENTRY = ROOT / "docker" / "entrypoint.sh"
+
+
+def fresh(now: float, cycles=(0, 1000, 2000, 3000), age=0.001) -> dict:
+    hist = [[now - (len(cycles) - 1 - i), c] for i, c in enumerate(cycles)]
+    return {"time": now, "cycles": cycles[-1], "armed": True, "phase": 2, "last_sensor_age_s": age,
+            "history": hist}
+
+
+def test_check_healthy_and_each_way_to_fail():
+    now = 1000.0
+    ok, why = health.check(fresh(now), now)
+    assert ok and why.startswith("ok: 3000 cycles in 3.0 s"), why
+    assert not health.check(fresh(now - 10), now)[0]  # stale file: the process is stuck or gone
+    assert "no sensor data received" in health.check(fresh(now, age=None), now)[1]
+    assert "no sensor data for" in health.check(fresh(now, age=5.0), now)[1]
+    assert "did not advance" in health.check(fresh(now, cycles=(7, 7, 7, 7)), now)[1]
+    assert "too few writes" in health.check(fresh(now, cycles=(5,)), now)[1]
+    assert not health.check({}, now)[0]
+    # the loop stopped 4 s ago, though it had advanced before: the window sees it
+    assert not health.check(fresh(now, cycles=(0, 1000, 2000, 3000, 3000, 3000, 3000)), now)[0]
+
+
+def test_writer_and_checker_command(tmp_path):
+    loop = SimpleNamespace(stats=SimpleNamespace(cycles=0), _last_sensor_wall=None)
+    core = SimpleNamespace(armed=False, phase=1)
+    path = tmp_path / "h" / "health.json"
+    w = health.HealthWriter(path, loop, core, period_s=0.05)
+    try:
+        cmd = [sys.executable, "-m", "autopilot.health", str(path), "--max-age", "3", "--window", "0.1"]
+        p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=30)
+        assert p.returncode == 1 and "no sensor data" in p.stdout
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:  # a loop that steps
+            loop.stats.cycles += 100
+            loop._last_sensor_wall = time.monotonic()
+            time.sleep(0.05)
+            if len(json.loads(path.read_text())["history"]) >= 5:
+                break
+        p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=30)
+        assert p.returncode == 0, p.stdout
+        assert not list(path.parent.glob(".*.tmp"))  # written by rename, no debris
+    finally:
+        w.close()
+    missing = subprocess.run([sys.executable, "-m", "autopilot.health", str(tmp_path / "none.json")],
+                             capture_output=True, text=True, cwd=ROOT, timeout=30)
+    assert missing.returncode == 1 and "no health file" in missing.stdout
+
+
+def entry(tmp_path, *args, env=None):
+    """Run the entry point with a `vtav` that prints its arguments, one per line."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir(exist_ok=True)
+    fake = bin_dir / "vtav"
+    fake.write_text('#!/bin/sh\nfor a in "$@"; do echo "$a"; done\n')
+    fake.chmod(0o755)
+    e = {"PATH": f"{bin_dir}:/usr/bin:/bin", "VTAV_DATA": str(tmp_path / "data"), **(env or {})}
+    p = subprocess.run(["sh", str(ENTRY), *args], capture_output=True, text=True, env=e, timeout=30)
+    return p, p.stdout.splitlines()[1:] if p.stdout.startswith("entrypoint:") else p.stdout.splitlines()
+
+
+def test_entrypoint_simulator(tmp_path):
+    p, argv = entry(tmp_path, "simulator", "--seed", "3", env={"VTAV_INSTANCE": "1", "VTAV_SCENARIO": "tilted"})
+    assert p.returncode == 0, p.stderr
+    assert argv[:3] == ["sim", "--scenario", "tilted"]
+    s = " ".join(argv)
+    assert "--listen udpin:0.0.0.0:4561" in s and "--instance 1" in s and "--hold-on-new-session" in s
+    assert "--duration 0" in s and "--mode realtime" in s and "--seed 3" in s
+    log = Path(argv[argv.index("--log-dir") + 1])
+    assert log.parent == tmp_path / "data" / "logs" / "simulator" and log.is_dir()
+
+
+def test_entrypoint_autopilot(tmp_path):
+    p, argv = entry(tmp_path, "autopilot", env={"VTAV_PARAMS": "SAC_KP=6 SAC_KI=0.4", "VTAV_LOGS": "off",
+                                                "VTAV_GCS_HOST": "qgc.example"})
+    assert p.returncode == 0, p.stderr
+    s = " ".join(argv)
+    assert "--connect udpout:simulator:4560" in s and "--zenoh tcp/0.0.0.0:7447" in s
+    assert "--gcs-link udpout:qgc.example:14550" in s and "--vehicle-id v0" in s
+    assert f"--params-file {tmp_path}/data/params/hover.json" in s
+    assert "--param SAC_KP=6 --param SAC_KI=0.4" in s and "--health-file" in s and "--log-dir" not in s
+    p, argv = entry(tmp_path, "autopilot", env={"VTAV_GCS_LINK": "off", "VTAV_INSTANCE": "2",
+                                                "VTAV_SCENARIO": "/data/my.toml"})
+    s = " ".join(argv)
+    assert "--gcs-link off" in s and "--zenoh tcp/0.0.0.0:7449" in s and "--vehicle-id v2" in s
+    assert f"{tmp_path}/data/params/my.json" in s
+
+
+def test_entrypoint_gcs_and_others(tmp_path):
+    _, argv = entry(tmp_path, "gcs", "watch", "--count", "5")
+    assert argv == ["gcs", "--connect", "tcp/autopilot:7447", "watch", "--count", "5"]
+    _, argv = entry(tmp_path, "gcs", "list", "--connect", "tcp/x:1")
+    assert argv == ["gcs", "list", "--connect", "tcp/x:1"]
+    _, argv = entry(tmp_path, "gcs", "list", env={"VTAV_GCS_CONNECT": "tcp/autopilot-1:7448"})
+    assert argv[:3] == ["gcs", "--connect", "tcp/autopilot-1:7448"]
+    _, argv = entry(tmp_path, "vtav", "scenario", "list")
+    assert argv == ["scenario", "list"]
+    p, _ = entry(tmp_path, "autopilot", env={"VTAV_INSTANCE": "x"})
+    assert p.returncode == 2
+    p, _ = entry(tmp_path)
+    assert p.returncode == 2
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/net/udp"), reason="needs /proc/net/udp")
+def test_entrypoint_simulator_healthcheck(tmp_path):
+    import socket
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    for inst in range(99, 59, -1):  # an instance whose simulator port (4560 + instance) is free
+        try:
+            s.bind(("127.0.0.1", 4560 + inst))
+            break
+        except OSError:
+            continue
+    else:
+        pytest.skip("no free port in 4620..4659")
+    try:
+        p, _ = entry(tmp_path, "healthcheck", "simulator", env={"VTAV_INSTANCE": str(inst)})
+        assert p.returncode == 0, p.stdout
+    finally:
+        s.close()
+    p, _ = entry(tmp_path, "healthcheck", "simulator", env={"VTAV_INSTANCE": str(inst)})
+    assert p.returncode == 1, p.stdout
