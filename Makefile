@@ -31,6 +31,7 @@ test-docker: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m bench.lockstep
+	$(PY) -m bench.telemetry_jitter
 
 docs: $(STAMP)
 	$(PY) -m autopilot.params.docs

@@ -6,6 +6,8 @@ from __future__ import annotations
 import math
 import time
 
+from pymavlink.dialects.v20 import common as mavlink
+
 from autopilot.core import Autopilot, Sample
 from protocols import channels as ch
 from protocols import hil
@@ -64,6 +66,9 @@ class ControlLoop:
         self.log = log
         self.say = say
         self.stats = LoopStats(core.rate_hz)
+        if core.kinematics == "paper":
+            # the unwrapped angles come in HIL_STATE; the quaternion form of the same truth is not needed
+            link.skip_ids = frozenset({mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})
         self.last_reply: bytes | None = None
         self.last_msg = None
         self.last_usec: int | None = None

@@ -225,6 +225,7 @@ class MavlinkLink:
         if signing_key is not None:
             self.enable_signing(signing_key)
         self.on_peer_change: Callable[[tuple[str, int]], None] | None = None
+        self.skip_ids: frozenset[int] = frozenset()  # message ids not even decoded (see _fast_decode)
 
     # --- signing -------------------------------------------------------------------------------
     def enable_signing(self, key: bytes, link_id: int = 0) -> None:
@@ -346,12 +347,16 @@ class MavlinkLink:
         i = 0
         decode = self.mav.decode
         hot = not self.signing
+        skip = self.skip_ids
         while i < n:
             if data[i] != 0xFD or i + 10 > n:
                 return None
             end = i + data[i + 1] + 12 + (13 if data[i + 2] & 1 else 0)
             if end > n:
                 return None
+            if hot and skip and (data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)) in skip:
+                i = end  # a message this receiver never uses (unsigned link only: signed ones are all checked)
+                continue
             if hot:
                 m = decode_hot(data[i:end])
                 if m is not None:
