@@ -139,10 +139,12 @@ class ScriptedSimulator(threading.Thread):
     = (step, seconds) once. ``garbage_at``: steps before which junk datagrams are sent."""
 
     def __init__(self, port: int, steps: int, lockstep: bool = True, rate_hz: float = 1000.0,
-                 gap: tuple | None = None, garbage_at: tuple = (), resend_at: tuple = (), system_id: int = 1) -> None:
+                 gap: tuple | None = None, garbage_at: tuple = (), resend_at: tuple = (), system_id: int = 1,
+                 roll_rad: float = 0.0) -> None:
         super().__init__(daemon=True)
         self.port, self.n, self.lockstep, self.rate_hz = port, steps, lockstep, rate_hz
         self.gap, self.garbage_at, self.resend_at = gap, set(garbage_at), set(resend_at)
+        self.roll_rad = roll_rad  # the attitude the ground truth reports
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", port))
         self.sock.settimeout(0.05)
@@ -158,7 +160,7 @@ class ScriptedSimulator(threading.Thread):
             frames.append(mavlink.MAVLink_heartbeat_message(0, 8, 0, phase, 4, 3).pack(self.mav))
         frames.append(mavlink.MAVLink_hil_sensor_message(t, 0.0, 0.0, -9.81, 0.0, 0.0, 0.0, 0.21, 0.0, 0.42,
                                                          950.0, 0.0, 500.0, 15.0, 0x1FFF, 0).pack(self.mav))
-        frames.append(mavlink.MAVLink_hil_state_message(t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 473977420, 85455940,
+        frames.append(mavlink.MAVLink_hil_state_message(t, self.roll_rad, 0.0, 0.0, 0.0, 0.0, 0.0, 473977420, 85455940,
                                                         500000, 0, 0, 0, 0, 0, -1000).pack(self.mav))
         frames.append(mavlink.MAVLink_hil_state_quaternion_message(
             t, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 473977420, 85455940, 500000, 0, 0, 0, 0, 0, 0, 0, -1000

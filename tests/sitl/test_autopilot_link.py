@@ -4,6 +4,7 @@ resends answered without stepping, bad datagrams counted, the sensor-timeout fai
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -135,3 +136,20 @@ def test_parameters_set_in_flight_survive_a_restart(tmp_path):
         ap.terminate()
         ap.wait(timeout=20)
         sim.join(timeout=10)
+
+
+def test_attitude_beyond_its_limit_trips_the_failsafe_and_its_action(tmp_path):
+    text = (Path(__file__).resolve().parents[2] / "vtav" / "scenarios" / "nominal.toml").read_text()
+    scen = tmp_path / "fs.toml"
+    scen.write_text(text.replace("failsafe = { attitude = false, estimator = false }",
+                                 "failsafe = { attitude = true, estimator = false }"))
+    sim, text, res, log = run_pair(tmp_path, "att", {"steps": 400, "roll_rad": 1.3}, "--estimator", "truth",
+                                   "--param", "FS_ATT_MAX=1.0", "--param", "FS_ACTION=0", scenario=str(scen))
+    assert "failsafe attitude entered" in text and res["failsafe_trips"] == 1
+    armed = log[log["armed"] == 1]
+    assert len(armed) > 300 and (armed["failsafe"] == 1).all()
+    assert (armed[["cmd0_rad_s", "cmd1_rad_s", "cmd2_rad_s"]] == 0.0).all().all()  # zero thrust, as configured
+    # the same run without the failsafe flies on (the paper's scenarios switch it off: the PID runs tumble)
+    sim, text, res, log = run_pair(tmp_path, "noatt", {"steps": 400, "roll_rad": 1.3}, "--estimator", "truth")
+    armed = log[log["armed"] == 1]
+    assert res["failsafe_trips"] == 0 and (armed["cmd1_rad_s"] != 0.0).any()

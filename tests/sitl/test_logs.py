@@ -63,3 +63,22 @@ def test_scenario_list_shows_every_scenario_on_one_line():
     names = [ln.split()[0] for ln in lines]
     assert {"nominal", "parametric", "unmodeled", "hover", "tilted"} <= set(names)
     assert not any("INVALID" in ln for ln in lines)
+
+
+def test_ctrl_c_stops_both_processes_and_says_so(tmp_path):
+    import signal
+    import time
+
+    p = subprocess.Popen([sys.executable, "-m", "vtav.cli", "scenario", "run", "parametric", "--controller", "pid",
+                          "--out", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not (tmp_path / "simulator.bin").exists():  # both processes are up and stepping
+        assert time.monotonic() < deadline and p.poll() is None
+        time.sleep(0.1)
+    time.sleep(1.0)
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and "interrupted; both processes stopped" in err
+    assert (tmp_path / "simulator.json").exists() and (tmp_path / "autopilot.json").exists()  # closed cleanly
+    left = subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True, text=True)
+    assert left.stdout.strip() == ""

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from vtav.runner.metrics import METRIC_KEYS
 from vtav.runner.run import RunSpec, run
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
@@ -26,7 +27,7 @@ def result(scenario: str, controller: str, estimator: str) -> dict:
     out = _ROOT / f"{scenario}-{controller}-{estimator}"
     m = run(RunSpec(scenario, controller, estimator, None, None, 1, out, progress=False))
     on_disk = json.loads((out / "metrics.json").read_text())
-    assert set(on_disk) == set(m) - {"_reason", "_out"}
+    assert list(on_disk) == list(METRIC_KEYS)  # exactly the keys of the schema, in its order
     return m
 
 
