@@ -44,6 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--signing-key", default=None, help="file with a 32-byte key: sign and require signing")
     ap.add_argument("--health-file", default=None, metavar="PATH",
                     help="rewrite this JSON file every second (for `python -m autopilot.health PATH`)")
+    ap.add_argument("--kinematics", choices=("paper", "quaternion"), default=None,
+                    help="the simulator's kinematics, when overriding the scenario's (the estimator follows it)")
     ap.add_argument("--quiet", action="store_true")
     return ap
 
@@ -66,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         import tomllib
 
         simtab = tomllib.loads(Path(path).read_text()).get("simulator", {}) or {}
-        kinematics = "paper" if simtab.get("kinematics") == "paper" else "rigid"
+        kinematics = "paper" if (args.kinematics or simtab.get("kinematics")) == "paper" else "rigid"
         rate = args.rate or float(simtab.get("sensor_rate_hz", 1000.0))
         if args.controller:
             cfg.controller = args.controller

@@ -416,6 +416,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--listen", default=None, help="connection string (default udpin:127.0.0.1:4560+instance)")
     ap.add_argument("--rate", type=float, default=None,
                     help="sensor rate in Hz (the control rate); the physics rate follows when it equalled it")
+    ap.add_argument("--kinematics", choices=("paper", "quaternion"), default=None,
+                    help="override the scenario's attitude kinematics")
     ap.add_argument("--no-truth", action="store_true", help="send no ground truth, only sensors")
     ap.add_argument("--hold-on-new-session", action="store_true",
                     help="go back into the hold phase when a new autopilot session appears")
@@ -438,6 +440,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = simconfig.load(path)
         if args.rate is not None:
             simconfig.set_sensor_rate(cfg, args.rate)
+        if args.kinematics is not None:
+            cfg.kinematics = cfg.vehicle.kinematics = args.kinematics
     except (ValueError, FileNotFoundError) as e:
         print(f"vtav sim: {e}", file=sys.stderr)
         return 2

@@ -21,6 +21,8 @@ def _scenario(argv: list[str]) -> int:
         p.add_argument("--rate", type=float, default=None, help="control rate in Hz (= the sensor rate)")
         p.add_argument("--duration", type=float, default=None, help="seconds after release")
         p.add_argument("--seed", type=int, default=1)
+        p.add_argument("--kinematics", choices=("paper", "quaternion"), default=None,
+                       help="override the scenario's: the paper's simplification or rigid-body quaternions")
         p.add_argument("--out", default=None, help="output folder (default runs/NAME-CONTROLLER-ESTIMATOR)")
         p.add_argument("--quiet", action="store_true", help="no progress line")
     a = ap.parse_args(argv)
@@ -42,14 +44,14 @@ def _scenario(argv: list[str]) -> int:
     try:
         if a.cmd == "run":
             m = run(RunSpec(a.name, a.controller, a.estimator, a.rate, a.duration, a.seed,
-                            Path(a.out) if a.out else None, progress=not a.quiet))
+                            Path(a.out) if a.out else None, progress=not a.quiet, kinematics=a.kinematics))
             _report(m)
             return 0
         results = []
         for c in ("sac", "pid"):
             out = Path(a.out) / c if a.out else None
             results.append(run(RunSpec(a.name, c, a.estimator, a.rate, a.duration, a.seed, out,
-                                       progress=not a.quiet)))
+                                       progress=not a.quiet, kinematics=a.kinematics)))
             _report(results[-1])
         from protocols.columnlog import read_log
         from vtav.runner.figures import plot_runs

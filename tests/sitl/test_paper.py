@@ -23,9 +23,9 @@ _ROOT = Path(tempfile.mkdtemp(prefix="vtav-paper-"))
 
 
 @functools.cache
-def result(scenario: str, controller: str, estimator: str) -> dict:
-    out = _ROOT / f"{scenario}-{controller}-{estimator}"
-    m = run(RunSpec(scenario, controller, estimator, None, None, 1, out, progress=False))
+def result(scenario: str, controller: str, estimator: str, kinematics: str | None = None) -> dict:
+    out = _ROOT / f"{scenario}-{controller}-{estimator}-{kinematics}"
+    m = run(RunSpec(scenario, controller, estimator, None, None, 1, out, progress=False, kinematics=kinematics))
     on_disk = json.loads((out / "metrics.json").read_text())
     assert list(on_disk) == list(METRIC_KEYS)  # exactly the keys of the schema, in its order
     return m
@@ -82,3 +82,16 @@ def test_lockstep_lost_nothing():
     for est in ESTIMATORS:
         m = result("nominal", "sac", est)
         assert m["dropped_packets"] == 0 and m["control_rate_hz"] == 1000.0
+
+
+def test_rigid_body_kinematics_change_the_tumbling_pid_run_not_the_proposed_one():
+    """The paper integrates Euler angles as if they were body rates; with proper rigid-body kinematics the
+    small-angle SAC run is unchanged, while the PID run, which tumbles, comes out differently."""
+    sac_p, sac_q = result("parametric", "sac", "truth"), result("parametric", "sac", "truth", "quaternion")
+    pid_p, pid_q = result("parametric", "pid", "truth"), result("parametric", "pid", "truth", "quaternion")
+    assert sac_q["outcome"] == "settled"
+    assert abs(sac_q["settling_time_s"] - sac_p["settling_time_s"]) < 0.2
+    assert abs(max(sac_q["gain_max"].values()) - max(sac_p["gain_max"].values())) < 5.0
+    assert pid_q["outcome"] != "diverged"
+    assert pid_q["max_abs_roll_rad"] <= 3.1416 < pid_p["max_abs_roll_rad"]  # wrapped vs unwrapped angles
+    assert pid_q["settling_time_s"] is None or abs(pid_q["settling_time_s"] - pid_p["settling_time_s"]) > 5.0

@@ -36,6 +36,7 @@ class RunSpec:
     seed: int = 1
     out: Path | None = None
     progress: bool = True
+    kinematics: str | None = None  # override the scenario's: "paper" or "quaternion"
     pause_autopilot_s: float = 0.0  # stop the autopilot process (SIGSTOP) this long, mid-run (tests)
     extra_ap_args: tuple = ()
     extra_sim_args: tuple = ()
@@ -89,6 +90,9 @@ def run(spec: RunSpec) -> dict:
     if rate != sim_cfg.sensor_rate_hz:  # each sensor sample is one control step: both follow --rate
         simconfig.set_sensor_rate(sim_cfg, rate)
         sim_cmd += ["--rate", repr(rate)]
+    if spec.kinematics:
+        sim_cfg.kinematics = spec.kinematics
+        sim_cmd += ["--kinematics", spec.kinematics]
     if estimator != "truth":
         sim_cmd.append("--no-truth")  # nothing but sensors reaches the autopilot
     sim_cmd += list(spec.extra_sim_args)
@@ -96,6 +100,8 @@ def run(spec: RunSpec) -> dict:
               "--estimator", estimator, "--mode", "lockstep", "--rate", repr(rate),
               "--connect", f"udpout:127.0.0.1:{port}", "--log-dir", str(out), "--zenoh", "off",
               "--gcs-link", "off"] + list(spec.extra_ap_args)
+    if spec.kinematics:
+        ap_cmd += ["--kinematics", spec.kinematics]
     sim_out = open(out / "simulator.log", "w")
     ap_out = open(out / "autopilot.log", "w")
     t0 = time.monotonic()
