@@ -3,11 +3,10 @@ overrides, failsafes; validated with errors that name the file, the key and what
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from protocols.schema import ConfigError, Section
+from protocols.schema import ConfigError, Section, read_section
 
 
 @dataclass
@@ -58,9 +57,5 @@ def parse(data: dict | None, source: str) -> AutopilotConfig:
 
 
 def load(path: str | Path) -> AutopilotConfig:
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(str(path), "<file>", "", f"valid TOML ({e})") from None
-    return parse(data.get("autopilot"), str(path))
+    """Read the ``[autopilot]`` table of a scenario file."""
+    return parse(*read_section(path, "autopilot"))

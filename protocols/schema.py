@@ -85,3 +85,16 @@ class Section:
                 hint = f"did you mean {close[0]!r}? " if close else ""
                 raise ConfigError(self.source, self._key(k), self.data[k],
                                   f"{hint}known keys: {', '.join(sorted(self.used))}")
+
+
+def read_section(path, table: str) -> tuple[dict | None, str]:
+    """The ``[table]`` of a scenario file and the file's name, or a ConfigError saying the TOML is broken."""
+    import tomllib
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(str(path), "<file>", "", f"valid TOML ({e})") from None
+    return data.get(table), str(path)

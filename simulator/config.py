@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from protocols.schema import ConfigError, Section
+from protocols.schema import ConfigError, Section, read_section
 from simulator.sensors import SensorConfig
 from simulator.vehicle import VehicleParams
 
@@ -151,19 +150,4 @@ def parse(data: dict | None, source: str) -> SimConfig:
 
 def load(path: str | Path) -> SimConfig:
     """Read the ``[simulator]`` table of a scenario file."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(str(path), "<file>", "", f"valid TOML ({e})") from None
-    return parse(data.get("simulator"), str(path))
-
-
-def set_sensor_rate(c: SimConfig, rate_hz: float) -> None:
-    """Change the sensor (and control) rate; the physics rate follows when it was equal to it."""
-    if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 20000.0):
-        raise ConfigError(c.source, "--rate", rate_hz, "a rate in [1 .. 20000] Hz")
-    if c.physics_rate_hz == c.sensor_rate_hz or c.physics_rate_hz < rate_hz:
-        c.physics_rate_hz = rate_hz
-    c.sensor_rate_hz = rate_hz
-    check_rates(c.physics_rate_hz, c.sensor_rate_hz, c.sensors.gps_rate_hz, c.source)
+    return parse(*read_section(path, "simulator"))

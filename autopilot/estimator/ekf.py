@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from protocols.frames import euler_to_quat, quat_to_euler  # noqa: F401  (re-exported)
+
 G_MPS2 = 9.81  # gravity, m/s^2, along +z of NED
 KINEMATICS = ("rigid", "paper")
 MAX_DT_S = 0.05  # a longer gap between IMU samples is propagated as this much
@@ -44,27 +46,6 @@ class Estimate:
     yaw_std: float = 0.0  # rad, 1-sigma
     pos_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m, relative to the first GPS fix
     t_s: float = 0.0
-
-
-def euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """ZYX Euler angles (rad) to the body->world quaternion (w, x, y, z)."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
-
-
-def quat_to_euler(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
-    """Body->world quaternion to ZYX Euler angles (rad), wrapped: roll, yaw in (-pi, pi], |pitch| <= pi/2."""
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
 
 
 def quat_to_dcm(w: float, x: float, y: float, z: float) -> np.ndarray:

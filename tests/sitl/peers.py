@@ -14,16 +14,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from protocols import channels as ch
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, SIMULATOR_COMPONENT_ID
+from vtav.runner.run import free_udp_port  # noqa: F401  (the tests take it from here)
 
 TRIM = math.sqrt(4.5 * 9.81 / 1.5)
-
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 class ScriptedAutopilot(threading.Thread):
