@@ -194,9 +194,11 @@ def check_rate(core: Autopilot, rate_hz: float):
     if lim <= k0:
         return ("refuse", f"at {rate_hz:g} Hz the sampled loop is unstable for K above {lim:.0f}, "
                 f"below K(0) = {k0:g}: raise the rate (1000 Hz is the reference) or lower SAC_K0")
-    if lim < 400:
-        return ("warn", f"at {rate_hz:g} Hz the sampled loop is stable only for K below {lim:.0f}; the paper's "
-                f"perturbed cases need K of about 250 (use at least 400 Hz, 1000 Hz for a close match)")
+    if lim < 300:
+        delay = f" with {core.delay_samples} sample of delay" if core.delay_samples else ""
+        return ("warn", f"at {rate_hz:g} Hz{delay} the sampled loop is stable only for K below {lim:.0f}; the "
+                f"paper's perturbed cases need K of about 250-300 (use at least 400 Hz in lockstep, 1000 Hz for "
+                f"a close match)")
     return None
 
 

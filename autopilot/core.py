@@ -23,6 +23,10 @@ from protocols.frames import euler_ned_to_paper, vec_ned_to_paper
 CONTROLLERS = ("sac", "pid")
 
 
+def _when(t_s: float) -> str:
+    return "before release:" if t_s < 0 else f"t={t_s:.3f} s"
+
+
 @functools.lru_cache(maxsize=64)
 def _gain_limit(*args) -> float:
     return sac_gain_limit(*args)
@@ -328,10 +332,10 @@ class Autopilot:
         if reason is None:
             self._arm()
             self.arm_refusal = None
-            self.say(f"t={t_s:.3f} s armed ({why})")
+            self.say(f"{_when(t_s)} armed ({why})")
         elif self.arm_refusal is None or reason.split(" (")[0] != self.arm_refusal.split(" (")[0]:
             self.arm_refusal = reason
-            self.say(f"t={t_s:.3f} s arming refused: {reason}")
+            self.say(f"{_when(t_s)} arming refused: {reason}")
 
     # --- inputs ----------------------------------------------------------------------------------
     def on_phase(self, phase: int, t_s: float) -> None:
@@ -443,9 +447,11 @@ class Autopilot:
                 self.ref_height_m = z_up
             v_z = P["HGT_KP"] * (self.ref_height_m - z_up) - P["HGT_KD"] * vz
             v_z = max(-3.0, min(3.0, v_z)) / max(self.mixer.loop_gain(), 1e-6)
-        if hold_v:
-            # velocity in the heading frame (x forward, y left): pitching nose down (theta > 0 in the
-            # paper's frame) accelerates forward, rolling right (phi > 0) accelerates to the right (-y)
+        if hold_v and self.ref_roll == 0.0 and self.ref_pitch == 0.0:
+            # velocity hold, while no attitude setpoint is given (an attitude setpoint flies that attitude;
+            # setting roll and pitch back to 0 resumes the velocity hold). Velocity in the heading frame
+            # (x forward, y left): pitching nose down (theta > 0 in the paper's frame) accelerates forward,
+            # rolling right (phi > 0) accelerates to the right (-y)
             yaw = self.att_paper[2]
             cy, sy = math.cos(yaw), math.sin(yaw)
             fwd = cy * vx + sy * vy

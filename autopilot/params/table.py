@@ -139,7 +139,7 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("HGT_KD", "float", 2.0, 0.0, 100.0, "1/s",
              "Height hold gain: vertical speed (m/s) to v_z (m/s^2)"),
     ParamDef("VEL_HOLD_EN", "int", 0, 0, 1, "",
-             "1 = hold horizontal velocity with the attitude reference"),
+             "1 = hold horizontal velocity with the attitude reference, while no roll/pitch setpoint is given"),
     ParamDef("VEL_KP", "float", 0.1, 0.0, 2.0, "rad s/m",
              "Velocity hold gain: velocity error to attitude reference"),
     ParamDef("VEL_MAX_TILT", "float", 0.3, 0.0, 1.0, "rad",
