@@ -159,8 +159,10 @@ class ControlLoop:
         """Until stopped or the simulator finishes: wait for data, step, watch the sensor timeout."""
         link = self.link
         last_hello = 0.0
+        # lockstep: busy-poll briefly, the reply chain is the bottleneck; real time: sleep until the sample
+        spin = 0.001 if self.core.lockstep else 0.0
         while not self.stop and not self.sim_finished:
-            msgs = link.recv(0.02)
+            msgs = link.recv(0.02, spin=spin)
             now = time.monotonic()
             if msgs is None:
                 if self._last_sensor_wall is None and now - last_hello > connect_every_s:
