@@ -82,3 +82,27 @@ def test_ctrl_c_stops_both_processes_and_says_so(tmp_path):
     assert (tmp_path / "simulator.json").exists() and (tmp_path / "autopilot.json").exists()  # closed cleanly
     left = subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True, text=True)
     assert left.stdout.strip() == ""
+
+
+def test_when_a_process_dies_the_runner_says_which_and_why(tmp_path):
+    import signal
+    import time
+
+    p = subprocess.Popen([sys.executable, "-m", "vtav.cli", "scenario", "run", "parametric", "--controller", "pid",
+                          "--out", str(tmp_path), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    pid = None
+    while pid is None:
+        assert time.monotonic() < deadline and p.poll() is None
+        found = subprocess.run(["pgrep", "-f", f"autopilot --scenario .*{tmp_path}"], capture_output=True, text=True)
+        if found.stdout.strip() and (tmp_path / "simulator.bin").exists():
+            pid = int(found.stdout.split()[0])
+        time.sleep(0.1)
+    import os
+
+    os.kill(pid, signal.SIGKILL)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 2
+    assert "the autopilot exited with code -9 before the simulator finished" in err
+    left = subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True, text=True)
+    assert left.stdout.strip() == ""  # the simulator was stopped too
