@@ -122,7 +122,7 @@ def test_bad_simulator_section_names_file_key_value_and_what_is_accepted(table, 
     assert msg.startswith("bad.toml: " + key) and "accepted:" in msg
 
 
-def test_the_paper_scenarios_parse_as_model_md_gives_them():
+def test_the_paper_scenarios_parse_as_the_paper_gives_them():
     nom, par, unm = (simconfig.load(SCEN / f"{n}.toml") for n in ("nominal", "parametric", "unmodeled"))
     for c in (nom, par, unm):
         assert c.kinematics == "paper" and not c.ground
