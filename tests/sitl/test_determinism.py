@@ -15,7 +15,7 @@ VOLATILE = {"wall_time_s", "resends", "dropped_packets"}
 
 def _run(tmp_path, name, **kw):
     out = tmp_path / name
-    m = run(RunSpec("nominal", "sac", "imu", None, 3.0, 7, out, progress=False, **kw))
+    m = run(RunSpec("nominal", "sac", "imu", None, 20.0, 7, out, progress=False, **kw))
     return m, pd.read_csv(out / "simulator.csv"), pd.read_csv(out / "autopilot.csv"), out
 
 
@@ -39,7 +39,7 @@ def test_same_seed_same_run_and_a_paused_autopilot_changes_nothing(tmp_path):
 def test_another_seed_gives_another_noise(tmp_path):
     _, s1, _, _ = _run(tmp_path, "a")
     out = tmp_path / "seed8"
-    run(RunSpec("nominal", "sac", "imu", None, 3.0, 8, out, progress=False))
+    run(RunSpec("nominal", "sac", "imu", None, 20.0, 8, out, progress=False))
     s2 = pd.read_csv(out / "simulator.csv")
     assert len(s1) == len(s2)
     assert not s1.equals(s2)

@@ -167,6 +167,8 @@ def run(spec: RunSpec) -> dict:
         raise KeyboardInterrupt
     if failure:
         raise RunError(f"{label}: {failure}")
+    if not paused:
+        raise RunError(f"{label}: the run ended before the autopilot could be paused mid-run; use a longer --duration")
     if sim.returncode not in (0, 3):
         raise RunError(f"{label}: the simulator exited with code {sim.returncode}:\n" + _tail(out / "simulator.log"))
     sim_res = json.loads((out / "simulator.json").read_text())
