@@ -63,7 +63,8 @@ class Simulator:
         self.link = MavlinkLink(listen, system_id, SIMULATOR_COMPONENT_ID, accept_system=system_id, tlog=tlog,
                                 signing_key=signing_key)
         self.link.on_peer_change = self._on_peer_change
-        self.log = ColumnLog(log_dir / "simulator", LOG_COLUMNS, flush_s=0.25)  # the runner reads progress from it if log_dir else None
+        # flushed often: the scenario runner reads the run's progress from it
+        self.log = ColumnLog(log_dir / "simulator", LOG_COLUMNS, flush_s=0.25) if log_dir else None
         self.clamp = hil.ClampCounter()
         self.counters = {"resends": 0, "late_replies": 0, "nonfinite_controls": 0, "stale_events": 0,
                          "steps": 0, "new_sessions": 0}
