@@ -151,3 +151,13 @@ def parse(data: dict | None, source: str) -> SimConfig:
 def load(path: str | Path) -> SimConfig:
     """Read the ``[simulator]`` table of a scenario file."""
     return parse(*read_section(path, "simulator"))
+
+
+def set_sensor_rate(c: SimConfig, rate_hz: float) -> None:
+    """Change the sensor (and control) rate; the physics rate follows when it was equal to it."""
+    if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 20000.0):
+        raise ConfigError(c.source, "--rate", rate_hz, "a rate in [1 .. 20000] Hz")
+    if c.physics_rate_hz == c.sensor_rate_hz or c.physics_rate_hz < rate_hz:
+        c.physics_rate_hz = rate_hz
+    c.sensor_rate_hz = rate_hz
+    check_rates(c.physics_rate_hz, c.sensor_rate_hz, c.sensors.gps_rate_hz, c.source)

@@ -1,6 +1,7 @@
 """The flight logs of a run are readable by standard tools: pymavlink's mavlogdump.py for the .tlog files,
 pandas for the columnar logs; and a bad scenario file fails with the file, the key and what is accepted."""
 
+import json
 import shutil
 import subprocess
 import sys
@@ -106,3 +107,14 @@ def test_when_a_process_dies_the_runner_says_which_and_why(tmp_path):
     assert "the autopilot exited with code -9 before the simulator finished" in err
     left = subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True, text=True)
     assert left.stdout.strip() == ""  # the simulator was stopped too
+
+
+def test_another_control_rate_runs_both_processes_at_it_and_a_useless_one_is_refused(tmp_path):
+    m = run(RunSpec("nominal", "sac", "truth", 500.0, 2.0, 1, tmp_path / "r500", progress=False))
+    assert m["control_rate_hz"] == 500.0 and m["cycles"] == 500 * (2 + 2)  # hold and flight, one step per sample
+    assert m["outcome"] == "settled"
+    ap = json.loads((tmp_path / "r500" / "autopilot.json").read_text())
+    assert 0.7 * 300 < ap["k_limit"] < 0.7 * 400  # the bound follows the rate (about 356 at 500 Hz)
+    p = subprocess.run([sys.executable, "-m", "vtav.cli", "scenario", "run", "nominal", "--rate", "50", "--quiet",
+                        "--out", str(tmp_path / "r50")], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "the autopilot exited with code 2" in p.stderr and "unstable for K above" in p.stderr
