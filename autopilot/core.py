@@ -444,7 +444,7 @@ class Autopilot:
         if hold_h:
             z_up = vec_ned_to_paper(*e.pos_ned)[2]
             if self.ref_height_m is None:
-                self.ref_height_m = z_up
+                self.ref_height_m = z_up + 0.0  # (no negative zero in telemetry)
             v_z = P["HGT_KP"] * (self.ref_height_m - z_up) - P["HGT_KD"] * vz
             v_z = max(-3.0, min(3.0, v_z)) / max(self.mixer.loop_gain(), 1e-6)
         if hold_v and self.ref_roll == 0.0 and self.ref_pitch == 0.0:

@@ -46,7 +46,7 @@ def telemetry_snapshot(core, loop) -> dict:
         "armed": bool(core.armed), "controller": core.controller_kind,
         "roll_rad": roll, "pitch_rad": pitch, "yaw_rad": yaw,
         "p_rad_s": p_rate, "q_rad_s": q_rate, "r_rad_s": r_rate,
-        "height_m": float(vec_ned_to_paper(*e.pos_ned)[2]),
+        "height_m": float(vec_ned_to_paper(*e.pos_ned)[2]) + 0.0,
         "ref_roll_rad": core.ref_roll, "ref_pitch_rad": core.ref_pitch,
         "ctl_ref_roll_rad": core.eff_ref[0], "ctl_ref_pitch_rad": core.eff_ref[1], "ref_height_m": core.ref_height_m,
         "k_roll": sr.get("k"), "k_pitch": sp.get("k"),
