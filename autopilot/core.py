@@ -128,6 +128,7 @@ class Autopilot:
         """(Re)build mixer and controller from the parameter store."""
         values = dict(self.params.as_dict())
         self.mixer = Mixer.from_params(values)
+        self.loop_gain = self.mixer.loop_gain()  # of the believed plant under D; kept with the mixer
         self.k_limit = self._auto_k_limit(values)
         if values["SAC_K_MAX"] <= 0:
             values["SAC_K_MAX"] = self.k_limit
@@ -179,6 +180,7 @@ class Autopilot:
             self.est.set_held(self.phase == ch.PHASE_HOLD)
             self.say(f"estimator switched to {mode}")
         self.mixer = Mixer.from_params(values)
+        self.loop_gain = self.mixer.loop_gain()
         self.k_limit = self._auto_k_limit(values)
         kmax = values["SAC_K_MAX"] if values["SAC_K_MAX"] > 0 else self.k_limit
         if self.controller_kind == "sac":
@@ -446,7 +448,7 @@ class Autopilot:
             if self.ref_height_m is None:
                 self.ref_height_m = z_up + 0.0  # (no negative zero in telemetry)
             v_z = P["HGT_KP"] * (self.ref_height_m - z_up) - P["HGT_KD"] * vz
-            v_z = max(-3.0, min(3.0, v_z)) / max(self.mixer.loop_gain(), 1e-6)
+            v_z = max(-3.0, min(3.0, v_z)) / max(self.loop_gain, 1e-6)
         if hold_v and self.ref_roll == 0.0 and self.ref_pitch == 0.0:
             # velocity hold, while no attitude setpoint is given (an attitude setpoint flies that attitude;
             # setting roll and pitch back to 0 resumes the velocity hold). Velocity in the heading frame

@@ -20,6 +20,7 @@ from protocols.scenarios import resolve_scenario
 from simulator import config as simconfig
 from simulator.app import LOG_COLUMNS
 from vtav.runner import metrics as metrics_mod
+from vtav.runner.processes import stop_all
 
 
 class RunError(RuntimeError):
@@ -149,15 +150,7 @@ def run(spec: RunSpec) -> dict:
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        for p in (sim, ap):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in (sim, ap):
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        stop_all((sim, ap))
         sim_out.close()
         ap_out.close()
         if spec.progress:

@@ -6,7 +6,6 @@ from __future__ import annotations
 import argparse
 import os
 import re
-import signal
 import subprocess
 import sys
 import threading
@@ -14,6 +13,7 @@ import time
 from pathlib import Path
 
 from protocols.addresses import Instance
+from vtav.runner.processes import stop_all
 
 STATUS = re.compile(r"\[sim\] (\w+) t=\s*([-\d.]+)/\S+ s roll=([-+\d.]+) pitch=([-+\d.]+) z=([-\d.]+) m")
 
@@ -96,14 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("\nvtav sitl: stopping")
     finally:
-        for p in (sim, apn):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in (sim, apn):
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_all((sim, apn))
         for t in threads:
             t.join(timeout=2)
     print(f"\nvtav sitl: done; logs in {out}")
