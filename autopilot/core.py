@@ -372,7 +372,7 @@ class Autopilot:
 
     # --- the step --------------------------------------------------------------------------------
     def step(self, s: Sample) -> list[float]:
-        """One control step on one sensor sample; returns the 16 controls (then ``fill_row`` logs it)."""
+        """One control step on one sensor sample; returns the 16 controls (``after_reply`` does the rest)."""
         t0 = time.perf_counter()
         if self.last_sensor_usec is None or s.time_usec <= self.last_sensor_usec:
             dt = 1.0 / self.rate_hz
@@ -428,7 +428,7 @@ class Autopilot:
         controls[1] = ch.fan_channel(cmd[1])
         controls[2] = ch.fan_channel(cmd[2])
         self._compute_s = time.perf_counter() - t0
-        self._row_ctx = (s, t_s, e, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch, cmd, t0)
+        self._row_ctx = (s, t_s, e, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch, cmd)
         return controls
 
     def after_reply(self, row) -> None:
@@ -512,7 +512,7 @@ class Autopilot:
             controls[i] = ch.fan_channel(cmd[i])
         return controls
 
-    def _fill_row(self, r, s, t_s, e, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch, cmd, t0) -> None:
+    def _fill_row(self, r, s, t_s, e, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch, cmd) -> None:
         r[IDX["t_s"]] = t_s
         r[IDX["time_usec"]] = s.time_usec
         r[IDX["phase"]] = self.phase

@@ -76,6 +76,7 @@ class ControlLoop:
         self.sim_finished = False
         self.on_step = None  # telemetry hook: called after each step with the core
         self._last_sensor_wall = None
+        self._stall_reported = False
         self._last_hb = 0.0
 
     def last_sensor_age_s(self) -> float | None:
@@ -135,6 +136,7 @@ class ControlLoop:
         t0 = time.perf_counter()
         s = Sample(t_us, (m.xgyro, m.ygyro, m.zgyro), (m.xacc, m.yacc, m.zacc), (m.xmag, m.ymag, m.zmag),
                    m.pressure_alt)
+        self._stall_reported = False
         if self.core.failsafe.active["sensor_timeout"]:
             self.core.sensor_timeout(False, self.core.run_time_s(), 0.0)
         controls = self.core.step(s)
@@ -186,10 +188,10 @@ class ControlLoop:
         waited = now - self._last_sensor_wall
         to = core.params.get("FS_SENS_TO")
         if waited > to:
-            if core.lockstep:
-                if not core.failsafe.active["sensor_timeout"]:
+            if core.lockstep:  # the simulator owns time: a wall-clock stall is reported, never acted on
+                if not self._stall_reported:
                     self.say(f"no sensor data for {waited:.2f} s (lockstep: reported only)")
-                    core.failsafe.active["sensor_timeout"] = True
+                    self._stall_reported = True
             else:
                 core.sensor_timeout(True, core.run_time_s(), waited)
                 mode, flags = core.mode_flags()

@@ -7,7 +7,9 @@ import re
 from collections.abc import Iterable
 from typing import Any
 
-DEFAULT_CONNECT = "tcp/127.0.0.1:7447"  # where a local `vtav sitl` (instance 0) listens
+from protocols.addresses import Instance
+
+DEFAULT_CONNECT = Instance(0).zenoh_listen()  # where a local `vtav sitl` (instance 0) listens
 ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
 
 
