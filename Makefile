@@ -32,6 +32,7 @@ test-docker: $(STAMP)
 bench: $(STAMP)
 	$(PY) -m bench.lockstep
 	$(PY) -m bench.telemetry_jitter
+	$(PY) -m bench.param_binding
 
 docs: $(STAMP)
 	$(PY) -m autopilot.params.docs

@@ -8,14 +8,15 @@ import json
 import math
 import signal
 import sys
-import threading
 from pathlib import Path
 
 from autopilot import config as apconfig
+from autopilot.binding import CONTROLLER_KINDS, ESTIMATOR_MODES, bind
 from autopilot.core import Autopilot
 from autopilot.flightlog import open_flight_log
 from autopilot.loop import ControlLoop
 from autopilot.params import PARAMS, ParamError, ParamStore
+from autopilot.params.saved import ParamSaver, set_aside, start_values
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, Instance
 from protocols.mavlink_link import MavlinkLink, TlogWriter, load_signing_key
 from protocols.scenarios import resolve_scenario
@@ -39,6 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="zenoh listen endpoint (default tcp/127.0.0.1:7447+instance); 'off' disables")
     ap.add_argument("--zenoh-connect", default=None, metavar="ENDPOINT",
                     help="connect to a zenoh router (or peer); then listen only where --zenoh says")
+    ap.add_argument("--zenoh-required", action="store_true",
+                    help="exit (code 2) when the zenoh interface cannot start, instead of flying without it")
     ap.add_argument("--gcs-link", default=None,
                     help="MAVLink GCS link (default udpout:127.0.0.1:14550+instance); 'off' disables")
     ap.add_argument("--signing-key", default=None, help="file with a 32-byte key: sign and require signing")
@@ -70,25 +73,33 @@ def main(argv: list[str] | None = None) -> int:
         simtab = tomllib.loads(Path(path).read_text()).get("simulator", {}) or {}
         kinematics = "paper" if (args.kinematics or simtab.get("kinematics")) == "paper" else "rigid"
         rate = args.rate or float(simtab.get("sensor_rate_hz", 1000.0))
+        session = dict(_parse_param(text) for text in args.param)
         if args.controller:
             cfg.controller = args.controller
+            session["CTL_TYPE"] = CONTROLLER_KINDS.index(args.controller)
         if args.estimator:
             cfg.estimator = args.estimator
-        params = ParamStore(PARAMS, path=args.params_file)
-        params.apply_overrides(cfg.params, source=str(path))
-        if args.params_file and Path(args.params_file).exists():
-            params.load(args.params_file)  # what was set at run time wins over the scenario
-        for text in args.param:
-            name, value = _parse_param(text)
-            params.set(name, value)
-        params.set("CTL_TYPE", 0 if cfg.controller == "sac" else 1)
-        params.set("EST_MODE", 0 if cfg.estimator == "imu" else 1)
+            session["EST_MODE"] = ESTIMATOR_MODES.index(args.estimator)
+        delay = 0 if args.mode == "lockstep" else 1
+        saved_path = Path(args.params_file) if args.params_file else None
+        start = start_values(cfg.params, saved_path, session,
+                             lambda v: bind(v, rate_hz=rate, delay_samples=delay, kinematics=kinematics))
+        params = ParamStore(PARAMS)
+        params.apply_overrides(start.values, source="start")
     except (ConfigError, ParamError, FileNotFoundError, ValueError) as e:
         print(f"vtav autopilot: {e}", file=sys.stderr)
         return 2
+    notices = [r.text() for r in start.rejected]
+    if start.rejected:
+        aside = set_aside(saved_path, start.rejected)
+        for text in notices:
+            say(f"warning: {text} (kept in {aside})")
+    if start.converted:
+        say(f"{saved_path}: read as the operator changes of a whole-table file; rewritten as changes only")
     inst = Instance(args.instance)
     lockstep = args.mode == "lockstep"
     core = Autopilot(cfg, params, rate, lockstep=lockstep, kinematics=kinematics, say=say)
+    core.notices = notices
     problem = check_rate(core, rate)
     if problem:
         level, text = problem
@@ -110,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
     flog = open_flight_log(log_dir) if log_dir else None
     loop = ControlLoop(core, link, log=flog, say=say)
     extras = start_interfaces(args, inst, core, loop, say, key)
-    saver = ParamSaver(core, say)
+    saver = ParamSaver(saved_path, start, say)
+    saver.attach(params)
     if args.health_file:
         from autopilot.health import HealthWriter
 
@@ -122,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     say(f"{cfg.controller} controller, {cfg.estimator} estimator, {rate:g} Hz {args.mode}, "
-        f"K bound {core.k_limit:.0f}; simulator link {link.url}")
+        f"K bound {_k_bound_text(core)}; simulator link {link.url}")
     code = 0
     reason = "stopped"
     try:
@@ -146,7 +158,9 @@ def main(argv: list[str] | None = None) -> int:
                   "rate_hz": rate, "k_limit": core.k_limit if math.isfinite(core.k_limit) else None,
                   "loop": loop.stats.snapshot(), "link": link.stats.as_dict(),
                   "trim_rad_s": list(core.mixer.trim_rad_s), "failsafe_trips": core.failsafe.trips,
-                  "commands": [list(c) for c in core.command_log],
+                  "commands": [list(c) for c in core.command_log], "commands_refused": core.commands_refused,
+                  "dt_bounded_steps": core.dt_bounded, "cmd_limited_steps": core.cmd_limited,
+                  "param_notices": notices,
                   "interfaces": {type(x).__name__: x.stats.as_dict() for x in extras
                                  if hasattr(getattr(x, "stats", None), "as_dict")}}
         link.close()
@@ -155,34 +169,9 @@ def main(argv: list[str] | None = None) -> int:
     return code
 
 
-class ParamSaver:
-    """Writes the parameter file when a run-time change asks for it, on its own thread: the control loop
-    never waits for the disk."""
-
-    def __init__(self, core: Autopilot, say) -> None:
-        self.core, self.say = core, say
-        self._stop = False
-        self._thread = threading.Thread(target=self._run, name="param-saver", daemon=True)
-        self._thread.start()
-
-    def _save(self) -> None:
-        try:
-            self.core.params.save()
-        except ParamError as e:
-            self.say(f"parameters not saved: {e}")
-
-    def _run(self) -> None:
-        ev = self.core.save_needed
-        while not self._stop:
-            if ev.wait(0.5):
-                ev.clear()
-                self._save()
-
-    def close(self) -> None:
-        self._stop = True
-        self._thread.join(timeout=2)
-        if self.core.save_needed.is_set():
-            self._save()
+def _k_bound_text(core: Autopilot) -> str:
+    k = core.binding.k_max
+    return "none (PID only)" if k is None else f"{k:.0f}"
 
 
 def check_rate(core: Autopilot, rate_hz: float):
@@ -203,20 +192,34 @@ def check_rate(core: Autopilot, rate_hz: float):
 
 
 def start_interfaces(args, inst, core, loop, say, key) -> list:
-    """Zenoh node and MAVLink GCS link, each on its own thread; both optional."""
+    """Zenoh node and MAVLink GCS link, each on its own thread; both optional. With --zenoh-required a zenoh
+    interface that cannot start ends the process (SystemExit 2, the reason on stderr) before the loop runs."""
     out = []
+    if args.zenoh == "off" and args.zenoh_required:
+        print("vtav autopilot: --zenoh-required contradicts --zenoh off; give one of them", file=sys.stderr)
+        raise SystemExit(2)
     if args.zenoh != "off":
+        failure = None
         try:
             from autopilot.zenoh_node import ZenohNode
-        except ImportError:
+        except ImportError as e:
             ZenohNode = None
+            failure = f"the zenoh package is not importable ({e})"
         if ZenohNode is not None:
             try:
                 listen = args.zenoh or (None if args.zenoh_connect else inst.zenoh_listen())
                 out.append(ZenohNode(core, loop, vehicle_id=args.vehicle_id or inst.vehicle_id,
                                      listen=listen, connect=args.zenoh_connect, say=say))
             except Exception as e:
-                say(f"zenoh interface not started: {e}")
+                failure = str(e)
+                if not args.zenoh_required:
+                    say(f"zenoh interface not started: {e}")
+        if failure and args.zenoh_required:
+            print(f"vtav autopilot: the zenoh interface is required (--zenoh-required) but did not start: "
+                  f"{failure}; use --zenoh off to run without it", file=sys.stderr)
+            for x in out:
+                x.close()
+            raise SystemExit(2)
     if args.gcs_link != "off":
         try:
             from autopilot.gcs_link import GcsLink

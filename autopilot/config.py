@@ -52,6 +52,17 @@ def parse(data: dict | None, source: str) -> AutopilotConfig:
         except ParamError as e:
             raise ConfigError(source, f"autopilot.params.{k}", v, str(e)) from None
     c.params = dict(raw)
+    # the scenario keys that choose a parameter's value: one value, whichever way it is written
+    for key, pname, value in (("controller", "CTL_TYPE", ("sac", "pid").index(c.controller)),
+                              ("estimator", "EST_MODE", ("imu", "truth").index(c.estimator)),
+                              ("arm", "COM_AUTO_ARM", 1 if c.arm == "auto" else 0)):
+        if pname in raw and raw[pname] != value and key in s.data:
+            raise ConfigError(source, f"autopilot.params.{pname}", raw[pname],
+                              f"{value} (autopilot.{key} = {getattr(c, key)!r} says so; set one of the two)")
+        if pname in raw and key not in s.data:  # the parameter alone chose it
+            names = {"controller": ("sac", "pid"), "estimator": ("imu", "truth"), "arm": ("release", "auto")}[key]
+            setattr(c, key, names[int(raw[pname])])
+        c.params.setdefault(pname, value)
     s.finish()
     return c
 

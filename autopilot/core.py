@@ -3,16 +3,15 @@ failsafes and the one validated path for parameters and commands. No sockets, no
 
 from __future__ import annotations
 
-import functools
+import collections
 import math
 import queue
 import threading
 import time
 from dataclasses import dataclass, field
 
+from autopilot.binding import CONTROLLER_KINDS, BindError, Binding, bind
 from autopilot.config import AutopilotConfig
-from autopilot.control import Mixer, make_controller
-from autopilot.control.stability import sac_gain_limit
 from autopilot.estimator import make_estimator
 from autopilot.failsafe import ACTIONS, Failsafe
 from autopilot.flightlog import IDX
@@ -20,16 +19,17 @@ from autopilot.params import BY_NAME, ParamError, ParamStore, check_value
 from protocols import channels as ch
 from protocols.frames import euler_ned_to_paper, vec_ned_to_paper
 
-CONTROLLERS = ("sac", "pid")
+CONTROLLERS = CONTROLLER_KINDS
+#: The time step given to the laws is bounded to these multiples of the nominal period (lost datagrams,
+#: a stalled sender); each bounded step is counted.
+DT_BOUNDS = (0.2, 5.0)
+#: Rotor commands beyond this (rad/s), or not a number, are limited (and counted) before they go on the
+#: wire: a legal but silly gain may make a law diverge, never the reply (HIL_ACTUATOR_CONTROLS are float32)
+CMD_LIMIT_RAD_S = 1e9
 
 
 def _when(t_s: float) -> str:
     return "before release:" if t_s < 0 else f"t={t_s:.3f} s"
-
-
-@functools.lru_cache(maxsize=64)
-def _gain_limit(*args) -> float:
-    return sac_gain_limit(*args)
 
 
 class CommandError(ValueError):
@@ -77,12 +77,12 @@ class Autopilot:
         self.say = say
         self.kinematics = kinematics
         self.commands: queue.SimpleQueue[Pending] = queue.SimpleQueue()
-        self.save_needed = threading.Event()  # set when parameters changed and the file must be written
         self._said = [0.0, 0, 0]  # rate limit of command messages: window start, count, suppressed
         self.command_log: list[tuple] = []
-        self.controller_kind = cfg.controller
-        self.estimator_mode = cfg.estimator
-        self.est = self._make_estimator()
+        self.commands_refused = 0
+        self.notices: list[str] = []  # start-up warnings (saved parameters set aside), for the links
+        self.cmd_limited = 0  # steps whose rotor commands were limited to CMD_LIMIT_RAD_S
+        self.dt_bounded = 0  # steps whose time step was bounded to DT_BOUNDS x the nominal period
         self.truth = None  # (roll, pitch, yaw, p, q, r) NED/FRD, when the simulator sends it
         self.phase = ch.PHASE_WAITING
         self.armed = False
@@ -98,114 +98,130 @@ class Autopilot:
         self.gps_count = 0
         self.last_v = (0.0, 0.0, 0.0)
         self.last_cmd = (0.0, 0.0, 0.0)
-        self.k_limit = math.inf
         self._arm_pending = False
         self.operator_disarmed = False
         self.eff_ref = (0.0, 0.0)
         self.att_paper = (0.0, 0.0, 0.0)  # the estimate used by the laws, paper's frame
         self.rates_paper = (0.0, 0.0, 0.0)  # the reference the controller used last (after velocity hold), paper frame
-        self.pc = dict(params.as_dict())  # the loop's copy of the parameters, refreshed at step boundaries
-        self._rebuild()
+        self._prepared: collections.deque[Binding] = collections.deque(maxlen=8)  # bindings made ahead
+        # the binding in force: raises BindError at start when the values cannot fly
+        self.binding = bind(params.as_dict(), rate_hz=rate_hz, delay_samples=self.delay_samples,
+                            kinematics=kinematics)
+        self.controller = None
+        self._start_from: tuple[float, float] | None = None
+        self.bumpless_switch: bool | None = None  # whether the last switch of law was bumpless
+        self.controller_kind = self.binding.controller
+        self.estimator_mode = self.binding.estimator
+        self.est = None
+        self._adopt(self.binding)
+        self.est = self._make_estimator()
+        self._own_change = False
+        self._foreign_change = False
         params.subscribe(self._on_param)
-        self._param_dirty = False
 
-    # --- construction from parameters ------------------------------------------------------------
+    # --- the parameter binding (autopilot/binding.py): start, every change, one path ---------------
     def _make_estimator(self):
-        est = make_estimator("ekf" if self.estimator_mode == "imu" else "truth", **self._estimator_kwargs())
+        if self.estimator_mode == "imu":
+            est = make_estimator("ekf", **self.binding.estimator_options)
+        else:
+            est = make_estimator("truth")
         est.defer_covariance = True  # the loop calls after_reply() -> est.post_step()
         return est
 
-    def _estimator_kwargs(self) -> dict:
-        if self.estimator_mode == "truth":
-            return {}
-        p = self.params
-        return {"kinematics": self.kinematics, "gps_vel_std": p.get("EST_GPS_VEL_STD"),
-                "gps_pos_std": p.get("EST_GPS_POS_STD"), "mag_std": p.get("EST_MAG_STD"),
-                "gyro_noise": p.get("EST_GYR_NOISE"), "accel_noise": p.get("EST_ACC_NOISE"),
-                "gyro_bias_rw": p.get("EST_GBIAS_RW")}
+    def propose(self, changes: dict) -> Binding:
+        """The binding the loop would use with ``changes`` (checked values) over the values in force;
+        raises :class:`BindError` with the reason. Nothing changes in force; a binding made on another
+        thread (``submit``) is kept for the step boundary, which then only compares the values."""
+        values = dict(self.binding.values)
+        values.update(changes)
+        for b in tuple(self._prepared):
+            if b.values == values:
+                return b
+        b = bind(values, rate_hz=self.rate_hz, delay_samples=self.delay_samples, kinematics=self.kinematics)
+        self._prepared.append(b)
+        return b
 
-    def _rebuild(self, keep_state: bool = False) -> None:
-        """(Re)build mixer and controller from the parameter store."""
-        values = dict(self.params.as_dict())
-        self.mixer = Mixer.from_params(values)
-        self.loop_gain = self.mixer.loop_gain()  # of the believed plant under D; kept with the mixer
-        self.k_limit = self._auto_k_limit(values)
-        if values["SAC_K_MAX"] <= 0:
-            values["SAC_K_MAX"] = self.k_limit
-        if keep_state and getattr(self, "controller", None) is not None:
-            return
-        self.controller = make_controller(self.controller_kind, values, rate_hz=self.rate_hz,
-                                          delay_samples=self.delay_samples)
-
-    def _auto_k_limit(self, v: dict, mixer: Mixer | None = None) -> float:
-        """The adaptation bound: SAC_KMAX_MRG of the discrete stability limit at this rate and delay."""
-        try:
-            lim = _gain_limit(self.rate_hz, self.delay_samples, (mixer or self.mixer).loop_gain(), v["SAC_KP"],
-                                 v["SAC_KI"], v["SAC_KD"], v["SAC_PFC_Q"], v["SAC_PFC_P"])
-        except Exception as e:  # a limit that cannot be computed must not stop the vehicle
-            self.say(f"could not compute the stability limit of K ({e}); the bound stays at SAC_K_MAX")
-            return math.inf
-        return v["SAC_KMAX_MRG"] * lim
-
-    def _on_param(self, name: str, old, new) -> None:
-        self._param_dirty = True
-
-    def _switch_controller(self, kind: str) -> None:
-        if kind != self.controller_kind:
-            self.controller_kind = kind
-            self._rebuild()
-
-    def _precompute_limit(self, name: str, value) -> None:
-        """Compute (and cache) the stability limit a gain change will need, on the caller's thread, so the
-        control loop does not spend milliseconds on it at the step boundary."""
-        if not (name.startswith("SAC_") or name.startswith("VEH_") or name.startswith("CTL_")):
-            return
-        values = dict(self.params.as_dict())
-        values[name] = value
-        try:
-            self._auto_k_limit(values, Mixer.from_params(values))
-        except Exception:
-            pass
-
-    def _apply_param_change(self) -> None:
-        """Bumpless: gains go to the running controller; the model and trim rebuild the mixer."""
-        self._param_dirty = False
-        values = self.params.as_dict()
-        self.pc = dict(values)
-        self._switch_controller(CONTROLLERS[int(values["CTL_TYPE"])])
-        mode = ("imu", "truth")[int(values["EST_MODE"])]
-        if mode != self.estimator_mode and not self.armed:
-            self.estimator_mode = mode
+    def _adopt(self, b: Binding) -> None:
+        """Put a checked binding in force: gains go to the running law (bumpless), a new law starts from
+        the old one's output, the mixer, trim and bound follow. Everything that can fail is built first."""
+        controller = None
+        if self.controller is None or b.controller != self.controller_kind:
+            controller = b.make_controller(b.controller)
+            if self.controller is not None and self.armed:  # the new law starts from the old one's output,
+                self._start_from = self.last_v[:2]  # on the inputs of its first step (see step())
+        else:
+            new, old = b.gains(b.controller), self.binding.gains(b.controller)
+            changed = {k: x for k, x in new.items() if old.get(k) != x}
+            if changed:
+                self.controller.set_gains(**changed)  # checks both axes before either changes
+        restart_est = b.estimator != self.estimator_mode or b.estimator_options != self.binding.estimator_options
+        self.binding = b
+        self.pc = b.values
+        self.mixer = b.mixer
+        self.loop_gain = b.loop_gain
+        self.k_limit = b.k_limit if b.k_limit is not None else math.nan
+        if controller is not None:
+            self.controller = controller
+            self.controller_kind = b.controller
+        if restart_est and self.est is not None:
+            self.estimator_mode = b.estimator
             self.est = self._make_estimator()
             self.est.set_held(self.phase == ch.PHASE_HOLD)
-            self.say(f"estimator switched to {mode}")
-        self.mixer = Mixer.from_params(values)
-        self.loop_gain = self.mixer.loop_gain()
-        self.k_limit = self._auto_k_limit(values)
-        kmax = values["SAC_K_MAX"] if values["SAC_K_MAX"] > 0 else self.k_limit
-        if self.controller_kind == "sac":
-            self.controller.set_gains(kp=values["SAC_KP"], ki=values["SAC_KI"], kd=values["SAC_KD"],
-                                      gamma=values["SAC_GAMMA"], sigma=values["SAC_SIGMA"],
-                                      pfc_q=values["SAC_PFC_Q"], pfc_p=values["SAC_PFC_P"], k_max=kmax,
-                                      k0=values["SAC_K0"],
-                                      dead_zone=values["SAC_DEADZONE"])
-        else:
-            self.controller.set_gains(kp=values["PID_KP"], ki=values["PID_KI"], kd=values["PID_KD"])
+            self.say(f"estimator restarted ({b.estimator})")
+
+    def _on_param(self, name: str, old, new) -> None:
+        if not self._own_change:  # the store was changed by another path than the commands: bind it too
+            self._foreign_change = True
+
+    def _set(self, name: str, value) -> None:
+        """Store a value that has been bound (the observers hear of it in this thread)."""
+        self._own_change = True
+        try:
+            self.params.set(name, value)
+        finally:
+            self._own_change = False
+
+    def _bind_foreign_change(self) -> None:
+        """A change made on the store directly: bind it, or put the store back to the values in force."""
+        self._foreign_change = False
+        values = self.params.as_dict()
+        try:
+            b = bind(values, rate_hz=self.rate_hz, delay_samples=self.delay_samples, kinematics=self.kinematics)
+            if self.armed and b.estimator_options != self.binding.estimator_options:
+                raise CommandError("the estimator's parameters can change only while disarmed")
+            self._adopt(b)
+        except (BindError, CommandError, ValueError) as e:
+            for name, v in self.binding.values.items():
+                if values[name] != v:
+                    self._set(name, v)
+            self.say(f"a parameter change outside the command path was undone: {e}")
 
     # --- commands (from zenoh, the MAVLink GCS link, the CLI): one validated path -----------------
     def submit(self, kind: str, /, source: str = "local", **args) -> Pending:
-        """Queue a command for the next step boundary; validates what can be validated at once."""
+        """Queue a command for the next step boundary, where it is checked in full, bound and applied
+        (or refused with the reason); obviously bad input is refused here at once."""
         p = Pending(kind, args, source)
         try:
             self._validate(kind, args)
-            if kind == "param_set":
-                self._precompute_limit(args["name"], args["value"])
         except (CommandError, ParamError) as e:
             p.error = str(e)
             p.done.set()
             return p
+        if kind in ("param_set", "controller"):
+            self._warm_cache(kind, args)
         self.commands.put(p)
         return p
+
+    def _warm_cache(self, kind: str, a: dict) -> None:
+        """Compute the binding a change will need on the caller's thread, so that the stability limit (which
+        takes milliseconds) is cached when the loop binds it at the step boundary."""
+        try:
+            if kind == "controller":
+                self.propose({"CTL_TYPE": CONTROLLER_KINDS.index(a["kind"])})
+            else:
+                self.propose({a["name"]: check_value(BY_NAME[a["name"]], a["value"])})
+        except Exception:  # the step boundary decides and says why
+            pass
 
     def _validate(self, kind: str, a: dict) -> None:
         if kind == "param_set":
@@ -216,8 +232,9 @@ class Autopilot:
                 self.params.definition(name)  # raises ParamError naming close matches
             check_value(BY_NAME[name], a.get("value"))
         elif kind == "controller":
-            if a.get("kind") not in CONTROLLERS:
-                raise CommandError(f"controller {a.get('kind')!r} is not known; accepted: sac, pid")
+            if a.get("kind") not in CONTROLLER_KINDS:
+                raise CommandError(f"controller {a.get('kind')!r} is not known; accepted: "
+                                   f"{', '.join(CONTROLLER_KINDS)}")
         elif kind == "setpoint":
             for key, lim in (("roll_rad", ch.SETPOINT_MAX_TILT_RAD), ("pitch_rad", ch.SETPOINT_MAX_TILT_RAD)):
                 v = a.get(key)
@@ -229,15 +246,18 @@ class Autopilot:
             if h is not None:
                 if not isinstance(h, (int, float)) or isinstance(h, bool) or not math.isfinite(h):
                     raise CommandError(f"setpoint height_m = {h!r} is not accepted; accepted: a finite number")
-                if self.params.get("HGT_HOLD_EN") < 0.5:
+                if self.pc["HGT_HOLD_EN"] < 0.5:
                     raise CommandError("setpoint height_m refused: height hold is off (set HGT_HOLD_EN = 1)")
         elif kind not in ("arm", "disarm", "reset_adaptation"):
             raise CommandError(f"command {kind!r} is not known; accepted: arm, disarm, controller, "
                                f"reset_adaptation, setpoint, param_set")
 
     def process_commands(self, t_s: float) -> None:
-        """Apply every queued command at this step boundary, and log it."""
-        if self.commands.empty() and not self._param_dirty:
+        """Apply every queued command at this step boundary, and log it. Nothing a command carries can
+        leave this method by an exception: a command that fails is refused with its reason."""
+        if self._foreign_change:
+            self._bind_foreign_change()
+        if self.commands.empty():
             return
         while True:
             try:
@@ -246,13 +266,15 @@ class Autopilot:
                 break
             try:
                 p.result = self._apply(p.kind, p.args)
-            except (CommandError, ParamError, ValueError) as e:
+            except (CommandError, ParamError, BindError) as e:
                 p.error = str(e)
+            except Exception as e:  # a defect, not the operator's fault: refused all the same, loop goes on
+                p.error = f"internal error while applying {p.kind}: {type(e).__name__}: {e}"
+            if p.error is not None:
+                self.commands_refused += 1
             self.command_log.append((t_s, p.source, p.kind, dict(p.args), p.error or "ok"))
             self._say_command(f"t={t_s:.3f} s {p.source}: {p.kind} {p.args} -> {p.error or 'ok'}")
             p.done.set()
-        if self._param_dirty:
-            self._apply_param_change()
 
     def _say_command(self, text: str) -> None:
         """Every command is in the command log; at most 10 a second are also printed."""
@@ -268,15 +290,26 @@ class Autopilot:
         else:
             w[2] += 1
 
-    def _apply(self, kind: str, a: dict) -> object:
-        if kind == "param_set":
-            if a["name"] == "EST_MODE" and a["value"] != self.params.get("EST_MODE"):
-                if self.armed:
-                    raise CommandError("EST_MODE can change only while disarmed (the estimator restarts)")
-            # stored now; written to disk by the saver thread, never by the control loop
-            value = self.params.set(a["name"], a["value"], persist=False)
-            self.save_needed.set()
+    def _set_param(self, name: str, value) -> float | int:
+        """Check, bind and apply one parameter value; the store and the binding change together or not."""
+        value = check_value(self.params.definition(name), value)
+        if value == self.binding.values[name]:
             return value
+        if name.startswith("EST_") and self.armed:
+            raise CommandError(f"{name} can change only while disarmed (the estimator restarts)")
+        try:
+            b = self.propose({name: value})
+        except BindError as e:
+            raise CommandError(f"{name} = {value!r} refused, the old value {self.binding.values[name]!r} stays: "
+                               f"{e}") from None
+        self._adopt(b)
+        self._set(name, value)
+        return value
+
+    def _apply(self, kind: str, a: dict) -> object:
+        self._validate(kind, a)  # again: the state may have changed since it was queued
+        if kind == "param_set":
+            return self._set_param(a["name"], a["value"])
         if kind == "arm":
             reason = self.prearm_failure()
             if reason:
@@ -289,9 +322,7 @@ class Autopilot:
             self.operator_disarmed = True  # auto-arming stays off until an operator arms again
             return True
         if kind == "controller":
-            self._switch_controller(a["kind"])
-            if self.params.get("CTL_TYPE") != CONTROLLERS.index(a["kind"]):
-                self.params.set("CTL_TYPE", CONTROLLERS.index(a["kind"]))
+            self._set_param("CTL_TYPE", CONTROLLER_KINDS.index(a["kind"]))
             return self.controller_kind
         if kind == "reset_adaptation":
             self.controller.reset()
@@ -327,6 +358,7 @@ class Autopilot:
     def _arm(self) -> None:
         if not self.armed:
             self.armed = True
+            self._start_from = None
             self.controller.reset()
 
     def try_arm(self, why: str, t_s: float) -> None:
@@ -347,12 +379,13 @@ class Autopilot:
         if phase == ch.PHASE_HOLD:
             self.est.set_held(True)
             if prev == ch.PHASE_FLIGHT:
-                self.armed = False if self.cfg.arm != "auto" else self.armed
+                self.armed = self.armed and self.pc["COM_AUTO_ARM"] > 0.5
         elif phase == ch.PHASE_FLIGHT:
             self.est.set_held(False)
             self.release_usec = None  # set by the first flight sample
             self.controller.reset()
-            self._arm_pending = self.cfg.arm in ("release", "auto") and not self.armed and not self.operator_disarmed
+            self._arm_pending = ((self.cfg.arm == "release" or self.pc["COM_AUTO_ARM"] > 0.5) and not self.armed
+                                 and not self.operator_disarmed)
 
     def on_gps(self, t_s: float, lat_deg: float, lon_deg: float, alt_m: float, vel_ned) -> None:
         if self.gps_origin is None:
@@ -374,10 +407,14 @@ class Autopilot:
     def step(self, s: Sample) -> list[float]:
         """One control step on one sensor sample; returns the 16 controls (``after_reply`` does the rest)."""
         t0 = time.perf_counter()
+        nominal = 1.0 / self.rate_hz
         if self.last_sensor_usec is None or s.time_usec <= self.last_sensor_usec:
-            dt = 1.0 / self.rate_hz
+            dt = nominal
         else:
             dt = (s.time_usec - self.last_sensor_usec) * 1e-6
+            if not DT_BOUNDS[0] * nominal <= dt <= DT_BOUNDS[1] * nominal:
+                dt = min(max(dt, DT_BOUNDS[0] * nominal), DT_BOUNDS[1] * nominal)
+                self.dt_bounded += 1
         self.last_sensor_usec = s.time_usec
         self.sensor_count += 1
         if self.phase == ch.PHASE_FLIGHT and self.release_usec is None:
@@ -389,7 +426,8 @@ class Autopilot:
         if self._arm_pending:  # at release: on this very sample, once it has been taken in
             self._arm_pending = False
             self.try_arm("release", t_s)
-        if self.cfg.arm == "auto" and not self.armed and not self.operator_disarmed and self.sensor_count % 100 == 0:
+        if (self.pc["COM_AUTO_ARM"] > 0.5 and not self.armed and not self.operator_disarmed
+                and self.sensor_count % 100 == 0):
             self.try_arm("auto", t_s)
         e = self.est.estimate()
         # MAVLink (NED/FRD) -> the paper's frame for the control laws
@@ -408,6 +446,10 @@ class Autopilot:
         self._monitors(t_s, roll, pitch)
         if self.armed:
             try:
+                if self._start_from is not None:  # a switch of law: bumpless where the mathematics allows
+                    self.bumpless_switch = self.controller.start_from(
+                        *self._start_from, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch, dt=dt)
+                    self._start_from = None
                 v_roll, v_pitch = self.controller.update(dt, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch)
                 cmd = self.mixer.mix(v_roll, v_pitch, v_z)
             except ValueError as err:  # a non-finite estimate: the law refuses it and keeps its state
@@ -418,6 +460,10 @@ class Autopilot:
                 cmd = self.last_cmd
             if self.failsafe.any:
                 cmd = self._failsafe_output(cmd)
+            if not (-CMD_LIMIT_RAD_S < cmd[0] < CMD_LIMIT_RAD_S and -CMD_LIMIT_RAD_S < cmd[1] < CMD_LIMIT_RAD_S
+                    and -CMD_LIMIT_RAD_S < cmd[2] < CMD_LIMIT_RAD_S):  # also false for NaN
+                cmd = tuple(min(max(c, -CMD_LIMIT_RAD_S), CMD_LIMIT_RAD_S) if c == c else 0.0 for c in cmd)
+                self.cmd_limited += 1
         else:
             v_roll = v_pitch = 0.0
             cmd = (0.0, 0.0, 0.0)
@@ -497,7 +543,7 @@ class Autopilot:
             self.say(msg)
 
     def _failsafe_output(self, cmd):
-        action = ACTIONS.get(int(self.params.get("FS_ACTION")), "zero")
+        action = ACTIONS.get(int(self.pc["FS_ACTION"]), "zero")
         if action == "zero":
             return (0.0, 0.0, 0.0)
         if action == "trim":

@@ -105,6 +105,7 @@ class GcsLink:
         self._chunk_id = 0
         self._seen = self._state_now()
         self._errors_said = 0
+        self._peer_told = False
         self._backlog = 0  # datagrams decoded since the socket was last found empty
         self._unsubscribe = core.params.subscribe(self._on_param_change)
         self._thread = threading.Thread(target=self._run, name="gcs-mavlink", daemon=True)
@@ -133,6 +134,7 @@ class GcsLink:
     def _run(self) -> None:
         ticks = 0
         extra = self.stats.extra
+        self._tell_notices()
         while not self.stop.is_set():
             c0 = time.thread_time()
             try:
@@ -224,7 +226,16 @@ class GcsLink:
             self.stats.extra["not_for_us"] += 1
         return ok
 
+    def _tell_notices(self) -> None:
+        """The start-up warnings (saved parameters set aside) as STATUSTEXT: at start, and again to the
+        first ground station heard."""
+        for text in getattr(self.core, "notices", ()):
+            self.text(M.MAV_SEVERITY_WARNING, text)
+
     def _handle(self, m) -> None:
+        if not self._peer_told:
+            self._peer_told = True
+            self._tell_notices()
         t = m.get_type()
         h = self._HANDLERS.get(t)
         if h is not None:

@@ -208,6 +208,8 @@ class ZenohNode:
             "sensor_age_s": age, "link_ok": age is not None and age <= core.params.get("FS_SENS_TO"),
             "link": loop.link.stats.as_dict(), "commands_applied": len(core.command_log),
             "requests_refused": self.refused, "last_refusal": self.last_refusal,
+            "commands_refused": core.commands_refused, "dt_bounded": core.dt_bounded,
+            "param_notices": list(core.notices),
         }
 
     # --- requests ------------------------------------------------------------------------------------

@@ -3,6 +3,10 @@
 ``udpin:HOST:PORT`` binds and answers whoever spoke last; ``udpout:HOST:PORT`` sends to that address
 and receives the replies on the same socket. Several messages of one step travel in one datagram.
 
+A ``udpin`` port is exclusive (no ``SO_REUSEADDR``): a second listener on it would share the datagrams
+with the first and steal its peer, so it is refused with :class:`PortInUse` instead. A UDP port has no
+TIME_WAIT, so a process restarted on the same port binds at once.
+
 Signing (MAVLink 2, pymavlink's): with a key, outgoing frames are signed and incoming frames that are
 unsigned, badly signed or replayed are refused and counted in ``LinkStats.unsigned_refused``; frames of
 message ids this dialect does not know are counted as ``unknown_message`` and never delivered (pymavlink
@@ -11,6 +15,7 @@ returns them before it checks a signature, so delivering them would let unsigned
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import os
 import select
@@ -99,6 +104,17 @@ class LinkStats:
         d["dropped"] = self.dropped
         d.update(self.extra)
         return d
+
+
+class PortInUse(OSError):
+    """The UDP port a ``udpin`` link would listen on is already bound by another socket."""
+
+    def __init__(self, host: str, port: int) -> None:
+        super().__init__(errno.EADDRINUSE, f"UDP port {port} on {host} is in use (another process listens there)")
+        self.host, self.port = host, port
+
+    def __str__(self) -> str:
+        return self.strerror
 
 
 def parse_connection(url: str) -> tuple[str, str, int]:
@@ -207,8 +223,7 @@ class MavlinkLink:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         if self.kind == "udpin":
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            self.sock.bind((host, port))
+            self._bind_exclusive(host, port, tlog)
             self.peer: tuple[str, int] | None = None
         else:
             self.sock.bind(("0.0.0.0" if host not in ("127.0.0.1", "localhost") else "127.0.0.1", 0))
@@ -226,6 +241,19 @@ class MavlinkLink:
             self.enable_signing(signing_key)
         self.on_peer_change: Callable[[tuple[str, int]], None] | None = None
         self.skip_ids: frozenset[int] = frozenset()  # message ids not even decoded (see _fast_decode)
+
+    def _bind_exclusive(self, host: str, port: int, tlog: TlogWriter | None) -> None:
+        """Bind the listening socket without SO_REUSEADDR; on failure close the socket and the tlog (the
+        link owns both) and raise PortInUse, or an OSError that names the address."""
+        try:
+            self.sock.bind((host, port))
+        except OSError as e:
+            self.sock.close()
+            if tlog is not None:
+                tlog.close()
+            if e.errno == errno.EADDRINUSE:
+                raise PortInUse(host, port) from None
+            raise OSError(f"cannot listen on {self.url}: {e.strerror or e}") from None
 
     # --- signing -------------------------------------------------------------------------------
     def enable_signing(self, key: bytes, link_id: int = 0) -> None:

@@ -102,6 +102,9 @@ STATUS_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("commands_applied", "", "commands applied at step boundaries so far (from every source)"),
     ("requests_refused", "", "zenoh requests refused so far"),
     ("last_refusal", "", "message of the last refused zenoh request (null when none)"),
+    ("commands_refused", "", "commands refused at step boundaries so far (from every source)"),
+    ("dt_bounded", "", "steps whose time step was bounded (after lost samples)"),
+    ("param_notices", "", "start-up warnings: saved parameters set aside, with the reason (empty list when none)"),
 )
 STATUS_NAMES: tuple[str, ...] = tuple(f[0] for f in STATUS_FIELDS)
 

@@ -14,10 +14,10 @@ import numpy as np
 
 from protocols import channels as ch
 from protocols import hil
-from protocols.addresses import AUTOPILOT_COMPONENT_ID, SIMULATOR_COMPONENT_ID, Instance
+from protocols.addresses import AUTOPILOT_COMPONENT_ID, SIM_PORT_BASE, SIMULATOR_COMPONENT_ID, Instance
 from protocols.columnlog import ColumnLog
 from protocols.frames import euler_paper_to_ned, euler_to_quat, quat_paper_to_ned, vec_paper_to_ned
-from protocols.mavlink_link import MavlinkLink, TlogWriter, load_signing_key
+from protocols.mavlink_link import MavlinkLink, PortInUse, TlogWriter, load_signing_key
 from simulator import config as simconfig
 from simulator.integrate import advance
 from simulator.sensors import SensorSuite, truth_euler_paper
@@ -405,6 +405,15 @@ class Simulator:
         self.link.close()
 
 
+def port_in_use_hint(port: int) -> str:
+    """What to say when the simulator's UDP port is taken: the port, whose it probably is, what to do."""
+    index = port - SIM_PORT_BASE
+    if 0 <= index <= 99:
+        return (f"UDP port {port} is in use (another stack on instance {index}?); choose a free instance "
+                f"with --instance N, or another port with --listen udpin:HOST:PORT")
+    return f"UDP port {port} is in use (another simulator?); choose a free port with --listen udpin:HOST:PORT"
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="vtav sim", description="The vehicle's physics process (MAVLink over UDP).")
     ap.add_argument("--scenario", default="hover", help="scenario name or TOML file (its [simulator] table)")
@@ -459,9 +468,17 @@ def main(argv: list[str] | None = None) -> int:
     log_dir = Path(args.log_dir) if args.log_dir else None
     if log_dir:
         log_dir.mkdir(parents=True, exist_ok=True)
-    sim = Simulator(cfg, controller=args.controller, duration_s=args.duration, seed=args.seed,
-                    listen=args.listen or inst.sim_listen(), system_id=inst.system_id, log_dir=log_dir,
-                    quiet=args.quiet, progress=args.progress, signing_key=key)
+    listen = args.listen or inst.sim_listen()
+    try:
+        sim = Simulator(cfg, controller=args.controller, duration_s=args.duration, seed=args.seed,
+                        listen=listen, system_id=inst.system_id, log_dir=log_dir,
+                        quiet=args.quiet, progress=args.progress, signing_key=key)
+    except PortInUse as e:  # the port is another simulator's: sharing it would steal that one's autopilot
+        print(f"vtav sim: {port_in_use_hint(e.port)}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"vtav sim: {e}", file=sys.stderr)
+        return 2
 
     def _stop(signum, frame):
         sim._stop = True

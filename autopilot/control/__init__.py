@@ -4,9 +4,6 @@ from autopilot.control.attitude import (
     KINDS,
     AttitudeController,
     AxisController,
-    kind_from_param,
-    make_controller,
-    sac_k_max,
 )
 from autopilot.control.decoupling import (
     READINGS,
@@ -35,14 +32,11 @@ __all__ = [
     "VehicleModel",
     "decoupling_matrix",
     "input_matrix",
-    "kind_from_param",
     "m_matrix",
-    "make_controller",
     "pfc_coefficients",
     "reading_from_index",
     "sac_gain_limit",
     "sac_gain_range",
-    "sac_k_max",
     "sac_loop_matrices",
     "spectral_radius",
 ]

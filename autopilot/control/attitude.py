@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from typing import Any, Protocol
 
-from autopilot.control.decoupling import Mixer
 from autopilot.control.pid import PidAxis
 from autopilot.control.sac import SacAxis
-from autopilot.control.stability import sac_gain_limit
 
 KINDS: tuple[str, ...] = ("sac", "pid")
 
@@ -28,6 +25,16 @@ class AxisController(Protocol):
     ) -> float: ...
 
     def reset(self) -> None: ...
+
+    def start_from(
+        self,
+        v_prev: float,
+        angle_rad: float,
+        rate_rad_s: float,
+        ref_rad: float = 0.0,
+        ref_rate_rad_s: float = 0.0,
+        dt: float | None = None,
+    ) -> bool: ...
 
     def status(self) -> dict[str, Any]: ...
 
@@ -110,6 +117,40 @@ class AttitudeController:
         self._roll.reset()
         self._pitch.reset()
 
+    def start_from(
+        self,
+        v_roll: float,
+        v_pitch: float,
+        roll_rad: float,
+        pitch_rad: float,
+        roll_rate_rad_s: float,
+        pitch_rate_rad_s: float,
+        ref_roll_rad: float = 0.0,
+        ref_pitch_rad: float = 0.0,
+        ref_roll_rate_rad_s: float = 0.0,
+        ref_pitch_rate_rad_s: float = 0.0,
+        *,
+        dt: float | None = None,
+    ) -> bool:
+        """Take over from the previous law bumplessly: reset both axes, then back-calculate their integrals.
+
+        ``v_roll, v_pitch`` (rad/s^2) are the previous law's last outputs; the other arguments are the inputs
+        of the next :meth:`update`, in its order (paper frame), which will then return ``(v_roll, v_pitch)``.
+        Called with the previous law's last inputs instead, the first output differs from the last by this
+        law's response to one step's change of the inputs. ``dt`` (s), if given, is only checked.
+
+        Returns
+        -------
+        bool
+            True if both axes start bumpless; False if either cannot (zero integral gain, ``K(0) = 0``,
+            non-finite values), that axis being left as reset (see ``SacAxis.start_from``).
+        """
+        roll_ok = self._roll.start_from(v_roll, roll_rad, roll_rate_rad_s, ref_roll_rad, ref_roll_rate_rad_s, dt)
+        pitch_ok = self._pitch.start_from(
+            v_pitch, pitch_rad, pitch_rate_rad_s, ref_pitch_rad, ref_pitch_rate_rad_s, dt
+        )
+        return roll_ok and pitch_ok
+
     def status(self) -> dict[str, Any]:
         """``{'roll': axis status, 'pitch': axis status, 'kind': kind}``."""
         return {"roll": self._roll.status(), "pitch": self._pitch.status(), "kind": self.kind}
@@ -120,93 +161,3 @@ class AttitudeController:
         probe.set_gains(**kw)  # raises ValueError before anything real changes
         self._roll.set_gains(**kw)
         self._pitch.set_gains(**kw)
-
-
-def sac_k_max(params: Mapping[str, float], rate_hz: float, delay_samples: int, loop_gain: float) -> float:
-    """The bound of the adaptive gain: ``SAC_K_MAX``, or when it is 0, ``SAC_KMAX_MRG`` times the
-    discrete stability limit (:func:`~autopilot.control.stability.sac_gain_limit`) at the given rate,
-    delay and loop gain.
-
-    Raises
-    ------
-    ValueError
-        If the automatic bound is requested and no frozen ``K`` stabilises the sampled loop.
-    """
-    k_max = float(params["SAC_K_MAX"])
-    if k_max > 0.0:
-        return k_max
-    limit = sac_gain_limit(
-        float(rate_hz),
-        int(delay_samples),
-        float(loop_gain),
-        float(params["SAC_KP"]),
-        float(params["SAC_KI"]),
-        float(params["SAC_KD"]),
-        float(params["SAC_PFC_Q"]),
-        float(params["SAC_PFC_P"]),
-    )
-    if limit <= 0.0:
-        raise ValueError(
-            f"SAC_K_MAX: automatic bound impossible, no frozen K stabilises the loop at {rate_hz} Hz with "
-            f"{delay_samples} sample(s) of delay and loop gain {loop_gain}; "
-            "accepted: raise the control rate, or set SAC_K_MAX explicitly"
-        )
-    return float(params["SAC_KMAX_MRG"]) * limit
-
-
-def kind_from_param(value: int | str) -> str:
-    """Map ``CTL_TYPE`` (0 sac, 1 pid) or a kind name to ``'sac'`` / ``'pid'``."""
-    if isinstance(value, str):
-        if value in KINDS:
-            return value
-    elif not isinstance(value, bool) and value in (0, 1):
-        return KINDS[int(value)]
-    raise ValueError(f"kind: {value!r} is not accepted; accepted: 'sac', 'pid', 0 (sac) or 1 (pid)")
-
-
-def make_controller(
-    kind: str | int | None,
-    params: Mapping[str, float],
-    *,
-    rate_hz: float = 1000.0,
-    delay_samples: int = 0,
-    loop_gain: float | None = None,
-) -> AttitudeController:
-    """Build the attitude controller from the parameters.
-
-    Parameters
-    ----------
-    kind : {'sac', 'pid'}, 0, 1 or None
-        The law; ``None`` takes ``CTL_TYPE`` from ``params``.
-    params : mapping
-        Parameter name -> value (``ParamStore`` or ``ParamStore.as_dict()``): ``SAC_*`` or ``PID_*``, and for
-        the automatic SAC bound ``VEH_*``, ``CTL_TRIM*``, ``CTL_DECOUPLE``.
-    rate_hz : float
-        Control rate used by the automatic bound of ``K`` (Hz).
-    delay_samples : int
-        Whole samples of input delay used by the automatic bound.
-    loop_gain : float, optional
-        Loop gain used by the automatic bound; by default that of :meth:`Mixer.from_params`.
-    """
-    kind = kind_from_param(params["CTL_TYPE"] if kind is None else kind)
-    if kind == "pid":
-        gains = {"kp": params["PID_KP"], "ki": params["PID_KI"], "kd": params["PID_KD"]}
-        return AttitudeController("pid", (PidAxis(**gains), PidAxis(**gains)))
-    k_max = float(params["SAC_K_MAX"])
-    if k_max <= 0.0:
-        if loop_gain is None:
-            loop_gain = Mixer.from_params(params).loop_gain()
-        k_max = sac_k_max(params, rate_hz, delay_samples, loop_gain)
-    sac = {
-        "kp": params["SAC_KP"],
-        "ki": params["SAC_KI"],
-        "kd": params["SAC_KD"],
-        "gamma": params["SAC_GAMMA"],
-        "sigma": params["SAC_SIGMA"],
-        "k0": params["SAC_K0"],
-        "pfc_q": params["SAC_PFC_Q"],
-        "pfc_p": params["SAC_PFC_P"],
-        "k_max": k_max,
-        "dead_zone": params["SAC_DEADZONE"],
-    }
-    return AttitudeController("sac", (SacAxis(**sac), SacAxis(**sac)))

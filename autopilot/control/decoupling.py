@@ -20,7 +20,7 @@ The model is always the controller's own belief (its parameters), never the simu
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,21 +78,6 @@ class VehicleModel:
             raise ValueError(
                 f"VehicleModel.alpha: {self.alpha!r} is not accepted; accepted: three finite numbers > 0"
             )
-
-    @classmethod
-    def from_params(cls, params: Mapping[str, float]) -> VehicleModel:
-        """Build the belief from the ``VEH_*`` parameters (a mapping such as ``ParamStore.as_dict()``)."""
-        return cls(
-            mass_kg=float(params["VEH_MASS"]),
-            ixx_kg_m2=float(params["VEH_IXX"]),
-            iyy_kg_m2=float(params["VEH_IYY"]),
-            izz_kg_m2=float(params["VEH_IZZ"]),
-            arm_a_m=float(params["VEH_ARM_A"]),
-            arm_b_m=float(params["VEH_ARM_B"]),
-            arm_l0_m=float(params["VEH_ARM_L0"]),
-            alpha=(float(params["VEH_ALPHA0"]), float(params["VEH_ALPHA1"]), float(params["VEH_ALPHA2"])),
-            omega_max_rad_s=float(params["VEH_OMEGA_MAX"]),
-        )
 
     def hover_trim_rad_s(self, g_m_s2: float = G_M_S2) -> tuple[float, float, float]:
         """Equal-speed hover trim ``omega_t = sqrt(m g / sum(alpha_i))`` (5.4249 rad/s nominal)."""
@@ -238,17 +223,6 @@ class Mixer:
             trim_rad_s,
             b_matrix=input_matrix(model, trim_rad_s),
             omega_max_rad_s=model.omega_max_rad_s if clamp else None,
-        )
-
-    @classmethod
-    def from_params(cls, params: Mapping[str, float]) -> Mixer:
-        """Build from ``VEH_*``, ``CTL_TRIM0..2``, ``CTL_DECOUPLE`` and ``CTL_CLAMP``."""
-        trim = (float(params["CTL_TRIM0"]), float(params["CTL_TRIM1"]), float(params["CTL_TRIM2"]))
-        return cls.from_model(
-            VehicleModel.from_params(params),
-            trim,
-            reading=reading_from_index(int(params["CTL_DECOUPLE"])),
-            clamp=bool(params["CTL_CLAMP"]),
         )
 
     @property

@@ -8,6 +8,12 @@ Bumpless gain changes (:meth:`PidAxis.set_gains`): the integral state is re-set 
 the last step's ``(e, edot)`` and the integral state the next step will use is unchanged,
 ``I' = (KP e + KI I + KD edot - KP' e - KD' edot) / KI'``; when the new ``KI`` is 0 the integral is left as
 it is and the change is not bumpless. There is no anti-windup (the paper has none).
+
+Bumpless switch from another law (:meth:`PidAxis.start_from`): the axis is reset, then the integral state is
+back-calculated so that the next :meth:`PidAxis.update` with the given inputs returns the previous law's last
+command: ``I = (-v_prev - KP e - KD edot) / KI`` (the first step uses the integral before its own
+integration). When ``KI = 0``, or the result would not be finite or would not reproduce ``v_prev`` to
+:data:`~autopilot.control.sac.START_REL_TOL`, the axis is left as reset and the switch is not bumpless.
 """
 
 from __future__ import annotations
@@ -15,7 +21,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from autopilot.control.sac import check_dt, check_gain
+from autopilot.control.sac import START_ABS_TOL, START_REL_TOL, back_calculate_integral, check_dt, check_gain
 
 #: Table 2 of the paper (the comparison PID uses the filter's gains).
 PID_DEFAULTS: dict[str, float] = {"kp": 5.0, "ki": 0.5, "kd": 0.5}
@@ -60,13 +66,48 @@ class PidAxis:
         new = {name: check_gain(name, kw.get(name, old)) for name, old in self.gains().items()}
         v_old = self._kp * self._e + self._ki * self._integral + self._kd * self._edot
         self._kp, self._ki, self._kd = new["kp"], new["ki"], new["kd"]
-        if self._ki > 0.0:
-            self._integral = (v_old - self._kp * self._e - self._kd * self._edot) / self._ki
+        integral = back_calculate_integral(v_old, self._kp, self._ki, self._kd, self._e, self._edot)
+        if integral is not None:
+            self._integral = integral
 
     def reset(self) -> None:
         """Return to the initial state: integral 0, snapshot zeroed."""
         self._integral = 0.0
         self._e = self._edot = self._used_integral = self._v = 0.0
+
+    def start_from(
+        self,
+        v_prev: float,
+        angle_rad: float,
+        rate_rad_s: float,
+        ref_rad: float = 0.0,
+        ref_rate_rad_s: float = 0.0,
+        dt: float | None = None,
+    ) -> bool:
+        """Take over from another law: reset, then set the integral so the next step returns ``v_prev``.
+
+        Parameters, return value and errors as :meth:`autopilot.control.sac.SacAxis.start_from`; the switch is
+        not bumpless (False, the axis left as reset) when ``ki = 0`` or the inputs or the back-calculated
+        integral are not finite.
+        """
+        if dt is not None:
+            self._dt = check_dt(dt)
+        self.reset()
+        e = angle_rad - ref_rad
+        edot = rate_rad_s - ref_rate_rad_s
+        integral = back_calculate_integral(-v_prev, self._kp, self._ki, self._kd, e, edot)
+        if integral is None:
+            return False
+        v = -(self._kp * e + self._ki * integral + self._kd * edot)  # as in update
+        scale = abs(v_prev) + abs(self._kp * e) + abs(self._kd * edot)
+        if not (math.isfinite(v) and abs(v - v_prev) <= START_REL_TOL * scale + START_ABS_TOL):
+            return False
+        self._integral = integral
+        self._e = e
+        self._edot = edot
+        self._used_integral = integral
+        self._v = v
+        return True
 
     def update(
         self,

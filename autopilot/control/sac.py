@@ -30,6 +30,16 @@ new ``KI`` is 0 the integral cannot absorb the change, is left as it is, and the
 Changing ``k0`` only affects :meth:`SacAxis.reset`; changing ``k_max`` below the current ``K`` clips ``K``.
 There is no integrator anti-windup (the paper has none).
 
+Bumpless switch from another law (:meth:`SacAxis.start_from`): the axis is reset (``K = min(k0, k_max)``, PFC
+state 0), then the integral state is back-calculated so that the next :meth:`SacAxis.update` with the given
+inputs returns the previous law's last command ``v_prev``. Step 1 uses the states before the step, so the
+integral the first step uses is the one set here: ``I = (-v_prev / K - KP e - KD edot - y_pfc) / KI`` with
+``y_pfc = 0``. ``K`` restarting at ``K(0)`` and the PFC at 0 are not bumpless in themselves (later steps adapt
+``K`` and drive the PFC from there); only the first output is matched, and the integral then carries the
+difference between the two laws, which unwinds on the slow time scale ``KP/KI``. When ``KI = 0`` or ``K = 0``,
+or the integral would not be finite or would not reproduce ``v_prev`` to ``START_REL_TOL`` (relative, with
+the floor ``START_ABS_TOL``), the axis is left as reset and the switch is not bumpless.
+
 Frame: the paper's (roll ``phi``, pitch ``theta``, z up); converting from body FRD / NED is the caller's job.
 """
 
@@ -82,6 +92,38 @@ def check_dt(dt: float) -> float:
     if not (x > 0.0 and math.isfinite(x)):
         raise ValueError(f"dt: {x!r} is not accepted; accepted: a finite time step > 0 s")
     return x
+
+
+#: Relative tolerance to which :meth:`SacAxis.start_from` and :meth:`PidAxis.start_from
+#: <autopilot.control.pid.PidAxis.start_from>` must reproduce ``v_prev`` to report a bumpless start
+#: (relative to ``|v_prev|`` plus the magnitudes of the proportional and derivative terms).
+START_REL_TOL = 1e-9
+#: Absolute floor of that tolerance (rad/s^2), so that rounding of subnormal numbers is not taken for a jump.
+START_ABS_TOL = 1e-300
+
+
+def back_calculate_integral(target: float, kp: float, ki: float, kd: float, e: float, edot: float) -> float | None:
+    """The integral state ``I`` with ``kp e + ki I + kd edot == target`` (to rounding), for bumpless transfer.
+
+    Parameters
+    ----------
+    target : float
+        The wanted value of the PID expression (the filter output of SAC, ``-v`` of the PID).
+    kp, ki, kd : float
+        Gains.
+    e, edot : float
+        Error (rad) and its rate (rad/s).
+
+    Returns
+    -------
+    float or None
+        ``I = (target - kp e - kd edot) / ki``, or ``None`` when ``ki`` is not positive (the integral cannot
+        absorb the difference) or the result is not finite.
+    """
+    if not ki > 0.0:
+        return None
+    integral = (target - kp * e - kd * edot) / ki
+    return integral if math.isfinite(integral) else None
 
 
 #: Table 2 of the paper.
@@ -299,8 +341,9 @@ class SacAxis:
         new = _check_sac_gains(merged)
         f_old = self._kp * self._e + self._ki * self._integral + self._kd * self._edot
         self._assign(new)
-        if self._ki > 0.0:
-            self._integral = (f_old - self._kp * self._e - self._kd * self._edot) / self._ki
+        integral = back_calculate_integral(f_old, self._kp, self._ki, self._kd, self._e, self._edot)
+        if integral is not None:
+            self._integral = integral
         if "pfc_q" in kw or "pfc_p" in kw:
             self._dt = -1.0  # recompute the PFC coefficients at the next step
         if self._k > self._k_max:
@@ -317,6 +360,72 @@ class SacAxis:
         self._bound_active = self._k0 > self._k_max
         self._e = self._edot = self._used_integral = self._used_y_pfc = self._y_a = self._v = 0.0
         self._used_k = self._k
+
+    def start_from(
+        self,
+        v_prev: float,
+        angle_rad: float,
+        rate_rad_s: float,
+        ref_rad: float = 0.0,
+        ref_rate_rad_s: float = 0.0,
+        dt: float | None = None,
+    ) -> bool:
+        """Take over from another law: reset, then set the integral so the next step returns ``v_prev``.
+
+        Parameters
+        ----------
+        v_prev : float
+            The previous law's last command (rad/s^2).
+        angle_rad, rate_rad_s, ref_rad, ref_rate_rad_s : float
+            The inputs of the next :meth:`update` (to make its output ``v_prev``); the previous law's last
+            inputs also do, the first output then differs from ``v_prev`` by this law's response to the change
+            of the inputs over one step.
+        dt : float, optional
+            The control period (s); checked and used to prepare the PFC coefficients. It does not change the
+            result (the first output is computed before that step's integration).
+
+        Returns
+        -------
+        bool
+            True if the first output will be ``v_prev`` (to ``START_REL_TOL``). False when ``ki = 0``,
+            ``K = min(k0, k_max) = 0``, or the inputs or the back-calculated integral are not finite (or do not
+            reproduce ``v_prev``): the axis is then left exactly as :meth:`reset` leaves it.
+
+        Notes
+        -----
+        ``K`` starts at ``min(k0, k_max)`` and the PFC at 0, as after :meth:`reset`. On success
+        :meth:`status` shows the step the first :meth:`update` will repeat (``v == v_prev``), so a
+        :meth:`set_gains` before that step keeps its output.
+
+        Raises
+        ------
+        ValueError
+            If ``dt`` is given and is not a finite positive number (nothing changes).
+        """
+        if dt is not None:
+            self._set_dt(dt)
+        self.reset()
+        k = self._k
+        if not k > 0.0:
+            return False
+        e = angle_rad - ref_rad
+        edot = rate_rad_s - ref_rate_rad_s
+        y_pfc = self._y_pfc
+        integral = back_calculate_integral(-v_prev / k - y_pfc, self._kp, self._ki, self._kd, e, edot)
+        if integral is None:
+            return False
+        y_a = self._kp * e + self._ki * integral + self._kd * edot + y_pfc  # as in update
+        v = -k * y_a
+        scale = abs(v_prev) + k * (abs(self._kp * e) + abs(self._kd * edot))
+        if not (math.isfinite(v) and abs(v - v_prev) <= START_REL_TOL * scale + START_ABS_TOL):
+            return False
+        self._integral = integral
+        self._e = e
+        self._edot = edot
+        self._used_integral = integral
+        self._y_a = y_a
+        self._v = v
+        return True
 
     def update(
         self,

@@ -445,6 +445,10 @@ class AttitudeEkf:
             else:
                 self._covariance_step()
 
+    def update_truth(self, t_s: float, roll: float, pitch: float, yaw: float, p: float, q: float,
+                     r: float, **_ignored) -> None:
+        """Ignored: the EKF estimates from the sensors alone (the truth goes to the flight log)."""
+
     def post_step(self) -> None:
         """The deferred covariance step and low-rate updates (``defer_covariance``): the control loop calls
         this after its reply is sent, so the slow part of the filter is off the critical path."""

@@ -12,6 +12,7 @@ class TruthEstimator:
     """
 
     kinematics = "truth"
+    defer_covariance = False  # nothing deferred (the attribute of the Estimator protocol)
 
     def __init__(self) -> None:
         self.reset()

@@ -14,6 +14,53 @@ DOCS_PATH = Path(__file__).resolve().parents[2] / "docs" / "parameters.md"
 
 _DIGITS = 8
 
+#: How values come to be in force, and what a change must pass; part of the generated page.
+RULES = """
+## Where the values come from
+
+At start the values are assembled in layers, each over the one before:
+
+1. the declared defaults (the table above);
+2. the scenario's `[autopilot.params]`, and the scenario keys that choose a parameter's value:
+   `controller` (`CTL_TYPE`), `estimator` (`EST_MODE`), `arm = "auto"` (`COM_AUTO_ARM = 1`); a scenario
+   that writes both forms with different values is refused;
+3. the saved operator changes (`--params-file`; `vtav sitl` keeps them in `LOG_DIR/params.json`, docker
+   compose in its `params` volume);
+4. the session: `--param NAME=VALUE` (and `VTAV_PARAMS` in docker compose, which becomes `--param`), and
+   `--controller` / `--estimator`. They apply to this session only and are never saved.
+
+So a value an operator set at run time wins over the scenario's on the next start, and a `--param` wins
+over both for the session it is given to.
+
+## Saved parameters
+
+Only what an operator changed is saved, not the whole table:
+`{"format": "vtav-param-changes/1", "changes": {"NAME": value}}`, written atomically by a thread of its own
+(the control loop never waits for the disk). A change back to the scenario's value removes the entry. A
+file of the earlier whole-table form is read once as the changes of every value that differs from the
+declared default, and rewritten in this form.
+
+A saved entry that is unknown (a parameter since retired, such as `CTL_RATE_HZ`), out of range, or that
+does not bind with the rest (below) is set aside with a warning and never silently dropped: it is kept
+with its reason in `params.json.rejected` beside the file (a JSON list of records), and the autopilot
+starts on the rest. A file that cannot be read as a whole is set aside the same way, with its text. The
+warning is in the autopilot's log, in its zenoh status (`param_notices`) and sent as a MAVLink STATUSTEXT.
+A scenario or session whose values do not bind refuses the start (exit code 2) with the reason.
+
+## What a change must pass
+
+A parameter set (over zenoh, the MAVLink link, or the controller switch, which sets `CTL_TYPE`) is checked
+twice: its value against the declared range, then, at the step boundary where it would apply, the whole
+set of values with it is *bound*: the mixer and its decoupling inverse, the trim, the loop gain, the bound
+of the adaptive gain K (with `SAC_K_MAX = 0`, `SAC_KMAX_MRG` times the discrete stability limit at the
+rate and delay in use; a limit that cannot be computed refuses the change, the bound never becomes
+"unbounded"), the gains of both laws and the estimator's noise figures. Only a set that binds is stored
+and acknowledged; one that does not is refused with the parameter, the derived quantity and what would
+be accepted, and the previous values stay in force. With the PID flying, SAC values that do not bind are
+accepted, and a switch to the SAC is then refused with the reason. The `EST_*` parameters change only
+while disarmed (the estimator restarts with them).
+"""
+
 
 def _cell(text: str) -> str:
     return text.replace("|", "\\|").replace("\n", " ")
@@ -67,7 +114,7 @@ def render_markdown(table: tuple[ParamDef, ...] = PARAMS) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     lines += [_row(p) for p in table]
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n" + RULES
 
 
 def main(argv: list[str] | None = None) -> int:

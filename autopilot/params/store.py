@@ -1,16 +1,12 @@
-"""The validated, thread-safe parameter store, with atomic JSON persistence and change observers."""
+"""The validated, thread-safe parameter store with change observers (files: :mod:`autopilot.params.saved`)."""
 
 from __future__ import annotations
 
 import difflib
-import json
 import math
 import numbers
-import os
-import tempfile
 import threading
 from collections.abc import Callable, Iterator, Mapping
-from pathlib import Path
 from typing import Any, NamedTuple
 
 from autopilot.params.table import BY_NAME, PARAMS, ParamDef
@@ -84,19 +80,13 @@ class ParamStore:
     table : tuple of ParamDef
         The declared parameters (default: :data:`autopilot.params.table.PARAMS`); its order is the index
         order of the MAVLink parameter protocol.
-    path : str or Path, optional
-        When given, the store loads this JSON file if it exists, and every successful :meth:`set` rewrites
-        it atomically (temporary file in the same folder, fsync, ``os.replace``).
-
     Notes
     -----
-    Observers (:meth:`subscribe`) are called after a value has changed and been persisted, outside the
+    Observers (:meth:`subscribe`) are called after a value has changed, outside the
     store's lock, in the thread that made the change, with ``(name, old, new)``.
     """
 
-    def __init__(
-        self, table: tuple[ParamDef, ...] = PARAMS, path: str | os.PathLike[str] | None = None
-    ) -> None:
+    def __init__(self, table: tuple[ParamDef, ...] = PARAMS) -> None:
         self._table = tuple(table)
         self._defs = BY_NAME if table is PARAMS else {p.name: p for p in self._table}
         if len(self._defs) != len(self._table):
@@ -105,16 +95,8 @@ class ParamStore:
         self._values: dict[str, float | int] = {p.name: p.default for p in self._table}
         self._lock = threading.RLock()
         self._observers: list[Observer] = []
-        self._path = Path(path) if path is not None else None
-        if self._path is not None and self._path.exists():
-            self._apply(self._read_json(self._path), source=str(self._path), persist=False, notify=False)
 
     # -- reading ------------------------------------------------------------------------------------
-
-    @property
-    def path(self) -> Path | None:
-        """The persistence file, or None."""
-        return self._path
 
     def definition(self, name: str) -> ParamDef:
         """The declaration of ``name``; :class:`ParamError` with close matches when unknown."""
@@ -170,27 +152,15 @@ class ParamStore:
 
     # -- writing ------------------------------------------------------------------------------------
 
-    def set(self, name: str, value: object, persist: bool = True) -> float | int:
+    def set(self, name: str, value: object) -> float | int:
         """Validate and store ``value``; return the stored value (converted to the parameter's type).
 
         Raises
         ------
         ParamError
-            Unknown name, wrong type, not finite, out of range, or the file could not be written; the
-            stored value is then unchanged.
+            Unknown name, wrong type, not finite or out of range; the stored value is then unchanged.
         """
-        return self._apply({name: value}, source=None, persist=persist, notify=True)[name]
-
-    def save(self) -> None:
-        """Write the whole store to its file now (atomically); for callers that set with ``persist=False``
-        on a thread that must not wait for the disk."""
-        if self._path is None:
-            return
-        with self._lock:
-            try:
-                self._write_atomic(self._path)
-            except OSError as exc:
-                raise ParamError(f"could not save to {self._path} ({exc})") from exc
+        return self._apply({name: value}, source=None, notify=True)[name]
 
     def apply_overrides(
         self, overrides: Mapping[str, object], source: str = "overrides"
@@ -213,16 +183,11 @@ class ParamStore:
             raise ParamError(
                 f"{source}: {type(overrides).__name__} is not accepted; accepted: a name -> value mapping"
             )
-        return self._apply(overrides, source=source, persist=True, notify=True)
-
-    def load(self, path: str | os.PathLike[str]) -> dict[str, float | int]:
-        """Apply the overrides of a JSON file ``{"NAME": value, ...}`` (all or nothing)."""
-        p = Path(path)
-        return self._apply(self._read_json(p), source=str(p), persist=True, notify=True)
+        return self._apply(overrides, source=source, notify=True)
 
     def reset_defaults(self) -> None:
         """Set every parameter back to its declared default."""
-        self._apply({p.name: p.default for p in self._table}, source="defaults", persist=True, notify=True)
+        self._apply({p.name: p.default for p in self._table}, source="defaults", notify=True)
 
     def subscribe(self, callback: Observer) -> Callable[[], None]:
         """Call ``callback(name, old, new)`` after each change of a value; returns an unsubscribe function.
@@ -250,7 +215,7 @@ class ParamStore:
         return f"unknown parameter {name!r}; {hint}"
 
     def _apply(
-        self, updates: Mapping[str, object], *, source: str | None, persist: bool, notify: bool
+        self, updates: Mapping[str, object], *, source: str | None, notify: bool
     ) -> dict[str, float | int]:
         checked: dict[str, float | int] = {}
         for name, value in updates.items():
@@ -263,61 +228,9 @@ class ParamStore:
         with self._lock:
             old = {name: self._values[name] for name in checked}
             self._values.update(checked)
-            if persist and self._path is not None:
-                try:
-                    self._write_atomic(self._path)
-                except OSError as exc:
-                    self._values.update(old)
-                    names = ", ".join(checked)
-                    raise ParamError(
-                        f"{names}: could not save to {self._path} ({exc}); the old value is kept"
-                    ) from exc
             observers = list(self._observers) if notify else []
         for name, new in checked.items():
             if old[name] != new:
                 for callback in observers:
                     callback(name, old[name], new)
         return checked
-
-    def _write_atomic(self, path: Path) -> None:
-        text = json.dumps({p.name: self._values[p.name] for p in self._table}, indent=1) + "\n"
-        folder = path.parent
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(text)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except FileNotFoundError:
-                pass
-            raise
-        try:  # make the rename itself durable; not possible on every platform
-            dir_fd = os.open(folder, os.O_RDONLY)
-        except OSError:
-            return
-        try:
-            os.fsync(dir_fd)
-        except OSError:
-            pass
-        finally:
-            os.close(dir_fd)
-
-    @staticmethod
-    def _read_json(path: Path) -> dict[str, Any]:
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ParamError(f"{path}: cannot read the parameter file ({exc})") from exc
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ParamError(
-                f'{path}: not valid JSON ({exc}); accepted: an object {{"NAME": value}}'
-            ) from exc
-        if not isinstance(data, dict):
-            raise ParamError(f'{path}: a JSON {type(data).__name__}; accepted: an object {{"NAME": value}}')
-        return data

@@ -100,8 +100,6 @@ PARAMS: tuple[ParamDef, ...] = (
              "Decoupling matrix: 0 = printed inv(2 alpha M) (B D = omega_t I), 1 = inv(B) (B D = I)"),
     ParamDef("CTL_CLAMP", "int", 0, 0, 1, "",
              "1 = clamp fan speed commands to [0, VEH_OMEGA_MAX]; 0 = pass them unclamped"),
-    ParamDef("CTL_RATE_HZ", "float", 1000.0, 50.0, 1e4, "Hz",
-             "Attitude control loop rate"),
     ParamDef("CTL_TRIM0", "float", _TRIM_RAD_S, 0.0, 100.0, "rad/s",
              "Believed trim speed of fan 0", "omega_0t"),
     ParamDef("CTL_TRIM1", "float", _TRIM_RAD_S, 0.0, 100.0, "rad/s",
@@ -153,9 +151,9 @@ PARAMS: tuple[ParamDef, ...] = (
              "Assumed GPS position noise (1 sigma)"),
     ParamDef("EST_MAG_STD", "float", 0.0126, 1e-6, 1.0, "gauss",
              "Assumed magnetometer noise per sample (1 sigma; the simulator's 4e-4 G/sqrt(Hz) at 1 kHz)"),
-    ParamDef("EST_GYR_NOISE", "float", 0.0003, 0.0, 1.0, "rad/s/sqrt(Hz)",
+    ParamDef("EST_GYR_NOISE", "float", 0.0003, 1e-7, 1.0, "rad/s/sqrt(Hz)",
              "Assumed gyro noise density"),
-    ParamDef("EST_ACC_NOISE", "float", 0.004, 0.0, 10.0, "m/s^2/sqrt(Hz)",
+    ParamDef("EST_ACC_NOISE", "float", 0.004, 1e-6, 10.0, "m/s^2/sqrt(Hz)",
              "Assumed accelerometer noise density"),
     ParamDef("EST_GBIAS_RW", "float", 3.9e-5, 0.0, 1.0, "rad/s^2/sqrt(Hz)",
              "Assumed gyro bias random walk"),
@@ -180,10 +178,17 @@ PARAMS: tuple[ParamDef, ...] = (
              "Rate of the status messages (system and controller status)"),
     # --- commander ---
     ParamDef("COM_AUTO_ARM", "int", 0, 0, 1, "",
-             "1 = arm automatically when the first sensor data arrive"),
+             "1 = arm as soon as the pre-arm checks pass (scenario arm = \"auto\"; an operator's disarm "
+             "holds until the next arm); 0 = arm at release or by command"),
 )
 
 #: Hover trim implied by the default belief, sqrt(m g / (3 alpha)); CTL_TRIM* defaults are its printed value.
 NOMINAL_TRIM_RAD_S = math.sqrt(4.5 * _G / (3 * 0.5))
 
 BY_NAME: dict[str, ParamDef] = {p.name: p for p in PARAMS}
+
+#: Parameters that were declared once and are no more, with the reason; a saved file that names them
+#: still loads (the entry is set aside with this reason).
+RETIRED: dict[str, str] = {
+    "CTL_RATE_HZ": "retired: the control rate is the sensor rate (scenario sensor_rate_hz, --rate)",
+}

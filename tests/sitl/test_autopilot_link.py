@@ -122,7 +122,7 @@ def test_parameters_set_in_flight_survive_a_restart(tmp_path):
             with pytest.raises(Refused):
                 c.set_param("SAC_GAMMA", 1e12, check=False)  # refused by the autopilot itself
             assert c.get_param("SAC_GAMMA")["value"] == 700.0
-        assert json.loads(params_file.read_text())["SAC_GAMMA"] == 700.0
+        assert json.loads(params_file.read_text())["changes"]["SAC_GAMMA"] == 700.0
     finally:
         ap.terminate()
         ap.wait(timeout=20)

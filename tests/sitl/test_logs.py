@@ -104,7 +104,7 @@ def test_when_a_process_dies_the_runner_says_which_and_why(tmp_path):
     os.kill(pid, signal.SIGKILL)
     out, err = p.communicate(timeout=60)
     assert p.returncode == 2
-    assert "the autopilot exited with code -9 before the simulator finished" in err
+    assert "the autopilot was killed by SIGKILL before the simulator finished" in err
     left = subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True, text=True)
     assert left.stdout.strip() == ""  # the simulator was stopped too
 

@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
+from autopilot import binding
+from autopilot.binding import bind
 from autopilot.control import (
     PID_DEFAULTS,
     SAC_DEFAULTS,
     AttitudeController,
-    Mixer,
     Pfc,
     PidAxis,
     SacAxis,
-    make_controller,
     sac_gain_limit,
     sac_gain_range,
     sac_loop_matrices,
@@ -346,25 +346,24 @@ def test_attitude_controller_refuses_mismatched_axes() -> None:
         AttitudeController("pid", (axis, axis))
 
 
-def test_make_controller_from_params() -> None:
+def test_controllers_are_made_from_the_binding_of_the_parameters() -> None:
     store = ParamStore()
-    sac = make_controller(None, store, rate_hz=1000.0)
+    sac = bind(store.as_dict(), rate_hz=1000.0).make_controller("sac")
     assert sac.kind == "sac"
-    loop_gain = Mixer.from_params(store).loop_gain()
+    loop_gain = binding.mixer(store.as_dict()).loop_gain()
     assert loop_gain == pytest.approx(5.4249, abs=1e-12)  # the printed D with the CTL_TRIM* defaults
     limit = sac_gain_limit(1000.0, 0, loop_gain, **PAPER)
     assert sac.roll.gains()["k_max"] == pytest.approx(0.7 * limit, rel=1e-9)
     assert sac.roll.gains()["k0"] == 50.0 and sac.pitch.gains()["gamma"] == 1000.0
-    slow = make_controller("sac", store.as_dict(), rate_hz=500.0, delay_samples=1)
+    slow = bind(store.as_dict(), rate_hz=500.0, delay_samples=1).make_controller("sac")
     assert slow.roll.gains()["k_max"] == pytest.approx(0.7 * sac_gain_limit(500.0, 1, loop_gain, **PAPER))
     assert slow.roll.gains()["k_max"] < 0.3 * sac.roll.gains()["k_max"]
     store.set("SAC_K_MAX", 250.0)
-    assert make_controller("sac", store).pitch.gains()["k_max"] == 250.0
+    assert bind(store.as_dict(), rate_hz=1000.0).make_controller("sac").pitch.gains()["k_max"] == 250.0
     store.set("CTL_TYPE", 1)
-    pid = make_controller(None, store)
+    b = bind(store.as_dict(), rate_hz=1000.0)
+    pid = b.make_controller(b.controller)
     assert pid.kind == "pid" and pid.roll.gains() == PID_DEFAULTS
-    with pytest.raises(ValueError, match="accepted: 'sac', 'pid'"):
-        make_controller("lqr", store)
 
 
 # --- against the paper's continuous-time transfer functions -----------------------------------------

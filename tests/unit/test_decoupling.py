@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from autopilot import binding
 from autopilot.control import Mixer, VehicleModel, decoupling_matrix, input_matrix, m_matrix
 from autopilot.params import ParamStore
 
@@ -130,13 +131,13 @@ def test_loop_gain_of_each_reading() -> None:
 
 def test_mixer_from_params_follows_ctl_decouple_and_belief() -> None:
     store = ParamStore()
-    printed = Mixer.from_params(store)
+    printed = binding.mixer(store.as_dict())
     assert np.allclose(printed.d_matrix, decoupling_matrix(NOMINAL, (5.4249,) * 3, "printed"))
     assert printed.trim_rad_s == (5.4249, 5.4249, 5.4249)
     store.set("CTL_DECOUPLE", 1)
     store.set("CTL_TRIM0", 6.4249)
     store.set("VEH_ALPHA1", 0.3)
-    other = Mixer.from_params(store)
+    other = binding.mixer(store.as_dict())
     model = VehicleModel(alpha=(0.5, 0.3, 0.5))
     trim = (6.4249, 5.4249, 5.4249)
     assert np.allclose(other.d_matrix, decoupling_matrix(model, trim, "inverse_b"))

@@ -1,5 +1,6 @@
 """protocols/mavlink_link.py on real localhost sockets: bad input of every kind is counted, never raised;
-signing accepts the signed and refuses (and counts) the unsigned, the badly signed and the replayed."""
+signing accepts the signed and refuses (and counts) the unsigned, the badly signed and the replayed; a
+listening port is exclusive."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from protocols.mavlink_link import LinkStats, MavlinkLink, parse_connection
+from protocols.mavlink_link import LinkStats, MavlinkLink, PortInUse, TlogWriter, parse_connection
 
 pytestmark = pytest.mark.unit
 
@@ -216,3 +217,25 @@ def test_stats_report_drops():
     s = LinkStats(bad_crc=1, malformed=2, unknown_message=3, wrong_system=4, unsigned_refused=5)
     d = s.as_dict()
     assert s.dropped == 15 and d["dropped"] == 15
+
+
+
+def test_a_listening_port_is_exclusive_and_free_again_at_once(server, tmp_path):
+    first = server()
+    port = first.local_address[1]
+    tlog = TlogWriter(str(tmp_path / "refused.tlog"))
+    with pytest.raises(PortInUse, match=f"UDP port {port} on 127.0.0.1 is in use") as e:
+        MavlinkLink(f"udpin:127.0.0.1:{port}", 1, 1, tlog=tlog)
+    assert e.value.port == port
+    assert tlog._f.closed  # the refused link closed what it was given
+    first.close()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # SO_REUSEADDR (as the simulator once set) too
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind(("127.0.0.1", port))
+        with pytest.raises(PortInUse):
+            MavlinkLink(f"udpin:127.0.0.1:{port}", 1, 1)
+    again = MavlinkLink(f"udpin:127.0.0.1:{port}", 1, 1)  # UDP has no TIME_WAIT: a restart binds at once
+    assert again.local_address[1] == port
+    again.close()
+    with pytest.raises(OSError, match="cannot listen on udpin:192.0.2.1:"):  # an address not on this host
+        MavlinkLink(f"udpin:192.0.2.1:{port}", 1, 1)

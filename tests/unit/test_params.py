@@ -1,10 +1,8 @@
-"""Unit tests of the parameter table (schema, generated docs) and the validated, persistent store."""
+"""Unit tests of the parameter table (schema, generated docs) and the validated store."""
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import re
 import threading
 from pathlib import Path
@@ -204,71 +202,8 @@ def test_apply_overrides_is_all_or_nothing() -> None:
     assert store.get("CTL_TRIM0") == 6.4249
 
 
-def test_load_names_the_file_and_key(tmp_path: Path) -> None:
-    good = tmp_path / "good.json"
-    good.write_text(json.dumps({"VEH_ALPHA0": 0.6, "CTL_TYPE": 1}), encoding="utf-8")
+def test_concurrent_setters_leave_a_consistent_store() -> None:
     store = ParamStore()
-    store.load(good)
-    assert store.get("VEH_ALPHA0") == 0.6 and store.get("CTL_TYPE") == 1
-    bad = tmp_path / "bad.json"
-    bad.write_text(json.dumps({"VEH_ALPHA1": 0.3, "VEH_ALHPA2": 0.5}), encoding="utf-8")
-    with pytest.raises(ParamError, match=r"bad\.json: key 'VEH_ALHPA2': unknown parameter .*VEH_ALPHA2"):
-        store.load(bad)
-    assert store.get("VEH_ALPHA1") == 0.5
-    broken = tmp_path / "broken.json"
-    broken.write_text("{not json", encoding="utf-8")
-    with pytest.raises(ParamError, match=r"broken\.json: not valid JSON"):
-        store.load(broken)
-    with pytest.raises(ParamError, match=r"missing\.json: cannot read"):
-        store.load(tmp_path / "missing.json")
-    listed = tmp_path / "list.json"
-    listed.write_text("[1, 2]", encoding="utf-8")
-    with pytest.raises(ParamError, match=r"a JSON list; accepted: an object"):
-        store.load(listed)
-
-
-def test_persistence_across_stores(tmp_path: Path) -> None:
-    path = tmp_path / "params.json"
-    store = ParamStore(path=path)
-    assert not path.exists()  # nothing written until a change
-    store.set("SAC_GAMMA", 500.0)
-    store.set("FS_ACTION", 2)
-    on_disk = json.loads(path.read_text(encoding="utf-8"))
-    assert list(on_disk) == [p.name for p in PARAMS]  # the whole store, in table order
-    assert on_disk["SAC_GAMMA"] == 500.0 and on_disk["FS_ACTION"] == 2
-    again = ParamStore(path=path)
-    assert again.as_dict() == store.as_dict()
-    assert type(again.get("FS_ACTION")) is int
-    assert sorted(os.listdir(tmp_path)) == ["params.json"]  # no temporary files left
-
-
-def test_persisted_file_with_a_bad_entry_is_refused(tmp_path: Path) -> None:
-    path = tmp_path / "params.json"
-    path.write_text(json.dumps({"SAC_GAMMA": 1e9}), encoding="utf-8")
-    with pytest.raises(ParamError, match=r"params\.json: key 'SAC_GAMMA': SAC_GAMMA: 1e9 is out of range"):
-        ParamStore(path=path)
-
-
-def test_failed_write_keeps_the_old_file_and_value(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    path = tmp_path / "params.json"
-    store = ParamStore(path=path)
-    store.set("SAC_KP", 6.0)
-    before = path.read_text(encoding="utf-8")
-
-    def failing_replace(src: str, dst: str) -> None:
-        raise OSError("disk full")
-
-    monkeypatch.setattr(os, "replace", failing_replace)
-    with pytest.raises(ParamError, match=r"SAC_KP: could not save to .*disk full"):
-        store.set("SAC_KP", 7.0)
-    assert store.get("SAC_KP") == 6.0
-    assert path.read_text(encoding="utf-8") == before
-    assert sorted(os.listdir(tmp_path)) == ["params.json"]
-
-
-def test_concurrent_setters_leave_a_consistent_store(tmp_path: Path) -> None:
-    path = tmp_path / "params.json"
-    store = ParamStore(path=path)
     errors: list[BaseException] = []
 
     def writer(name: str, base: float) -> None:
@@ -288,5 +223,3 @@ def test_concurrent_setters_leave_a_consistent_store(tmp_path: Path) -> None:
     assert not errors
     assert (store.get("SAC_KP"), store.get("SAC_KI"), store.get("PID_KP"), store.get("HGT_KP")) == (
         40.0, 41.0, 42.0, 43.0)
-    assert ParamStore(path=path).as_dict() == store.as_dict()
-    assert sorted(os.listdir(tmp_path)) == ["params.json"]

@@ -1,4 +1,5 @@
-"""Stopping the processes a run started: SIGTERM to each (they close their logs), then a bounded wait."""
+"""Stopping the processes a run started: SIGTERM to each (they close their logs), then a bounded wait; and
+saying how one of them ended."""
 
 from __future__ import annotations
 
@@ -17,3 +18,19 @@ def stop_all(procs, timeout_s: float = 10.0) -> None:
         except subprocess.TimeoutExpired:
             p.kill()
             p.wait()
+
+
+def describe_exit(returncode: int) -> str:
+    """How a process ended, from its ``Popen.returncode``: "exited with code 2", "was killed by SIGKILL"."""
+    if returncode < 0:
+        try:
+            name = signal.Signals(-returncode).name
+        except ValueError:
+            name = f"signal {-returncode}"
+        return f"was killed by {name}"
+    return f"exited with code {returncode}"
+
+
+def exit_status(returncode: int) -> int:
+    """The shell's exit status for a process that ended so: its code, or 128 + the signal that killed it."""
+    return 128 - returncode if returncode < 0 else returncode

@@ -20,7 +20,7 @@ from protocols.scenarios import resolve_scenario
 from simulator import config as simconfig
 from simulator.app import LOG_COLUMNS
 from vtav.runner import metrics as metrics_mod
-from vtav.runner.processes import stop_all
+from vtav.runner.processes import describe_exit, stop_all
 
 
 class RunError(RuntimeError):
@@ -128,7 +128,7 @@ def run(spec: RunSpec) -> dict:
                     failure = "the simulator did not finish after the autopilot ended"
                 break
             if rc_ap is not None:
-                failure = f"the autopilot exited with code {rc_ap} before the simulator finished:\n" + \
+                failure = f"the autopilot {describe_exit(rc_ap)} before the simulator finished:\n" + \
                     _tail(out / "autopilot.log")
                 break
             now = time.monotonic()
@@ -160,10 +160,10 @@ def run(spec: RunSpec) -> dict:
         raise KeyboardInterrupt
     if failure:
         raise RunError(f"{label}: {failure}")
+    if sim.returncode not in (0, 3):  # 3: the vehicle diverged, which the metrics report
+        raise RunError(f"{label}: the simulator {describe_exit(sim.returncode)}:\n" + _tail(out / "simulator.log"))
     if not paused:
         raise RunError(f"{label}: the run ended before the autopilot could be paused mid-run; use a longer --duration")
-    if sim.returncode not in (0, 3):
-        raise RunError(f"{label}: the simulator exited with code {sim.returncode}:\n" + _tail(out / "simulator.log"))
     sim_res = json.loads((out / "simulator.json").read_text())
     ap_res = json.loads((out / "autopilot.json").read_text()) if (out / "autopilot.json").exists() else {}
     sim_df = read_log(out / "simulator")

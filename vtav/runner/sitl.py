@@ -1,11 +1,18 @@
 """``vtav sitl``: the full stack in real time as local processes (simulator, autopilot with its zenoh
-interface and MAVLink GCS link), armed and hovering until Ctrl-C or the duration, with a live status line."""
+interface and MAVLink GCS link), armed and hovering until Ctrl-C or the duration, with a live status line.
+
+One stack per instance: before anything starts, the ports the stack listens on (the simulator's UDP
+4560+i, the autopilot's zenoh TCP 7447+i) must be free, else it is refused (exit 2) with the port and a
+free instance. The MAVLink GCS link is udpout and binds nothing. When a process dies, the runner stops
+the other and says which died and how."""
 
 from __future__ import annotations
 
 import argparse
 import os
 import re
+import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -13,9 +20,87 @@ import time
 from pathlib import Path
 
 from protocols.addresses import Instance
-from vtav.runner.processes import stop_all
+from vtav.runner.processes import describe_exit, exit_status, stop_all
 
 STATUS = re.compile(r"\[sim\] (\w+) t=\s*([-\d.]+)/\S+ s roll=([-+\d.]+) pitch=([-+\d.]+) z=([-\d.]+) m")
+REFUSED = 2  # exit status of a stack refused at start (its ports are taken)
+PROBE_INSTANCES = 20  # how many instances above a busy one are tried for a free one
+
+
+def port_free(kind: str, host: str, port: int) -> bool:
+    """Whether a listener could bind ``host:port`` now. UDP: exclusively, as the simulator binds it. TCP: with
+    SO_REUSEADDR, as zenoh's listener binds it, so that the TIME_WAIT connections of a stack that just
+    ended do not count, while a socket listening there does."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM if kind == "UDP" else socket.SOCK_STREAM)
+    try:
+        if kind == "TCP":
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind((host, port))
+        return True
+    except OSError:
+        return False
+    finally:
+        s.close()
+
+
+def _tcp_endpoints(zenoh: str) -> list[tuple[str, int]]:
+    """The (host, port) of each ``tcp/HOST:PORT`` in a zenoh listen endpoint list; others are not probed."""
+    out = []
+    for ep in zenoh.split(","):
+        m = re.fullmatch(r"tcp/([\w.-]+):(\d+)", ep.strip())
+        if m:
+            out.append((m.group(1), int(m.group(2))))
+    return out
+
+
+def listen_ports(inst: Instance, zenoh: str | None) -> list[tuple[str, str, int, str]]:
+    """What the stack of ``inst`` will listen on: (kind, host, port, what), the simulator first."""
+    ports = [("UDP", "127.0.0.1", inst.sim_port, f"the simulator link of instance {inst.index}")]
+    if zenoh is None:
+        ports.append(("TCP", "127.0.0.1", inst.zenoh_port, f"the zenoh listener of instance {inst.index}"))
+    elif zenoh != "off":
+        ports += [("TCP", h, p, f"the zenoh listener --zenoh {zenoh}") for h, p in _tcp_endpoints(zenoh)]
+    return ports
+
+
+def busy_port(inst: Instance, zenoh: str | None):
+    """The first of the stack's listening ports that is taken, or None when all are free."""
+    for kind, host, port, what in listen_ports(inst, zenoh):
+        if not port_free(kind, host, port):
+            return kind, host, port, what
+    return None
+
+
+def free_instance(after: int, zenoh: str | None) -> int | None:
+    """The first instance above ``after`` (within PROBE_INSTANCES) whose ports are all free; an explicit zenoh
+    endpoint does not move with the instance, so only the instance's own ports are probed then."""
+    own = zenoh if zenoh in (None, "off") else "off"
+    for i in range(after + 1, min(after + PROBE_INSTANCES, 99) + 1):
+        if busy_port(Instance(i), own) is None:
+            return i
+    return None
+
+
+def refusal(inst: Instance, zenoh: str | None) -> str | None:
+    """Why the stack of ``inst`` cannot start here (a port it listens on is taken), or None."""
+    busy = busy_port(inst, zenoh)
+    if busy is None:
+        return None
+    kind, host, port, what = busy
+    text = f"{kind} port {port} ({what}) is in use"
+    if zenoh is not None and kind == "TCP":  # an explicit endpoint: the instance does not move it
+        return f"{text}; choose another with --zenoh ENDPOINT, or run without zenoh with --zenoh off"
+    text += f" (another stack on instance {inst.index}?)"
+    free = free_instance(inst.index, zenoh)
+    if free is None:
+        last = min(inst.index + PROBE_INSTANCES, 99)
+        tried = f"no instance in {inst.index + 1}..{last} is free either" if last > inst.index else \
+            "there is no instance above 99"
+        return f"{text}; {tried}: stop the other stack, or choose a lower instance with --instance N"
+    hint = f"; choose a free instance with --instance N, e.g. --instance {free} (the first free one)"
+    if kind == "TCP":
+        hint += ", or run without zenoh with --zenoh off"
+    return text + hint
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -26,9 +111,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--controller", choices=("sac", "pid"), default=None)
     ap.add_argument("--log-dir", default=None, help="default runs/sitl-<instance>")
     ap.add_argument("--gcs-link", default=None, help="MAVLink GCS link target (default udpout:127.0.0.1:14550+i)")
-    ap.add_argument("--zenoh", default=None, help="zenoh listen endpoint (default tcp/127.0.0.1:7447+i)")
+    ap.add_argument("--zenoh", default=None, metavar="ENDPOINT|off",
+                    help="zenoh listen endpoint (default tcp/127.0.0.1:7447+i); off runs without zenoh")
     a = ap.parse_args(argv)
-    inst = Instance(a.instance)
+    try:
+        inst = Instance(a.instance)
+    except ValueError as e:
+        ap.error(str(e))
+    why = refusal(inst, a.zenoh)  # before anything starts or is written: nothing may reach the other stack
+    if why:
+        print(f"vtav sitl: {why}", file=sys.stderr)
+        return REFUSED
     out = Path(a.log_dir or f"runs/sitl-{a.instance}")
     out.mkdir(parents=True, exist_ok=True)
     py = sys.executable
@@ -43,10 +136,13 @@ def main(argv: list[str] | None = None) -> int:
         ap_cmd += ["--gcs-link", a.gcs_link]
     if a.zenoh:
         ap_cmd += ["--zenoh", a.zenoh]
+    if a.zenoh != "off":  # a listener that cannot open ends the autopilot, and so the run, with the reason
+        ap_cmd.append("--zenoh-required")
     print(f"vtav sitl: scenario {a.scenario}, instance {a.instance}; logs in {out}\n"
-          f"  zenoh: {a.zenoh or inst.zenoh_listen()}   (vtav gcs watch)\n"
+          f"  zenoh: {'off' if a.zenoh == 'off' else (a.zenoh or inst.zenoh_listen()) + '   (vtav gcs watch)'}\n"
           f"  MAVLink GCS: {a.gcs_link or inst.gcs_mavlink()}   (QGroundControl, MAVProxy)\n"
           f"  Ctrl-C stops", flush=True)
+    previous_term = signal.signal(signal.SIGTERM, _interrupt)  # stopped from outside: stop both, as on Ctrl-C
     sim = subprocess.Popen(sim_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True)
     apn = subprocess.Popen(ap_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True)
     tty = sys.stdout.isatty()
@@ -78,19 +174,25 @@ def main(argv: list[str] | None = None) -> int:
                threading.Thread(target=pump, args=(apn, "ap", out / "autopilot.log"), daemon=True)]
     for t in threads:
         t.start()
+    died = None  # what ended the run early, said after both are stopped
     code = 0
     try:
         while True:
-            if sim.poll() is not None:
-                code = sim.returncode
-                break
-            if apn.poll() == 0:  # it saw the simulator finish
-                sim.wait(timeout=15)
-                code = sim.returncode
+            if sim.poll() is None and apn.poll() == 0:  # it saw the simulator finish; the simulator is closing
+                try:
+                    sim.wait(timeout=15)
+                except subprocess.TimeoutExpired:
+                    died = f"the simulator did not finish after the autopilot ended; see {out / 'simulator.log'}"
+                    code = 1
+                    break
+            if sim.poll() is not None:  # 0: it ran its --duration (or was stopped as asked)
+                if sim.returncode != 0:
+                    died = f"the simulator {describe_exit(sim.returncode)}; see {out / 'simulator.log'}"
+                    code = exit_status(sim.returncode)
                 break
             if apn.poll() is not None:
-                print(f"\nvtav sitl: the autopilot exited with code {apn.returncode}; see {out / 'autopilot.log'}")
-                code = apn.returncode or 1
+                died = f"the autopilot {describe_exit(apn.returncode)}; see {out / 'autopilot.log'}"
+                code = exit_status(apn.returncode)
                 break
             time.sleep(0.1)
     except KeyboardInterrupt:
@@ -99,5 +201,13 @@ def main(argv: list[str] | None = None) -> int:
         stop_all((sim, apn))
         for t in threads:
             t.join(timeout=2)
+        signal.signal(signal.SIGTERM, previous_term)
+    if died:
+        print(f"\nvtav sitl: {died}; the other process was stopped; logs in {out}", flush=True)
+        return code
     print(f"\nvtav sitl: done; logs in {out}")
-    return code
+    return 0
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
