@@ -189,7 +189,7 @@ def test_down_stops_everything(stack):
     assert nets == []
     vol = f"{PROJECT}_vtav-data"
     script = ("import json, pathlib; d = pathlib.Path('/data'); "
-              "print(json.dumps({'kp': json.loads((d / 'params/hover.json').read_text())['SAC_KP'], "
+              "print(json.dumps({'kp': json.loads((d / 'params/hover.json').read_text())['changes'].get('SAC_KP'), "
               "'ap': sorted(p.name for p in (d / 'logs/autopilot').iterdir() if (p / 'autopilot.csv').exists()), "
               "'ap_all': sorted(p.name for p in (d / 'logs/autopilot').iterdir()), "
               "'sim': sorted(p.name for p in (d / 'logs/simulator').iterdir() if (p / 'simulator.json').exists())}))")
