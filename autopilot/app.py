@@ -5,20 +5,21 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import signal
 import sys
 from pathlib import Path
 
 from autopilot import config as apconfig
-from autopilot.binding import CONTROLLER_KINDS, ESTIMATOR_MODES, bind
+from autopilot.binding import bind
 from autopilot.core import Autopilot
 from autopilot.flightlog import open_flight_log
 from autopilot.loop import ControlLoop
 from autopilot.params import PARAMS, ParamError, ParamStore
 from autopilot.params.saved import ParamSaver, set_aside, start_values
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, Instance
+from protocols.kinds import ControllerKind, EstimatorMode, ExitCode, ExitReason, Kinematics, crash_reason
 from protocols.mavlink_link import MavlinkLink, TlogWriter, load_signing_key
+from protocols.run_settings import resolve as resolve_run_settings
 from protocols.scenarios import resolve_scenario
 from protocols.schema import ConfigError
 
@@ -26,8 +27,8 @@ from protocols.schema import ConfigError
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="vtav autopilot", description="The autopilot process (MAVLink over UDP).")
     ap.add_argument("--scenario", default="hover", help="scenario name or TOML file (its [autopilot] table)")
-    ap.add_argument("--controller", choices=("sac", "pid"), default=None, help="override the scenario's")
-    ap.add_argument("--estimator", choices=("imu", "truth"), default=None, help="override the scenario's")
+    ap.add_argument("--controller", choices=ControllerKind.names(), default=None, help="override the scenario's")
+    ap.add_argument("--estimator", choices=EstimatorMode.names(), default=None, help="override the scenario's")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     ap.add_argument("--rate", type=float, default=None, help="control rate in Hz (default: the scenario's sensor rate)")
     ap.add_argument("--instance", type=int, default=0)
@@ -47,8 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--signing-key", default=None, help="file with a 32-byte key: sign and require signing")
     ap.add_argument("--health-file", default=None, metavar="PATH",
                     help="rewrite this JSON file every second (for `python -m autopilot.health PATH`)")
-    ap.add_argument("--kinematics", choices=("paper", "quaternion"), default=None,
-                    help="the simulator's kinematics, when overriding the scenario's (the estimator follows it)")
+    ap.add_argument("--kinematics", choices=Kinematics.names(), default=None,
+                    help="the simulator's kinematics, which the estimator follows (default: the scenario's "
+                         "[simulator] kinematics, else quaternion)")
     ap.add_argument("--quiet", action="store_true")
     return ap
 
@@ -68,18 +70,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         path = resolve_scenario(args.scenario)
         cfg = apconfig.load(path)
-        import tomllib
-
-        simtab = tomllib.loads(Path(path).read_text()).get("simulator", {}) or {}
-        kinematics = "paper" if (args.kinematics or simtab.get("kinematics")) == "paper" else "rigid"
-        rate = args.rate or float(simtab.get("sensor_rate_hz", 1000.0))
+        run = resolve_run_settings(path, rate_hz=args.rate, kinematics=args.kinematics)  # the runners give both
+        kinematics, rate = run.kinematics, run.rate_hz
         session = dict(_parse_param(text) for text in args.param)
         if args.controller:
             cfg.controller = args.controller
-            session["CTL_TYPE"] = CONTROLLER_KINDS.index(args.controller)
+            session["CTL_TYPE"] = ControllerKind(args.controller).code
         if args.estimator:
             cfg.estimator = args.estimator
-            session["EST_MODE"] = ESTIMATOR_MODES.index(args.estimator)
+            session["EST_MODE"] = EstimatorMode(args.estimator).code
         delay = 0 if args.mode == "lockstep" else 1
         saved_path = Path(args.params_file) if args.params_file else None
         start = start_values(cfg.params, saved_path, session,
@@ -88,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
         params.apply_overrides(start.values, source="start")
     except (ConfigError, ParamError, FileNotFoundError, ValueError) as e:
         print(f"vtav autopilot: {e}", file=sys.stderr)
-        return 2
+        return ExitCode.REFUSED
     notices = [r.text() for r in start.rejected]
     if start.rejected:
         aside = set_aside(saved_path, start.rejected)
@@ -99,13 +98,14 @@ def main(argv: list[str] | None = None) -> int:
     inst = Instance(args.instance)
     lockstep = args.mode == "lockstep"
     core = Autopilot(cfg, params, rate, lockstep=lockstep, kinematics=kinematics, say=say)
-    core.notices = notices
+    for text in notices:
+        core.add_notice(text)
     problem = check_rate(core, rate)
     if problem:
         level, text = problem
         if level == "refuse":
             print(f"vtav autopilot: {text}", file=sys.stderr)
-            return 2
+            return ExitCode.REFUSED
         say(f"warning: {text}")
     log_dir = Path(args.log_dir) if args.log_dir else None
     if log_dir:
@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         key = load_signing_key(args.signing_key) if args.signing_key else None
     except (OSError, ValueError) as e:
         print(f"vtav autopilot: {e}", file=sys.stderr)
-        return 2
+        return ExitCode.REFUSED
     link = MavlinkLink(args.connect or inst.sim_connect(), inst.system_id, AUTOPILOT_COMPONENT_ID,
                        accept_system=inst.system_id, tlog=tlog, signing_key=key)
     flog = open_flight_log(log_dir) if log_dir else None
@@ -135,15 +135,15 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, _stop)
     say(f"{cfg.controller} controller, {cfg.estimator} estimator, {rate:g} Hz {args.mode}, "
         f"K bound {_k_bound_text(core)}; simulator link {link.url}")
-    code = 0
-    reason = "stopped"
+    code = ExitCode.OK
+    reason = ExitReason.STOPPED
     try:
         loop.run()
-        reason = "simulator finished" if loop.sim_finished else "stopped by signal"
+        reason = ExitReason.SIMULATOR_FINISHED if loop.sim_finished else ExitReason.STOPPED_BY_SIGNAL
     except Exception as e:  # report, flush the log, and exit non-zero
-        reason = f"crashed: {type(e).__name__}: {e}"
+        reason = crash_reason(e)
         say(reason)
-        code = 1
+        code = ExitCode.CRASHED
         raise
     finally:
         saver.close()
@@ -154,13 +154,8 @@ def main(argv: list[str] | None = None) -> int:
                 pass
         if flog is not None:
             flog.close()
-        result = {"reason": reason, "controller": core.controller_kind, "estimator": core.estimator_mode,
-                  "rate_hz": rate, "k_limit": core.k_limit if math.isfinite(core.k_limit) else None,
-                  "loop": loop.stats.snapshot(), "link": link.stats.as_dict(),
-                  "trim_rad_s": list(core.mixer.trim_rad_s), "failsafe_trips": core.failsafe.trips,
-                  "commands": [list(c) for c in core.command_log], "commands_refused": core.commands_refused,
-                  "dt_bounded_steps": core.dt_bounded, "cmd_limited_steps": core.cmd_limited,
-                  "param_notices": notices,
+        result = {"reason": reason, **summary(core), "rate_hz": rate, "loop": loop.stats.snapshot(),
+                  "link": link.stats.as_dict(),
                   "interfaces": {type(x).__name__: x.stats.as_dict() for x in extras
                                  if hasattr(getattr(x, "stats", None), "as_dict")}}
         link.close()
@@ -169,22 +164,32 @@ def main(argv: list[str] | None = None) -> int:
     return code
 
 
+def summary(core: Autopilot) -> dict:
+    """What the core says of the run, for autopilot.json."""
+    st = core.status()
+    return {"controller": st.controller, "estimator": st.estimator, "k_limit": st.k_limit,
+            "trim_rad_s": list(st.trim_rad_s), "failsafe_trips": st.failsafe_trips,
+            "commands": [list(c) for c in core.command_log], "commands_refused": st.commands_refused,
+            "dt_bounded_steps": st.dt_bounded, "cmd_limited_steps": st.cmd_limited, "param_notices": list(st.notices)}
+
+
 def _k_bound_text(core: Autopilot) -> str:
-    k = core.binding.k_max
+    k = core.status().k_max
     return "none (PID only)" if k is None else f"{k:.0f}"
 
 
 def check_rate(core: Autopilot, rate_hz: float):
     """Refuse a rate at which K(0) is already beyond the discrete stability limit; warn when it is close."""
-    if core.controller_kind != "sac" or not math.isfinite(core.k_limit):
+    st = core.status()
+    if st.controller != ControllerKind.SAC or st.k_limit is None:
         return None
     k0 = core.params.get("SAC_K0")
-    lim = core.k_limit / max(core.params.get("SAC_KMAX_MRG"), 1e-9)
+    lim = st.k_limit / max(core.params.get("SAC_KMAX_MRG"), 1e-9)
     if lim <= k0:
         return ("refuse", f"at {rate_hz:g} Hz the sampled loop is unstable for K above {lim:.0f}, "
                 f"below K(0) = {k0:g}: raise the rate (1000 Hz is the reference) or lower SAC_K0")
     if lim < 300:
-        delay = f" with {core.delay_samples} sample of delay" if core.delay_samples else ""
+        delay = "" if st.lockstep else " with 1 sample of delay"
         return ("warn", f"at {rate_hz:g} Hz{delay} the sampled loop is stable only for K below {lim:.0f}; the "
                 f"paper's perturbed cases need K of about 250-300 (use at least 400 Hz in lockstep, 1000 Hz for "
                 f"a close match)")
@@ -201,7 +206,7 @@ def start_interfaces(args, inst, core, loop, say, key) -> list:
     if args.zenoh != "off":
         failure = None
         try:
-            from autopilot.zenoh_node import ZenohNode
+            from autopilot.links.zenoh_node import ZenohNode
         except ImportError as e:
             ZenohNode = None
             failure = f"the zenoh package is not importable ({e})"
@@ -222,7 +227,7 @@ def start_interfaces(args, inst, core, loop, say, key) -> list:
             raise SystemExit(2)
     if args.gcs_link != "off":
         try:
-            from autopilot.gcs_link import GcsLink
+            from autopilot.links.gcs_link import GcsLink
         except ImportError:
             GcsLink = None
         if GcsLink is not None:

@@ -23,13 +23,11 @@ from types import MappingProxyType
 
 from autopilot.control import AttitudeController, Mixer, PidAxis, SacAxis, VehicleModel
 from autopilot.control.decoupling import reading_from_index
+from autopilot.control.holds import HeightHold, VelocityHold
 from autopilot.control.stability import sac_gain_limit
 from autopilot.estimator import make_estimator
-
-#: The attitude laws, in the order of ``CTL_TYPE``.
-CONTROLLER_KINDS: tuple[str, ...] = ("sac", "pid")
-#: The attitude sources, in the order of ``EST_MODE``.
-ESTIMATOR_MODES: tuple[str, ...] = ("imu", "truth")
+from autopilot.failsafe import ACTIONS, FailsafeSettings
+from protocols.kinds import ControllerKind, EstimatorMode, Kinematics
 
 # What each derived quantity is computed from (named in refusals).
 _MIXER_FEEDS = ("VEH_*", "CTL_TRIM0..2", "CTL_DECOUPLE", "CTL_CLAMP")
@@ -72,6 +70,13 @@ class Binding:
         The PID gains (keyword arguments of :class:`PidAxis`).
     estimator_options : dict
         Keyword arguments of the EKF (checked by building one).
+    height_hold, velocity_hold : HeightHold or None, VelocityHold or None
+        The outer loops, None when off (``HGT_HOLD_EN``, ``VEL_HOLD_EN``).
+    failsafe : FailsafeSettings
+    auto_arm : bool
+        ``COM_AUTO_ARM``.
+    telemetry_hz, status_hz : float
+        ``TEL_RATE_HZ``, ``TEL_STATUS_HZ``.
     """
 
     values: Mapping[str, float | int]
@@ -84,6 +89,12 @@ class Binding:
     sac_error: str | None
     pid: dict
     estimator_options: dict
+    height_hold: HeightHold | None
+    velocity_hold: VelocityHold | None
+    failsafe: FailsafeSettings
+    auto_arm: bool
+    telemetry_hz: float
+    status_hz: float
 
     @property
     def trim_rad_s(self) -> tuple[float, float, float]:
@@ -96,7 +107,7 @@ class Binding:
 
     def gains(self, kind: str) -> dict:
         """The gains of law ``kind``; :class:`BindError` when that law cannot be bound."""
-        if kind == "pid":
+        if kind == ControllerKind.PID:
             return dict(self.pid)
         if self.sac is None:
             raise BindError("the SAC law", _LIMIT_FEEDS, str(self.sac_error), "a set in which the SAC binds")
@@ -105,7 +116,7 @@ class Binding:
     def make_controller(self, kind: str) -> AttitudeController:
         """A new controller of law ``kind`` (both axes) from these gains."""
         g = self.gains(kind)
-        cls = SacAxis if kind == "sac" else PidAxis
+        cls = SacAxis if kind == ControllerKind.SAC else PidAxis
         return AttitudeController(kind, (cls(**g), cls(**g)))
 
 
@@ -136,16 +147,15 @@ def mixer(values: Mapping[str, float | int]) -> Mixer:
                             clamp=bool(values["CTL_CLAMP"]))
 
 
-def _kind(values: Mapping, name: str, kinds: tuple[str, ...]) -> str:
-    i = values[name]
-    if isinstance(i, bool) or int(i) != i or not 0 <= int(i) < len(kinds):
-        raise BindError(name, (name,), f"{i!r} is not a choice",
-                        ", ".join(f"{n} = {k}" for n, k in enumerate(kinds)))
-    return kinds[int(i)]
+def _kind(values: Mapping, name: str, kinds):
+    try:
+        return kinds.from_code(values[name])
+    except ValueError as e:
+        raise BindError(name, (name,), str(e).split("; accepted: ")[0], str(e).split("; accepted: ")[-1]) from None
 
 
 def bind(values: Mapping[str, float | int], *, rate_hz: float, delay_samples: int = 0,
-         kinematics: str = "rigid") -> Binding:
+         kinematics: str = Kinematics.QUATERNION) -> Binding:
     """Bind a complete set of (individually checked) parameter values, or raise :class:`BindError`.
 
     Parameters
@@ -156,12 +166,12 @@ def bind(values: Mapping[str, float | int], *, rate_hz: float, delay_samples: in
         The control rate (each sensor sample is a step).
     delay_samples : int
         Whole samples of command delay (0 in lockstep, 1 in real time).
-    kinematics : {'rigid', 'paper'}
+    kinematics : {'quaternion', 'paper'}
         The estimator's kinematics.
     """
     v = MappingProxyType(dict(values))
-    controller = _kind(v, "CTL_TYPE", CONTROLLER_KINDS)
-    estimator = _kind(v, "EST_MODE", ESTIMATOR_MODES)
+    controller = _kind(v, "CTL_TYPE", ControllerKind)
+    estimator = _kind(v, "EST_MODE", EstimatorMode)
     try:
         mix = mixer(v)
     except (ValueError, ArithmeticError, KeyError) as e:
@@ -183,7 +193,7 @@ def bind(values: Mapping[str, float | int], *, rate_hz: float, delay_samples: in
     except ValueError as e:
         raise BindError("the PID law", ("PID_KP", "PID_KI", "PID_KD"), str(e), "finite gains >= 0") from None
     sac, sac_error, k_limit = _bind_sac(v, rate_hz, delay_samples, loop_gain)
-    if controller == "sac" and sac is None:
+    if controller == ControllerKind.SAC and sac is None:
         raise BindError("the bound of the adaptive gain K", _LIMIT_FEEDS, str(sac_error),
                         "SAC gains with which some frozen K stabilises the sampled loop, an explicit "
                         "SAC_K_MAX > 0, or CTL_TYPE = 1 (PID)")
@@ -195,8 +205,15 @@ def bind(values: Mapping[str, float | int], *, rate_hz: float, delay_samples: in
         make_estimator("ekf", **opts)
     except ValueError as e:
         raise BindError("the estimator", ("EST_*",), str(e), "noise figures > 0") from None
+    fs = FailsafeSettings(sensor_timeout_s=float(v["FS_SENS_TO"]), action=ACTIONS[int(v["FS_ACTION"])],
+                          attitude=v["FS_ATT_EN"] > 0.5, attitude_max_rad=float(v["FS_ATT_MAX"]),
+                          estimator=v["FS_EST_EN"] > 0.5, estimator_max=float(v["FS_EST_MAX"]))
     return Binding(values=v, controller=controller, estimator=estimator, mixer=mix, loop_gain=loop_gain,
-                   k_limit=k_limit, sac=sac, sac_error=sac_error, pid=pid, estimator_options=opts)
+                   k_limit=k_limit, sac=sac, sac_error=sac_error, pid=pid, estimator_options=opts,
+                   height_hold=HeightHold(v["HGT_KP"], v["HGT_KD"], loop_gain) if v["HGT_HOLD_EN"] > 0.5 else None,
+                   velocity_hold=VelocityHold(v["VEL_KP"], v["VEL_MAX_TILT"]) if v["VEL_HOLD_EN"] > 0.5 else None,
+                   failsafe=fs, auto_arm=v["COM_AUTO_ARM"] > 0.5, telemetry_hz=float(v["TEL_RATE_HZ"]),
+                   status_hz=float(v["TEL_STATUS_HZ"]))
 
 
 def _bind_sac(v: Mapping, rate_hz: float, delay: int, loop_gain: float):
@@ -225,3 +242,111 @@ def _bind_sac(v: Mapping, rate_hz: float, delay: int, loop_gain: float):
     except ValueError as e:
         return None, f"the SAC law refuses its gains ({e})", k_limit
     return gains, None, k_limit
+
+
+class InForce:
+    """The binding in force and what is built from it: the attitude law, the mixer, the estimator.
+
+    Changes come only through :meth:`set_param` (a command, at a step boundary): bound first, then put
+    in force and stored together, or refused with :class:`BindError` and nothing changes. A change made on
+    the store by another path is bound at the next boundary or undone (:meth:`bind_foreign_change`).
+    Bindings made ahead on other threads (:meth:`propose`) are kept for the boundary, which then only
+    compares values.
+    """
+
+    def __init__(self, store, *, rate_hz: float, delay_samples: int, kinematics: str, say=print) -> None:
+        import collections
+
+        self.store, self.say = store, say
+        self.rate_hz, self.delay_samples, self.kinematics = rate_hz, delay_samples, kinematics
+        self.binding = bind(store.as_dict(), rate_hz=rate_hz, delay_samples=delay_samples, kinematics=kinematics)
+        b = self.binding
+        self.controller = b.make_controller(b.controller)
+        self.controller_kind = b.controller
+        self.mixer = b.mixer
+        self.estimator_mode = b.estimator
+        self.est = self._make_estimator()
+        self.start_from: tuple[float, float] | None = None  # a switch of law waiting for its first step
+        self._prepared: collections.deque[Binding] = collections.deque(maxlen=8)
+        self._own_change = False
+        self.foreign_change = False
+        store.subscribe(self._on_param)
+
+    def _make_estimator(self):
+        if self.estimator_mode == EstimatorMode.IMU:
+            est = make_estimator("ekf", **self.binding.estimator_options)
+        else:
+            est = make_estimator("truth")
+        est.defer_covariance = True  # the loop calls after_reply() -> est.post_step()
+        return est
+
+    def propose(self, changes: dict) -> Binding:
+        """The binding with ``changes`` (checked values) over the values in force; :class:`BindError`."""
+        values = dict(self.binding.values)
+        values.update(changes)
+        for b in tuple(self._prepared):
+            if b.values == values:
+                return b
+        b = bind(values, rate_hz=self.rate_hz, delay_samples=self.delay_samples, kinematics=self.kinematics)
+        self._prepared.append(b)
+        return b
+
+    def set_param(self, name: str, value, *, armed: bool, last_v: tuple, held: bool) -> None:
+        """Bind ``name = value`` (checked) with the rest, put it in force and store it; BindError if not."""
+        if value == self.binding.values[name]:
+            return
+        b = self.propose({name: value})
+        self.adopt(b, armed=armed, last_v=last_v, held=held)
+        self._own_change = True
+        try:
+            self.store.set(name, value)  # the observers hear of it in this thread
+        finally:
+            self._own_change = False
+
+    def adopt(self, b: Binding, *, armed: bool, last_v: tuple, held: bool) -> None:
+        """Put a checked binding in force: gains go to the running law (bumpless), a new law starts from
+        the old one's output, the mixer, trim and bound follow. Everything that can fail is built first."""
+        controller = None
+        if b.controller != self.controller_kind:
+            controller = b.make_controller(b.controller)
+        else:
+            new, old = b.gains(b.controller), self.binding.gains(b.controller)
+            changed = {k: x for k, x in new.items() if old.get(k) != x}
+            if changed:
+                self.controller.set_gains(**changed)  # checks both axes before either changes
+        restart_est = b.estimator != self.estimator_mode or b.estimator_options != self.binding.estimator_options
+        self.binding = b
+        self.mixer = b.mixer
+        if controller is not None:
+            self.controller = controller
+            self.controller_kind = b.controller
+            if armed:  # the new law starts from the old one's output, on the inputs of its first step
+                self.start_from = (last_v[0], last_v[1])
+        if restart_est:
+            self.estimator_mode = b.estimator
+            self.est = self._make_estimator()
+            self.est.set_held(held)
+            self.say(f"estimator restarted ({b.estimator})")
+
+    def _on_param(self, name: str, old, new) -> None:
+        if not self._own_change:  # the store was changed by another path than the commands
+            self.foreign_change = True
+
+    def bind_foreign_change(self, *, armed: bool, last_v: tuple, held: bool) -> None:
+        """A change made on the store directly: bind it, or put the store back to the values in force."""
+        self.foreign_change = False
+        values = self.store.as_dict()
+        try:
+            b = bind(values, rate_hz=self.rate_hz, delay_samples=self.delay_samples, kinematics=self.kinematics)
+            if armed and b.estimator_options != self.binding.estimator_options:
+                raise ValueError("the estimator's parameters can change only while disarmed")
+            self.adopt(b, armed=armed, last_v=last_v, held=held)
+        except ValueError as e:  # BindError too
+            self._own_change = True
+            try:
+                for name, v in self.binding.values.items():
+                    if values[name] != v:
+                        self.store.set(name, v)
+            finally:
+                self._own_change = False
+            self.say(f"a parameter change outside the command path was undone: {e}")

@@ -1,25 +1,31 @@
-"""The autopilot's step: estimate -> outer loops -> attitude controller -> mixer -> outputs, plus arming,
-failsafes and the one validated path for parameters and commands. No sockets, no clocks of its own."""
+"""The autopilot's step: inputs in (a sensor sample, GPS, truth, the simulator's phase), one record out.
+
+estimate -> outer loops (``control/holds.py``) -> attitude law -> mixer -> failsafe output -> controls. The
+rooms around it: the parameter binding (``binding.py``), the commands (``commands.py``), the commander
+(``commander.py``), the failsafe monitors (``failsafe.py``). Consumers read :attr:`Autopilot.latest` (a
+:class:`~autopilot.record.StepRecord`) and :meth:`Autopilot.status`, never the core's attributes. No
+sockets, no clocks of its own.
+"""
 
 from __future__ import annotations
 
-import collections
 import math
-import queue
-import threading
 import time
-from dataclasses import dataclass, field
 
-from autopilot.binding import CONTROLLER_KINDS, BindError, Binding, bind
+from autopilot.binding import BindError, Binding, InForce
+from autopilot.commander import Commander
+from autopilot.commands import CommandBus, CommandError, Pending, validate
 from autopilot.config import AutopilotConfig
-from autopilot.estimator import make_estimator
-from autopilot.failsafe import ACTIONS, Failsafe
-from autopilot.flightlog import IDX
-from autopilot.params import BY_NAME, ParamError, ParamStore, check_value
+from autopilot.failsafe import Failsafe
+from autopilot.params import ParamStore, check_value
+from autopilot.record import CoreStatus, Sample, StepRecord
 from protocols import channels as ch
 from protocols.frames import euler_ned_to_paper, vec_ned_to_paper
+from protocols.geo import ne_from_geodetic
+from protocols.kinds import ControllerKind, EstimatorMode, Kinematics
 
-CONTROLLERS = CONTROLLER_KINDS
+__all__ = ["CMD_LIMIT_RAD_S", "DT_BOUNDS", "Autopilot", "CommandError", "Pending", "Sample"]
+
 #: The time step given to the laws is bounded to these multiples of the nominal period (lost datagrams,
 #: a stalled sender); each bounded step is counted.
 DT_BOUNDS = (0.2, 5.0)
@@ -28,304 +34,143 @@ DT_BOUNDS = (0.2, 5.0)
 CMD_LIMIT_RAD_S = 1e9
 
 
-def _when(t_s: float) -> str:
-    return "before release:" if t_s < 0 else f"t={t_s:.3f} s"
-
-
-class CommandError(ValueError):
-    """A refused command; the message says why."""
-
-
-@dataclass
-class Pending:
-    """A command waiting for the next step boundary; ``done`` is set with ``result`` or ``error``."""
-
-    kind: str
-    args: dict
-    source: str
-    done: threading.Event = field(default_factory=threading.Event)
-    result: object = None
-    error: str | None = None
-
-    def wait(self, timeout: float) -> object:
-        if not self.done.wait(timeout):
-            raise TimeoutError(f"command {self.kind} was not applied within {timeout:g} s (is the loop running?)")
-        if self.error is not None:
-            raise CommandError(self.error)
-        return self.result
-
-
-@dataclass
-class Sample:
-    """One HIL_SENSOR step as the core sees it (MAVLink frames: body FRD, NED)."""
-
-    time_usec: int
-    gyro: tuple
-    accel: tuple
-    mag: tuple
-    baro_alt_m: float
-
-
 class Autopilot:
+    """The core of one vehicle.
+
+    Parameters
+    ----------
+    cfg : AutopilotConfig
+        The scenario's ``[autopilot]`` table (the arming rule and the initial attitude reference).
+    params : ParamStore
+        The values in force at start; bound here (a set that does not bind raises BindError).
+    rate_hz : float
+        The control rate (each sensor sample is a step).
+    lockstep : bool
+        Lockstep (no command delay) or real time (one sample of delay, for the bound of K).
+    kinematics : str
+        The estimator's kinematics. Read :attr:`latest` (the last step's record; at start the state before
+        the first) and :meth:`status`.
+    """
+
     def __init__(self, cfg: AutopilotConfig, params: ParamStore, rate_hz: float, *, lockstep: bool,
-                 kinematics: str = "rigid", say=print) -> None:
+                 kinematics: str = Kinematics.QUATERNION, say=print) -> None:
         self.cfg = cfg
         self.params = params
         self.rate_hz = rate_hz
         self.lockstep = lockstep
         self.delay_samples = 0 if lockstep else 1
-        self.say = say
         self.kinematics = kinematics
-        self.commands: queue.SimpleQueue[Pending] = queue.SimpleQueue()
-        self._said = [0.0, 0, 0]  # rate limit of command messages: window start, count, suppressed
-        self.command_log: list[tuple] = []
-        self.commands_refused = 0
-        self.notices: list[str] = []  # start-up warnings (saved parameters set aside), for the links
-        self.cmd_limited = 0  # steps whose rotor commands were limited to CMD_LIMIT_RAD_S
-        self.dt_bounded = 0  # steps whose time step was bounded to DT_BOUNDS x the nominal period
-        self.truth = None  # (roll, pitch, yaw, p, q, r) NED/FRD, when the simulator sends it
-        self.phase = ch.PHASE_WAITING
-        self.armed = False
-        self.arm_refusal: str | None = None
+        self.say = say
+        self.bus = CommandBus(self._check, self._apply, self._prepare, say)
+        self.commander = Commander(cfg.arm, self.prearm_failure, say)
         self.failsafe = Failsafe()
-        self.ref_roll = cfg.reference_roll_rad  # paper's frame
+        self.notices: list[str] = []  # start-up warnings (saved parameters set aside), for the links
+        self.truth = None  # (roll, pitch, yaw, p, q, r) NED/FRD, when the simulator sends it
+        self.ref_roll = cfg.reference_roll_rad  # the operator's reference, paper's frame
         self.ref_pitch = cfg.reference_pitch_rad
         self.ref_height_m: float | None = None
         self.release_usec: int | None = None
         self.last_sensor_usec: int | None = None
-        self.sensor_count = 0
+        self.sensor_count = self.gps_count = 0
         self.gps_origin = None
-        self.gps_count = 0
-        self.last_v = (0.0, 0.0, 0.0)
-        self.last_cmd = (0.0, 0.0, 0.0)
-        self._arm_pending = False
-        self.operator_disarmed = False
-        self.eff_ref = (0.0, 0.0)
-        self.att_paper = (0.0, 0.0, 0.0)  # the estimate used by the laws, paper's frame
-        self.rates_paper = (0.0, 0.0, 0.0)  # the reference the controller used last (after velocity hold), paper frame
-        self._prepared: collections.deque[Binding] = collections.deque(maxlen=8)  # bindings made ahead
-        # the binding in force: raises BindError at start when the values cannot fly
-        self.binding = bind(params.as_dict(), rate_hz=rate_hz, delay_samples=self.delay_samples,
-                            kinematics=kinematics)
-        self.controller = None
-        self._start_from: tuple[float, float] | None = None
+        self.last_v = self.last_cmd = (0.0, 0.0, 0.0)
+        self.cmd_limited = 0  # steps whose rotor commands were limited to CMD_LIMIT_RAD_S
+        self.dt_bounded = 0  # steps whose time step was bounded to DT_BOUNDS x the nominal period
         self.bumpless_switch: bool | None = None  # whether the last switch of law was bumpless
-        self.controller_kind = self.binding.controller
-        self.estimator_mode = self.binding.estimator
-        self.est = None
-        self._adopt(self.binding)
-        self.est = self._make_estimator()
-        self._own_change = False
-        self._foreign_change = False
-        params.subscribe(self._on_param)
+        # the binding in force and what is built from it: raises BindError at start when the values cannot fly
+        self.laws = InForce(params, rate_hz=rate_hz, delay_samples=self.delay_samples, kinematics=kinematics,
+                            say=say)
+        self._ctx = (0, -1.0, self.laws.est.estimate(), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.ref_roll, self.ref_pitch,
+                     (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+        self.latest: StepRecord = self._record()
 
-    # --- the parameter binding (autopilot/binding.py): start, every change, one path ---------------
-    def _make_estimator(self):
-        if self.estimator_mode == "imu":
-            est = make_estimator("ekf", **self.binding.estimator_options)
-        else:
-            est = make_estimator("truth")
-        est.defer_covariance = True  # the loop calls after_reply() -> est.post_step()
-        return est
+    # --- what the rest of the autopilot reads ---------------------------------------------------------
+    @property
+    def command_log(self) -> list[tuple]:
+        """Every command applied or refused: (t_s, source, kind, args, "ok" or the reason)."""
+        return self.bus.log
 
-    def propose(self, changes: dict) -> Binding:
-        """The binding the loop would use with ``changes`` (checked values) over the values in force;
-        raises :class:`BindError` with the reason. Nothing changes in force; a binding made on another
-        thread (``submit``) is kept for the step boundary, which then only compares the values."""
-        values = dict(self.binding.values)
-        values.update(changes)
-        for b in tuple(self._prepared):
-            if b.values == values:
-                return b
-        b = bind(values, rate_hz=self.rate_hz, delay_samples=self.delay_samples, kinematics=self.kinematics)
-        self._prepared.append(b)
-        return b
+    @property
+    def controller_kind(self) -> str:
+        """The attitude law in force, 'sac' or 'pid'."""
+        return self.laws.controller_kind
 
-    def _adopt(self, b: Binding) -> None:
-        """Put a checked binding in force: gains go to the running law (bumpless), a new law starts from
-        the old one's output, the mixer, trim and bound follow. Everything that can fail is built first."""
-        controller = None
-        if self.controller is None or b.controller != self.controller_kind:
-            controller = b.make_controller(b.controller)
-            if self.controller is not None and self.armed:  # the new law starts from the old one's output,
-                self._start_from = self.last_v[:2]  # on the inputs of its first step (see step())
-        else:
-            new, old = b.gains(b.controller), self.binding.gains(b.controller)
-            changed = {k: x for k, x in new.items() if old.get(k) != x}
-            if changed:
-                self.controller.set_gains(**changed)  # checks both axes before either changes
-        restart_est = b.estimator != self.estimator_mode or b.estimator_options != self.binding.estimator_options
-        self.binding = b
-        self.pc = b.values
-        self.mixer = b.mixer
-        self.loop_gain = b.loop_gain
-        self.k_limit = b.k_limit if b.k_limit is not None else math.nan
-        if controller is not None:
-            self.controller = controller
-            self.controller_kind = b.controller
-        if restart_est and self.est is not None:
-            self.estimator_mode = b.estimator
-            self.est = self._make_estimator()
-            self.est.set_held(self.phase == ch.PHASE_HOLD)
-            self.say(f"estimator restarted ({b.estimator})")
+    def add_notice(self, text: str) -> None:
+        """A start-up warning for the links to pass on (saved parameters set aside)."""
+        self.notices.append(text)
 
-    def _on_param(self, name: str, old, new) -> None:
-        if not self._own_change:  # the store was changed by another path than the commands: bind it too
-            self._foreign_change = True
+    def status(self) -> CoreStatus:
+        """The slowly changing state, for status messages (any thread)."""
+        laws, fs = self.laws, self.failsafe
+        b = laws.binding
+        return CoreStatus(
+            armed=self.commander.armed, phase=self.commander.phase, controller=laws.controller_kind,
+            estimator=laws.estimator_mode, aligned=bool(laws.est.aligned), prearm_failure=self.prearm_failure(),
+            arm_refusal=self.commander.arm_refusal, failsafe=tuple(fs.names()), failsafe_trips=fs.trips,
+            sensor_timeout=fs.active["sensor_timeout"], estimator_fault=fs.active["estimator"],
+            attitude_fault=fs.active["attitude"], sensor_count=self.sensor_count, gps_count=self.gps_count,
+            height_hold=b.height_hold is not None, velocity_hold=b.velocity_hold is not None,
+            lockstep=self.lockstep, rate_hz=self.rate_hz, kinematics=self.kinematics,
+            commands_applied=len(self.bus.log),
+            commands_refused=self.bus.refused, dt_bounded=self.dt_bounded, cmd_limited=self.cmd_limited,
+            notices=tuple(self.notices), k_max=b.k_max, k_limit=b.k_limit, trim_rad_s=b.trim_rad_s,
+            run_time_s=self.run_time_s())
 
-    def _set(self, name: str, value) -> None:
-        """Store a value that has been bound (the observers hear of it in this thread)."""
-        self._own_change = True
-        try:
-            self.params.set(name, value)
-        finally:
-            self._own_change = False
-
-    def _bind_foreign_change(self) -> None:
-        """A change made on the store directly: bind it, or put the store back to the values in force."""
-        self._foreign_change = False
-        values = self.params.as_dict()
-        try:
-            b = bind(values, rate_hz=self.rate_hz, delay_samples=self.delay_samples, kinematics=self.kinematics)
-            if self.armed and b.estimator_options != self.binding.estimator_options:
-                raise CommandError("the estimator's parameters can change only while disarmed")
-            self._adopt(b)
-        except (BindError, CommandError, ValueError) as e:
-            for name, v in self.binding.values.items():
-                if values[name] != v:
-                    self._set(name, v)
-            self.say(f"a parameter change outside the command path was undone: {e}")
-
-    # --- commands (from zenoh, the MAVLink GCS link, the CLI): one validated path -----------------
-    def submit(self, kind: str, /, source: str = "local", **args) -> Pending:
-        """Queue a command for the next step boundary, where it is checked in full, bound and applied
-        (or refused with the reason); obviously bad input is refused here at once."""
-        p = Pending(kind, args, source)
-        try:
-            self._validate(kind, args)
-        except (CommandError, ParamError) as e:
-            p.error = str(e)
-            p.done.set()
-            return p
-        if kind in ("param_set", "controller"):
-            self._warm_cache(kind, args)
-        self.commands.put(p)
-        return p
-
-    def _warm_cache(self, kind: str, a: dict) -> None:
-        """Compute the binding a change will need on the caller's thread, so that the stability limit (which
-        takes milliseconds) is cached when the loop binds it at the step boundary."""
-        try:
-            if kind == "controller":
-                self.propose({"CTL_TYPE": CONTROLLER_KINDS.index(a["kind"])})
-            else:
-                self.propose({a["name"]: check_value(BY_NAME[a["name"]], a["value"])})
-        except Exception:  # the step boundary decides and says why
-            pass
-
-    def _validate(self, kind: str, a: dict) -> None:
-        if kind == "param_set":
-            name = a.get("name")
-            if not isinstance(name, str):
-                raise CommandError(f"parameter name {name!r} is not accepted; accepted: a parameter name (text)")
-            if name not in BY_NAME:
-                self.params.definition(name)  # raises ParamError naming close matches
-            check_value(BY_NAME[name], a.get("value"))
-        elif kind == "controller":
-            if a.get("kind") not in CONTROLLER_KINDS:
-                raise CommandError(f"controller {a.get('kind')!r} is not known; accepted: "
-                                   f"{', '.join(CONTROLLER_KINDS)}")
-        elif kind == "setpoint":
-            for key, lim in (("roll_rad", ch.SETPOINT_MAX_TILT_RAD), ("pitch_rad", ch.SETPOINT_MAX_TILT_RAD)):
-                v = a.get(key)
-                if v is not None and (not isinstance(v, (int, float)) or isinstance(v, bool)
-                                      or not math.isfinite(v) or abs(v) > lim):
-                    raise CommandError(f"setpoint {key} = {v!r} is not accepted; accepted: a number "
-                                       f"within +-{lim} rad")
-            h = a.get("height_m")
-            if h is not None:
-                if not isinstance(h, (int, float)) or isinstance(h, bool) or not math.isfinite(h):
-                    raise CommandError(f"setpoint height_m = {h!r} is not accepted; accepted: a finite number")
-                if self.pc["HGT_HOLD_EN"] < 0.5:
-                    raise CommandError("setpoint height_m refused: height hold is off (set HGT_HOLD_EN = 1)")
-        elif kind not in ("arm", "disarm", "reset_adaptation"):
-            raise CommandError(f"command {kind!r} is not known; accepted: arm, disarm, controller, "
-                               f"reset_adaptation, setpoint, param_set")
-
-    def process_commands(self, t_s: float) -> None:
-        """Apply every queued command at this step boundary, and log it. Nothing a command carries can
-        leave this method by an exception: a command that fails is refused with its reason."""
-        if self._foreign_change:
-            self._bind_foreign_change()
-        if self.commands.empty():
-            return
-        while True:
-            try:
-                p = self.commands.get_nowait()
-            except queue.Empty:
-                break
-            try:
-                p.result = self._apply(p.kind, p.args)
-            except (CommandError, ParamError, BindError) as e:
-                p.error = str(e)
-            except Exception as e:  # a defect, not the operator's fault: refused all the same, loop goes on
-                p.error = f"internal error while applying {p.kind}: {type(e).__name__}: {e}"
-            if p.error is not None:
-                self.commands_refused += 1
-            self.command_log.append((t_s, p.source, p.kind, dict(p.args), p.error or "ok"))
-            self._say_command(f"t={t_s:.3f} s {p.source}: {p.kind} {p.args} -> {p.error or 'ok'}")
-            p.done.set()
-
-    def _say_command(self, text: str) -> None:
-        """Every command is in the command log; at most 10 a second are also printed."""
-        now = time.monotonic()
-        w = self._said
-        if now - w[0] > 1.0:
-            if w[2]:
-                self.say(f"({w[2]} more commands applied; all are in the command log)")
-            w[0], w[1], w[2] = now, 0, 0
-        if w[1] < 10:
-            w[1] += 1
-            self.say(text)
-        else:
-            w[2] += 1
-
+    # --- the parameter binding (binding.py) -----------------------------------------------------------
     def _set_param(self, name: str, value) -> float | int:
         """Check, bind and apply one parameter value; the store and the binding change together or not."""
         value = check_value(self.params.definition(name), value)
-        if value == self.binding.values[name]:
-            return value
-        if name.startswith("EST_") and self.armed:
+        laws = self.laws
+        if name.startswith("EST_") and value != laws.binding.values[name] and self.commander.armed:
             raise CommandError(f"{name} can change only while disarmed (the estimator restarts)")
         try:
-            b = self.propose({name: value})
+            laws.set_param(name, value, armed=self.commander.armed, last_v=self.last_v, held=self._held())
         except BindError as e:
-            raise CommandError(f"{name} = {value!r} refused, the old value {self.binding.values[name]!r} stays: "
+            raise CommandError(f"{name} = {value!r} refused, the old value {laws.binding.values[name]!r} stays: "
                                f"{e}") from None
-        self._adopt(b)
-        self._set(name, value)
         return value
 
+    def _held(self) -> bool:
+        return self.commander.phase == ch.PHASE_HOLD
+
+    # --- commands (commands.py): validated on arrival, applied at a step boundary ----------------------
+    def submit(self, kind: str, /, source: str = "local", **args) -> Pending:
+        """Queue a command for the next step boundary, where it is checked in full, bound and applied
+        (or refused with the reason); obviously bad input is refused here at once."""
+        return self.bus.submit(kind, source, **args)
+
+    def process_commands(self, t_s: float) -> None:
+        """Apply every queued command at this step boundary (the loop's idle path calls it too)."""
+        if self.laws.foreign_change:
+            self.laws.bind_foreign_change(armed=self.commander.armed, last_v=self.last_v, held=self._held())
+        if not self.bus.empty():
+            self.bus.process(t_s)
+
+    def _check(self, kind: str, a: dict) -> None:
+        validate(kind, a, self.params, self.laws.binding.height_hold is not None)
+
+    def _prepare(self, kind: str, a: dict) -> None:
+        """Make the binding a change will need on the caller's thread (the stability limit takes ms)."""
+        if kind == "controller":
+            self.laws.propose({"CTL_TYPE": ControllerKind(a["kind"]).code})
+        elif kind == "param_set":
+            self.laws.propose({a["name"]: check_value(self.params.definition(a["name"]), a["value"])})
+
     def _apply(self, kind: str, a: dict) -> object:
-        self._validate(kind, a)  # again: the state may have changed since it was queued
         if kind == "param_set":
             return self._set_param(a["name"], a["value"])
         if kind == "arm":
-            reason = self.prearm_failure()
-            if reason:
-                raise CommandError(f"arming refused: {reason}")
-            self.operator_disarmed = False
-            self._arm()
+            if self.commander.arm_command():
+                self._on_armed()
             return True
         if kind == "disarm":
-            self.armed = False
-            self.operator_disarmed = True  # auto-arming stays off until an operator arms again
+            self.commander.disarm_command()
             return True
         if kind == "controller":
-            self._set_param("CTL_TYPE", CONTROLLER_KINDS.index(a["kind"]))
-            return self.controller_kind
+            self._set_param("CTL_TYPE", ControllerKind(a["kind"]).code)
+            return self.laws.controller_kind
         if kind == "reset_adaptation":
-            self.controller.reset()
+            self.laws.controller.reset()
             return True
         if kind == "setpoint":
             if a.get("roll_rad") is not None:
@@ -337,73 +182,67 @@ class Autopilot:
             return {"roll_rad": self.ref_roll, "pitch_rad": self.ref_pitch, "height_m": self.ref_height_m}
         raise CommandError(f"command {kind!r} is not known")
 
-    # --- arming ----------------------------------------------------------------------------------
+    # --- arming (commander.py) -------------------------------------------------------------------------
     def prearm_failure(self) -> str | None:
         """The first failing pre-arm check, named; None when all pass."""
         if self.sensor_count == 0:
             return "sensors: no HIL_SENSOR received"
         if self.failsafe.active["sensor_timeout"]:
             return "sensors: sensor data timed out"
-        if self.estimator_mode == "truth":
+        if self.laws.estimator_mode == EstimatorMode.TRUTH:
             if self.truth is None:
                 return "estimator: truth mode but the simulator sends no ground truth (started with --no-truth?)"
         else:
             if self.gps_count == 0:
                 return "estimator: no GPS fix yet"
-            if not self.est.estimate().aligned:
-                rep = self.est.alignment_report() if hasattr(self.est, "alignment_report") else ""
+            if not self.laws.est.aligned:
+                rep = self.laws.est.alignment_report()
                 return f"estimator: not aligned{' (' + str(rep) + ')' if rep else ''}"
         return None
 
-    def _arm(self) -> None:
-        if not self.armed:
-            self.armed = True
-            self._start_from = None
-            self.controller.reset()
+    def _on_armed(self) -> None:
+        self.laws.start_from = None
+        self.laws.controller.reset()
 
-    def try_arm(self, why: str, t_s: float) -> None:
-        reason = self.prearm_failure()
-        if reason is None:
-            self._arm()
-            self.arm_refusal = None
-            self.say(f"{_when(t_s)} armed ({why})")
-        elif self.arm_refusal is None or reason.split(" (")[0] != self.arm_refusal.split(" (")[0]:
-            self.arm_refusal = reason
-            self.say(f"{_when(t_s)} arming refused: {reason}")
-
-    # --- inputs ----------------------------------------------------------------------------------
+    # --- inputs ------------------------------------------------------------------------------------------
     def on_phase(self, phase: int, t_s: float) -> None:
-        if phase == self.phase:
+        prev = self.commander.on_phase(phase, self.laws.binding.auto_arm)
+        if prev is None:
             return
-        prev, self.phase = self.phase, phase
         if phase == ch.PHASE_HOLD:
-            self.est.set_held(True)
-            if prev == ch.PHASE_FLIGHT:
-                self.armed = self.armed and self.pc["COM_AUTO_ARM"] > 0.5
+            self.laws.est.set_held(True)
         elif phase == ch.PHASE_FLIGHT:
-            self.est.set_held(False)
+            self.laws.est.set_held(False)
             self.release_usec = None  # set by the first flight sample
-            self.controller.reset()
-            self._arm_pending = ((self.cfg.arm == "release" or self.pc["COM_AUTO_ARM"] > 0.5) and not self.armed
-                                 and not self.operator_disarmed)
+            self.laws.controller.reset()
 
     def on_gps(self, t_s: float, lat_deg: float, lon_deg: float, alt_m: float, vel_ned) -> None:
         if self.gps_origin is None:
             self.gps_origin = (lat_deg, lon_deg, alt_m)
         lat0, lon0, alt0 = self.gps_origin
-        n = math.radians(lat_deg - lat0) * 6378137.0
-        e = math.radians(lon_deg - lon0) * 6378137.0 * math.cos(math.radians(lat0))
-        d = -(alt_m - alt0)
+        n, e = ne_from_geodetic(lat0, lon0, lat_deg, lon_deg)
         self.gps_count += 1
-        if self.estimator_mode != "truth":
-            self.est.update_gps(t_s, (n, e, d), vel_ned)
+        self.laws.est.update_gps(t_s, (n, e, -(alt_m - alt0)), vel_ned)
 
     def on_truth(self, t_s: float, roll, pitch, yaw, p, q, r) -> None:
         self.truth = (roll, pitch, yaw, p, q, r)
-        if self.estimator_mode == "truth":
-            self.est.update_truth(t_s, roll, pitch, yaw, p, q, r)
+        self.laws.est.update_truth(t_s, roll, pitch, yaw, p, q, r)
 
-    # --- the step --------------------------------------------------------------------------------
+    def new_session(self) -> None:
+        """The simulator started over (its time went back): the next sample starts a new time base."""
+        self.last_sensor_usec = None
+
+    def sensor_timeout(self, tripped: bool, t_s: float, waited_s: float) -> None:
+        msg = self.failsafe.check_sensors(tripped, t_s, waited_s)
+        if msg:
+            self.say(msg)
+
+    def sensor_data_arrived(self) -> None:
+        """A sample came: the sensor-timeout monitor recovers if it had tripped."""
+        if self.failsafe.active["sensor_timeout"]:
+            self.sensor_timeout(False, self.run_time_s(), 0.0)
+
+    # --- the step --------------------------------------------------------------------------------------
     def step(self, s: Sample) -> list[float]:
         """One control step on one sensor sample; returns the 16 controls (``after_reply`` does the rest)."""
         t0 = time.perf_counter()
@@ -417,41 +256,32 @@ class Autopilot:
                 self.dt_bounded += 1
         self.last_sensor_usec = s.time_usec
         self.sensor_count += 1
-        if self.phase == ch.PHASE_FLIGHT and self.release_usec is None:
+        commander = self.commander
+        if commander.phase == ch.PHASE_FLIGHT and self.release_usec is None:
             self.release_usec = s.time_usec
         t_s = (s.time_usec - self.release_usec) * 1e-6 if self.release_usec is not None else -1.0
         self.process_commands(t_s)
-        if self.estimator_mode != "truth":
-            self.est.update_imu(s.time_usec * 1e-6, s.gyro, s.accel, s.mag, s.baro_alt_m)
-        if self._arm_pending:  # at release: on this very sample, once it has been taken in
-            self._arm_pending = False
-            self.try_arm("release", t_s)
-        if (self.pc["COM_AUTO_ARM"] > 0.5 and not self.armed and not self.operator_disarmed
-                and self.sensor_count % 100 == 0):
-            self.try_arm("auto", t_s)
-        e = self.est.estimate()
+        laws = self.laws
+        b, est, controller = laws.binding, laws.est, laws.controller
+        est.update_imu(s.time_usec * 1e-6, s.gyro, s.accel, s.mag, s.baro_alt_m)
+        if commander.on_sample(t_s, self.sensor_count, b.auto_arm):
+            self._on_armed()
+        e = est.estimate()
         # MAVLink (NED/FRD) -> the paper's frame for the control laws
         roll, pitch, yaw = euler_ned_to_paper(e.roll, e.pitch, e.yaw)
         p_rate, q_rate, r_rate = vec_ned_to_paper(e.p, e.q, e.r)
-        self.att_paper = (roll, pitch, yaw)
-        self.rates_paper = (p_rate, q_rate, r_rate)
-        ref_roll, ref_pitch = self.ref_roll, self.ref_pitch
-        v_z = 0.0
-        pc = self.pc
-        hold_h = pc["HGT_HOLD_EN"] > 0.5
-        hold_v = pc["VEL_HOLD_EN"] > 0.5
-        if (hold_h or hold_v) and self.estimator_mode != "truth":
-            ref_roll, ref_pitch, v_z = self._outer_loops(e, hold_h, hold_v)
-        self.eff_ref = (ref_roll, ref_pitch)
-        self._monitors(t_s, roll, pitch)
-        if self.armed:
+        ref_roll, ref_pitch, v_z = self.ref_roll, self.ref_pitch, 0.0
+        if laws.estimator_mode != EstimatorMode.TRUTH and (b.height_hold is not None or b.velocity_hold is not None):
+            ref_roll, ref_pitch, v_z = self._outer_loops(dt, e, yaw, b)
+        self._monitors(t_s, roll, pitch, b)
+        if commander.armed:
             try:
-                if self._start_from is not None:  # a switch of law: bumpless where the mathematics allows
-                    self.bumpless_switch = self.controller.start_from(
-                        *self._start_from, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch, dt=dt)
-                    self._start_from = None
-                v_roll, v_pitch = self.controller.update(dt, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch)
-                cmd = self.mixer.mix(v_roll, v_pitch, v_z)
+                if laws.start_from is not None:  # a switch of law: bumpless where the mathematics allows
+                    self.bumpless_switch = controller.start_from(
+                        *laws.start_from, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch, dt=dt)
+                    laws.start_from = None
+                v_roll, v_pitch = controller.update(dt, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch)
+                cmd = laws.mixer.mix(v_roll, v_pitch, v_z)
             except ValueError as err:  # a non-finite estimate: the law refuses it and keeps its state
                 msg = self.failsafe.set("estimator", True, t_s, str(err)[:120])
                 if msg:
@@ -459,7 +289,7 @@ class Autopilot:
                 v_roll = v_pitch = 0.0
                 cmd = self.last_cmd
             if self.failsafe.any:
-                cmd = self._failsafe_output(cmd)
+                cmd = Failsafe.output(b.failsafe.action, cmd, b.trim_rad_s, self.last_cmd)
             if not (-CMD_LIMIT_RAD_S < cmd[0] < CMD_LIMIT_RAD_S and -CMD_LIMIT_RAD_S < cmd[1] < CMD_LIMIT_RAD_S
                     and -CMD_LIMIT_RAD_S < cmd[2] < CMD_LIMIT_RAD_S):  # also false for NaN
                 cmd = tuple(min(max(c, -CMD_LIMIT_RAD_S), CMD_LIMIT_RAD_S) if c == c else 0.0 for c in cmd)
@@ -473,125 +303,98 @@ class Autopilot:
         controls[0] = ch.fan_channel(cmd[0])
         controls[1] = ch.fan_channel(cmd[1])
         controls[2] = ch.fan_channel(cmd[2])
-        self._compute_s = time.perf_counter() - t0
-        self._row_ctx = (s, t_s, e, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch, cmd)
+        self._ctx = (s.time_usec, t_s, e, roll, pitch, yaw, p_rate, q_rate, r_rate, ref_roll, ref_pitch,
+                     (v_roll, v_pitch, v_z), cmd, time.perf_counter() - t0)
         return controls
 
-    def after_reply(self, row) -> None:
-        """What the step does not need before its reply: the estimator's deferred covariance step, and
-        the flight-log row (``row`` may be None). Called by the loop once the reply is sent."""
-        self.est.post_step()
+    def after_reply(self, row=None) -> StepRecord:
+        """What the step does not need before its reply: the estimator's deferred covariance step, and the
+        step's record (kept as :attr:`latest`; with ``row``, the flight-log row is filled from it). Called
+        by the loop once the reply is sent."""
+        self.laws.est.post_step()
+        rec = self._record()
+        self.latest = rec
         if row is not None:
-            self._fill_row(row, *self._row_ctx)
+            from autopilot.flightlog import fill_row
 
-    def _outer_loops(self, e, hold_h: bool, hold_v: bool):
+            fill_row(row, rec)
+        return rec
+
+    def _record(self) -> StepRecord:
+        (t_us, t_s, e, roll, pitch, yaw, p_rate, q_rate, r_rate, ref_roll, ref_pitch, v, cmd,
+         compute_s) = self._ctx
+        laws = self.laws
+        st = laws.controller.status()
+        sr, sp = st["roll"], st["pitch"]
+        if self.truth is not None:
+            tr, tp, _ = euler_ned_to_paper(*self.truth[0:3])
+            err = math.hypot(roll - tr, pitch - tp)
+        else:
+            tr = tp = err = None
+        return StepRecord(
+            time_usec=t_us, t_s=t_s, phase=self.commander.phase, armed=self.commander.armed,
+            failsafe=self.failsafe.any, controller=laws.controller_kind, estimator=laws.estimator_mode,
+            roll=roll, pitch=pitch, yaw=yaw, p=p_rate, q=q_rate, r=r_rate,
+            height_m=vec_ned_to_paper(*e.pos_ned)[2] + 0.0, tilt_std=float(e.tilt_std), aligned=bool(e.aligned),
+            attitude_ned=(e.roll, e.pitch, e.yaw), rates_frd=(e.p, e.q, e.r), quaternion_ned=tuple(e.quaternion),
+            truth_roll=tr, truth_pitch=tp, est_err=err, ref_roll=self.ref_roll, ref_pitch=self.ref_pitch,
+            ctl_ref_roll=ref_roll, ctl_ref_pitch=ref_pitch, ref_height_m=self.ref_height_m,
+            y_a_roll=sr.get("y_a"), y_a_pitch=sp.get("y_a"), k_roll=sr.get("k"), k_pitch=sp.get("k"),
+            k_bound_active=bool(sr.get("bound_active") or sp.get("bound_active")),
+            v_roll=v[0], v_pitch=v[1], v_z=v[2], cmd=cmd, compute_us=compute_s * 1e6)
+
+    def _outer_loops(self, dt: float, e, yaw: float, b: Binding):
         """Height hold (through v_z) and horizontal velocity hold (attitude references), paper's frame."""
-        P = self.pc
         ref_roll, ref_pitch, v_z = self.ref_roll, self.ref_pitch, 0.0
         vx, vy, vz = vec_ned_to_paper(*e.vel_ned)
-        if hold_h:
+        if b.height_hold is not None:
             z_up = vec_ned_to_paper(*e.pos_ned)[2]
             if self.ref_height_m is None:
                 self.ref_height_m = z_up + 0.0  # (no negative zero in telemetry)
-            v_z = P["HGT_KP"] * (self.ref_height_m - z_up) - P["HGT_KD"] * vz
-            v_z = max(-3.0, min(3.0, v_z)) / max(self.loop_gain, 1e-6)
-        if hold_v and self.ref_roll == 0.0 and self.ref_pitch == 0.0:
-            # velocity hold, while no attitude setpoint is given (an attitude setpoint flies that attitude;
-            # setting roll and pitch back to 0 resumes the velocity hold). Velocity in the heading frame
-            # (x forward, y left): pitching nose down (theta > 0 in the paper's frame) accelerates forward,
-            # rolling right (phi > 0) accelerates to the right (-y)
-            yaw = self.att_paper[2]
-            cy, sy = math.cos(yaw), math.sin(yaw)
-            fwd = cy * vx + sy * vy
-            left = -sy * vx + cy * vy
-            kp, lim = P["VEL_KP"], P["VEL_MAX_TILT"]
-            ref_pitch = max(-lim, min(lim, self.ref_pitch - kp * fwd))
-            ref_roll = max(-lim, min(lim, self.ref_roll + kp * left))
+            v_z = b.height_hold.update(dt, self.ref_height_m, z_up, vz)
+        if b.velocity_hold is not None and self.ref_roll == 0.0 and self.ref_pitch == 0.0:
+            # while no attitude setpoint is given (an attitude setpoint flies that attitude; setting roll
+            # and pitch back to 0 resumes the velocity hold)
+            ref_roll, ref_pitch = b.velocity_hold.update(dt, self.ref_roll, self.ref_pitch, yaw, vx, vy)
         return ref_roll, ref_pitch, v_z
 
-    def _monitors(self, t_s: float, roll: float, pitch: float) -> None:
-        P = self.pc
-        fs = self.failsafe
-        if self.cfg.attitude_failsafe and P["FS_ATT_EN"] > 0.5 and self.phase == ch.PHASE_FLIGHT:
-            lim = P["FS_ATT_MAX"]
-            msg = fs.set("attitude", max(abs(roll), abs(pitch)) > lim, t_s, f"tilt beyond {lim:g} rad")
+    def _monitors(self, t_s: float, roll: float, pitch: float, b: Binding) -> None:
+        if self.commander.phase != ch.PHASE_FLIGHT:
+            return
+        fs = b.failsafe  # FS_ATT_EN, FS_EST_EN: the scenario's failsafe.attitude / .estimator by default
+        if fs.attitude:
+            msg = self.failsafe.check_attitude(t_s, roll, pitch, fs.attitude_max_rad)
             if msg:
                 self.say(msg)
-        if (self.cfg.estimator_failsafe and P["FS_EST_EN"] > 0.5 and self.estimator_mode != "truth"
-                and self.phase == ch.PHASE_FLIGHT):
-            lim = P["FS_EST_MAX"]
-            val = self.est.innovation_check()
-            msg = fs.set("estimator", val > lim, t_s, f"normalised innovation {val:.3g} > {lim:g}")
+        if fs.estimator and self.laws.estimator_mode != EstimatorMode.TRUTH:
+            msg = self.failsafe.check_estimator(t_s, self.laws.est.innovation_check(), fs.estimator_max)
             if msg:
                 self.say(msg)
 
-    def truth_paper(self) -> tuple[float, float, float] | None:
-        """The simulator's attitude (roll, pitch, yaw) in the paper's frame, when it sends it."""
-        if self.truth is None:
-            return None
-        return euler_ned_to_paper(*self.truth[0:3])
-
+    # --- what the loop sends ---------------------------------------------------------------------------
     def run_time_s(self) -> float:
         """Time of the last sample since release (negative before it)."""
         if self.release_usec is None or self.last_sensor_usec is None:
             return -1.0
         return (self.last_sensor_usec - self.release_usec) * 1e-6
 
-    def sensor_timeout(self, tripped: bool, t_s: float, waited_s: float) -> None:
-        msg = self.failsafe.set("sensor_timeout", tripped, t_s, f"no HIL_SENSOR for {waited_s:.3f} s")
-        if msg:
-            self.say(msg)
-
-    def _failsafe_output(self, cmd):
-        action = ACTIONS.get(int(self.pc["FS_ACTION"]), "zero")
-        if action == "zero":
-            return (0.0, 0.0, 0.0)
-        if action == "trim":
-            return self.mixer.trim_rad_s
-        return self.last_cmd
-
     def failsafe_controls(self) -> list[float]:
         """What to send unsolicited while sensor data is missing (real time)."""
-        cmd = self._failsafe_output(self.last_cmd) if self.armed else (0.0, 0.0, 0.0)
+        if self.commander.armed:
+            b = self.laws.binding
+            cmd = Failsafe.output(b.failsafe.action, self.last_cmd, b.trim_rad_s, self.last_cmd)
+        else:
+            cmd = (0.0, 0.0, 0.0)
         controls = [0.0] * ch.N_CONTROLS
         for i in range(3):
             controls[i] = ch.fan_channel(cmd[i])
         return controls
 
-    def _fill_row(self, r, s, t_s, e, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch, cmd) -> None:
-        r[IDX["t_s"]] = t_s
-        r[IDX["time_usec"]] = s.time_usec
-        r[IDX["phase"]] = self.phase
-        r[IDX["armed"]] = 1.0 if self.armed else 0.0
-        r[IDX["failsafe"]] = 1.0 if self.failsafe.any else 0.0
-        r[IDX["controller"]] = 0.0 if self.controller_kind == "sac" else 1.0
-        r[IDX["est_roll_rad"]] = roll
-        r[IDX["est_pitch_rad"]] = pitch
-        r[IDX["est_yaw_rad"]] = self.att_paper[2]
-        r[IDX["est_p_rad_s"]] = p_rate
-        r[IDX["est_q_rad_s"]] = q_rate
-        if self.truth is not None:
-            tr, tp, _ = self.truth_paper()
-            r[IDX["truth_roll_rad"]] = tr
-            r[IDX["truth_pitch_rad"]] = tp
-            r[IDX["est_err_rad"]] = math.hypot(roll - tr, pitch - tp)
-        else:
-            r[IDX["truth_roll_rad"]] = r[IDX["truth_pitch_rad"]] = r[IDX["est_err_rad"]] = math.nan
-        r[IDX["ref_roll_rad"]] = ref_roll
-        r[IDX["ref_pitch_rad"]] = ref_pitch
-        st = self.controller.status()
-        sr, sp = st["roll"], st["pitch"]
-        r[IDX["ya_roll"]] = sr.get("y_a", math.nan)
-        r[IDX["ya_pitch"]] = sp.get("y_a", math.nan)
-        kr, kp = sr.get("k"), sp.get("k")
-        r[IDX["k_roll"]] = kr if kr is not None else math.nan
-        r[IDX["k_pitch"]] = kp if kp is not None else math.nan
-        r[IDX["v_roll"]], r[IDX["v_pitch"]], r[IDX["v_z"]] = self.last_v
-        r[IDX["k_bound_active"]] = 1.0 if (sr.get("bound_active") or sp.get("bound_active")) else 0.0
-        r[IDX["cmd0_rad_s"]], r[IDX["cmd1_rad_s"]], r[IDX["cmd2_rad_s"]] = cmd
-        r[IDX["compute_us"]] = self._compute_s * 1e6
-
     def mode_flags(self) -> tuple[int, int]:
-        mode = ch.MODE_FLAG_HIL_ENABLED | (ch.MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        mode = ch.MODE_FLAG_HIL_ENABLED | (ch.MODE_FLAG_SAFETY_ARMED if self.commander.armed else 0)
         flags = ch.FLAG_LOCKSTEP if self.lockstep else 0
         return mode, flags
+
+    def sensor_timeout_s(self) -> float:
+        """``FS_SENS_TO`` in force."""
+        return self.laws.binding.failsafe.sensor_timeout_s

@@ -3,8 +3,20 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 ACTIONS = {0: "zero", 1: "trim", 2: "hold"}
+
+
+class FailsafeSettings(NamedTuple):
+    """The monitors' settings (from ``FS_*``, through the binding)."""
+
+    sensor_timeout_s: float
+    action: str  # one of ACTIONS' values
+    attitude: bool
+    attitude_max_rad: float
+    estimator: bool
+    estimator_max: float
 
 
 @dataclass
@@ -32,3 +44,22 @@ class Failsafe:
 
     def names(self) -> list[str]:
         return [k for k, v in self.active.items() if v]
+
+    # --- the monitors, evaluated by the core in flight ------------------------------------------------
+    def check_attitude(self, t_s: float, roll: float, pitch: float, limit: float) -> str | None:
+        return self.set("attitude", max(abs(roll), abs(pitch)) > limit, t_s, f"tilt beyond {limit:g} rad")
+
+    def check_estimator(self, t_s: float, innovation: float, limit: float) -> str | None:
+        return self.set("estimator", innovation > limit, t_s, f"normalised innovation {innovation:.3g} > {limit:g}")
+
+    def check_sensors(self, tripped: bool, t_s: float, waited_s: float) -> str | None:
+        return self.set("sensor_timeout", tripped, t_s, f"no HIL_SENSOR for {waited_s:.3f} s")
+
+    @staticmethod
+    def output(action: str, cmd: tuple, trim: tuple, last: tuple) -> tuple:
+        """The rotor commands while a monitor is tripped: zero thrust, trim thrust, or the last command."""
+        if action == "zero":
+            return (0.0, 0.0, 0.0)
+        if action == "trim":
+            return trim
+        return last

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from protocols.columnlog import ColumnLog
+from protocols.kinds import ControllerKind
 
 COLUMNS = [
     "t_s", "time_usec", "phase", "armed", "failsafe", "controller",
@@ -20,3 +21,30 @@ IDX = {c: i for i, c in enumerate(COLUMNS)}
 def open_flight_log(log_dir: Path) -> ColumnLog:
     """``autopilot.csv`` in the run folder (raw rows while flying, CSV at the end)."""
     return ColumnLog(log_dir / "autopilot", COLUMNS)
+
+
+_NAN = float("nan")
+
+
+def fill_row(r, rec) -> None:
+    """One row from a step's :class:`~autopilot.record.StepRecord` (None is written as NaN), in the order
+    of :data:`COLUMNS` (tests/unit/test_record.py checks it column by column)."""
+    r[0] = rec.t_s
+    r[1] = rec.time_usec
+    r[2] = rec.phase
+    r[3] = 1.0 if rec.armed else 0.0
+    r[4] = 1.0 if rec.failsafe else 0.0
+    r[5] = float(ControllerKind(rec.controller).code)
+    r[6], r[7], r[8], r[9], r[10] = rec.roll, rec.pitch, rec.yaw, rec.p, rec.q
+    r[11] = _NAN if rec.truth_roll is None else rec.truth_roll
+    r[12] = _NAN if rec.truth_pitch is None else rec.truth_pitch
+    r[13] = _NAN if rec.est_err is None else rec.est_err
+    r[14], r[15] = rec.ctl_ref_roll, rec.ctl_ref_pitch
+    r[16] = _NAN if rec.y_a_roll is None else rec.y_a_roll
+    r[17] = _NAN if rec.y_a_pitch is None else rec.y_a_pitch
+    r[18] = _NAN if rec.k_roll is None else rec.k_roll
+    r[19] = _NAN if rec.k_pitch is None else rec.k_pitch
+    r[20], r[21], r[22] = rec.v_roll, rec.v_pitch, rec.v_z
+    r[23] = 1.0 if rec.k_bound_active else 0.0
+    r[24], r[25], r[26] = rec.cmd
+    r[27] = rec.compute_us

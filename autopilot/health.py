@@ -24,11 +24,11 @@ HISTORY = 10  # (time, cycles) pairs kept in the file: 10 s at the default perio
 
 
 def snapshot(loop, core) -> dict:
-    """What one write says about the loop and the core (read from another thread: plain attribute reads)."""
+    """What one write says about the loop and the core's latest record (read from another thread)."""
     last = getattr(loop, "_last_sensor_wall", None)
     age = None if last is None else max(0.0, time.monotonic() - last)
-    return {"cycles": int(loop.stats.cycles), "armed": bool(core.armed), "phase": int(core.phase),
-            "last_sensor_age_s": age}
+    rec = core.latest
+    return {"cycles": int(loop.stats.cycles), "armed": rec.armed, "phase": int(rec.phase), "last_sensor_age_s": age}
 
 
 def write_atomic(path: Path, data: dict) -> None:

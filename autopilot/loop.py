@@ -12,6 +12,7 @@ from autopilot.core import Autopilot, Sample
 from protocols import channels as ch
 from protocols import hil
 from protocols.addresses import SIMULATOR_COMPONENT_ID
+from protocols.kinds import Kinematics
 
 
 class LoopStats:
@@ -65,8 +66,11 @@ class ControlLoop:
         self.link = link
         self.log = log
         self.say = say
-        self.stats = LoopStats(core.rate_hz)
-        if core.kinematics == "paper":
+        st = core.status()
+        self.lockstep = st.lockstep
+        self.stats = LoopStats(st.rate_hz)
+        self.paper_kinematics = st.kinematics == Kinematics.PAPER
+        if self.paper_kinematics:
             # the unwrapped angles come in HIL_STATE; the quaternion form of the same truth is not needed
             link.skip_ids = frozenset({mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})
         self.last_reply: bytes | None = None
@@ -89,7 +93,8 @@ class ControlLoop:
         if now - self._last_hb >= 1.0:
             self._last_hb = now
             mode, _ = self.core.mode_flags()
-            self.link.send(hil.heartbeat(15, 0, mode, 0, 4 if self.core.armed else 3))
+            armed = bool(mode & ch.MODE_FLAG_SAFETY_ARMED)
+            self.link.send(hil.heartbeat(15, 0, mode, 0, 4 if armed else 3))
 
     def handle(self, msgs) -> None:
         """One datagram: phase, GPS and truth first, then the step on its HIL_SENSOR."""
@@ -105,7 +110,7 @@ class ControlLoop:
             elif t == "HIL_STATE":
                 core.on_truth(m.time_usec * 1e-6, m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)
             elif t == "HIL_STATE_QUATERNION":
-                if core.kinematics != "paper":
+                if not self.paper_kinematics:
                     from protocols.frames import quat_to_euler
 
                     r, p, y = quat_to_euler(*m.attitude_quaternion)
@@ -132,13 +137,12 @@ class ControlLoop:
         if self.last_usec is not None and t_us < self.last_usec:
             self.stats.time_jumps += 1
             self.say(f"sensor time went back ({self.last_usec} -> {t_us} us): a new simulator session")
-            self.core.last_sensor_usec = None
+            self.core.new_session()
         t0 = time.perf_counter()
         s = Sample(t_us, (m.xgyro, m.ygyro, m.zgyro), (m.xacc, m.yacc, m.zacc), (m.xmag, m.ymag, m.zmag),
                    m.pressure_alt)
         self._stall_reported = False
-        if self.core.failsafe.active["sensor_timeout"]:
-            self.core.sensor_timeout(False, self.core.run_time_s(), 0.0)
+        self.core.sensor_data_arrived()
         controls = self.core.step(s)
         mode, flags = self.core.mode_flags()
         self.last_msg = (t_us, controls, mode, flags)
@@ -162,7 +166,7 @@ class ControlLoop:
         link = self.link
         last_hello = 0.0
         # lockstep: busy-poll briefly, the reply chain is the bottleneck; real time: sleep until the sample
-        spin = 0.001 if self.core.lockstep else 0.0
+        spin = 0.001 if self.lockstep else 0.0
         while not self.stop and not self.sim_finished:
             msgs = link.recv(0.02, spin=spin)
             now = time.monotonic()
@@ -186,9 +190,9 @@ class ControlLoop:
         if self._last_sensor_wall is None:
             return
         waited = now - self._last_sensor_wall
-        to = core.params.get("FS_SENS_TO")
+        to = core.sensor_timeout_s()
         if waited > to:
-            if core.lockstep:  # the simulator owns time: a wall-clock stall is reported, never acted on
+            if self.lockstep:  # the simulator owns time: a wall-clock stall is reported, never acted on
                 if not self._stall_reported:
                     self.say(f"no sensor data for {waited:.2f} s (lockstep: reported only)")
                     self._stall_reported = True

@@ -59,7 +59,7 @@ def measure(n: int) -> dict:
         else:  # queued without the warm-up: the boundary computes the stability limit itself
             from autopilot.core import Pending
 
-            core.commands.put(Pending("param_set", {"name": "SAC_KP", "value": kp}, "bench"))
+            core.bus.put(Pending("param_set", {"name": "SAC_KP", "value": kp}, "bench"))
             cold.append(step(core, clock))
     med = statistics.median
     return {"plain_us": med(plain) * 1e6, "warm_us": med(warm) * 1e6, "cold_us": med(cold) * 1e6}

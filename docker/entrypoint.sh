@@ -2,7 +2,9 @@
 # The image's entry point: one image, every role (see docs/docker.md).
 #
 #   entrypoint simulator [EXTRA vtav sim ARGS]        the physics, real time, until stopped
-#   entrypoint autopilot [EXTRA vtav autopilot ARGS]  the autopilot, real time, zenoh + MAVLink GCS link
+#   entrypoint autopilot [EXTRA vtav autopilot ARGS]  the autopilot, real time, zenoh + MAVLink GCS link; its
+#                                                     --rate and --kinematics are the scenario's, as the
+#                                                     simulator reads them (vtav sim --print-run-settings)
 #   entrypoint gcs COMMAND [ARGS]                     `vtav gcs COMMAND --connect $VTAV_GCS_CONNECT ...`
 #   entrypoint healthcheck simulator|autopilot        exit 0 when that role is healthy (compose healthcheck)
 #   entrypoint COMMAND [ARGS]                         anything else: run it (`vtav ...`, `bash`, `python`)
@@ -64,6 +66,11 @@ simulator|sim)
     exec "$@"
     ;;
 autopilot)
+    # the control rate and the kinematics the simulator of this scenario runs with (a bad scenario stops here)
+    if ! run_settings=$(vtav sim --scenario "$scenario" --print-run-settings); then
+        echo "entrypoint: the scenario '$scenario' was refused (above)" >&2
+        exit 2
+    fi
     mkdir -p "$(dirname "$params_file")"
     extra=""
     for p in ${VTAV_PARAMS:-}; do extra="$extra --param $p"; done
@@ -74,7 +81,7 @@ autopilot)
         --gcs-link "${VTAV_GCS_LINK:-udpout:${VTAV_GCS_HOST:-host.docker.internal}:$gcs_port}" \
         --vehicle-id "${VTAV_VEHICLE_ID:-v$inst}" \
         --params-file "$params_file" \
-        --health-file "$health" $extra ${VTAV_AUTOPILOT_ARGS:-} "$@"
+        --health-file "$health" $run_settings $extra ${VTAV_AUTOPILOT_ARGS:-} "$@"
     if logs_on; then set -- "$@" --log-dir "$(log_dir autopilot)"; fi
     rm -f "$health"
     echo "entrypoint: $*"

@@ -12,6 +12,7 @@ import math
 import os
 import sys
 
+from protocols.kinds import ControllerKind
 from protocols.zenoh_session import DEFAULT_CONNECT, EndpointError
 
 S = argparse.SUPPRESS
@@ -59,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     add("arm", "arm (refused, with the reason, when a pre-arm check fails)")
     add("disarm", "disarm")
     c = add("controller", "select the attitude law")
-    c.add_argument("kind", choices=("sac", "pid"))
+    c.add_argument("kind", choices=ControllerKind.names())
     add("reset-adaptation", "reset the adaptive controller's state (K back to K(0))")
     r = add("record", "record telemetry to FILE (.csv or .jsonl)")
     r.add_argument("file")

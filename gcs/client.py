@@ -11,6 +11,7 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 from protocols import zenoh_keys as zk
+from protocols.kinds import CONTROLLER_KINDS
 from protocols.zenoh_session import DEFAULT_CONNECT, open_session
 
 
@@ -206,8 +207,8 @@ class Client:
         return self.command("disarm")
 
     def controller(self, kind: str) -> Any:
-        if kind not in zk.CONTROLLER_KINDS:
-            raise Refused(f"controller {kind!r} is not known; accepted: {', '.join(zk.CONTROLLER_KINDS)}")
+        if kind not in CONTROLLER_KINDS:
+            raise Refused(f"controller {kind!r} is not known; accepted: {', '.join(CONTROLLER_KINDS)}")
         return self.command("controller", kind=kind)
 
     def reset_adaptation(self) -> Any:

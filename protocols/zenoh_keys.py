@@ -16,6 +16,8 @@ from collections.abc import Mapping
 from typing import Any
 
 from protocols.channels import SETPOINT_MAX_TILT_RAD  # the autopilot refuses setpoints beyond this
+from protocols.kinds import CONTROLLER_KINDS  # the kinds of the controller command
+from protocols.param_values import ParamValueError, check_param
 
 SCHEMA_VERSION = 1
 PREFIX = "vtav"
@@ -28,7 +30,6 @@ COMMANDS: dict[str, tuple[str, ...]] = {  # command -> its accepted arguments
     "controller": ("kind",),
     "reset_adaptation": (),
 }
-CONTROLLER_KINDS = ("sac", "pid")
 PARAM_OPS = ("list", "get", "set")
 
 #: Telemetry fields in payload (and CSV column) order: name, unit, meaning. Angles in the paper's frame.
@@ -331,21 +332,10 @@ def param_meta(definition: Any, value: float | int) -> dict[str, Any]:
 def check_param_value(meta: Mapping[str, Any], value: object) -> float | int:
     """``value`` converted to the type in ``meta`` (a param reply entry), or PayloadError saying why.
 
-    The GCS's check before it sends; the autopilot checks again (autopilot.params.check_value).
+    The GCS's check before it sends; the autopilot checks again (autopilot.params.check_value). Both are
+    :func:`protocols.param_values.check_param`, so they refuse the same values with the same words.
     """
-    name, typ, lo, hi = meta["name"], meta["type"], meta["min"], meta["max"]
-    accepted = f"{lo:g} .. {hi:g} ({typ})"
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise PayloadError(f"{name}: {value!r} is not a number; accepted: {accepted}")
-    x = float(value)
-    if not math.isfinite(x):
-        raise PayloadError(f"{name}: {x!r} is not finite; accepted: {accepted}")
-    if typ == "int":
-        if x != math.floor(x):
-            raise PayloadError(f"{name}: {x:g} is not a whole number; accepted: {accepted}")
-        out: float | int = int(x)
-    else:
-        out = x
-    if not lo <= out <= hi:
-        raise PayloadError(f"{name}: {out:g} is out of range; accepted: {accepted}")
-    return out
+    try:
+        return check_param(meta["name"], meta["type"], meta["min"], meta["max"], value)
+    except ParamValueError as e:
+        raise PayloadError(str(e)) from None

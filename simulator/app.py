@@ -17,18 +17,13 @@ from protocols import hil
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, SIM_PORT_BASE, SIMULATOR_COMPONENT_ID, Instance
 from protocols.columnlog import ColumnLog
 from protocols.frames import euler_paper_to_ned, euler_to_quat, quat_paper_to_ned, vec_paper_to_ned
+from protocols.kinds import ControllerKind, ExitCode, ExitReason, Kinematics, SimOutcome
 from protocols.mavlink_link import MavlinkLink, PortInUse, TlogWriter, load_signing_key
 from simulator import config as simconfig
+from simulator.config import LOG_COLUMNS
 from simulator.integrate import advance
 from simulator.sensors import SensorSuite, truth_euler_paper
 from simulator.vehicle import EULER, POS, QUAT, RATES, ROTOR, VEL, initial_state
-
-LOG_COLUMNS = (
-    ["t_s", "phase", "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "qw", "qx", "qy", "qz",
-     "p_rad_s", "q_rad_s", "r_rad_s", "roll_rad", "pitch_rad", "yaw_rad", "rotor0_rad_s", "rotor1_rad_s",
-     "rotor2_rad_s", "cmd0_rad_s", "cmd1_rad_s", "cmd2_rad_s", "tilt1_rad", "tilt2_rad", "saturated",
-     "tilt_acos_r33"]
-)
 
 
 def _pack_msg(link, msg) -> bytes:
@@ -38,7 +33,7 @@ def _pack_msg(link, msg) -> bytes:
 class StopRun(Exception):
     """The run ended early; ``reason`` says why."""
 
-    def __init__(self, reason: str, code: int) -> None:
+    def __init__(self, reason: str, code: ExitCode) -> None:
         super().__init__(reason)
         self.reason, self.code = reason, code
 
@@ -68,7 +63,7 @@ class Simulator:
         self.clamp = hil.ClampCounter()
         self.counters = {"resends": 0, "late_replies": 0, "nonfinite_controls": 0, "stale_events": 0,
                          "steps": 0, "new_sessions": 0}
-        self._paper = self.vp.kinematics == "paper"
+        self._paper = self.vp.kinematics == Kinematics.PAPER
         self._disturbed = False
         self._reset_vehicle(full=True)
         self.u = np.zeros(8)
@@ -181,11 +176,11 @@ class Simulator:
         self.flight_k += 1
         if not math.isfinite(x.sum()):  # NaN and inf propagate through the sum
             bad = [LOG_COLUMNS[2 + i] for i in range(len(x)) if not math.isfinite(x[i])]
-            raise StopRun(f"state not finite ({', '.join(bad[:4])})", 3)
+            raise StopRun(f"state not finite ({', '.join(bad[:4])})", ExitCode.DIVERGED)
         if self._paper:
             big = max(abs(x[EULER]), abs(x[EULER + 1]), abs(x[EULER + 2]))
             if big > self.cfg.max_angle_rad:
-                raise StopRun(f"angle beyond {self.cfg.max_angle_rad:g} rad ({big:.4g})", 3)
+                raise StopRun(f"angle beyond {self.cfg.max_angle_rad:g} rad ({big:.4g})", ExitCode.DIVERGED)
 
     def _snapshot(self) -> tuple | None:
         """What the log row of this step needs: (t_s, phase, x_k, u_k); written after the next send."""
@@ -264,8 +259,8 @@ class Simulator:
                 self.say(f"still waiting for an autopilot on {self.link.url} ({now - t0:.0f} s)")
                 last_say = now
             if timeout_s > 0 and now - t0 > timeout_s:
-                raise StopRun(f"no autopilot appeared within {timeout_s:g} s", 4)
-        raise StopRun("stopped while waiting for an autopilot", 0)
+                raise StopRun(f"no autopilot appeared within {timeout_s:g} s", ExitCode.NO_AUTOPILOT)
+        raise StopRun("stopped while waiting for an autopilot", ExitCode.OK)
 
     def _start(self) -> None:
         self.k = 1
@@ -300,7 +295,8 @@ class Simulator:
                     if self._stop:
                         return
                     if waited >= give_up_s:
-                        raise StopRun(f"the autopilot stopped answering (no reply for {give_up_s:g} s)", 5)
+                        raise StopRun(f"the autopilot stopped answering (no reply for {give_up_s:g} s)",
+                                      ExitCode.AUTOPILOT_LOST)
                     self.counters["resends"] += 1
                     if self.counters["resends"] <= 5 or self.counters["resends"] % 100 == 0:
                         self.say(f"no reply to step {self.k} after {waited:.2f} s, resending "
@@ -417,7 +413,7 @@ def port_in_use_hint(port: int) -> str:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="vtav sim", description="The vehicle's physics process (MAVLink over UDP).")
     ap.add_argument("--scenario", default="hover", help="scenario name or TOML file (its [simulator] table)")
-    ap.add_argument("--controller", choices=("sac", "pid"), default="sac",
+    ap.add_argument("--controller", choices=ControllerKind.names(), default=ControllerKind.SAC.value,
                     help="which of the scenario's durations to run")
     ap.add_argument("--duration", type=float, default=None, help="seconds of flight after release (0: forever)")
     ap.add_argument("--seed", type=int, default=1, help="sensor noise seed")
@@ -426,8 +422,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--listen", default=None, help="connection string (default udpin:127.0.0.1:4560+instance)")
     ap.add_argument("--rate", type=float, default=None,
                     help="sensor rate in Hz (the control rate); the physics rate follows when it equalled it")
-    ap.add_argument("--kinematics", choices=("paper", "quaternion"), default=None,
+    ap.add_argument("--kinematics", choices=Kinematics.names(), default=None,
                     help="override the scenario's attitude kinematics")
+    ap.add_argument("--print-run-settings", action="store_true",
+                    help="print the autopilot's options for this run (--rate R --kinematics K) and exit")
     ap.add_argument("--no-truth", action="store_true", help="send no ground truth, only sensors")
     ap.add_argument("--hold-on-new-session", action="store_true",
                     help="go back into the hold phase when a new autopilot session appears")
@@ -451,10 +449,13 @@ def main(argv: list[str] | None = None) -> int:
         if args.rate is not None:
             simconfig.set_sensor_rate(cfg, args.rate)
         if args.kinematics is not None:
-            cfg.kinematics = cfg.vehicle.kinematics = args.kinematics
+            cfg.kinematics = cfg.vehicle.kinematics = Kinematics(args.kinematics)
     except (ValueError, FileNotFoundError) as e:
         print(f"vtav sim: {e}", file=sys.stderr)
-        return 2
+        return ExitCode.REFUSED
+    if args.print_run_settings:  # what an autopilot started on its own must be given (docker/entrypoint.sh)
+        print(" ".join(cfg.run_settings.as_args()))
+        return ExitCode.OK
     if args.no_truth:
         cfg.truth = False
     if args.hold_on_new_session:
@@ -464,7 +465,7 @@ def main(argv: list[str] | None = None) -> int:
         key = load_signing_key(args.signing_key) if args.signing_key else None
     except (OSError, ValueError) as e:
         print(f"vtav sim: {e}", file=sys.stderr)
-        return 2
+        return ExitCode.REFUSED
     log_dir = Path(args.log_dir) if args.log_dir else None
     if log_dir:
         log_dir.mkdir(parents=True, exist_ok=True)
@@ -475,26 +476,27 @@ def main(argv: list[str] | None = None) -> int:
                         quiet=args.quiet, progress=args.progress, signing_key=key)
     except PortInUse as e:  # the port is another simulator's: sharing it would steal that one's autopilot
         print(f"vtav sim: {port_in_use_hint(e.port)}", file=sys.stderr)
-        return 2
+        return ExitCode.REFUSED
     except OSError as e:
         print(f"vtav sim: {e}", file=sys.stderr)
-        return 2
+        return ExitCode.REFUSED
 
     def _stop(signum, frame):
         sim._stop = True
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
-    outcome, reason, code = "completed", f"ran {sim.duration_s:g} s", 0
+    outcome, reason, code = SimOutcome.COMPLETED, f"ran {sim.duration_s:g} s", ExitCode.OK
     try:
         if args.mode == "lockstep":
             sim.run_lockstep(args.wait, args.give_up)
         else:
             sim.run_realtime(args.wait)
         if sim._stop:
-            outcome, reason = "stopped", "stopped by signal"
+            outcome, reason = SimOutcome.STOPPED, ExitReason.STOPPED_BY_SIGNAL
     except StopRun as e:
-        outcome, reason, code = ("stopped" if e.code == 0 else "aborted"), e.reason, e.code
+        outcome = SimOutcome.STOPPED if e.code == ExitCode.OK else SimOutcome.ABORTED
+        reason, code = e.reason, e.code
         sim.say(f"run ended: {e.reason}")
     finally:
         res = sim.result(outcome, reason)

@@ -1,4 +1,5 @@
-"""The simulator's section of a scenario file (``[simulator]``): parsed, validated, with named errors."""
+"""The simulator's section of a scenario file (``[simulator]``): parsed, validated, with named errors; and the
+columns of the simulator's log (``simulator.csv``), which the scenario runner reads too."""
 
 from __future__ import annotations
 
@@ -6,11 +7,22 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from protocols.kinds import ControllerKind, Kinematics
+from protocols.run_settings import DEFAULT_KINEMATICS, DEFAULT_RATE_HZ, RATE_RANGE_HZ, RunSettings
+from protocols.run_settings import parse as parse_run_settings
 from protocols.schema import ConfigError, Section, read_section
 from simulator.sensors import SensorConfig
 from simulator.vehicle import VehicleParams
 
 OMEGA_TRIM_NOMINAL = math.sqrt(4.5 * 9.81 / 1.5)
+
+#: The columns of ``simulator.csv`` (and of the raw rows of ``simulator.bin`` while it runs), in order.
+LOG_COLUMNS = (
+    ["t_s", "phase", "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "qw", "qx", "qy", "qz",
+     "p_rad_s", "q_rad_s", "r_rad_s", "roll_rad", "pitch_rad", "yaw_rad", "rotor0_rad_s", "rotor1_rad_s",
+     "rotor2_rad_s", "cmd0_rad_s", "cmd1_rad_s", "cmd2_rad_s", "tilt1_rad", "tilt2_rad", "saturated",
+     "tilt_acos_r33"]
+)
 
 
 @dataclass
@@ -25,15 +37,15 @@ class InitialState:
 
 @dataclass
 class SimConfig:
-    kinematics: str = "quaternion"
-    sensor_rate_hz: float = 1000.0
+    kinematics: Kinematics = DEFAULT_KINEMATICS
+    sensor_rate_hz: float = DEFAULT_RATE_HZ
     physics_rate_hz: float = 1000.0
     start_altitude_m: float = 50.0
     ground: bool = True
     hold_s: float = 2.0
     hold_on_new_session: bool = False
     truth: bool = True
-    duration_s: dict = field(default_factory=lambda: {"sac": 10.0, "pid": 10.0})
+    duration_s: dict = field(default_factory=lambda: {k: 10.0 for k in ControllerKind})
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     initial: InitialState = field(default_factory=InitialState)
     sensors: SensorConfig = field(default_factory=SensorConfig)
@@ -51,6 +63,11 @@ class SimConfig:
 
     def duration_for(self, controller: str) -> float:
         return self.duration_s.get(controller, max(self.duration_s.values()))
+
+    @property
+    def run_settings(self) -> RunSettings:
+        """The rate and the kinematics the autopilot must be given for this configuration."""
+        return RunSettings(rate_hz=self.sensor_rate_hz, kinematics=self.kinematics)
 
 
 def check_rates(physics_rate_hz: float, sensor_rate_hz: float, gps_rate_hz: float, source: str = "") -> None:
@@ -70,8 +87,8 @@ def parse(data: dict | None, source: str) -> SimConfig:
     """Build a SimConfig from the ``[simulator]`` table; raises ConfigError naming file, key and what is accepted."""
     s = Section(data, source, "simulator")
     c = SimConfig(source=source)
-    c.kinematics = s.choice("kinematics", c.kinematics, ("quaternion", "paper"))
-    c.sensor_rate_hz = s.number("sensor_rate_hz", c.sensor_rate_hz, 1.0, 20000.0)
+    run = parse_run_settings(s)  # kinematics, sensor_rate_hz: what the autopilot is given too
+    c.kinematics, c.sensor_rate_hz = run.kinematics, run.rate_hz
     c.physics_rate_hz = s.number("physics_rate_hz", c.sensor_rate_hz, 1.0, 100000.0)
     c.start_altitude_m = s.number("start_altitude_m", c.start_altitude_m, -400.0, 20000.0)
     c.ground = s.boolean("ground", c.ground)
@@ -79,8 +96,7 @@ def parse(data: dict | None, source: str) -> SimConfig:
     c.hold_on_new_session = s.boolean("hold_on_new_session", c.hold_on_new_session)
     c.truth = s.boolean("truth", c.truth)
     d = s.sub("duration_s")
-    c.duration_s = {"sac": d.number("sac", 10.0, 0.0, 1e6),
-                    "pid": d.number("pid", 10.0, 0.0, 1e6)}
+    c.duration_s = {k: d.number(k.value, 10.0, 0.0, 1e6) for k in ControllerKind}
     d.finish()
 
     v = s.sub("vehicle")
@@ -155,8 +171,9 @@ def load(path: str | Path) -> SimConfig:
 
 def set_sensor_rate(c: SimConfig, rate_hz: float) -> None:
     """Change the sensor (and control) rate; the physics rate follows when it was equal to it."""
-    if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 20000.0):
-        raise ConfigError(c.source, "--rate", rate_hz, "a rate in [1 .. 20000] Hz")
+    lo, hi = RATE_RANGE_HZ
+    if not (math.isfinite(rate_hz) and lo <= rate_hz <= hi):
+        raise ConfigError(c.source, "--rate", rate_hz, f"a rate in [{lo:g} .. {hi:g}] Hz")
     if c.physics_rate_hz == c.sensor_rate_hz or c.physics_rate_hz < rate_hz:
         c.physics_rate_hz = rate_hz
     c.sensor_rate_hz = rate_hz

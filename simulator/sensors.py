@@ -14,10 +14,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from protocols.frames import vec_ned_to_paper, vec_paper_to_ned
+from protocols.geo import geodetic_from_ne
 from simulator.jit import njit
 from simulator.vehicle import EULER, P_G, P_KIN, RATES, VEL, rotation_columns, specific_force_body
 
-EARTH_RADIUS_M = 6378137.0
 # noise vector layout drawn per step: accel white (0:3), gyro white (3:6), gyro walk (6:9), accel walk
 # (9:12), mag white (12:15), baro (15)
 N_NOISE = 16
@@ -132,8 +132,7 @@ class SensorSuite:
         """lat, lon (deg), altitude AMSL (m) of the paper-frame position (x north, y west, z up)."""
         c = self.cfg
         north, east, _ = vec_paper_to_ned(x[0], x[1], x[2])
-        lat = c.home_lat_deg + math.degrees(north / EARTH_RADIUS_M)
-        lon = c.home_lon_deg + math.degrees(east / (EARTH_RADIUS_M * math.cos(math.radians(c.home_lat_deg))))
+        lat, lon = geodetic_from_ne(c.home_lat_deg, c.home_lon_deg, north, east)
         return lat, lon, c.home_alt_amsl_m + x[2]
 
     def gps(self, x) -> tuple[float, float, float, tuple[float, float, float]]:

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from protocols.kinds import Kinematics
 from simulator.actuators import effective_command, fan_thrust, lag_rate, saturate
 from simulator.jit import njit
 
@@ -53,7 +54,7 @@ class VehicleParams:
     gravity_m_s2: float = 9.81
     lag_rad_s: float = 0.0  # 0: no lag; else the bandwidth lambda of lambda/(s + lambda)
     drag_kg_s: float = 0.0  # linear aerodynamic drag, 0 in the paper
-    kinematics: str = "quaternion"  # or "paper": Euler-angle rates taken as body rates
+    kinematics: Kinematics = Kinematics.QUATERNION  # or PAPER: Euler-angle rates taken as body rates
     clip_command: bool = False  # clip the command to [0, Omega] before the lag too
     extra: dict = field(default_factory=dict)
 
@@ -64,7 +65,7 @@ class VehicleParams:
         p[P_ALPHA : P_ALPHA + 3] = self.alpha
         p[P_OMEGA_MAX], p[P_JD], p[P_G] = self.omega_max_rad_s, self.rotor_inertia, self.gravity_m_s2
         p[P_LAG], p[P_DRAG] = self.lag_rad_s, self.drag_kg_s
-        p[P_KIN] = KIN_PAPER if self.kinematics == "paper" else KIN_QUATERNION
+        p[P_KIN] = KIN_PAPER if self.kinematics == Kinematics.PAPER else KIN_QUATERNION
         p[P_CLIP] = 1.0 if self.clip_command else 0.0
         return p
 

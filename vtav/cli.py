@@ -9,6 +9,8 @@ from pathlib import Path
 
 
 def _scenario(argv: list[str]) -> int:
+    from protocols.kinds import ControllerKind, EstimatorMode, Kinematics
+
     ap = argparse.ArgumentParser(prog="vtav scenario", description="Run the paper's scenarios in lockstep.")
     sub = ap.add_subparsers(dest="cmd", required=True)
     sub.add_parser("list", help="the scenarios, one line each")
@@ -16,12 +18,12 @@ def _scenario(argv: list[str]) -> int:
         p = sub.add_parser(name, help="run one controller" if name == "run" else "run both and draw them side by side")
         p.add_argument("name", help="scenario name or TOML file")
         if name == "run":
-            p.add_argument("--controller", choices=("sac", "pid"), default=None)
-        p.add_argument("--estimator", choices=("imu", "truth"), default=None)
+            p.add_argument("--controller", choices=ControllerKind.names(), default=None)
+        p.add_argument("--estimator", choices=EstimatorMode.names(), default=None)
         p.add_argument("--rate", type=float, default=None, help="control rate in Hz (= the sensor rate)")
         p.add_argument("--duration", type=float, default=None, help="seconds after release")
         p.add_argument("--seed", type=int, default=1)
-        p.add_argument("--kinematics", choices=("paper", "quaternion"), default=None,
+        p.add_argument("--kinematics", choices=Kinematics.names(), default=None,
                        help="override the scenario's: the paper's simplification or rigid-body quaternions")
         p.add_argument("--out", default=None, help="output folder (default runs/NAME-CONTROLLER-ESTIMATOR)")
         p.add_argument("--quiet", action="store_true", help="no progress line")
@@ -48,7 +50,7 @@ def _scenario(argv: list[str]) -> int:
             _report(m)
             return 0
         results = []
-        for c in ("sac", "pid"):
+        for c in ControllerKind:
             out = Path(a.out) / c if a.out else None
             results.append(run(RunSpec(a.name, c, a.estimator, a.rate, a.duration, a.seed, out,
                                        progress=not a.quiet, kinematics=a.kinematics)))

@@ -6,14 +6,15 @@ from typing import Any, Protocol
 
 from autopilot.control.pid import PidAxis
 from autopilot.control.sac import SacAxis
+from protocols.kinds import CONTROLLER_KINDS, ControllerKind
 
-KINDS: tuple[str, ...] = ("sac", "pid")
+KINDS: tuple[ControllerKind, ...] = CONTROLLER_KINDS  # in the order of CTL_TYPE
 
 
 class AxisController(Protocol):
     """What every one-axis law provides (:class:`SacAxis`, :class:`PidAxis`)."""
 
-    kind: str
+    kind: ControllerKind
 
     def update(
         self,
@@ -43,7 +44,7 @@ class AxisController(Protocol):
     def gains(self) -> dict[str, float]: ...
 
 
-_AXIS_CLASSES: dict[str, type] = {"sac": SacAxis, "pid": PidAxis}
+_AXIS_CLASSES: dict[str, type] = {ControllerKind.SAC: SacAxis, ControllerKind.PID: PidAxis}
 
 
 class AttitudeController:
@@ -59,9 +60,11 @@ class AttitudeController:
 
     __slots__ = ("kind", "_roll", "_pitch", "_roll_update", "_pitch_update")
 
-    def __init__(self, kind: str, axes: tuple[AxisController, AxisController]) -> None:
+    def __init__(self, kind: ControllerKind | str, axes: tuple[AxisController, AxisController]) -> None:
         if kind not in _AXIS_CLASSES:
-            raise ValueError(f"kind: {kind!r} is not accepted; accepted: {', '.join(map(repr, KINDS))}")
+            accepted = ", ".join(map(repr, ControllerKind.names()))
+            raise ValueError(f"kind: {kind!r} is not accepted; accepted: {accepted}")
+        kind = ControllerKind(kind)
         if len(axes) != 2:
             raise ValueError(f"axes: {len(axes)} axes given; accepted: (roll, pitch)")
         roll, pitch = axes
@@ -70,7 +73,7 @@ class AttitudeController:
             if not isinstance(axis, cls):
                 raise ValueError(
                     f"axes: the {name} axis is a {type(axis).__name__}; "
-                    f"accepted for kind {kind!r}: {cls.__name__}"
+                    f"accepted for kind {kind.value!r}: {cls.__name__}"
                 )
         if roll is pitch:
             raise ValueError("axes: roll and pitch are the same object; accepted: two distinct axes")

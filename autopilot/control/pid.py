@@ -22,6 +22,7 @@ import math
 from typing import Any
 
 from autopilot.control.sac import START_ABS_TOL, START_REL_TOL, back_calculate_integral, check_dt, check_gain
+from protocols.kinds import ControllerKind
 
 #: Table 2 of the paper (the comparison PID uses the filter's gains).
 PID_DEFAULTS: dict[str, float] = {"kp": 5.0, "ki": 0.5, "kd": 0.5}
@@ -40,7 +41,7 @@ class PidAxis:
 
     __slots__ = ("_kp", "_ki", "_kd", "_integral", "_dt", "_e", "_edot", "_used_integral", "_v")
 
-    kind = "pid"
+    kind = ControllerKind.PID
 
     def __init__(self, kp: float = 5.0, ki: float = 0.5, kd: float = 0.5) -> None:
         self._kp = check_gain("kp", kp)

@@ -48,6 +48,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from protocols.kinds import ControllerKind
+
 
 def check_gain(name: str, value: object, *, allow_inf: bool = False, positive: bool = False) -> float:
     """Return ``value`` as a float after checking it is a real number, non-negative and finite.
@@ -265,7 +267,7 @@ class SacAxis:
         "_bound_active",
     )
 
-    kind = "sac"
+    kind = ControllerKind.SAC
 
     def __init__(
         self,

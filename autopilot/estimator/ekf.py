@@ -7,7 +7,8 @@ at the sensor rate with plain floats; the error-state covariance is propagated e
 samples from accumulated delta-angle / delta-velocity; measurement updates (GPS velocity and position at
 10 Hz, magnetometer heading, baro height, and while held: gravity, zero velocity and zero rate) use numpy.
 
-Attitude error state: under ``kinematics='rigid'`` a rotation vector in the world frame,
+Attitude error state: under ``kinematics='quaternion'`` (rigid-body kinematics, the simulator's name; the
+earlier ``'rigid'`` is accepted for it) a rotation vector in the world frame,
 ``R_true = exp([dtheta]x) R`` (x, y are tilt, z is heading); under ``kinematics='paper'`` additive errors of
 the unwrapped ZYX Euler angles, whose rates are the bias-corrected gyro (the paper's simplification).
 """
@@ -21,9 +22,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from protocols.frames import euler_to_quat, quat_to_euler  # noqa: F401  (re-exported)
+from protocols.kinds import KINEMATICS, Kinematics
 
 G_MPS2 = 9.81  # gravity, m/s^2, along +z of NED
-KINEMATICS = ("rigid", "paper")
+_KINEMATICS_ALIASES = {"rigid": Kinematics.QUATERNION}  # the estimator's earlier name of the rigid body
 MAX_DT_S = 0.05  # a longer gap between IMU samples is propagated as this much
 _HIST_LEN = 64  # covariance steps of (t, v, p) kept to fuse GPS samples stamped in the past
 
@@ -96,8 +98,10 @@ class AttitudeEkf:
 
     Parameters
     ----------
-    kinematics : {'rigid', 'paper'}
-        Quaternion kinematics, or the paper's Euler angles integrated from the rates (carried unwrapped).
+    kinematics : {'quaternion', 'paper'}
+        Quaternion (rigid-body) kinematics, or the paper's Euler angles integrated from the rates (carried
+        unwrapped); :class:`protocols.kinds.Kinematics`, as the simulator's. ``'rigid'`` is taken as
+        ``'quaternion'``.
     gyro_noise : float
         Gyro white noise density, rad/s/sqrt(Hz) (per-sample std = density * sqrt(rate)).
     accel_noise : float
@@ -138,7 +142,7 @@ class AttitudeEkf:
 
     def __init__(
         self,
-        kinematics: str = "rigid",
+        kinematics: Kinematics | str = Kinematics.QUATERNION,
         gyro_noise: float = 3.4e-4,
         accel_noise: float = 4e-3,
         gyro_bias_rw: float = 3.9e-5,
@@ -162,7 +166,8 @@ class AttitudeEkf:
         align_yaw_std: float = 0.05,
         align_bias_std: float = 1e-3,
     ) -> None:
-        if kinematics not in KINEMATICS:
+        kin = _KINEMATICS_ALIASES.get(kinematics, kinematics) if isinstance(kinematics, str) else kinematics
+        if kin not in KINEMATICS:
             raise ValueError(f"kinematics {kinematics!r}: accepted {', '.join(KINEMATICS)}")
         if int(cov_decimation) != cov_decimation or cov_decimation < 1:
             raise ValueError(f"cov_decimation {cov_decimation!r}: must be an integer >= 1")
@@ -171,8 +176,8 @@ class AttitudeEkf:
                           ("baro_std", baro_std), ("innovation_gate", innovation_gate)):
             if not (math.isfinite(val) and val > 0.0):
                 raise ValueError(f"{name} {val!r}: must be finite and > 0")
-        self.kinematics = kinematics
-        self._rigid = kinematics == "rigid"
+        self.kinematics = Kinematics(kin)
+        self._rigid = self.kinematics is Kinematics.QUATERNION
         self._gyro_noise = float(gyro_noise)
         self._accel_noise = float(accel_noise)
         self._gps_vel_var = float(gps_vel_std) ** 2

@@ -6,8 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from autopilot.params.store import format_number
+from autopilot.config import SCENARIO_PARAMS, toml_text
 from autopilot.params.table import GROUPS, PARAMS, ParamDef
+from protocols.param_values import format_number
 
 #: Where ``main()`` writes the page: ``docs/parameters.md`` at the repository root.
 DOCS_PATH = Path(__file__).resolve().parents[2] / "docs" / "parameters.md"
@@ -21,9 +22,7 @@ RULES = """
 At start the values are assembled in layers, each over the one before:
 
 1. the declared defaults (the table above);
-2. the scenario's `[autopilot.params]`, and the scenario keys that choose a parameter's value:
-   `controller` (`CTL_TYPE`), `estimator` (`EST_MODE`), `arm = "auto"` (`COM_AUTO_ARM = 1`); a scenario
-   that writes both forms with different values is refused;
+2. the scenario's `[autopilot.params]`, and the scenario keys that choose a parameter's value (below);
 3. the saved operator changes (`--params-file`; `vtav sitl` keeps them in `LOG_DIR/params.json`, docker
    compose in its `params` volume);
 4. the session: `--param NAME=VALUE` (and `VTAV_PARAMS` in docker compose, which becomes `--param`), and
@@ -31,6 +30,15 @@ At start the values are assembled in layers, each over the one before:
 
 So a value an operator set at run time wins over the scenario's on the next start, and a `--param` wins
 over both for the session it is given to.
+
+## Scenario keys that are parameters
+
+A few keys of a scenario's `[autopilot]` table choose the value of a parameter: one setting, two spellings.
+Whichever the file writes, both are the same value in the scenario's layer: the key sets the parameter, a
+parameter written alone in `[autopilot.params]` sets the key (to the first value listed for it), and a file
+that writes both with different values is refused, naming both.
+
+{scenario_keys}
 
 ## Saved parameters
 
@@ -60,6 +68,15 @@ be accepted, and the previous values stay in force. With the PID flying, SAC val
 accepted, and a switch to the SAC is then refused with the reason. The `EST_*` parameters change only
 while disarmed (the estimator restarts with them).
 """
+
+
+def _scenario_keys() -> str:
+    """The table of the scenario keys that are parameters (autopilot.config.SCENARIO_PARAMS)."""
+    rows = ["| scenario key (`[autopilot]`) | parameter | values |", "|---|---|---|"]
+    for sp in SCENARIO_PARAMS:
+        values = ", ".join(f"`{toml_text(k)}` = {v}" for k, v in sp.values.items())
+        rows.append(f"| {sp.key} | `{sp.param}` | {_cell(values)} |")  # plain: "| `" starts a parameter row
+    return "\n".join(rows)
 
 
 def _cell(text: str) -> str:
@@ -114,7 +131,7 @@ def render_markdown(table: tuple[ParamDef, ...] = PARAMS) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     lines += [_row(p) for p in table]
-    return "\n".join(lines) + "\n" + RULES
+    return "\n".join(lines) + "\n" + RULES.replace("{scenario_keys}", _scenario_keys())
 
 
 def main(argv: list[str] | None = None) -> int:

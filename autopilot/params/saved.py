@@ -4,8 +4,8 @@ and saved parameters apart.
 The values in force at start come in layers, each over the one before:
 
 1. the declared defaults (:data:`~autopilot.params.table.PARAMS`);
-2. the scenario's ``[autopilot.params]`` (and the scenario keys that choose ``CTL_TYPE``, ``EST_MODE``,
-   ``COM_AUTO_ARM``);
+2. the scenario's ``[autopilot.params]`` (and the scenario keys that are parameters:
+   :data:`autopilot.config.SCENARIO_PARAMS`, ``controller`` for ``CTL_TYPE`` and the like);
 3. the saved operator changes (this module's file);
 4. the session's ``--param NAME=VALUE`` and ``VTAV_PARAMS``, never saved.
 

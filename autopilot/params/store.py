@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import difflib
-import math
-import numbers
 import threading
 from collections.abc import Callable, Iterator, Mapping
 from typing import Any, NamedTuple
 
 from autopilot.params.table import BY_NAME, PARAMS, ParamDef
+from protocols import param_values
+from protocols.param_values import ParamValueError, check_param, format_number
+
+__all__ = ["Observer", "ParamEntry", "ParamError", "ParamStore", "accepted_text", "check_value", "format_number"]
 
 Observer = Callable[[str, Any, Any], None]
 
@@ -25,51 +27,22 @@ class ParamEntry(NamedTuple):
     value: float | int
 
 
-def format_number(x: float | int, digits: int = 6) -> str:
-    """Short text for a number in messages and docs (``1e5``, ``0.001``, ``5.4249``), to ``digits`` digits."""
-    if isinstance(x, bool):
-        return repr(x)
-    if isinstance(x, int):
-        return str(x)
-    if math.isinf(x) or math.isnan(x):
-        return repr(x)
-    if x != 0.0 and (abs(x) >= 1e5 or abs(x) < 1e-4):
-        mant, exp = f"{x:.{digits - 1}e}".split("e")
-        mant = mant.rstrip("0").rstrip(".")
-        return f"{mant}e{int(exp)}"
-    return f"{x:.{digits}g}"
-
-
 def accepted_text(p: ParamDef) -> str:
     """The accepted range of a parameter, as used in error messages."""
-    return f"{format_number(p.min)} .. {format_number(p.max)} ({p.type})"
+    return param_values.accepted_text(p.type, p.min, p.max)
 
 
 def check_value(p: ParamDef, value: object) -> float | int:
     """Return ``value`` converted to the parameter's type, or raise :class:`ParamError`.
 
     ``int`` parameters accept only integral numbers (``1`` or ``1.0``); ``float`` parameters accept any
-    finite real number. Booleans and strings are refused; so are values outside ``[min, max]``.
+    finite real number. Booleans and strings are refused; so are values outside ``[min, max]``. The check
+    is :func:`protocols.param_values.check_param`, the one the ground station makes before it sends.
     """
-    shown = (
-        format_number(value)
-        if isinstance(value, int | float) and not isinstance(value, bool)
-        else repr(value)
-    )
-    if isinstance(value, bool) or type(value).__name__ == "bool_" or not isinstance(value, numbers.Real):
-        raise ParamError(f"{p.name}: {shown} is not a number; accepted: {accepted_text(p)}")
-    x = float(value)
-    if not math.isfinite(x):
-        raise ParamError(f"{p.name}: {shown} is not finite; accepted: {accepted_text(p)}")
-    if p.type == "int":
-        if x != math.floor(x):
-            raise ParamError(f"{p.name}: {shown} is not a whole number; accepted: {accepted_text(p)}")
-        out: float | int = int(x)
-    else:
-        out = x
-    if not (p.min <= out <= p.max):
-        raise ParamError(f"{p.name}: {shown} is out of range; accepted: {accepted_text(p)}")
-    return out
+    try:
+        return check_param(p.name, p.type, p.min, p.max, value)
+    except ParamValueError as e:
+        raise ParamError(str(e)) from None
 
 
 class ParamStore:

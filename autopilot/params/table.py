@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from protocols import param_values
+
 #: Group prefixes a parameter name may start with, and what each group is.
 GROUPS: dict[str, str] = {
     "SAC_": "simple adaptive attitude controller (the paper's proposed law)",
@@ -20,7 +22,7 @@ GROUPS: dict[str, str] = {
 }
 
 NAME_MAX_LEN = 16
-TYPES: tuple[str, ...] = ("float", "int")
+TYPES = param_values.TYPES  # float, int: what protocols.param_values checks
 
 
 @dataclass(frozen=True)

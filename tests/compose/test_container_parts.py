@@ -43,7 +43,7 @@ def test_check_healthy_and_each_way_to_fail():
 
 def test_writer_and_checker_command(tmp_path):
     loop = SimpleNamespace(stats=SimpleNamespace(cycles=0), _last_sensor_wall=None)
-    core = SimpleNamespace(armed=False, phase=1)
+    core = SimpleNamespace(latest=SimpleNamespace(armed=False, phase=1))  # the core's latest step record
     path = tmp_path / "h" / "health.json"
     w = health.HealthWriter(path, loop, core, period_s=0.05)
     try:
@@ -67,14 +67,22 @@ def test_writer_and_checker_command(tmp_path):
     assert missing.returncode == 1 and "no health file" in missing.stdout
 
 
-def entry(tmp_path, *args, env=None):
-    """Run the entry point with a `vtav` that prints its arguments, one per line."""
+FAKE_RUN_SETTINGS = "--rate 1000.0 --kinematics quaternion"
+
+
+def entry(tmp_path, *args, env=None, real_sim=False):
+    """Run the entry point with a `vtav` that prints its arguments, one per line; asked for the run settings
+    (`vtav sim ... --print-run-settings`) it answers FAKE_RUN_SETTINGS, or with ``real_sim`` the simulator's."""
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir(exist_ok=True)
     fake = bin_dir / "vtav"
-    fake.write_text('#!/bin/sh\nfor a in "$@"; do echo "$a"; done\n')
+    settings = (f'shift; exec "{sys.executable}" -m simulator "$@"' if real_sim else f"echo {FAKE_RUN_SETTINGS}")
+    fake.write_text('#!/bin/sh\n'
+                    f'case " $* " in " sim "*" --print-run-settings "*) {settings};; esac\n'
+                    'for a in "$@"; do echo "$a"; done\n')
     fake.chmod(0o755)
-    e = {"PATH": f"{bin_dir}:/usr/bin:/bin", "VTAV_DATA": str(tmp_path / "data"), **(env or {})}
+    e = {"PATH": f"{bin_dir}:/usr/bin:/bin", "VTAV_DATA": str(tmp_path / "data"), "PYTHONPATH": str(ROOT),
+         **(env or {})}
     p = subprocess.run(["sh", str(ENTRY), *args], capture_output=True, text=True, env=e, timeout=30)
     return p, p.stdout.splitlines()[1:] if p.stdout.startswith("entrypoint:") else p.stdout.splitlines()
 
@@ -99,11 +107,32 @@ def test_entrypoint_autopilot(tmp_path):
     assert "--gcs-link udpout:qgc.example:14550" in s and "--vehicle-id v0" in s
     assert f"--params-file {tmp_path}/data/params/hover.json" in s
     assert "--param SAC_KP=6 --param SAC_KI=0.4" in s and "--health-file" in s and "--log-dir" not in s
+    assert FAKE_RUN_SETTINGS in s  # the simulator's rate and kinematics of the scenario
     p, argv = entry(tmp_path, "autopilot", env={"VTAV_GCS_LINK": "off", "VTAV_INSTANCE": "2",
                                                 "VTAV_SCENARIO": "/data/my.toml"})
     s = " ".join(argv)
     assert "--gcs-link off" in s and "--zenoh tcp/0.0.0.0:7449" in s and "--vehicle-id v2" in s
     assert f"{tmp_path}/data/params/my.json" in s
+
+
+def test_entrypoint_autopilot_gets_the_rate_and_kinematics_the_simulator_runs_with(tmp_path):
+    scen = tmp_path / "slow.toml"
+    scen.write_text('[simulator]\nsensor_rate_hz = 500\nkinematics = "paper"\n[autopilot]\n')
+    p, argv = entry(tmp_path, "autopilot", env={"VTAV_SCENARIO": str(scen), "VTAV_LOGS": "off"}, real_sim=True)
+    assert p.returncode == 0, p.stderr
+    assert "--rate 500.0 --kinematics paper" in " ".join(argv)
+    p, argv = entry(tmp_path, "autopilot", env={"VTAV_LOGS": "off"}, real_sim=True)
+    assert p.returncode == 0, p.stderr
+    assert "--rate 1000.0 --kinematics quaternion" in " ".join(argv)  # hover
+    # the operator's own arguments come after, so they win (argparse takes the last)
+    p, argv = entry(tmp_path, "autopilot", env={"VTAV_SCENARIO": str(scen), "VTAV_AUTOPILOT_ARGS": "--rate 250"},
+                    real_sim=True)
+    assert [argv[i + 1] for i, a in enumerate(argv) if a == "--rate"] == ["500.0", "250"]
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[simulator]\nkinematics = "euler"\n')
+    p, argv = entry(tmp_path, "autopilot", env={"VTAV_SCENARIO": str(bad)}, real_sim=True)
+    assert p.returncode == 2 and argv == []  # the autopilot is not started
+    assert "simulator.kinematics = 'euler' is not valid" in p.stderr and "was refused" in p.stderr
 
 
 def test_entrypoint_gcs_and_others(tmp_path):

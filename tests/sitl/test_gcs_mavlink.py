@@ -24,7 +24,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from autopilot import gcs_streams as gs
+from autopilot.links import gcs_streams as gs
 from autopilot.params import PARAMS
 from protocols.frames import euler_to_quat, quat_to_euler
 
@@ -185,8 +185,8 @@ def test_in_process_link_answers_even_when_the_loop_does_not_apply(monkeypatch):
     """A real core and link in this process, no control loop: commands time out (FAILED), parameter sets
     beyond the outstanding bound are refused at once, and all are answered; then a stand-in loop applies."""
     from autopilot import config as apconfig
-    from autopilot import gcs_link
     from autopilot.core import Autopilot
+    from autopilot.links import gcs_link
     from autopilot.params import ParamStore
     from protocols.scenarios import resolve_scenario
 

@@ -118,3 +118,16 @@ def test_another_control_rate_runs_both_processes_at_it_and_a_useless_one_is_ref
     p = subprocess.run([sys.executable, "-m", "vtav.cli", "scenario", "run", "nominal", "--rate", "50", "--quiet",
                         "--out", str(tmp_path / "r50")], capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and "the autopilot exited with code 2" in p.stderr and "unstable for K above" in p.stderr
+
+
+def test_a_scenario_at_500_hz_runs_the_autopilot_at_500_hz(tmp_path):
+    """The runner hands the autopilot the rate (and the kinematics) the simulator reads from the scenario."""
+    text = (Path(__file__).resolve().parents[2] / "vtav" / "scenarios" / "nominal.toml").read_text()
+    assert "sensor_rate_hz = 1000" in text and 'kinematics = "paper"' in text
+    scen = tmp_path / "nominal500.toml"
+    scen.write_text(text.replace("sensor_rate_hz = 1000", "sensor_rate_hz = 500"))
+    m = run(RunSpec(str(scen), "sac", "truth", None, 1.0, 1, tmp_path / "out", progress=False))
+    ap = json.loads((tmp_path / "out" / "autopilot.json").read_text())
+    assert ap["rate_hz"] == 500.0 and m["control_rate_hz"] == 500.0 and m["cycles"] == 500 * (2 + 1)
+    log = (tmp_path / "out" / "autopilot.log").read_text()
+    assert "500 Hz lockstep" in log

@@ -54,3 +54,52 @@ def test_dependencies_point_the_right_way(path):
             top = n.split(".")[0]
             if top in PACKAGES:
                 assert top in ALLOWED[pkg], f"{path.relative_to(ROOT)} imports {n}: {pkg} must not depend on {top}"
+
+
+# the core's surface: its public methods (read-only properties included), its latest record, and the
+# parameter store it was given
+def _core_surface() -> set[str]:
+    tree = ast.parse((ROOT / "autopilot" / "core.py").read_text())
+    cls = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Autopilot")
+    methods = {f.name for f in cls.body if isinstance(f, ast.FunctionDef) and not f.name.startswith("_")}
+    return methods | {"latest", "params"}
+
+
+def _reads_of_the_core(tree: ast.AST):
+    """(line, attribute) of every ``core.X`` and ``self.core.X``."""
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Attribute):
+            continue
+        v = node.value
+        if (isinstance(v, ast.Name) and v.id == "core") or (
+                isinstance(v, ast.Attribute) and v.attr == "core" and isinstance(v.value, ast.Name)
+                and v.value.id == "self"):
+            yield node.lineno, node.attr
+
+
+OUTSIDE_THE_CORE = [p for pkg in ("autopilot", "gcs", "vtav") for p in sorted((ROOT / pkg).rglob("*.py"))
+                    if p != ROOT / "autopilot" / "core.py"]
+
+
+@pytest.mark.parametrize("path", OUTSIDE_THE_CORE, ids=lambda p: str(p.relative_to(ROOT)))
+def test_nothing_outside_the_core_reads_its_attributes(path):
+    surface = _core_surface()
+    bad = [f"line {n}: core.{a}" for n, a in _reads_of_the_core(ast.parse(path.read_text())) if a not in surface]
+    assert not bad, (f"{path.relative_to(ROOT)} reads the core's attributes ({', '.join(bad)}); use its public "
+                     f"methods or its latest record: {', '.join(sorted(surface))}")
+
+
+def test_the_core_surface_rule_can_fail():
+    tree = ast.parse("def f(core, self):\n    core.armed\n    self.core._ctx\n    core.status()\n")
+    assert [a for _, a in _reads_of_the_core(tree) if a not in _core_surface()] == ["armed", "_ctx"]
+
+
+LIMIT = 400  # lines; the laws and the estimator are measured by STYLE.md's 500 instead
+
+
+@pytest.mark.parametrize("path", [p for p in sorted((ROOT / "autopilot").rglob("*.py"))
+                                  if not {"estimator", "control"} & set(p.relative_to(ROOT).parts)],
+                         ids=lambda p: str(p.relative_to(ROOT)))
+def test_autopilot_rooms_are_short(path):
+    n = len(path.read_text().splitlines())
+    assert n <= LIMIT, f"{path.relative_to(ROOT)} has {n} lines; the autopilot's rooms stay under {LIMIT}"

@@ -102,12 +102,12 @@ def test_any_command_sequence_keeps_the_core_stepping(estimator: str, commands: 
                 assert after == before, p.error  # a refusal keeps the old value
                 assert p.error  # and says why
         elif cmd[0] == "controller" and p.error is None:
-            assert core.controller_kind == cmd[1] and after["CTL_TYPE"] == ("sac", "pid").index(cmd[1])
+            assert core.laws.controller_kind == cmd[1] and after["CTL_TYPE"] == ("sac", "pid").index(cmd[1])
         elif p.error is not None:
             assert after == before
         # what the loop uses is the binding of what the store holds
-        assert dict(core.binding.values) == after
-        assert core.controller_kind == ("sac", "pid")[after["CTL_TYPE"]]
+        assert dict(core.laws.binding.values) == after
+        assert core.laws.controller_kind == ("sac", "pid")[after["CTL_TYPE"]]
         for _ in range(2):
             assert all(math.isfinite(x) for x in v.step())
 
@@ -115,12 +115,12 @@ def test_any_command_sequence_keeps_the_core_stepping(estimator: str, commands: 
 def test_a_set_that_does_not_bind_is_refused_with_the_reason_and_the_loop_goes_on() -> None:
     v = Vehicle()
     core = v.core
-    k_before = core.binding.k_max
+    k_before = core.laws.binding.k_max
     p = core.submit("param_set", name="SAC_KP", value=0.0)
     v.step()
     assert p.error is not None and "SAC_KP" in p.error and "bound of the adaptive gain" in p.error
-    assert "accepted" in p.error and core.params.get("SAC_KP") == 5.0 and core.binding.k_max == k_before
-    assert core.commands_refused == 1 and core.command_log[-1][-1] == p.error
+    assert "accepted" in p.error and core.params.get("SAC_KP") == 5.0 and core.laws.binding.k_max == k_before
+    assert core.status().commands_refused == 1 and core.command_log[-1][-1] == p.error
     # two sets, each valid alone, invalid together: the second is refused at its step boundary
     a = core.submit("param_set", name="SAC_K_MAX", value=100.0)
     b = core.submit("param_set", name="SAC_KP", value=0.0)
@@ -135,13 +135,13 @@ def test_with_the_pid_flying_a_broken_sac_refuses_only_the_switch() -> None:
     core = v.core
     core.submit("controller", kind="pid")
     v.step()
-    assert core.controller_kind == "pid"
+    assert core.laws.controller_kind == "pid"
     p = core.submit("param_set", name="SAC_KP", value=0.0)
     v.step()
-    assert p.error is None and core.binding.sac is None
+    assert p.error is None and core.laws.binding.sac is None
     q = core.submit("controller", kind="sac")
     v.step()
-    assert q.error is not None and "SAC" in q.error and core.controller_kind == "pid"
+    assert q.error is not None and "SAC" in q.error and core.laws.controller_kind == "pid"
 
 
 def test_an_exception_while_applying_is_a_refusal(monkeypatch) -> None:
@@ -158,25 +158,27 @@ def test_an_exception_while_applying_is_a_refusal(monkeypatch) -> None:
         def reset(self):
             raise RuntimeError("boom")
 
-    monkeypatch.setattr(core, "controller", Broken(core.controller))
+    monkeypatch.setattr(core.laws, "controller", Broken(core.laws.controller))
     p = core.submit("reset_adaptation")
     v.step()
     assert p.error is not None and "internal error" in p.error and "boom" in p.error
-    assert core.commands_refused == 1
+    assert core.status().commands_refused == 1
 
 
 def test_estimator_parameters_change_only_while_disarmed() -> None:
     v = Vehicle("imu")
     core = v.core
-    core.armed = True
+    core.commander.armed = True  # as if aligned and armed (the EKF cannot align on these few samples)
     p = core.submit("param_set", name="EST_MAG_STD", value=0.02)
     v.step()
     assert p.error is not None and "disarmed" in p.error and core.params.get("EST_MAG_STD") == 0.0126
-    core.armed = False
-    old_est = core.est
+    core.submit("disarm")
+    v.step()
+    assert not core.status().armed
+    old_est = core.laws.est
     p = core.submit("param_set", name="EST_MAG_STD", value=0.02)
     v.step()
-    assert p.error is None and core.est is not old_est  # the estimator restarts with the new figure
+    assert p.error is None and core.laws.est is not old_est  # the estimator restarts with the new figure
 
 
 def test_a_change_made_on_the_store_directly_is_bound_or_undone() -> None:
@@ -184,10 +186,10 @@ def test_a_change_made_on_the_store_directly_is_bound_or_undone() -> None:
     core, store = v.core, v.core.params
     store.set("SAC_GAMMA", 500.0)
     v.step()
-    assert core.binding.values["SAC_GAMMA"] == 500.0
+    assert core.laws.binding.values["SAC_GAMMA"] == 500.0
     store.set("SAC_KP", 0.0)  # does not bind: put back
     v.step()
-    assert store.get("SAC_KP") == 5.0 and core.binding.values["SAC_KP"] == 5.0
+    assert store.get("SAC_KP") == 5.0 and core.laws.binding.values["SAC_KP"] == 5.0
 
 
 def test_controller_switch_is_stored_but_not_written_by_the_loop() -> None:
@@ -228,7 +230,7 @@ def test_bind_is_pure_and_names_the_derived_quantity() -> None:
 def test_a_switch_of_law_in_flight_is_bumpless(first: str, second: str) -> None:
     v = Vehicle()
     core = v.core
-    assert core.armed
+    assert core.status().armed
     core.submit("controller", kind=first)
     for _ in range(300):
         v.step()
@@ -239,7 +241,7 @@ def test_a_switch_of_law_in_flight_is_bumpless(first: str, second: str) -> None:
     per_step = abs(steady[-1] - steady[-2])  # how much v moves in one step without a switch
     core.submit("controller", kind=second)
     v.step()
-    assert core.controller_kind == second and core.bumpless_switch is True
+    assert core.laws.controller_kind == second and core.bumpless_switch is True
     jump = abs(core.last_v[0] - steady[-1])
     assert jump <= 2 * per_step + 1e-9, (jump, per_step)
     assert abs(steady[-1]) > 10 * (2 * per_step + 1e-9)  # a fresh law at zero would have jumped
@@ -251,10 +253,10 @@ def test_a_diverging_law_never_puts_a_number_on_the_wire_that_cannot_be_sent(mon
 
     v = Vehicle()
     core = v.core
-    assert core.armed
+    assert core.status().armed
     # what a law driven beyond reason by legal but silly values can produce
-    monkeypatch.setattr(core, "mixer", type("M", (), {"mix": lambda self, *a: (math.inf, math.nan, 1e40),
-                                                     "trim_rad_s": core.mixer.trim_rad_s})())
+    monkeypatch.setattr(core.laws, "mixer", type("M", (), {"mix": lambda self, *a: (math.inf, math.nan, 1e40),
+                                                     "trim_rad_s": core.laws.mixer.trim_rad_s})())
     link = MavlinkLink("udpout:127.0.0.1:9", 1, 1)
     try:
         controls = v.step()

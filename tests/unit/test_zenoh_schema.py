@@ -265,9 +265,9 @@ def node():
     """A ZenohNode on a real Autopilot core; a thread applies queued commands like the loop's idle path."""
     from autopilot import config as apconfig
     from autopilot.core import Autopilot
+    from autopilot.links.zenoh_node import ZenohNode
     from autopilot.loop import ControlLoop
     from autopilot.params import ParamStore
-    from autopilot.zenoh_node import ZenohNode
     from protocols.scenarios import resolve_scenario
 
     core = Autopilot(apconfig.load(resolve_scenario("hover")), ParamStore(PARAMS), 1000.0, lockstep=True,
@@ -291,7 +291,7 @@ def node():
 
 
 def test_node_snapshot_has_every_telemetry_field(node):
-    from autopilot.zenoh_node import telemetry_snapshot
+    from autopilot.links.zenoh_node import telemetry_snapshot
 
     n, core, loop, _ = node
     snap = telemetry_snapshot(core, loop)
@@ -352,8 +352,8 @@ def test_node_close_makes_the_vehicle_vanish(node):
 
 
 def test_a_second_node_with_the_same_vehicle_id_is_refused(node):
+    from autopilot.links.zenoh_node import ZenohNode
     from autopilot.loop import ControlLoop
-    from autopilot.zenoh_node import ZenohNode
 
     n, core, _, ep = node
     loop2 = ControlLoop(core, _Link(), say=lambda s: None)

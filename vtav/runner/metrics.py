@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from protocols.channels import PHASE_FLIGHT
+from protocols.kinds import ControllerKind, EstimatorMode, Kinematics, SimOutcome
 
 SETTLE_RAD = 0.01
 DIVERGED_TILT_RAD = 1.0
@@ -53,11 +54,11 @@ def compute(sim, ap, sim_res: dict, ap_res: dict, *, scenario: str, controller: 
         out["saturation_fraction"] = float(fl["saturated"].mean())
         cmd = fl[["cmd0_rad_s", "cmd1_rad_s", "cmd2_rad_s"]].to_numpy() - np.asarray(trim)[None, :]
         out["max_abs_rotor_delta"] = float(np.nanmax(np.abs(cmd)))
-    if controller == "sac" and apf is not None and len(apf):
+    if controller == ControllerKind.SAC and apf is not None and len(apf):
         k_r, k_p = apf["k_roll"].to_numpy(), apf["k_pitch"].to_numpy()
         out["gain_max"] = {"roll": float(np.nanmax(k_r)), "pitch": float(np.nanmax(k_p))}
         out["gain_final"] = {"roll": float(k_r[-1]), "pitch": float(k_p[-1])}
-    if estimator != "truth" and apf is not None and len(apf) and n:
+    if estimator != EstimatorMode.TRUTH and apf is not None and len(apf) and n:
         out["estimator_rms_error_rad"] = estimator_rms(fl, apf, rate_hz)
     out["cycles"] = int(ap_res.get("loop", {}).get("cycles", 0)) if ap_res else 0
     out["resends"] = int(sim_res.get("resends", 0))
@@ -81,7 +82,7 @@ def estimator_rms(fl, apf, rate_hz: float) -> float | None:
 
 def outcome(m: dict, fl, sim_res: dict, ap_res: dict, kinematics: str, rate_hz: float):
     """``settled``, ``not_settled`` or ``diverged`` (with the reason when diverged)."""
-    if sim_res.get("outcome") == "aborted":
+    if sim_res.get("outcome") == SimOutcome.ABORTED:
         return "diverged", sim_res.get("reason")
     if ap_res and str(ap_res.get("reason", "")).startswith("diverged"):
         return "diverged", ap_res["reason"]
@@ -90,7 +91,7 @@ def outcome(m: dict, fl, sim_res: dict, ap_res: dict, kinematics: str, rate_hz: 
         return "diverged", "K beyond 1e6"
     if len(fl) == 0:
         return "diverged", "no flight data"
-    if kinematics == "paper":
+    if kinematics == Kinematics.PAPER:
         tilt_end = max(m["final_abs_roll_rad"], m["final_abs_pitch_rad"])
         if not math.isfinite(tilt_end) or tilt_end > DIVERGED_TILT_RAD:
             return "diverged", f"tilt {tilt_end:.3g} rad at the end"

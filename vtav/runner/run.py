@@ -16,9 +16,10 @@ from pathlib import Path
 
 from autopilot import config as apconfig
 from protocols.columnlog import read_log
+from protocols.kinds import ControllerKind, EstimatorMode, ExitCode, Kinematics
 from protocols.scenarios import resolve_scenario
 from simulator import config as simconfig
-from simulator.app import LOG_COLUMNS
+from simulator.config import LOG_COLUMNS
 from vtav.runner import metrics as metrics_mod
 from vtav.runner.processes import describe_exit, stop_all
 
@@ -37,7 +38,7 @@ class RunSpec:
     seed: int = 1
     out: Path | None = None
     progress: bool = True
-    kinematics: str | None = None  # override the scenario's: "paper" or "quaternion"
+    kinematics: str | None = None  # override the scenario's: a Kinematics ("quaternion" or "paper")
     pause_autopilot_s: float = 0.0  # stop the autopilot process (SIGSTOP) this long, mid-run (tests)
     extra_ap_args: tuple = ()
     extra_sim_args: tuple = ()
@@ -68,11 +69,36 @@ def _tail(path: Path, n: int = 8) -> str:
     return "\n".join("    " + ln for ln in lines[-n:])
 
 
+def commands(spec: RunSpec, path: Path, sim_cfg: simconfig.SimConfig, controller: ControllerKind,
+             estimator: EstimatorMode, duration: float, out: Path, port: int) -> tuple[list[str], list[str]]:
+    """The command lines of the simulator and the autopilot of a run. ``sim_cfg`` is updated to the rate and
+    the kinematics the simulator will run with (the scenario's, or the run's overrides); the autopilot is
+    given the same, always."""
+    py = sys.executable
+    rate = spec.rate_hz or sim_cfg.sensor_rate_hz
+    sim_cmd = [py, "-m", "simulator", "--scenario", str(path), "--controller", controller.value,
+               "--duration", repr(duration), "--seed", str(spec.seed), "--mode", "lockstep",
+               "--listen", f"udpin:127.0.0.1:{port}", "--log-dir", str(out), "--wait", "30", "--give-up", "10"]
+    if rate != sim_cfg.sensor_rate_hz:  # each sensor sample is one control step: both follow --rate
+        simconfig.set_sensor_rate(sim_cfg, rate)
+        sim_cmd += ["--rate", repr(rate)]
+    if spec.kinematics:
+        sim_cfg.kinematics = Kinematics(spec.kinematics)
+        sim_cmd += ["--kinematics", sim_cfg.kinematics.value]
+    if estimator != EstimatorMode.TRUTH:
+        sim_cmd.append("--no-truth")  # nothing but sensors reaches the autopilot
+    sim_cmd += list(spec.extra_sim_args)
+    ap_cmd = [py, "-m", "autopilot", "--scenario", str(path), "--controller", controller.value,
+              "--estimator", estimator.value, "--mode", "lockstep", *sim_cfg.run_settings.as_args(),
+              "--connect", f"udpout:127.0.0.1:{port}", "--log-dir", str(out), "--zenoh", "off",
+              "--gcs-link", "off"] + list(spec.extra_ap_args)
+    return sim_cmd, ap_cmd
+
+
 def run(spec: RunSpec) -> dict:
     path, sim_cfg, ap_cfg, _ = load_scenario(spec.scenario)
-    controller = spec.controller or ap_cfg.controller
-    estimator = spec.estimator or ap_cfg.estimator
-    rate = spec.rate_hz or sim_cfg.sensor_rate_hz
+    controller = ControllerKind(spec.controller or ap_cfg.controller)
+    estimator = EstimatorMode(spec.estimator or ap_cfg.estimator)
     duration = spec.duration_s if spec.duration_s is not None else sim_cfg.duration_for(controller)
     if duration <= 0:
         raise RunError(f"scenario {path.stem} has no fixed duration; pass --duration")
@@ -83,26 +109,9 @@ def run(spec: RunSpec) -> dict:
                 "autopilot.tlog", "metrics.json"):
         (out / old).unlink(missing_ok=True)
     port = free_udp_port()
-    py = sys.executable
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    sim_cmd = [py, "-m", "simulator", "--scenario", str(path), "--controller", controller,
-               "--duration", repr(duration), "--seed", str(spec.seed), "--mode", "lockstep",
-               "--listen", f"udpin:127.0.0.1:{port}", "--log-dir", str(out), "--wait", "30", "--give-up", "10"]
-    if rate != sim_cfg.sensor_rate_hz:  # each sensor sample is one control step: both follow --rate
-        simconfig.set_sensor_rate(sim_cfg, rate)
-        sim_cmd += ["--rate", repr(rate)]
-    if spec.kinematics:
-        sim_cfg.kinematics = spec.kinematics
-        sim_cmd += ["--kinematics", spec.kinematics]
-    if estimator != "truth":
-        sim_cmd.append("--no-truth")  # nothing but sensors reaches the autopilot
-    sim_cmd += list(spec.extra_sim_args)
-    ap_cmd = [py, "-m", "autopilot", "--scenario", str(path), "--controller", controller,
-              "--estimator", estimator, "--mode", "lockstep", "--rate", repr(rate),
-              "--connect", f"udpout:127.0.0.1:{port}", "--log-dir", str(out), "--zenoh", "off",
-              "--gcs-link", "off"] + list(spec.extra_ap_args)
-    if spec.kinematics:
-        ap_cmd += ["--kinematics", spec.kinematics]
+    sim_cmd, ap_cmd = commands(spec, path, sim_cfg, controller, estimator, duration, out, port)
+    rate = sim_cfg.sensor_rate_hz
     sim_out = open(out / "simulator.log", "w")
     ap_out = open(out / "autopilot.log", "w")
     t0 = time.monotonic()
@@ -160,7 +169,7 @@ def run(spec: RunSpec) -> dict:
         raise KeyboardInterrupt
     if failure:
         raise RunError(f"{label}: {failure}")
-    if sim.returncode not in (0, 3):  # 3: the vehicle diverged, which the metrics report
+    if sim.returncode not in (ExitCode.OK, ExitCode.DIVERGED):  # a divergence the metrics report
         raise RunError(f"{label}: the simulator {describe_exit(sim.returncode)}:\n" + _tail(out / "simulator.log"))
     if not paused:
         raise RunError(f"{label}: the run ended before the autopilot could be paused mid-run; use a longer --duration")

@@ -1,10 +1,11 @@
 """``vtav sitl``: the full stack in real time as local processes (simulator, autopilot with its zenoh
 interface and MAVLink GCS link), armed and hovering until Ctrl-C or the duration, with a live status line.
 
-One stack per instance: before anything starts, the ports the stack listens on (the simulator's UDP
-4560+i, the autopilot's zenoh TCP 7447+i) must be free, else it is refused (exit 2) with the port and a
-free instance. The MAVLink GCS link is udpout and binds nothing. When a process dies, the runner stops
-the other and says which died and how."""
+One stack per instance: before anything starts, the scenario's ``[simulator]`` table is validated (the
+autopilot is given the rate and the kinematics the simulator will run with) and the ports the stack listens
+on (the simulator's UDP 4560+i, the autopilot's zenoh TCP 7447+i) must be free, else it is refused (exit 2)
+with the reason: the scenario's error, or the port and a free instance. The MAVLink GCS link is udpout and
+binds nothing. When a process dies, the runner stops the other and says which died and how."""
 
 from __future__ import annotations
 
@@ -20,10 +21,13 @@ import time
 from pathlib import Path
 
 from protocols.addresses import Instance
+from protocols.kinds import ControllerKind, ExitCode
+from protocols.scenarios import resolve_scenario
+from simulator import config as simconfig
 from vtav.runner.processes import describe_exit, exit_status, stop_all
 
 STATUS = re.compile(r"\[sim\] (\w+) t=\s*([-\d.]+)/\S+ s roll=([-+\d.]+) pitch=([-+\d.]+) z=([-\d.]+) m")
-REFUSED = 2  # exit status of a stack refused at start (its ports are taken)
+REFUSED = ExitCode.REFUSED  # exit status of a stack refused at start (a bad scenario, its ports are taken)
 PROBE_INSTANCES = 20  # how many instances above a busy one are tried for a free one
 
 
@@ -103,12 +107,32 @@ def refusal(inst: Instance, zenoh: str | None) -> str | None:
     return text + hint
 
 
+def commands(a: argparse.Namespace, out: Path, sim_cfg: simconfig.SimConfig) -> tuple[list[str], list[str]]:
+    """The command lines of the simulator and the autopilot of the stack; the autopilot is given the rate and
+    the kinematics the simulator runs with (``sim_cfg``, the scenario's table as the simulator reads it)."""
+    py = sys.executable
+    sim_cmd = [py, "-m", "simulator", "--scenario", a.scenario, "--mode", "realtime", "--duration",
+               repr(a.duration), "--instance", str(a.instance), "--log-dir", str(out), "--progress"]
+    ap_cmd = [py, "-m", "autopilot", "--scenario", a.scenario, "--mode", "realtime", "--instance",
+              str(a.instance), "--log-dir", str(out), "--params-file", str(out / "params.json"),
+              *sim_cfg.run_settings.as_args()]
+    if a.controller:
+        ap_cmd += ["--controller", a.controller]
+    if a.gcs_link:
+        ap_cmd += ["--gcs-link", a.gcs_link]
+    if a.zenoh:
+        ap_cmd += ["--zenoh", a.zenoh]
+    if a.zenoh != "off":  # a listener that cannot open ends the autopilot, and so the run, with the reason
+        ap_cmd.append("--zenoh-required")
+    return sim_cmd, ap_cmd
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="vtav sitl", description=__doc__)
     ap.add_argument("--scenario", default="hover")
     ap.add_argument("--duration", type=float, default=0.0, help="seconds of flight; 0 runs until Ctrl-C")
     ap.add_argument("--instance", type=int, default=0)
-    ap.add_argument("--controller", choices=("sac", "pid"), default=None)
+    ap.add_argument("--controller", choices=ControllerKind.names(), default=None)
     ap.add_argument("--log-dir", default=None, help="default runs/sitl-<instance>")
     ap.add_argument("--gcs-link", default=None, help="MAVLink GCS link target (default udpout:127.0.0.1:14550+i)")
     ap.add_argument("--zenoh", default=None, metavar="ENDPOINT|off",
@@ -118,26 +142,19 @@ def main(argv: list[str] | None = None) -> int:
         inst = Instance(a.instance)
     except ValueError as e:
         ap.error(str(e))
+    try:  # the simulator's own check of its table, before anything starts: the autopilot is given its values
+        sim_cfg = simconfig.load(resolve_scenario(a.scenario))
+    except (ValueError, FileNotFoundError) as e:  # a ConfigError names the file, the key and what is accepted
+        print(f"vtav sitl: {e}", file=sys.stderr)
+        return REFUSED
     why = refusal(inst, a.zenoh)  # before anything starts or is written: nothing may reach the other stack
     if why:
         print(f"vtav sitl: {why}", file=sys.stderr)
         return REFUSED
     out = Path(a.log_dir or f"runs/sitl-{a.instance}")
     out.mkdir(parents=True, exist_ok=True)
-    py = sys.executable
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    sim_cmd = [py, "-m", "simulator", "--scenario", a.scenario, "--mode", "realtime", "--duration",
-               repr(a.duration), "--instance", str(a.instance), "--log-dir", str(out), "--progress"]
-    ap_cmd = [py, "-m", "autopilot", "--scenario", a.scenario, "--mode", "realtime", "--instance",
-              str(a.instance), "--log-dir", str(out), "--params-file", str(out / "params.json")]
-    if a.controller:
-        ap_cmd += ["--controller", a.controller]
-    if a.gcs_link:
-        ap_cmd += ["--gcs-link", a.gcs_link]
-    if a.zenoh:
-        ap_cmd += ["--zenoh", a.zenoh]
-    if a.zenoh != "off":  # a listener that cannot open ends the autopilot, and so the run, with the reason
-        ap_cmd.append("--zenoh-required")
+    sim_cmd, ap_cmd = commands(a, out, sim_cfg)
     print(f"vtav sitl: scenario {a.scenario}, instance {a.instance}; logs in {out}\n"
           f"  zenoh: {'off' if a.zenoh == 'off' else (a.zenoh or inst.zenoh_listen()) + '   (vtav gcs watch)'}\n"
           f"  MAVLink GCS: {a.gcs_link or inst.gcs_mavlink()}   (QGroundControl, MAVProxy)\n"

@@ -9,14 +9,12 @@ the queries (zenoh's own threads only enqueue them). See docs/protocol.md.
 from __future__ import annotations
 
 import itertools
-import math
 import queue
 import threading
 import time
 
 from protocols import channels as ch
 from protocols import zenoh_keys as zk
-from protocols.frames import vec_ned_to_paper
 from protocols.zenoh_session import open_session
 
 REQUEST_QUEUE = 64  # requests waiting beyond this are refused as busy
@@ -24,37 +22,27 @@ LOG_REFUSALS = 50  # refusals logged one by one, then every 100th
 
 
 def telemetry_snapshot(core, loop) -> dict:
-    """The telemetry fields of the last step (no schema/vehicle/seq), in the paper's frame.
+    """The telemetry fields of the core's latest record (no schema/vehicle/seq), in the paper's frame.
 
     Called on the loop thread at the telemetry rate; plain float copies only.
     """
-    e = core.est.estimate()
-    st = core.controller.status()
-    sr, sp = st["roll"], st["pitch"]
-    roll, pitch, yaw = (float(a) for a in core.att_paper)
-    p_rate, q_rate, r_rate = (float(w) for w in core.rates_paper)
-    tr = core.truth_paper()
-    err = math.hypot(roll - tr[0], pitch - tr[1]) if tr is not None else None
-    v_roll, v_pitch, v_z = core.last_v
-    c0, c1, c2 = core.last_cmd
+    rec = core.latest
     ls = loop.stats.snapshot()
-    rel = core.release_usec
-    t_us = core.last_sensor_usec or 0
+    c0, c1, c2 = rec.cmd
     return {
-        "wall_time_s": time.time(), "time_usec": t_us,
-        "t_s": (t_us - rel) * 1e-6 if rel is not None else -1.0,
-        "armed": bool(core.armed), "controller": core.controller_kind,
-        "roll_rad": roll, "pitch_rad": pitch, "yaw_rad": yaw,
-        "p_rad_s": p_rate, "q_rad_s": q_rate, "r_rad_s": r_rate,
-        "height_m": float(vec_ned_to_paper(*e.pos_ned)[2]) + 0.0,
-        "ref_roll_rad": core.ref_roll, "ref_pitch_rad": core.ref_pitch,
-        "ctl_ref_roll_rad": core.eff_ref[0], "ctl_ref_pitch_rad": core.eff_ref[1], "ref_height_m": core.ref_height_m,
-        "k_roll": sr.get("k"), "k_pitch": sp.get("k"),
-        "k_bound_active": bool(sr.get("bound_active") or sp.get("bound_active")),
-        "y_a_roll": sr.get("y_a"), "y_a_pitch": sp.get("y_a"),
-        "v_roll": v_roll, "v_pitch": v_pitch, "v_z": v_z,
+        "wall_time_s": time.time(), "time_usec": rec.time_usec, "t_s": rec.t_s,
+        "armed": rec.armed, "controller": rec.controller,
+        "roll_rad": rec.roll, "pitch_rad": rec.pitch, "yaw_rad": rec.yaw,
+        "p_rad_s": rec.p, "q_rad_s": rec.q, "r_rad_s": rec.r,
+        "height_m": rec.height_m,
+        "ref_roll_rad": rec.ref_roll, "ref_pitch_rad": rec.ref_pitch,
+        "ctl_ref_roll_rad": rec.ctl_ref_roll, "ctl_ref_pitch_rad": rec.ctl_ref_pitch,
+        "ref_height_m": rec.ref_height_m,
+        "k_roll": rec.k_roll, "k_pitch": rec.k_pitch, "k_bound_active": rec.k_bound_active,
+        "y_a_roll": rec.y_a_roll, "y_a_pitch": rec.y_a_pitch,
+        "v_roll": rec.v_roll, "v_pitch": rec.v_pitch, "v_z": rec.v_z,
         "cmd0_rad_s": c0, "cmd1_rad_s": c1, "cmd2_rad_s": c2,
-        "est_err_rad": err, "tilt_std_rad": float(e.tilt_std),
+        "est_err_rad": rec.est_err, "tilt_std_rad": rec.tilt_std,
         "loop_cycles": ls["cycles"], "loop_period_s": ls["period_mean_s"], "loop_jitter_s": ls["jitter_s"],
         "loop_compute_us": ls["compute_mean_us"], "loop_compute_max_us": ls["compute_max_us"],
         "loop_late": ls["late_samples"],
@@ -83,6 +71,8 @@ class ZenohNode:
 
         self.vid = zk.check_vehicle_id(vehicle_id)
         self.core, self.loop, self.say = core, loop, say
+        self.params = core.params  # the parameter store the core was given (thread-safe)
+        self._rate_hz = core.status().rate_hz
         self.request_timeout_s = request_timeout_s
         self.refused = 0
         self.snapshot_errors = 0
@@ -118,7 +108,7 @@ class ZenohNode:
                 s.declare_queryable(zk.status_key(self.vid), self._enqueue("status")),
                 s.declare_subscriber(zk.setpoint_key(self.vid), self._on_setpoint_put),
             ]
-            self._unsubscribe = core.params.subscribe(self._on_param)
+            self._unsubscribe = self.params.subscribe(self._on_param)
             loop.on_step = self._on_step
             self._threads = [threading.Thread(target=self._publish, name="zenoh-publish", daemon=True),
                              threading.Thread(target=self._serve, name="zenoh-requests", daemon=True)]
@@ -159,12 +149,12 @@ class ZenohNode:
             self._set_rate()
 
     def _set_rate(self) -> None:
-        rate = self.core.params.get("TEL_RATE_HZ")
-        self._every = max(1, round(self.core.rate_hz / rate))
+        rate = self.params.get("TEL_RATE_HZ")
+        self._every = max(1, round(self._rate_hz / rate))
 
     @property
     def telemetry_rate_hz(self) -> float:
-        return self.core.rate_hz / self._every
+        return self._rate_hz / self._every
 
     # --- the publisher thread ----------------------------------------------------------------------
     def _publish(self) -> None:
@@ -177,7 +167,7 @@ class ZenohNode:
                 except Exception as e:  # a closing session; never crash the thread silently
                     if not self._closing:
                         self.say(f"zenoh: status not published: {e}")
-                next_status = now + 1.0 / max(self.core.params.get("TEL_STATUS_HZ"), 0.1)
+                next_status = now + 1.0 / max(self.params.get("TEL_STATUS_HZ"), 0.1)
             if not self._wake.wait(timeout=max(0.0, min(next_status - now, 0.1))):
                 continue
             self._wake.clear()
@@ -194,22 +184,21 @@ class ZenohNode:
 
     def status(self) -> dict:
         """The status message (see protocols.zenoh_keys.STATUS_FIELDS)."""
-        core, loop = self.core, self.loop
+        st, loop = self.core.status(), self.loop
         age = loop.last_sensor_age_s()
-        aligned = bool(getattr(core.est, "aligned", False))
         return {
             "schema": zk.SCHEMA_VERSION, "vehicle": self.vid, "seq": next(self._status_seqs),
             "wall_time_s": time.time(),
-            "armed": bool(core.armed), "phase": ch.PHASE_NAMES.get(core.phase, str(core.phase)),
-            "controller": core.controller_kind, "estimator": core.estimator_mode, "aligned": aligned,
-            "arm_refusal": core.arm_refusal, "failsafe": list(core.failsafe.names()),
-            "failsafe_trips": core.failsafe.trips, "height_hold": core.params.get("HGT_HOLD_EN") > 0.5,
-            "lockstep": bool(core.lockstep), "rate_hz": core.rate_hz, "tel_rate_hz": self.telemetry_rate_hz,
-            "sensor_age_s": age, "link_ok": age is not None and age <= core.params.get("FS_SENS_TO"),
-            "link": loop.link.stats.as_dict(), "commands_applied": len(core.command_log),
+            "armed": st.armed, "phase": ch.PHASE_NAMES.get(st.phase, str(st.phase)),
+            "controller": st.controller, "estimator": st.estimator, "aligned": st.aligned,
+            "arm_refusal": st.arm_refusal, "failsafe": list(st.failsafe),
+            "failsafe_trips": st.failsafe_trips, "height_hold": st.height_hold,
+            "lockstep": st.lockstep, "rate_hz": st.rate_hz, "tel_rate_hz": self.telemetry_rate_hz,
+            "sensor_age_s": age, "link_ok": age is not None and age <= self.params.get("FS_SENS_TO"),
+            "link": loop.link.stats.as_dict(), "commands_applied": st.commands_applied,
             "requests_refused": self.refused, "last_refusal": self.last_refusal,
-            "commands_refused": core.commands_refused, "dt_bounded": core.dt_bounded,
-            "param_notices": list(core.notices),
+            "commands_refused": st.commands_refused, "dt_bounded": st.dt_bounded,
+            "param_notices": list(st.notices),
         }
 
     # --- requests ------------------------------------------------------------------------------------
@@ -286,30 +275,12 @@ class ZenohNode:
 
     def _submit(self, command: str, /, **args):
         """Through the core's one validated path; applied at the next step boundary and logged there."""
-        core = self.core
-        try:
-            pending = core.submit(command, source="zenoh", **args)
-        except TypeError as e:
-            if "multiple values" not in str(e):
-                raise
-            # Autopilot.submit(kind, ...) cannot take the controller command's own `kind` argument by
-            # keyword; do what it does (validate, queue) until its `kind` is positional-only.
-            from autopilot.core import CommandError, Pending
-            from autopilot.params import ParamError
-
-            pending = Pending(command, dict(args), "zenoh")
-            try:
-                core._validate(command, pending.args)
-            except (CommandError, ParamError) as err:
-                pending.error = str(err)
-                pending.done.set()
-            else:
-                core.commands.put(pending)
+        pending = self.core.submit(command, source="zenoh", **args)
         return pending.wait(self.request_timeout_s)
 
     def _param(self, msg: dict) -> bytes:
         op, name, value = zk.parse_param_request(msg)
-        params = self.core.params
+        params = self.params
         if op == "list":
             return zk.ack(params=[zk.param_meta(e.definition, e.value) for e in params.list()])
         definition = params.definition(name)  # ParamError naming close matches when unknown

@@ -1,8 +1,8 @@
-"""What the MAVLink ground-station link sends: one builder per message, reading the core's state.
+"""What the MAVLink ground-station link sends: one builder per message.
 
-Pure functions of the core (and the link's own counters), so they can be tested without sockets. The
-core is read from the GCS thread without a lock: each builder copies the few floats it needs (reads of
-Python floats and tuples are atomic under the GIL); a torn estimate would only be a display glitch.
+Pure functions of the core's status (:class:`~autopilot.record.CoreStatus`) or of its latest step
+(:class:`~autopilot.record.StepRecord`, frozen), and of the link's own counters, so they can be tested
+without sockets.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from protocols import channels as ch
 from protocols.frames import euler_to_quat
+from protocols.kinds import CONTROLLER_KINDS, ESTIMATOR_MODES, ControllerKind, EstimatorMode
 
 M = mavlink
 
@@ -37,8 +38,6 @@ PWM_MIN, PWM_MAX, PWM_MID = 1000, 2000, 1500
 # custom_mode of HEARTBEAT: bits 8-15 simulator phase, 16-23 controller, 24-31 estimator; bits 0-7 are 0
 # (so tools that name small custom modes after ArduCopter's table, as MAVProxy does for a tricopter, show
 # a plain number rather than a wrong name)
-CONTROLLER_CODES = {"sac": 0, "pid": 1}
-ESTIMATOR_CODES = {"imu": 0, "truth": 1}
 
 INT32_MAX = 2**31 - 1
 FLOAT32_MAX = 3.4028234663852886e38
@@ -107,33 +106,33 @@ def tilt_pwm(tilt_rad: float) -> int:
     return int(round(PWM_MID + (PWM_MAX - PWM_MID) * u))
 
 
-def custom_mode(core) -> int:
-    phase = int(core.phase) & 0xFF
-    ctl = CONTROLLER_CODES.get(core.controller_kind, 0xFF)
-    est = ESTIMATOR_CODES.get(core.estimator_mode, 0xFF)
+def custom_mode(st) -> int:
+    phase = int(st.phase) & 0xFF
+    ctl = ControllerKind(st.controller).code if st.controller in CONTROLLER_KINDS else 0xFF
+    est = EstimatorMode(st.estimator).code if st.estimator in ESTIMATOR_MODES else 0xFF
     return (phase << 8) | (ctl << 16) | (est << 24)
 
 
-def base_mode(core) -> int:
+def base_mode(st) -> int:
     mode = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-    if core.armed:
+    if st.armed:
         mode |= M.MAV_MODE_FLAG_SAFETY_ARMED
     return mode
 
 
-def system_status(core) -> int:
+def system_status(st) -> int:
     """BOOT before the first sensor sample; CRITICAL while a failsafe is on; ACTIVE armed; else STANDBY."""
-    if core.sensor_count == 0:
+    if st.sensor_count == 0:
         return M.MAV_STATE_BOOT
-    if core.failsafe.any:
+    if st.failsafe:
         return M.MAV_STATE_CRITICAL
-    return M.MAV_STATE_ACTIVE if core.armed else M.MAV_STATE_STANDBY
+    return M.MAV_STATE_ACTIVE if st.armed else M.MAV_STATE_STANDBY
 
 
-# --- builders ------------------------------------------------------------------------------------------
-def heartbeat(core):
-    return M.MAVLink_heartbeat_message(MAV_TYPE, MAV_AUTOPILOT, base_mode(core), custom_mode(core),
-                                       system_status(core), 3)
+# --- builders: of the core's status (st, a CoreStatus) or of its latest step (rec, a StepRecord) --------
+def heartbeat(st):
+    return M.MAVLink_heartbeat_message(MAV_TYPE, MAV_AUTOPILOT, base_mode(st), custom_mode(st),
+                                       system_status(st), 3)
 
 
 S = M  # short alias for the sensor bits
@@ -146,44 +145,38 @@ _PRESENT = (_SENSORS | S.MAV_SYS_STATUS_SENSOR_GPS | _CONTROL | S.MAV_SYS_STATUS
             | S.MAV_SYS_STATUS_PREARM_CHECK)
 
 
-def sys_status(core, loop, link_stats) -> object:
+def sys_status(st, loop, link_stats) -> object:
     """Sensors/controls present-enabled-healthy, loop load, and the counters a GCS shows as link quality.
 
     ``errors_comm``/``drop_rate_comm``: frames refused on this GCS link (bad CRC, malformed, unsigned, ...);
     ``errors_count1``: late control-loop samples; ``errors_count2``: failsafe trips; ``errors_count3``:
     frames refused on the simulator link. All saturate at 65535.
     """
-    fs = core.failsafe.active
-    params = core.params
     enabled = _SENSORS | S.MAV_SYS_STATUS_SENSOR_GPS | S.MAV_SYS_STATUS_AHRS | S.MAV_SYS_STATUS_PREARM_CHECK
-    if core.armed:
+    if st.armed:
         enabled |= _CONTROL
-        if params.get("HGT_HOLD_EN") > 0.5:
+        if st.height_hold:
             enabled |= S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-        if params.get("VEL_HOLD_EN") > 0.5:
+        if st.velocity_hold:
             enabled |= S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
     health = S.MAV_SYS_STATUS_GEOFENCE  # there is no fence, so it is never breached (MAVProxy reads this bit)
-    if core.sensor_count > 0 and not fs.get("sensor_timeout", False):
+    if st.sensor_count > 0 and not st.sensor_timeout:
         health |= _SENSORS
-    if core.gps_count > 0 or core.estimator_mode == "truth":
+    if st.gps_count > 0 or st.estimator == EstimatorMode.TRUTH:
         health |= S.MAV_SYS_STATUS_SENSOR_GPS
-    try:
-        aligned = bool(core.est.estimate().aligned)
-    except Exception:
-        aligned = False
-    if aligned and not fs.get("estimator", False):
+    if st.aligned and not st.estimator_fault:
         health |= S.MAV_SYS_STATUS_AHRS
-    if not fs.get("attitude", False):
+    if not st.attitude_fault:
         health |= (S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
                    | S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
                    | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
                    | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL)
-    if not core.failsafe.any:
+    if not st.failsafe:
         health |= S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-    if core.prearm_failure() is None:
+    if st.prearm_failure is None:
         health |= S.MAV_SYS_STATUS_PREARM_CHECK
     snap = loop.stats.snapshot() if loop is not None else {}
-    period_us = 1e6 / core.rate_hz
+    period_us = 1e6 / st.rate_hz
     load = u16(min(1000.0, 1000.0 * snap.get("compute_mean_us", 0.0) / period_us))
     good = link_stats.messages_in
     bad = link_stats.dropped + link_stats.extra.get("rate_limited", 0)
@@ -191,24 +184,23 @@ def sys_status(core, loop, link_stats) -> object:
     sim_dropped = loop.link.stats.dropped if loop is not None and hasattr(loop, "link") else 0
     return M.MAVLink_sys_status_message(
         _PRESENT, enabled, health, load, 65535, -1, -1, min(drop, 10000), u16(bad),
-        u16(snap.get("late_samples", 0)), u16(core.failsafe.trips), u16(sim_dropped), 0)
+        u16(snap.get("late_samples", 0)), u16(st.failsafe_trips), u16(sim_dropped), 0)
 
 
-def attitude(core, t_boot_ms: int):
-    e = core.est.estimate()  # NED / FRD, as MAVLink requires
-    return M.MAVLink_attitude_message(t_boot_ms, e.roll, e.pitch, e.yaw, e.p, e.q, e.r)
+def attitude(rec, t_boot_ms: int):
+    (roll, pitch, yaw), (p, q, r) = rec.attitude_ned, rec.rates_frd  # NED / FRD, as MAVLink requires
+    return M.MAVLink_attitude_message(t_boot_ms, roll, pitch, yaw, p, q, r)
 
 
-def attitude_quaternion(core, t_boot_ms: int):
-    e = core.est.estimate()
-    w, x, y, z = e.quaternion  # body FRD -> world NED
-    return M.MAVLink_attitude_quaternion_message(t_boot_ms, w, x, y, z, e.p, e.q, e.r, [1.0, 0.0, 0.0, 0.0])
+def attitude_quaternion(rec, t_boot_ms: int):
+    w, x, y, z = rec.quaternion_ned  # body FRD -> world NED
+    p, q, r = rec.rates_frd
+    return M.MAVLink_attitude_quaternion_message(t_boot_ms, w, x, y, z, p, q, r, [1.0, 0.0, 0.0, 0.0])
 
 
-def attitude_target(core, t_boot_ms: int):
-    """The attitude reference the controller follows (roll; pitch back in NED), at the estimated yaw."""
-    yaw = core.est.estimate().yaw
-    q = euler_to_quat(core.ref_roll, -core.ref_pitch, yaw)
+def attitude_target(rec, t_boot_ms: int):
+    """The operator's attitude reference (roll; pitch back in NED), at the estimated yaw."""
+    q = euler_to_quat(rec.ref_roll, -rec.ref_pitch, rec.attitude_ned[2])
     ignore = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
               | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
               | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
@@ -216,17 +208,17 @@ def attitude_target(core, t_boot_ms: int):
     return M.MAVLink_attitude_target_message(t_boot_ms, ignore, list(q), 0.0, 0.0, 0.0, 0.0)
 
 
-def servo_output_raw(core, t_usec: int):
+def servo_output_raw(rec, t_usec: int):
     """Fans on servo1..3 (omega/Omega clamped to 1000..2000 us), tilts on servo4..5 (1500 = 0 rad)."""
-    c = core.last_cmd
+    c = rec.cmd
     return M.MAVLink_servo_output_raw_message(
         t_usec & 0xFFFFFFFF, 0, fan_pwm(c[0]), fan_pwm(c[1]), fan_pwm(c[2]), tilt_pwm(0.0), tilt_pwm(0.0),
         0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
 
 
-def actuator_output_status(core, t_usec: int):
+def actuator_output_status(rec, t_usec: int):
     """The three fan commands in rad/s, unclamped (what the controller asked for)."""
-    c = core.last_cmd
+    c = rec.cmd
     values = [float(c[0]), float(c[1]), float(c[2])] + [0.0] * 29
     return M.MAVLink_actuator_output_status_message(t_usec, 0b111, values)
 

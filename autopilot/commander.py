@@ -1,0 +1,100 @@
+"""The commander: pre-arm checks, arming and disarming, and the simulator's phases as the autopilot follows
+them (waiting, hold, flight). It decides whether the vehicle is armed; the core does the rest (it resets
+the attitude law when the commander arms).
+
+Arming rules (``docs/parameters.md``): the scenario's ``arm = "release"`` arms at release, on the first
+flight sample; ``COM_AUTO_ARM = 1`` (``arm = "auto"``) arms as soon as the pre-arm checks pass, checked
+every 100 samples; ``arm = "manual"`` waits for an arm command. An operator's disarm holds until the next
+arm command.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from autopilot.commands import CommandError
+from protocols import channels as ch
+
+AUTO_ARM_EVERY = 100  # samples between two automatic arming attempts
+
+
+def when(t_s: float) -> str:
+    return "before release:" if t_s < 0 else f"t={t_s:.3f} s"
+
+
+class Commander:
+    """Armed or not, and why.
+
+    Parameters
+    ----------
+    arm_rule : {'release', 'auto', 'manual'}
+        The scenario's ``arm``.
+    prearm : callable
+        ``prearm() -> str | None``: the first failing pre-arm check, named, or None.
+    """
+
+    def __init__(self, arm_rule: str, prearm: Callable[[], str | None], say=print) -> None:
+        self.arm_rule = arm_rule
+        self.prearm = prearm
+        self.say = say
+        self.armed = False
+        self.phase = ch.PHASE_WAITING
+        self.arm_refusal: str | None = None  # why the last automatic arming was refused
+        self.operator_disarmed = False
+        self._arm_pending = False
+
+    # --- commands -----------------------------------------------------------------------------------
+    def arm_command(self) -> bool:
+        """Arm now; :class:`CommandError` with the failing check. Returns True when it newly armed."""
+        reason = self.prearm()
+        if reason:
+            raise CommandError(f"arming refused: {reason}")
+        self.operator_disarmed = False
+        return self._arm()
+
+    def disarm_command(self) -> None:
+        self.armed = False
+        self.operator_disarmed = True  # automatic arming stays off until an operator arms again
+
+    def _arm(self) -> bool:
+        if self.armed:
+            return False
+        self.armed = True
+        return True
+
+    def try_arm(self, why: str, t_s: float) -> bool:
+        """Arm if the pre-arm checks pass, else say why (once per reason). True when it newly armed."""
+        reason = self.prearm()
+        if reason is None:
+            new = self._arm()
+            self.arm_refusal = None
+            self.say(f"{when(t_s)} armed ({why})")
+            return new
+        if self.arm_refusal is None or reason.split(" (")[0] != self.arm_refusal.split(" (")[0]:
+            self.arm_refusal = reason
+            self.say(f"{when(t_s)} arming refused: {reason}")
+        return False
+
+    # --- the simulator's phases and the samples -----------------------------------------------------------
+    def on_phase(self, phase: int, auto_arm: bool) -> int | None:
+        """Follow a phase change; returns the previous phase, or None when it did not change."""
+        if phase == self.phase:
+            return None
+        prev, self.phase = self.phase, phase
+        if phase == ch.PHASE_HOLD and prev == ch.PHASE_FLIGHT:
+            self.armed = self.armed and auto_arm  # held again by a new session: disarm unless auto-arming
+        elif phase == ch.PHASE_FLIGHT:
+            self._arm_pending = ((self.arm_rule == "release" or auto_arm) and not self.armed
+                                 and not self.operator_disarmed)
+        return prev
+
+    def on_sample(self, t_s: float, sensor_count: int, auto_arm: bool) -> bool:
+        """Arming at release (on the first flight sample, once it has been taken in) and automatic arming.
+        True when it newly armed."""
+        armed = False
+        if self._arm_pending:
+            self._arm_pending = False
+            armed = self.try_arm("release", t_s)
+        if auto_arm and not self.armed and not self.operator_disarmed and sensor_count % AUTO_ARM_EVERY == 0:
+            armed = self.try_arm("auto", t_s) or armed
+        return armed

@@ -1,0 +1,163 @@
+"""The one path of commands into the core (from zenoh, the MAVLink GCS link, the CLI): validated when they
+arrive, applied at a step boundary, logged, and acknowledged only once applied.
+
+:class:`CommandBus` owns the queue, the validation of what can be validated at once, and the log; the core
+gives it the function that applies a command (``apply(kind, args) -> result``). Nothing a command carries
+can leave :meth:`CommandBus.process` by an exception: a command that fails is refused with its reason.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from autopilot.binding import BindError
+from autopilot.params import ParamError, ParamStore, check_value
+from protocols import channels as ch
+from protocols.kinds import CONTROLLER_KINDS
+
+#: The commands, and what each takes.
+KINDS: dict[str, str] = {
+    "arm": "", "disarm": "", "reset_adaptation": "",
+    "controller": "kind: sac or pid",
+    "setpoint": "roll_rad, pitch_rad (within +-SETPOINT_MAX_TILT_RAD), height_m (needs HGT_HOLD_EN = 1)",
+    "param_set": "name, value",
+}
+
+
+class CommandError(ValueError):
+    """A refused command; the message says why."""
+
+
+@dataclass
+class Pending:
+    """A command waiting for the next step boundary; ``done`` is set with ``result`` or ``error``."""
+
+    kind: str
+    args: dict
+    source: str
+    done: threading.Event = field(default_factory=threading.Event)
+    result: object = None
+    error: str | None = None
+
+    def wait(self, timeout: float) -> object:
+        if not self.done.wait(timeout):
+            raise TimeoutError(f"command {self.kind} was not applied within {timeout:g} s (is the loop running?)")
+        if self.error is not None:
+            raise CommandError(self.error)
+        return self.result
+
+
+def _number(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def validate(kind: str, a: dict, params: ParamStore, height_hold: bool) -> None:
+    """Raise :class:`CommandError` (or :class:`ParamError`) with the reason when ``kind(a)`` is not
+    accepted as it stands; binding the result is the step boundary's job."""
+    if kind == "param_set":
+        name = a.get("name")
+        if not isinstance(name, str):
+            raise CommandError(f"parameter name {name!r} is not accepted; accepted: a parameter name (text)")
+        check_value(params.definition(name), a.get("value"))  # unknown names: ParamError with close matches
+    elif kind == "controller":
+        if a.get("kind") not in CONTROLLER_KINDS:
+            raise CommandError(f"controller {a.get('kind')!r} is not known; accepted: {', '.join(CONTROLLER_KINDS)}")
+    elif kind == "setpoint":
+        lim = ch.SETPOINT_MAX_TILT_RAD
+        for key in ("roll_rad", "pitch_rad"):
+            v = a.get(key)
+            if v is not None and not (_number(v) and abs(v) <= lim):
+                raise CommandError(f"setpoint {key} = {v!r} is not accepted; accepted: a number within +-{lim} rad")
+        h = a.get("height_m")
+        if h is not None:
+            if not _number(h):
+                raise CommandError(f"setpoint height_m = {h!r} is not accepted; accepted: a finite number")
+            if not height_hold:
+                raise CommandError("setpoint height_m refused: height hold is off (set HGT_HOLD_EN = 1)")
+    elif kind not in KINDS:
+        raise CommandError(f"command {kind!r} is not known; accepted: {', '.join(KINDS)}")
+
+
+class CommandBus:
+    """Queue, log and counters of the commands; ``apply(kind, args)`` is called at each step boundary.
+
+    Parameters
+    ----------
+    check : callable
+        ``check(kind, args)`` raises with the reason when a command is not accepted as it stands.
+    apply : callable
+        ``apply(kind, args) -> result`` at the step boundary; raises with the reason of a refusal.
+    prepare : callable, optional
+        ``prepare(kind, args)`` on the submitter's thread, for work the boundary should find done
+        (the binding of a parameter change); its errors are ignored (the boundary decides).
+    """
+
+    def __init__(self, check: Callable, apply: Callable, prepare: Callable | None = None, say=print) -> None:
+        self._check, self._apply, self._prepare, self.say = check, apply, prepare, say
+        self._queue: queue.SimpleQueue[Pending] = queue.SimpleQueue()
+        self.log: list[tuple] = []  # (t_s, source, kind, args, "ok" or the reason)
+        self.refused = 0
+        self._said = [0.0, 0, 0]  # rate limit of command messages: window start, count, suppressed
+
+    def submit(self, kind: str, /, source: str = "local", **args) -> Pending:
+        """Queue a command for the next step boundary; obviously bad input is refused here at once."""
+        p = Pending(kind, args, source)
+        try:
+            self._check(kind, args)
+        except (CommandError, ParamError) as e:
+            p.error = str(e)
+            p.done.set()
+            return p
+        if self._prepare is not None:
+            try:
+                self._prepare(kind, args)
+            except Exception:  # the step boundary decides and says why
+                pass
+        self._queue.put(p)
+        return p
+
+    def put(self, p: Pending) -> None:
+        """Queue a command as it is, without the checks of :meth:`submit` (the boundary checks again)."""
+        self._queue.put(p)
+
+    def empty(self) -> bool:
+        return self._queue.empty()
+
+    def process(self, t_s: float) -> None:
+        """Apply every queued command, in order, and log it."""
+        while True:
+            try:
+                p = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                self._check(p.kind, p.args)  # again: the state may have changed since it was queued
+                p.result = self._apply(p.kind, p.args)
+            except (CommandError, ParamError, BindError) as e:
+                p.error = str(e)
+            except Exception as e:  # a defect, not the operator's fault: refused all the same, the loop goes on
+                p.error = f"internal error while applying {p.kind}: {type(e).__name__}: {e}"
+            if p.error is not None:
+                self.refused += 1
+            self.log.append((t_s, p.source, p.kind, dict(p.args), p.error or "ok"))
+            self._say(f"t={t_s:.3f} s {p.source}: {p.kind} {p.args} -> {p.error or 'ok'}")
+            p.done.set()
+
+    def _say(self, text: str) -> None:
+        """Every command is in the log; at most 10 a second are also printed."""
+        now = time.monotonic()
+        w = self._said
+        if now - w[0] > 1.0:
+            if w[2]:
+                self.say(f"({w[2]} more commands applied; all are in the command log)")
+            w[0], w[1], w[2] = now, 0, 0
+        if w[1] < 10:
+            w[1] += 1
+            self.say(text)
+        else:
+            w[2] += 1

@@ -1,0 +1,80 @@
+"""The command microservice of the MAVLink ground-station link: COMMAND_LONG and COMMAND_INT, each
+answered by one COMMAND_ACK. Arm and disarm go through the core's one command path and are acknowledged
+when applied at a step boundary, or refused with the reason as STATUSTEXT; the message-interval and
+request-message commands are answered by the streams (autopilot/links/gcs_rates.py); anything else is
+UNSUPPORTED.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from pymavlink.dialects.v20 import common as mavlink
+
+if TYPE_CHECKING:
+    from autopilot.links.gcs_link import GcsLink
+    from autopilot.links.gcs_rates import StreamRates
+
+M = mavlink
+
+
+class Commands:
+    """The commands of one link."""
+
+    def __init__(self, link: GcsLink, streams: StreamRates) -> None:
+        self.link = link
+        self.streams = streams
+
+    def handlers(self) -> dict:
+        return {"COMMAND_LONG": self._on_command_long, "COMMAND_INT": self._on_command_int}
+
+    def _ack(self, m, command: int, result: int) -> None:
+        self.link.reply(M.MAVLink_command_ack_message(command, result, 0, 0, m.get_srcSystem(),
+                                                      m.get_srcComponent()))
+
+    def _on_command_long(self, m) -> None:
+        if not self.link.for_us(m):
+            return
+        self._command(m, m.command, (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7))
+
+    def _on_command_int(self, m) -> None:
+        if not self.link.for_us(m):
+            return
+        self._command(m, m.command, (m.param1, m.param2, m.param3, m.param4, float(m.x), float(m.y), m.z))
+
+    def _command(self, m, cmd: int, p: tuple) -> None:
+        extra = self.link.stats.extra
+        extra["commands"] += 1
+        if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            self._cmd_arm(m, cmd, p)
+        elif not self.streams.command(cmd, p, lambda result: self._ack(m, cmd, result)):
+            extra["commands_refused"] += 1
+            self._ack(m, cmd, M.MAV_RESULT_UNSUPPORTED)
+
+    def _cmd_arm(self, m, cmd: int, p: tuple) -> None:
+        link = self.link
+        if p[0] not in (0.0, 1.0):
+            link.stats.extra["commands_refused"] += 1
+            self._ack(m, cmd, M.MAV_RESULT_DENIED)
+            link.text(M.MAV_SEVERITY_WARNING, f"arm/disarm: param1 must be 1 (arm) or 0 (disarm): {p[0]!r}",
+                      key="cmd-arm-param")
+            return
+        kind = "arm" if p[0] == 1.0 else "disarm"
+
+        def done(result, error):
+            if error is None:
+                self._ack(m, cmd, M.MAV_RESULT_ACCEPTED)
+                return
+            link.stats.extra["commands_refused"] += 1
+            if error == link.TIMED_OUT:
+                result = M.MAV_RESULT_FAILED
+            elif "no ground truth" in error:  # cannot pass in this run
+                result = M.MAV_RESULT_DENIED
+            else:  # a pre-arm check that will pass (sensors, GPS, alignment), or too many requests
+                result = M.MAV_RESULT_TEMPORARILY_REJECTED
+            self._ack(m, cmd, result)
+            link.text(M.MAV_SEVERITY_CRITICAL if kind == "arm" else M.MAV_SEVERITY_WARNING,
+                      error if error.startswith("arming") else f"{kind} refused: {error}", key=f"cmd-{kind}")
+
+        if not link.submit(kind, done):
+            done(None, f"{kind}: too many requests on this link, try again")

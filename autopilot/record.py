@@ -1,0 +1,101 @@
+"""What goes into the core and what it tells the rest of the autopilot: a sensor sample in, one frozen
+record per step out, and a status on demand.
+
+:class:`StepRecord` is made once per step, after the reply to the simulator, and kept as the core's
+``latest``: the flight log, the zenoh telemetry, the MAVLink streams and the health file all read it (as a
+uORB topic in PX4); nobody reads the core's attributes. :class:`CoreStatus` is what changes slowly
+(arming, failsafes, counters), built when a link asks for it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+
+@dataclass
+class Sample:
+    """One HIL_SENSOR step as the core takes it in (MAVLink frames: body FRD, NED)."""
+
+    time_usec: int
+    gyro: tuple
+    accel: tuple
+    mag: tuple
+    baro_alt_m: float
+
+
+class StepRecord(NamedTuple):
+    """What happened in one step. Angles in rad and rates in rad/s in the paper's frame unless named
+    ``_ned`` (MAVLink: NED / body FRD); None where a quantity does not apply (K of the PID, the truth when
+    the simulator sends none)."""
+
+    time_usec: int
+    t_s: float  # since release; -1 before it
+    phase: int
+    armed: bool
+    failsafe: bool  # any monitor tripped
+    controller: str  # 'sac' or 'pid'
+    estimator: str  # 'imu' or 'truth'
+    roll: float  # the estimate the laws used
+    pitch: float
+    yaw: float
+    p: float
+    q: float
+    r: float
+    height_m: float  # of the estimate, up
+    tilt_std: float
+    aligned: bool
+    attitude_ned: tuple  # (roll, pitch, yaw) NED
+    rates_frd: tuple  # (p, q, r) body FRD
+    quaternion_ned: tuple  # (w, x, y, z) body FRD -> world NED
+    truth_roll: float | None
+    truth_pitch: float | None
+    est_err: float | None  # |estimate - truth| of roll and pitch
+    ref_roll: float  # the operator's reference
+    ref_pitch: float
+    ctl_ref_roll: float  # what the attitude law followed (after the velocity hold)
+    ctl_ref_pitch: float
+    ref_height_m: float | None
+    y_a_roll: float | None
+    y_a_pitch: float | None
+    k_roll: float | None
+    k_pitch: float | None
+    k_bound_active: bool
+    v_roll: float
+    v_pitch: float
+    v_z: float
+    cmd: tuple  # rotor speed commands (rad/s), fans 0..2
+    compute_us: float
+
+
+class CoreStatus(NamedTuple):
+    """The core's slowly changing state, for status messages and health."""
+
+    armed: bool
+    phase: int
+    controller: str
+    estimator: str
+    aligned: bool
+    prearm_failure: str | None  # the first failing pre-arm check, or None
+    arm_refusal: str | None  # why the last automatic arming was refused
+    failsafe: tuple  # names of the tripped monitors
+    failsafe_trips: int
+    sensor_timeout: bool
+    estimator_fault: bool
+    attitude_fault: bool
+    sensor_count: int
+    gps_count: int
+    height_hold: bool
+    velocity_hold: bool
+    lockstep: bool
+    rate_hz: float
+    kinematics: str
+    commands_applied: int
+    commands_refused: int
+    dt_bounded: int
+    cmd_limited: int
+    notices: tuple  # start-up warnings
+    k_max: float | None  # the bound of K in force (None: the SAC cannot be bound)
+    k_limit: float | None  # SAC_KMAX_MRG x the stability limit (None: cannot be computed)
+    trim_rad_s: tuple
+    run_time_s: float  # time of the last sample since release (-1 before it)

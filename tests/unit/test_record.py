@@ -1,0 +1,142 @@
+"""The core's rooms, each alone: the per-step record and the flight-log row made from it, the commander's
+arming rules, the outer loops as pure laws, the failsafe action."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from autopilot.commander import AUTO_ARM_EVERY, Commander
+from autopilot.commands import CommandError
+from autopilot.control.holds import V_Z_MAX, HeightHold, VelocityHold
+from autopilot.failsafe import Failsafe
+from autopilot.flightlog import COLUMNS, fill_row
+from autopilot.record import StepRecord
+from protocols import channels as ch
+
+pytestmark = pytest.mark.unit
+
+# the column of the flight log each record field is written to (None: written as NaN)
+COLUMN_OF = {"t_s": "t_s", "time_usec": "time_usec", "phase": "phase", "roll": "est_roll_rad",
+             "pitch": "est_pitch_rad", "yaw": "est_yaw_rad", "p": "est_p_rad_s", "q": "est_q_rad_s",
+             "truth_roll": "truth_roll_rad", "truth_pitch": "truth_pitch_rad", "est_err": "est_err_rad",
+             "ctl_ref_roll": "ref_roll_rad", "ctl_ref_pitch": "ref_pitch_rad", "y_a_roll": "ya_roll",
+             "y_a_pitch": "ya_pitch", "k_roll": "k_roll", "k_pitch": "k_pitch", "v_roll": "v_roll",
+             "v_pitch": "v_pitch", "v_z": "v_z", "compute_us": "compute_us"}
+
+
+def record(**over) -> StepRecord:
+    base = {f: float(i + 1) for i, f in enumerate(StepRecord._fields)}
+    base.update(armed=True, failsafe=False, controller="pid", estimator="imu", aligned=True, k_bound_active=True,
+                attitude_ned=(0.1, 0.2, 0.3), rates_frd=(0.0, 0.0, 0.0), quaternion_ned=(1.0, 0.0, 0.0, 0.0),
+                cmd=(5.0, 6.0, 7.0), ref_height_m=None)
+    base.update(over)
+    return StepRecord(**base)
+
+
+def test_the_log_row_takes_each_field_to_its_column():
+    rec = record()
+    row = [math.nan] * len(COLUMNS)
+    fill_row(row, rec)
+    idx = {c: i for i, c in enumerate(COLUMNS)}
+    for field, col in COLUMN_OF.items():
+        assert row[idx[col]] == getattr(rec, field), (field, col)
+    assert row[idx["armed"]] == 1.0 and row[idx["failsafe"]] == 0.0 and row[idx["controller"]] == 1.0
+    assert row[idx["k_bound_active"]] == 1.0
+    assert [row[idx[f"cmd{i}_rad_s"]] for i in range(3)] == [5.0, 6.0, 7.0]
+    assert not any(math.isnan(x) for x in row)  # every column written
+
+
+def test_what_does_not_apply_is_nan_in_the_log():
+    row = [0.0] * len(COLUMNS)
+    fill_row(row, record(k_roll=None, k_pitch=None, y_a_roll=None, y_a_pitch=None, truth_roll=None,
+                         truth_pitch=None, est_err=None))
+    idx = {c: i for i, c in enumerate(COLUMNS)}
+    for col in ("k_roll", "k_pitch", "ya_roll", "ya_pitch", "truth_roll_rad", "truth_pitch_rad", "est_err_rad"):
+        assert math.isnan(row[idx[col]]), col
+
+
+def test_the_record_is_frozen():
+    rec = record()
+    with pytest.raises(AttributeError):
+        rec.roll = 0.0
+
+
+class Checks:
+    def __init__(self) -> None:
+        self.reason: str | None = None
+
+    def __call__(self) -> str | None:
+        return self.reason
+
+
+@pytest.mark.parametrize("rule, auto, arms_at_release", [("release", False, True), ("manual", False, False),
+                                                         ("manual", True, True), ("auto", True, True)])
+def test_arming_at_release_follows_the_rule(rule, auto, arms_at_release):
+    c = Commander(rule, Checks(), say=lambda s: None)
+    assert c.on_phase(ch.PHASE_HOLD, auto) == ch.PHASE_WAITING
+    assert c.on_phase(ch.PHASE_HOLD, auto) is None  # no change
+    c.on_phase(ch.PHASE_FLIGHT, auto)
+    assert c.on_sample(0.0, 1, auto) is arms_at_release and c.armed is arms_at_release
+
+
+def test_a_failing_check_refuses_and_is_said_once_per_reason():
+    said: list[str] = []
+    checks = Checks()
+    checks.reason = "estimator: no GPS fix yet"
+    c = Commander("auto", checks, say=said.append)
+    for n in range(1, 5 * AUTO_ARM_EVERY + 1):
+        c.on_sample(-1.0, n, True)
+    assert not c.armed and c.arm_refusal == checks.reason and len(said) == 1
+    with pytest.raises(CommandError, match="arming refused: estimator: no GPS fix yet"):
+        c.arm_command()
+    checks.reason = None
+    assert c.on_sample(-1.0, 6 * AUTO_ARM_EVERY, True) is True and c.armed and c.arm_refusal is None
+
+
+def test_an_operator_disarm_holds_until_the_next_arm():
+    c = Commander("auto", Checks(), say=lambda s: None)
+    assert c.arm_command() is True and c.arm_command() is False  # already armed
+    c.disarm_command()
+    assert not c.on_sample(0.0, AUTO_ARM_EVERY, True) and not c.armed
+    c.on_phase(ch.PHASE_FLIGHT, True)
+    assert not c.on_sample(0.0, 1, True) and not c.armed
+    assert c.arm_command() and c.armed
+
+
+def test_a_new_session_disarms_unless_auto_arming():
+    for auto in (False, True):
+        c = Commander("release", Checks(), say=lambda s: None)
+        c.on_phase(ch.PHASE_FLIGHT, auto)
+        c.on_sample(0.0, 1, auto)
+        c.on_phase(ch.PHASE_HOLD, auto)
+        assert c.armed is auto
+
+
+def test_height_hold_is_the_limited_pd_over_the_loop_gain():
+    h = HeightHold(1.0, 2.0, 5.4249)
+    assert h.update(1e-3, 10.0, 9.5, 0.1) == pytest.approx((1.0 * 0.5 - 2.0 * 0.1) / 5.4249)
+    assert h.update(1e-3, 100.0, 0.0, 0.0) == pytest.approx(V_Z_MAX / 5.4249)  # limited
+    assert h.update(1e-3, -100.0, 0.0, 0.0) == pytest.approx(-V_Z_MAX / 5.4249)
+
+
+def test_velocity_hold_tilts_against_the_velocity_in_the_heading_frame():
+    v = VelocityHold(0.1, 0.3)
+    roll, pitch = v.update(1e-3, 0.0, 0.0, 0.0, 1.0, 0.0)  # flying forward (x): pitch back
+    assert pitch == pytest.approx(-0.1) and roll == pytest.approx(0.0)
+    roll, pitch = v.update(1e-3, 0.0, 0.0, math.pi / 2, 1.0, 0.0)  # heading +y: x is to the right
+    assert roll == pytest.approx(-0.1, abs=1e-12) and pitch == pytest.approx(0.0, abs=1e-12)
+    roll, pitch = v.update(1e-3, 0.0, 0.0, 0.0, 0.0, 100.0)
+    assert roll == 0.3  # limited
+
+
+def test_failsafe_actions():
+    trim, last = (5.4, 5.4, 5.4), (6.0, 5.0, 4.0)
+    assert Failsafe.output("zero", (7.0, 7.0, 7.0), trim, last) == (0.0, 0.0, 0.0)
+    assert Failsafe.output("trim", (7.0, 7.0, 7.0), trim, last) == trim
+    assert Failsafe.output("hold", (7.0, 7.0, 7.0), trim, last) == last
+    fs = Failsafe()
+    assert "entered" in fs.check_attitude(1.0, 1.2, 0.0, 1.0) and fs.active["attitude"]
+    assert fs.check_attitude(1.1, 1.3, 0.0, 1.0) is None and fs.trips == 1
+    assert "cleared" in fs.check_attitude(1.2, 0.1, 0.0, 1.0)
