@@ -16,6 +16,7 @@ x-vtav-1: &vtav-1
   init: true
   stop_grace_period: 10s
   restart: unless-stopped
+  cpu_shares: 4096  # the vehicle first (as in docker-compose.yml)
   volumes:
     - vtav-data-1:/data
 

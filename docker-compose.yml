@@ -31,6 +31,7 @@ services:
       <<: *vtav-env
       VTAV_SIM_ARGS: ${VTAV_SIM_ARGS:-}
     restart: unless-stopped
+    cpu_shares: 4096           # the vehicle first: a busy host or a GCS container must not starve the 1 kHz loop
     healthcheck:
       test: ["CMD", "vtav-entrypoint", "healthcheck", "simulator"]
       interval: 5s
@@ -59,6 +60,7 @@ services:
     depends_on:
       - simulator
     restart: unless-stopped
+    cpu_shares: 4096           # the vehicle first: a busy host or a GCS container must not starve the 1 kHz loop
     healthcheck:
       # healthy = the health file is fresh, sensor data arrived in the last 3 s and the loop advanced
       test: ["CMD", "vtav-entrypoint", "healthcheck", "autopilot"]
