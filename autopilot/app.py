@@ -11,7 +11,7 @@ from pathlib import Path
 
 from autopilot import config as apconfig
 from autopilot.binding import bind
-from autopilot.core import Autopilot
+from autopilot.core import REALTIME_DELAY_SAMPLES, Autopilot
 from autopilot.flightlog import open_flight_log
 from autopilot.loop import ControlLoop
 from autopilot.params import PARAMS, ParamError, ParamStore
@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.estimator:
             cfg.estimator = args.estimator
             session["EST_MODE"] = EstimatorMode(args.estimator).code
-        delay = 0 if args.mode == "lockstep" else 1
+        delay = 0 if args.mode == "lockstep" else REALTIME_DELAY_SAMPLES
         saved_path = Path(args.params_file) if args.params_file else None
         start = start_values(cfg.params, saved_path, session,
                              lambda v: bind(v, rate_hz=rate, delay_samples=delay, kinematics=kinematics))
@@ -188,9 +188,8 @@ def check_rate(core: Autopilot, rate_hz: float):
     if lim <= k0:
         return ("refuse", f"at {rate_hz:g} Hz the sampled loop is unstable for K above {lim:.0f}, "
                 f"below K(0) = {k0:g}: raise the rate (1000 Hz is the reference) or lower SAC_K0")
-    if lim < 300:
-        delay = "" if st.lockstep else " with 1 sample of delay"
-        return ("warn", f"at {rate_hz:g} Hz{delay} the sampled loop is stable only for K below {lim:.0f}; the "
+    if lim < 300 and st.lockstep:  # the paper's runs are lockstep; real time flies the hover (K about 70)
+        return ("warn", f"at {rate_hz:g} Hz the sampled loop is stable only for K below {lim:.0f}; the "
                 f"paper's perturbed cases need K of about 250-300 (use at least 400 Hz in lockstep, 1000 Hz for "
                 f"a close match)")
     return None

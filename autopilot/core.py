@@ -29,6 +29,10 @@ __all__ = ["CMD_LIMIT_RAD_S", "DT_BOUNDS", "Autopilot", "CommandError", "Pending
 #: The time step given to the laws is bounded to these multiples of the nominal period (lost datagrams,
 #: a stalled sender); each bounded step is counted.
 DT_BOUNDS = (0.2, 5.0)
+#: Samples of command delay the bound of K is computed for in real time: one by design (the simulator holds
+#: the latest command until the next sample) and one of margin for a reply that misses its sample on a
+#: loaded host (a container starting, another process); lockstep has none.
+REALTIME_DELAY_SAMPLES = 2
 #: Rotor commands beyond this (rad/s), or not a number, are limited (and counted) before they go on the
 #: wire: a legal but silly gain may make a law diverge, never the reply (HIL_ACTUATOR_CONTROLS are float32)
 CMD_LIMIT_RAD_S = 1e9
@@ -46,7 +50,7 @@ class Autopilot:
     rate_hz : float
         The control rate (each sensor sample is a step).
     lockstep : bool
-        Lockstep (no command delay) or real time (one sample of delay, for the bound of K).
+        Lockstep (no command delay) or real time (REALTIME_DELAY_SAMPLES of delay, for the bound of K).
     kinematics : str
         The estimator's kinematics. Read :attr:`latest` (the last step's record; at start the state before
         the first) and :meth:`status`.
@@ -58,7 +62,7 @@ class Autopilot:
         self.params = params
         self.rate_hz = rate_hz
         self.lockstep = lockstep
-        self.delay_samples = 0 if lockstep else 1
+        self.delay_samples = 0 if lockstep else REALTIME_DELAY_SAMPLES
         self.kinematics = kinematics
         self.say = say
         self.bus = CommandBus(self._check, self._apply, self._prepare, say)
