@@ -29,9 +29,8 @@ __all__ = ["CMD_LIMIT_RAD_S", "DT_BOUNDS", "Autopilot", "CommandError", "Pending
 #: The time step given to the laws is bounded to these multiples of the nominal period (lost datagrams,
 #: a stalled sender); each bounded step is counted.
 DT_BOUNDS = (0.2, 5.0)
-#: Samples of command delay the bound of K is computed for in real time: one by design (the simulator holds
-#: the latest command until the next sample) and one of margin for a reply that misses its sample on a
-#: loaded host (a container starting, another process); lockstep has none.
+#: Command delay the bound of K is computed for in real time (lockstep has none): one sample by design (the
+#: simulator holds the latest command) and one of margin for a reply late on a loaded host.
 REALTIME_DELAY_SAMPLES = 2
 #: Rotor commands beyond this (rad/s), or not a number, are limited (and counted) before they go on the
 #: wire: a legal but silly gain may make a law diverge, never the reply (HIL_ACTUATOR_CONTROLS are float32)
@@ -398,7 +397,3 @@ class Autopilot:
         mode = ch.MODE_FLAG_HIL_ENABLED | (ch.MODE_FLAG_SAFETY_ARMED if self.commander.armed else 0)
         flags = ch.FLAG_LOCKSTEP if self.lockstep else 0
         return mode, flags
-
-    def sensor_timeout_s(self) -> float:
-        """``FS_SENS_TO`` in force."""
-        return self.laws.binding.failsafe.sensor_timeout_s

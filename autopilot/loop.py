@@ -190,7 +190,7 @@ class ControlLoop:
         if self._last_sensor_wall is None:
             return
         waited = now - self._last_sensor_wall
-        to = core.sensor_timeout_s()
+        to = core.params.get("FS_SENS_TO")
         if waited > to:
             if self.lockstep:  # the simulator owns time: a wall-clock stall is reported, never acted on
                 if not self._stall_reported:
