@@ -16,6 +16,7 @@ cached (it takes milliseconds), so a binding whose gains were seen before costs 
 
 from __future__ import annotations
 
+import collections
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -150,8 +151,9 @@ def mixer(values: Mapping[str, float | int]) -> Mixer:
 def _kind(values: Mapping, name: str, kinds):
     try:
         return kinds.from_code(values[name])
-    except ValueError as e:
-        raise BindError(name, (name,), str(e).split("; accepted: ")[0], str(e).split("; accepted: ")[-1]) from None
+    except ValueError:
+        raise BindError(name, (name,), f"{values[name]!r} is not a choice",
+                        ", ".join(f"{k.code} = {k.value}" for k in kinds)) from None
 
 
 def bind(values: Mapping[str, float | int], *, rate_hz: float, delay_samples: int = 0,
@@ -255,8 +257,6 @@ class InForce:
     """
 
     def __init__(self, store, *, rate_hz: float, delay_samples: int, kinematics: str, say=print) -> None:
-        import collections
-
         self.store, self.say = store, say
         self.rate_hz, self.delay_samples, self.kinematics = rate_hz, delay_samples, kinematics
         self.binding = bind(store.as_dict(), rate_hz=rate_hz, delay_samples=delay_samples, kinematics=kinematics)
@@ -297,9 +297,13 @@ class InForce:
             return
         b = self.propose({name: value})
         self.adopt(b, armed=armed, last_v=last_v, held=held)
+        self._store({name: value})
+
+    def _store(self, changes: dict) -> None:
+        """Put bound values in the store (the observers hear of them in this thread)."""
         self._own_change = True
         try:
-            self.store.set(name, value)  # the observers hear of it in this thread
+            self.store.apply_overrides(changes, source="binding")
         finally:
             self._own_change = False
 
@@ -337,16 +341,10 @@ class InForce:
         self.foreign_change = False
         values = self.store.as_dict()
         try:
-            b = bind(values, rate_hz=self.rate_hz, delay_samples=self.delay_samples, kinematics=self.kinematics)
+            b = self.propose(values)
             if armed and b.estimator_options != self.binding.estimator_options:
                 raise ValueError("the estimator's parameters can change only while disarmed")
             self.adopt(b, armed=armed, last_v=last_v, held=held)
         except ValueError as e:  # BindError too
-            self._own_change = True
-            try:
-                for name, v in self.binding.values.items():
-                    if values[name] != v:
-                        self.store.set(name, v)
-            finally:
-                self._own_change = False
+            self._store({name: v for name, v in self.binding.values.items() if values[name] != v})
             self.say(f"a parameter change outside the command path was undone: {e}")

@@ -17,14 +17,13 @@ from autopilot.commander import Commander
 from autopilot.commands import CommandBus, CommandError, Pending, validate
 from autopilot.config import AutopilotConfig
 from autopilot.failsafe import Failsafe
+from autopilot.flightlog import fill_row
 from autopilot.params import ParamStore, check_value
 from autopilot.record import CoreStatus, Sample, StepRecord
 from protocols import channels as ch
 from protocols.frames import euler_ned_to_paper, vec_ned_to_paper
 from protocols.geo import ne_from_geodetic
 from protocols.kinds import ControllerKind, EstimatorMode, Kinematics
-
-__all__ = ["CMD_LIMIT_RAD_S", "DT_BOUNDS", "Autopilot", "CommandError", "Pending", "Sample"]
 
 #: The time step given to the laws is bounded to these multiples of the nominal period (lost datagrams,
 #: a stalled sender); each bounded step is counted.
@@ -101,6 +100,10 @@ class Autopilot:
     def add_notice(self, text: str) -> None:
         """A start-up warning for the links to pass on (saved parameters set aside)."""
         self.notices.append(text)
+
+    def state(self) -> tuple[bool, tuple, int]:
+        """``(armed, tripped monitors, phase)`` as they are now: cheap, for links that watch for changes."""
+        return self.commander.armed, tuple(self.failsafe.names()), self.commander.phase
 
     def status(self) -> CoreStatus:
         """The slowly changing state, for status messages (any thread)."""
@@ -318,8 +321,6 @@ class Autopilot:
         rec = self._record()
         self.latest = rec
         if row is not None:
-            from autopilot.flightlog import fill_row
-
             fill_row(row, rec)
         return rec
 

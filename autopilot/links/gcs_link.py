@@ -311,8 +311,7 @@ class GcsLink:
 
     # --- state changes as STATUSTEXT --------------------------------------------------------------
     def _state_now(self) -> tuple:
-        st = self.core.status()
-        return (st.armed, st.failsafe, int(st.phase))
+        return self.core.state()  # every tick: the three things watched, not the whole status
 
     def _watch_state(self) -> None:
         now = self._state_now()

@@ -157,15 +157,13 @@ def start_values(scenario: Mapping[str, Any], saved_path: Path | None, session: 
     """
     base = {p.name: p.default for p in PARAMS}
     probe = ParamStore()
-    for layer, where in ((scenario, "the scenario"), (session, "--param / VTAV_PARAMS")):
+    sess: dict[str, float | int] = {}
+    for layer, where, into in ((scenario, "the scenario", base), (session, "--param / VTAV_PARAMS", sess)):
         for name, value in layer.items():
             try:
-                checked = check_value(probe.definition(name), value)  # unknown: close matches named
+                into[name] = check_value(probe.definition(name), value)  # unknown: close matches named
             except ParamError as e:
                 raise ParamError(f"{where}: {e}") from None
-            if layer is scenario:
-                base[name] = checked
-    sess = {name: check_value(BY_NAME[name], value) for name, value in session.items()}
     try:
         check({**base, **sess})
     except ValueError as e:
