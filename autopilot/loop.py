@@ -97,8 +97,13 @@ class ControlLoop:
             self.link.send(hil.heartbeat(15, 0, mode, 0, 4 if armed else 3))
 
     def handle(self, msgs) -> None:
-        """One datagram: phase, GPS and truth first, then the step on its HIL_SENSOR."""
+        """One datagram: phase, GPS and truth first, then the step on its HIL_SENSOR. A resend of the step
+        already taken is answered with the same reply, and nothing in it (a GPS fix, say) is taken in twice."""
         core = self.core
+        for m in msgs:
+            if m._type == "HIL_SENSOR" and m.time_usec == self.last_usec and self.last_reply is not None:
+                self._answer_resend()
+                return
         sensor = None
         for m in msgs:
             t = m._type
@@ -124,16 +129,16 @@ class ControlLoop:
         if sensor is not None:
             self._step(sensor)
 
+    def _answer_resend(self) -> None:
+        """A resend of the same step: answer again, never step twice (signed links sign afresh, or the
+        simulator would refuse the copy as a replay)."""
+        if self.link.signing:
+            self.last_reply = hil.hil_actuator_controls_frame(self.link, *self.last_msg)
+        self.link.send_bytes(self.last_reply)
+        self.stats.resends_answered += 1
+
     def _step(self, m) -> None:
         t_us = m.time_usec
-        if t_us == self.last_usec and self.last_reply is not None:
-            # a resend of the same step: answer again, never step twice (signed links sign afresh, or
-            # the simulator would refuse the copy as a replay)
-            if self.link.signing:
-                self.last_reply = hil.hil_actuator_controls_frame(self.link, *self.last_msg)
-            self.link.send_bytes(self.last_reply)
-            self.stats.resends_answered += 1
-            return
         if self.last_usec is not None and t_us < self.last_usec:
             self.stats.time_jumps += 1
             self.say(f"sensor time went back ({self.last_usec} -> {t_us} us): a new simulator session")
