@@ -25,6 +25,9 @@ from simulator.integrate import advance
 from simulator.sensors import SensorSuite, truth_euler_paper
 from simulator.vehicle import EULER, POS, QUAT, RATES, ROTOR, VEL, initial_state
 
+# real time: behind the wall clock by more than this, the simulator was held up by the host and slips its clock
+REALTIME_MAX_LAG_S = 0.02
+
 
 def _pack_msg(link, msg) -> bytes:
     return link.pack(msg)
@@ -62,7 +65,8 @@ class Simulator:
         self.log = ColumnLog(log_dir / "simulator", LOG_COLUMNS, flush_s=0.25) if log_dir else None
         self.clamp = hil.ClampCounter()
         self.counters = {"resends": 0, "late_replies": 0, "nonfinite_controls": 0, "stale_events": 0,
-                         "steps": 0, "new_sessions": 0}
+                         "steps": 0, "new_sessions": 0, "realtime_slips": 0, "slipped_s": 0.0}
+        self._cmd_usec = -1  # real time: the step the command in force answers
         self._paper = self.vp.kinematics == Kinematics.PAPER
         self._disturbed = False
         self._reset_vehicle(full=True)
@@ -169,9 +173,11 @@ class Simulator:
             self._disturbed = True
         x = advance(self.k * self.dt, self.x, self.u, self.p, self.dt, self.cfg.substeps)
         if self.cfg.ground and x[POS + 2] < 0.0:
+            # resting on the ground: no sinking, no sliding, and (on its legs) no turning
             x[POS + 2] = 0.0
             if x[VEL + 2] < 0.0:
                 x[VEL:VEL + 3] = 0.0
+            x[RATES:RATES + 3] = 0.0
         self.x = x
         self.flight_k += 1
         if not math.isfinite(x.sum()):  # NaN and inf propagate through the sum
@@ -336,34 +342,53 @@ class Simulator:
         self._finish()
 
     def run_realtime(self, wait_s: float = 0.0) -> None:
-        """Sensor messages paced to the wall clock with absolute deadlines; the latest valid command held."""
+        """Sensor messages paced to the wall clock with absolute deadlines; the newest valid command held.
+
+        Every reply waiting is read before each step, also when the simulator is behind its deadlines. When
+        the simulator itself was held up (by the host) for more than ``REALTIME_MAX_LAG_S``, it does not
+        catch up in a burst of steps that no autopilot could answer: it slips its clock by the lag (counted
+        as ``realtime_slips`` and ``slipped_s``), as a simulator with a real-time factor below one does. The
+        stale-command timeout is measured in simulated time, so a simulator that was held up does not take
+        its own pause for a silent autopilot."""
         self._wait_for_autopilot(wait_s)
         self._start()
         link = self.link
         link.send_bytes(b"".join(self._frames()))
         t0 = time.monotonic()
-        last_cmd = t0
+        last_cmd_k = self.k
+        stale_steps = self.cfg.stale_timeout_s / self.dt
         stale = False
         t_print = t0
         while not self._stop:
             deadline = t0 + self.k * self.dt
+            lag = time.monotonic() - deadline
+            if lag > REALTIME_MAX_LAG_S:
+                t0 += lag
+                deadline += lag
+                self.counters["realtime_slips"] += 1
+                self.counters["slipped_s"] += lag
+                n = self.counters["realtime_slips"]
+                if n <= 5 or n % 100 == 0:
+                    self.say(f"held up for {lag:.3f} s by the host: the simulated clock slips (slips so far: {n})")
             while True:
                 left = deadline - time.monotonic()
-                if left <= 0:
-                    break
-                msgs = link.recv(left, spin=0.0)
-                for m in msgs or ():
-                    if m._type == "HIL_ACTUATOR_CONTROLS" and self._accept_controls(m):
-                        last_cmd = time.monotonic()
+                msgs = link.recv(left, spin=0.0) if left > 0 else link.recv_nowait()
+                if msgs is None:
+                    if left <= 0:
+                        break
+                    continue
+                for m in msgs:
+                    if m._type == "HIL_ACTUATOR_CONTROLS" and self._accept_newer(m):
+                        last_cmd_k = self.k
                         if stale:
                             stale = False
                             self.say("commands are back")
-            now = time.monotonic()
-            if now - last_cmd > self.cfg.stale_timeout_s and self.phase == ch.PHASE_FLIGHT:
+            if self.k - last_cmd_k > stale_steps and self.phase == ch.PHASE_FLIGHT:
                 if not stale:
                     stale = True
                     self.counters["stale_events"] += 1
-                    self.say(f"no command for {now - last_cmd:.2f} s: stale action '{self.cfg.stale_action}'")
+                    self.say(f"no command for {(self.k - last_cmd_k) * self.dt:.2f} s: "
+                             f"stale action '{self.cfg.stale_action}'")
                 if self.cfg.stale_action == "zero":
                     self.u[0:3] = 0.0
             self._log()
@@ -373,10 +398,22 @@ class Simulator:
                 break
             self.k += 1
             link.send_bytes(b"".join(self._frames()))
+            now = time.monotonic()
             if self.progress and now - t_print > 1.0:
                 t_print = now
                 self._print_progress()
         self._finish()
+
+    def _accept_newer(self, m) -> bool:
+        """Real time: take a reply only if it answers a newer step than the command in force (a late reply
+        to an older step, delivered after a newer one, is counted and dropped)."""
+        if m.time_usec <= self._cmd_usec:
+            self.counters["late_replies"] += 1
+            return False
+        if not self._accept_controls(m):
+            return False
+        self._cmd_usec = m.time_usec
+        return True
 
     def _print_progress(self) -> None:
         roll, pitch, _ = truth_euler_paper(self.x, self.p)
@@ -504,5 +541,6 @@ def main(argv: list[str] | None = None) -> int:
         if log_dir:
             (log_dir / "simulator.json").write_text(json.dumps(res, indent=2))
     sim.say(f"{outcome}: {reason}; steps {res['steps']}, resends {res['resends']}, "
-            f"dropped {res['link']['dropped']}, clamped fields {res['clamped_fields']}")
+            f"dropped {res['link']['dropped']}, clamped fields {res['clamped_fields']}"
+            + (f", clock slips {res['realtime_slips']} ({res['slipped_s']:.2f} s)" if res["realtime_slips"] else ""))
     return code

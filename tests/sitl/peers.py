@@ -22,7 +22,8 @@ TRIM = math.sqrt(4.5 * 9.81 / 1.5)
 class ScriptedAutopilot(threading.Thread):
     """Answers every HIL_SENSOR with a fixed command; ``script`` maps a step index to misbehaviour:
     'drop' (ignore the first copy), 'stall' (sleep 200 ms before answering), 'garbage' (send junk first),
-    'nan' (send a NaN command first), 'silent' (stop answering from this step on)."""
+    'nan' (send a NaN command first), 'silent' (stop answering from this step on), 'late' (after the reply,
+    send a zero-thrust reply to the step 5 before, as a reordering network would)."""
 
     def __init__(self, port: int, script: dict | None = None, omega=(TRIM, TRIM, TRIM), system_id: int = 1,
                  timeout_s: float = 60.0) -> None:
@@ -91,6 +92,9 @@ class ScriptedAutopilot(threading.Thread):
                     self._answered.add(t)
                     self.steps.append(t)
                 self._send(mavlink.MAVLink_hil_actuator_controls_message(t, controls, 128, 1).pack(self.mav))
+                if what == "late" and n == 0 and t >= 5000:
+                    self._send(mavlink.MAVLink_hil_actuator_controls_message(t - 5000, [0.0] * 16, 128, 1)
+                               .pack(self.mav))
 
 
 def write_scenario(path: Path, **over) -> Path:

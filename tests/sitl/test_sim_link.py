@@ -2,6 +2,9 @@
 bad datagrams, and the real-time stale-command action."""
 
 import json
+import os
+import signal
+import time
 
 import numpy as np
 import pandas as pd
@@ -75,3 +78,50 @@ def test_realtime_stale_commands_cut_the_thrust(tmp_path):
     assert early["cmd0_rad_s"].iloc[0] > 5.0
     # with no thrust the vehicle falls freely: vertical speed grows at about g
     assert late["vz_m_s"].iloc[-1] < early["vz_m_s"].iloc[-1] - 2.0
+
+
+def test_realtime_late_replies_to_older_steps_are_dropped(tmp_path):
+    """A reply to an older step delivered after a newer one (a reordering link) is counted, never used."""
+    script = {k: "late" for k in range(100, 1000, 50)}
+    _, log, res, text = run_sim(tmp_path, "late", script=script, mode="realtime", duration=1.0)
+    assert res["late_replies"] >= len(script) - 2, res  # the last one or two may come after the end
+    flight = log[log["t_s"] > 0.05]
+    assert (flight[["cmd0_rad_s", "cmd1_rad_s", "cmd2_rad_s"]].to_numpy() > 5.0).all(), text
+    assert res["stale_events"] == 0
+
+
+def test_realtime_simulator_held_up_slips_its_clock_instead_of_bursting(tmp_path):
+    """SIGSTOP the simulator three times for 0.3 s (longer than its 0.2 s stale timeout): it slips its
+    simulated clock by each pause, reads the autopilot's replies throughout, and never takes its own pause
+    for a silent autopilot (no stale action, the thrust is never cut)."""
+    scenario = write_scenario(tmp_path / "held.toml", duration=3.0)
+    port = free_udp_port()
+    out = tmp_path / "held"
+    sim = start_sim(scenario, port, out, "--mode", "realtime")
+    peer = ScriptedAutopilot(port)
+    peer.start()
+    try:
+        deadline = time.monotonic() + 30
+        while len(peer.steps) < 300 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for _ in range(3):
+            os.kill(sim.pid, signal.SIGSTOP)
+            time.sleep(0.3)
+            os.kill(sim.pid, signal.SIGCONT)
+            time.sleep(0.4)
+        text, _ = sim.communicate(timeout=60)
+    finally:
+        peer.stop = True
+        if sim.poll() is None:
+            os.kill(sim.pid, signal.SIGCONT)
+            sim.kill()
+    peer.join(timeout=5)
+    assert sim.returncode == 0, text
+    res = json.loads((out / "simulator.json").read_text())
+    log = pd.read_csv(out / "simulator.csv")
+    assert res["realtime_slips"] >= 3 and res["slipped_s"] >= 0.8, res
+    assert "the simulated clock slips" in text
+    assert res["stale_events"] == 0, text
+    flight = log[log["t_s"] > 0.05]
+    assert (flight[["cmd0_rad_s", "cmd1_rad_s", "cmd2_rad_s"]].to_numpy() > 5.0).all()
+    assert res["steps"] == 3000  # the whole flight was simulated, none skipped
