@@ -1,5 +1,9 @@
 """The fixed-rate loop: each HIL_SENSOR triggers one control step; lockstep replies once per step (a resend
-of a step is answered with the previous reply); real time watches the rate and the sensor timeout."""
+of a step is answered with the previous reply); real time watches the rate and the sensor timeout.
+
+A sample older than the step already taken (a late or duplicated datagram) is stale: counted and dropped,
+never stepped on. A new simulator session (a new time base) is the one the simulator signals, a new session
+id in its HEARTBEAT (``protocols.channels.sim_mode``); datagrams of a session that ended are dropped."""
 
 from __future__ import annotations
 
@@ -12,7 +16,11 @@ from autopilot.core import Autopilot, Sample
 from protocols import channels as ch
 from protocols import hil
 from protocols.addresses import SIMULATOR_COMPONENT_ID
+from protocols.frames import quat_to_euler
 from protocols.kinds import Kinematics
+
+#: Real time: datagrams read at once when behind (a bound on the work of one catch-up)
+BATCH_MAX = 1000
 
 
 class LoopStats:
@@ -23,7 +31,10 @@ class LoopStats:
         self.cycles = 0
         self.resends_answered = 0
         self.late_samples = 0
-        self.time_jumps = 0
+        self.stale_samples = 0  # HIL_SENSOR older than the step taken: dropped
+        self.unanswered_samples = 0  # real time, behind: samples stepped on but not answered (not the newest)
+        self.new_sessions = 0  # new session ids in the simulator's HEARTBEAT
+        self.ended_session_datagrams = 0  # datagrams of a simulator session that had ended: dropped
         self._last = None
         self._n = 0
         self._sum = 0.0
@@ -51,7 +62,9 @@ class LoopStats:
         return {"cycles": self.cycles, "period_mean_s": mean, "jitter_s": math.sqrt(var),
                 "compute_mean_us": self._csum / max(self.cycles, 1) * 1e6, "compute_max_us": self.compute_max_us,
                 "late_samples": self.late_samples, "resends_answered": self.resends_answered,
-                "time_jumps": self.time_jumps}
+                "stale_samples": self.stale_samples, "unanswered_samples": self.unanswered_samples,
+                "new_sessions": self.new_sessions,
+                "ended_session_datagrams": self.ended_session_datagrams}
 
     def reset_window(self) -> None:
         self._n = 0
@@ -76,9 +89,12 @@ class ControlLoop:
         self.last_reply: bytes | None = None
         self.last_msg = None
         self.last_usec: int | None = None
+        self.session: int | None = None  # the simulator's session id in force (None before its first HEARTBEAT)
+        self._ended_sessions: set[int] = set()
         self.stop = False
         self.sim_finished = False
         self.on_step = None  # telemetry hook: called after each step with the core
+        self._answer = True  # False while stepping through a real-time backlog: only the newest is answered
         self._last_sensor_wall = None
         self._stall_reported = False
         self._last_hb = 0.0
@@ -97,13 +113,12 @@ class ControlLoop:
             self.link.send(hil.heartbeat(15, 0, mode, 0, 4 if armed else 3))
 
     def handle(self, msgs) -> None:
-        """One datagram: phase, GPS and truth first, then the step on its HIL_SENSOR. A resend of the step
-        already taken is answered with the same reply, and nothing in it (a GPS fix, say) is taken in twice."""
+        """One datagram: its session first, then phase, GPS and truth, then the step on its HIL_SENSOR. A
+        resend of the step already taken is answered with the same reply, and nothing in it (a GPS fix, say)
+        is taken in twice; an older datagram is stale: nothing in it is taken in or answered."""
         core = self.core
-        for m in msgs:
-            if m._type == "HIL_SENSOR" and m.time_usec == self.last_usec and self.last_reply is not None:
-                self._answer_resend()
-                return
+        if not self._current(msgs):
+            return
         sensor = None
         for m in msgs:
             t = m._type
@@ -113,21 +128,70 @@ class ControlLoop:
                 core.on_gps(m.time_usec * 1e-6, m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3,
                             (m.vn * 0.01, m.ve * 0.01, m.vd * 0.01))
             elif t == "HIL_STATE":
-                core.on_truth(m.time_usec * 1e-6, m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)
+                core.on_truth(m.time_usec * 1e-6, (m.roll, m.pitch, m.yaw), (m.rollspeed, m.pitchspeed, m.yawspeed),
+                              (m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3), (m.vx * 0.01, m.vy * 0.01, m.vz * 0.01))
             elif t == "HIL_STATE_QUATERNION":
                 if not self.paper_kinematics:
-                    from protocols.frames import quat_to_euler
-
-                    r, p, y = quat_to_euler(*m.attitude_quaternion)
-                    core.on_truth(m.time_usec * 1e-6, r, p, y, m.rollspeed, m.pitchspeed, m.yawspeed)
+                    core.on_truth(m.time_usec * 1e-6, quat_to_euler(*m.attitude_quaternion),
+                                  (m.rollspeed, m.pitchspeed, m.yawspeed), (m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3),
+                                  (m.vx * 0.01, m.vy * 0.01, m.vz * 0.01))
             elif t == "HEARTBEAT" and m.get_srcComponent() == SIMULATOR_COMPONENT_ID:
-                phase = m.custom_mode
+                phase = m.custom_mode & ch.PHASE_MASK
                 if phase == ch.PHASE_FINISHED:
                     self.sim_finished = True
                 elif phase in (ch.PHASE_HOLD, ch.PHASE_FLIGHT):
                     core.on_phase(phase, 0.0)
         if sensor is not None:
             self._step(sensor)
+
+    def _current(self, msgs) -> bool:
+        """Whether a datagram is to be taken in: of the simulator's session in force (a new session starts
+        here), with a sample newer than the step taken. A resend of that step is answered here."""
+        sensor = None
+        for m in msgs:
+            t = m._type
+            if t == "HIL_SENSOR":
+                sensor = m
+            elif t == "HEARTBEAT" and m.get_srcComponent() == SIMULATOR_COMPONENT_ID:
+                if not self._session(ch.split_sim_mode(m.custom_mode)[1]):
+                    self.stats.ended_session_datagrams += 1
+                    return False
+        if sensor is None or self.last_usec is None:
+            return True
+        t_us = sensor.time_usec
+        if t_us == self.last_usec:
+            self._answer_resend()
+            return False
+        if t_us < self.last_usec:
+            self._stale(t_us)
+            return False
+        return True
+
+    def _session(self, sid: int) -> bool:
+        """Whether the simulator's HEARTBEAT session ``sid`` is the one in force. A new id starts a new session
+        (a new time base: the next sample is stepped whatever its time); the id of one that ended is refused."""
+        if sid == self.session:
+            return True
+        if sid in self._ended_sessions:
+            return False
+        if self.session is not None:
+            self._ended_sessions.add(self.session)
+            self.stats.new_sessions += 1
+            self.say(f"a new simulator session (session {self.session} -> {sid}): a new time base")
+            self.core.new_session()
+            self.last_usec = None
+            self.last_reply = self.last_msg = None
+        self.session = sid
+        return True
+
+    def _stale(self, t_us: int) -> None:
+        """A sample older than the step taken: a late or duplicated datagram. Counted, never stepped on."""
+        st = self.stats
+        st.stale_samples += 1
+        n = st.stale_samples
+        if n in (1, 10, 100) or n % 1000 == 0:
+            self.say(f"stale sensor sample dropped ({t_us} us, older than the step taken at {self.last_usec} us; "
+                     f"stale so far: {n})")
 
     def _answer_resend(self) -> None:
         """A resend of the same step: answer again, never step twice (signed links sign afresh, or the
@@ -139,10 +203,6 @@ class ControlLoop:
 
     def _step(self, m) -> None:
         t_us = m.time_usec
-        if self.last_usec is not None and t_us < self.last_usec:
-            self.stats.time_jumps += 1
-            self.say(f"sensor time went back ({self.last_usec} -> {t_us} us): a new simulator session")
-            self.core.new_session()
         t0 = time.perf_counter()
         s = Sample(t_us, (m.xgyro, m.ygyro, m.zgyro), (m.xacc, m.yacc, m.zacc), (m.xmag, m.ymag, m.zmag),
                    m.pressure_alt)
@@ -152,9 +212,12 @@ class ControlLoop:
         mode, flags = self.core.mode_flags()
         self.last_msg = (t_us, controls, mode, flags)
         reply = hil.hil_actuator_controls_frame(self.link, t_us, controls, mode, flags)
-        self.link.send_bytes(reply)
-        if self.link.tlog is not None:
-            self.link.tlog.write(reply)
+        if self._answer:
+            self.link.send_bytes(reply)
+            if self.link.tlog is not None:
+                self.link.tlog.write(reply)
+        else:
+            self.stats.unanswered_samples += 1
         self.last_reply = reply
         self.last_usec = t_us
         now = time.perf_counter()
@@ -184,9 +247,30 @@ class ControlLoop:
                 self._idle(now)
                 continue
             if msgs:
-                self.handle(msgs)
+                if self.lockstep:
+                    self.handle(msgs)
+                else:
+                    self._handle_newest(msgs)
             if now - self._last_hb >= 1.0:
                 self._heartbeat()
+
+    def _handle_newest(self, msgs) -> None:
+        """Real time: when more datagrams are already waiting, the loop is behind (the host held it up).
+        Every sample is stepped on, in order (the estimator and the laws see the whole record), but only the
+        newest is answered: a reply to an older one would reach the simulator after its time and fly the
+        vehicle on old data. The samples not answered are counted (``unanswered_samples``)."""
+        batch = [msgs]
+        while len(batch) < BATCH_MAX:
+            more = self.link.recv_nowait()
+            if more is None:
+                break
+            if more:
+                batch.append(more)
+        last = max((i for i, d in enumerate(batch) if any(m._type == "HIL_SENSOR" for m in d)), default=-1)
+        for i, d in enumerate(batch):
+            self._answer = i >= last
+            self.handle(d)
+        self._answer = True
 
     def _idle(self, now: float) -> None:
         """No data: apply commands anyway, and (real time) the sensor timeout failsafe."""

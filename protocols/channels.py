@@ -54,3 +54,31 @@ def fan_channel(omega_cmd_rad_s: float) -> float:
 
 def fan_command(channel_value: float) -> float:
     return channel_value * OMEGA_SCALE_RAD_S
+
+
+def rotor_controls(cmd: tuple[float, float, float]) -> list[float]:
+    """The 16 HIL_ACTUATOR_CONTROLS channels of three rotor speed commands (rad/s); tilts and the rest 0."""
+    controls = [0.0] * N_CONTROLS
+    controls[FAN_CHANNELS[0]] = fan_channel(cmd[0])
+    controls[FAN_CHANNELS[1]] = fan_channel(cmd[1])
+    controls[FAN_CHANNELS[2]] = fan_channel(cmd[2])
+    return controls
+
+
+# The simulator's session: a new simulator process (a new time base) draws a new id, and every HEARTBEAT of
+# its component carries it in custom_mode above the phase (bits 0-7 phase, bits 8-31 session). The autopilot
+# starts a new session only on a new id, never because sensor time went back (a late datagram does that).
+# Session 0 is a simulator that does not say (its time going back is then stale data, not a new session).
+SESSION_SHIFT = 8
+SESSION_MAX = (1 << 24) - 1
+PHASE_MASK = 0xFF
+
+
+def sim_mode(phase: int, session: int) -> int:
+    """custom_mode of the simulator's HEARTBEAT: the phase in bits 0-7, the session id in bits 8-31."""
+    return (phase & PHASE_MASK) | ((session & SESSION_MAX) << SESSION_SHIFT)
+
+
+def split_sim_mode(custom_mode: int) -> tuple[int, int]:
+    """(phase, session) of the simulator's HEARTBEAT custom_mode."""
+    return custom_mode & PHASE_MASK, (custom_mode >> SESSION_SHIFT) & SESSION_MAX

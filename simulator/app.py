@@ -1,103 +1,92 @@
-"""The simulator process: owns the physics, speaks MAVLink over UDP, paces lockstep or real time."""
+"""The simulator process: the shell around its world (``simulator/world.py``): the MAVLink link to the
+autopilot (with its faults, ``simulator/link_faults.py``), the lockstep and real-time clocks, the session
+signalled in its HEARTBEAT, the run's report."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import os
 import signal
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from protocols import channels as ch
 from protocols import hil
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, SIM_PORT_BASE, SIMULATOR_COMPONENT_ID, Instance
 from protocols.columnlog import ColumnLog
-from protocols.frames import euler_paper_to_ned, euler_to_quat, quat_paper_to_ned, vec_paper_to_ned
 from protocols.kinds import ControllerKind, ExitCode, ExitReason, Kinematics, SimOutcome
 from protocols.mavlink_link import MavlinkLink, PortInUse, TlogWriter, load_signing_key
 from simulator import config as simconfig
-from simulator.config import LOG_COLUMNS
-from simulator.integrate import advance
-from simulator.sensors import SensorSuite, truth_euler_paper
-from simulator.vehicle import EULER, POS, QUAT, RATES, ROTOR, VEL, initial_state
+from simulator.config import LOG_COLUMNS, LinkFaultConfig
+from simulator.link_faults import REORDER_HOLD_S, FaultyLink
+from simulator.world import StopRun, World
+
+__all__ = ["LOG_COLUMNS", "Simulator", "StopRun", "main"]
 
 # real time: behind the wall clock by more than this, the simulator was held up by the host and slips its clock
 REALTIME_MAX_LAG_S = 0.02
+FINISH_COPIES = 3  # the end of a run is announced this often on a clean link (more through faults)
 
 
 def _pack_msg(link, msg) -> bytes:
     return link.pack(msg)
 
 
-class StopRun(Exception):
-    """The run ended early; ``reason`` says why."""
+def new_session_id() -> int:
+    """A session id for this simulator process, never 0 (0 is a simulator that does not say). Drawn from the
+    system, not from the run's seed: a restarted run with the same seed is still a new session."""
+    return int.from_bytes(os.urandom(3), "little") % ch.SESSION_MAX + 1
 
-    def __init__(self, reason: str, code: ExitCode) -> None:
-        super().__init__(reason)
-        self.reason, self.code = reason, code
+
+def finish_copies(faults: LinkFaultConfig) -> int:
+    """How often the end is announced: on a lossy link, until all copies lost is below one in a million."""
+    fail = 1.0 - (1.0 - faults.loss) * (1.0 - faults.corrupt)
+    if fail <= 0.0:
+        return FINISH_COPIES
+    return max(FINISH_COPIES, min(200, math.ceil(math.log(1e-6) / math.log(fail))))
 
 
 class Simulator:
-    """One vehicle: state, sensors, the link to its autopilot, and the step bookkeeping of both clocks."""
+    """The process shell around one :class:`World`: its link to the autopilot and the bookkeeping of both
+    clocks. Each step's datagram announces the phase from the step a phase starts until a reply answers that
+    step or a later one, so that a lost datagram cannot hide a phase change (in lockstep: that one step)."""
 
     def __init__(self, cfg: simconfig.SimConfig, *, controller: str, duration_s: float | None, seed: int,
                  listen: str, system_id: int, log_dir: Path | None, quiet: bool = False,
                  progress: bool = False, signing_key: bytes | None = None) -> None:
         self.cfg = cfg
-        self.duration_s = cfg.duration_for(controller) if duration_s is None else duration_s
-        self.vp = cfg.vehicle
-        self.p = self.vp.as_array()
-        self.dt = 1.0 / cfg.sensor_rate_hz
-        self.dt_us = int(round(1e6 / cfg.sensor_rate_hz))
-        self.sensors = SensorSuite(cfg.sensors, cfg.sensor_rate_hz, seed)
-        self.gps_div = int(round(cfg.sensor_rate_hz / cfg.sensors.gps_rate_hz))
         self.system_id = system_id
         self.quiet, self.progress = quiet, progress
+        self.session = new_session_id()
         tlog = TlogWriter(str(log_dir / "simulator.tlog")) if log_dir else None
-        self.link = MavlinkLink(listen, system_id, SIMULATOR_COMPONENT_ID, accept_system=system_id, tlog=tlog,
-                                signing_key=signing_key)
+        kw = {"accept_system": system_id, "tlog": tlog, "signing_key": signing_key}
+        if cfg.link.active:
+            self.link = FaultyLink(listen, system_id, SIMULATOR_COMPONENT_ID, faults=cfg.link, seed=seed, **kw)
+        else:  # a clean link: nothing in the way of the datagrams
+            self.link = MavlinkLink(listen, system_id, SIMULATOR_COMPONENT_ID, **kw)
+        self._fault_window = cfg.link.active and (cfg.link.start_s is not None or cfg.link.end_s is not None)
         self.link.on_peer_change = self._on_peer_change
         # flushed often: the scenario runner reads the run's progress from it
-        self.log = ColumnLog(log_dir / "simulator", LOG_COLUMNS, flush_s=0.25) if log_dir else None
+        log = ColumnLog(log_dir / "simulator", LOG_COLUMNS, flush_s=0.25) if log_dir else None
+        self.world = World(cfg, duration_s=cfg.duration_for(controller) if duration_s is None else duration_s,
+                           seed=seed, log=log, say=self.say)
+        self.duration_s = self.world.duration_s
         self.clamp = hil.ClampCounter()
         self.counters = {"resends": 0, "late_replies": 0, "nonfinite_controls": 0, "stale_events": 0,
                          "steps": 0, "new_sessions": 0, "realtime_slips": 0, "slipped_s": 0.0}
         self._cmd_usec = -1  # real time: the step the command in force answers
-        self._paper = self.vp.kinematics == Kinematics.PAPER
-        self._disturbed = False
-        self._reset_vehicle(full=True)
-        self.u = np.zeros(8)
-        self.u[0:3] = cfg.initial.rotor_rad_s
-        self._warm_up()
-        self.phase = ch.PHASE_WAITING
-        self.k = 0  # sensor steps sent
-        self.flight_k = 0  # steps integrated since release
-        self.hold_k = 0
-        self._phase_announce = True
+        self._announced_epoch = 0
+        self._announce_usec: int | None = None  # announcing the phase from this step until a reply answers it
         self._last_hb = 0.0
         self._stop = False
         self._new_session = False
 
-    # --- vehicle -----------------------------------------------------------------------------------
-    def _reset_vehicle(self, full: bool) -> None:
-        i = self.cfg.initial
-        pos = (0.0, 0.0, self.cfg.start_altitude_m) if full else tuple(self.x[POS:POS + 3])
-        self.x = initial_state(self.vp, i.roll_rad, i.pitch_rad, i.yaw_rad, position_m=pos,
-                               velocity_m_s=i.velocity_m_s if full else (0, 0, 0),
-                               rates_rad_s=i.rates_rad_s if full else (0, 0, 0), rotor_rad_s=i.rotor_rad_s)
-
-    def _warm_up(self) -> None:
-        """Load the compiled kernels now, not on the first step (real time would see a 0.5 s gap)."""
-        advance(0.0, self.x.copy(), self.u.copy(), self.p, self.dt, self.cfg.substeps)
-        SensorSuite(self.cfg.sensors, self.cfg.sensor_rate_hz, 0).imu(self.x, self.u, self.p, False)
-
     def _on_peer_change(self, addr) -> None:
         self.counters["new_sessions"] += 1
-        if self.k > 0:
+        if self.world.k > 0:
             self.say(f"new autopilot session from {addr[0]}:{addr[1]}")
             if self.cfg.hold_on_new_session:
                 self._new_session = True
@@ -107,47 +96,46 @@ class Simulator:
             print(f"[sim] {text}", flush=True)
 
     def run_time_s(self) -> float:
-        return self.flight_k * self.dt
+        return self.world.run_time_s()
 
     # --- messages ------------------------------------------------------------------------------------
+    def _heartbeat(self, phase: int):
+        return hil.heartbeat(0, 8, 0, ch.sim_mode(phase, self.session), 4)  # MAV_TYPE_GENERIC, the session
+
     def _frames(self) -> list[bytes]:
         """The frames of sensor step k: [HEARTBEAT], HIL_SENSOR, [HIL_GPS], [HIL_STATE_QUATERNION, HIL_STATE].
         What each frame was built from stays in ``self.last_build`` so that a signed link can sign a resend
         afresh (the same bytes again would be refused as a replay)."""
-        x, p, k = self.x, self.p, self.k
-        link = self.link
-        t_us = k * self.dt_us
-        held = self.phase == ch.PHASE_HOLD
+        w, link = self.world, self.link
+        if self._fault_window:
+            link.faults_on = self.cfg.link.covers(w.clock_s())
+        t_us, acc, gyro, mag, pressure, pressure_alt, temperature, gps, truth = w.readings()  # (Readings)
+        if w.phase_epoch != self._announced_epoch:
+            self._announced_epoch = w.phase_epoch
+            self._announce_usec = t_us
         build = []
         now = time.monotonic()
-        if self._phase_announce or now - self._last_hb >= 1.0:
-            build.append((_pack_msg, (hil.heartbeat(0, 8, 0, self.phase, 4),)))  # MAV_TYPE_GENERIC
-            self._phase_announce = False
+        if self._announce_usec is not None or now - self._last_hb >= 1.0:
+            build.append((_pack_msg, (self._heartbeat(w.phase),)))
             self._last_hb = now
-        s = self.sensors.imu(x, self.u, p, held).tolist()
-        acc = vec_paper_to_ned(s[0], s[1], s[2])  # body FLU -> FRD
-        gyro = vec_paper_to_ned(s[3], s[4], s[5])
-        mag = vec_paper_to_ned(s[6], s[7], s[8])
-        build.append((hil.hil_sensor_frame, (t_us, acc, gyro, mag, s[9], s[10], s[11], ch.SENSOR_ALL)))
-        if k % self.gps_div == 0:
-            lat, lon, alt, vel = self.sensors.gps(x)
+        build.append((hil.hil_sensor_frame, (t_us, acc, gyro, mag, pressure, pressure_alt, temperature,
+                                             ch.SENSOR_ALL)))
+        if gps is not None:
+            lat, lon, alt, vel = gps
             build.append((_pack_msg, (hil.hil_gps(t_us, lat, lon, alt, vel, self.clamp),)))
-        if self.cfg.truth:
-            xl = x.tolist()
-            lat, lon, alt = self.sensors.geodetic(xl)
-            vel_ned = vec_paper_to_ned(*xl[VEL:VEL + 3])
-            rates = (0.0, 0.0, 0.0) if held else vec_paper_to_ned(*xl[RATES:RATES + 3])
-            if self._paper:
-                q = quat_paper_to_ned(*euler_to_quat(*xl[EULER:EULER + 3]))
-            else:
-                q = quat_paper_to_ned(*xl[QUAT:QUAT + 4])
-            build.append((hil.hil_state_quaternion_frame,
-                          (t_us, q, rates, lat, lon, alt, vel_ned, acc, self.clamp)))
-            if self._paper:
-                eul = euler_paper_to_ned(*xl[EULER:EULER + 3])
-                build.append((hil.hil_state_frame, (t_us, eul, rates, lat, lon, alt, vel_ned, acc, self.clamp)))
+        if truth is not None:
+            quat, rates, lat, lon, alt, vel, euler = truth  # (Truth)
+            build.append((hil.hil_state_quaternion_frame, (t_us, quat, rates, lat, lon, alt, vel, acc, self.clamp)))
+            if euler is not None:
+                build.append((hil.hil_state_frame, (t_us, euler, rates, lat, lon, alt, vel, acc, self.clamp)))
         self.last_build = build
         return [fn(link, *args) for fn, args in build]
+
+    def _answered(self, t_us: int) -> None:
+        """A reply to step ``t_us``: the autopilot took a datagram from the announcing one on (each carries the
+        HEARTBEAT), so it knows the phase and the session; the announcement can stop."""
+        if self._announce_usec is not None and t_us >= self._announce_usec:
+            self._announce_usec = None
 
     def _accept_controls(self, m) -> bool:
         """Take a HIL_ACTUATOR_CONTROLS; non-finite ones are dropped, counted, and the last command kept."""
@@ -155,100 +143,18 @@ class Simulator:
         if not hil.controls_finite(c[0:5]):
             self.counters["nonfinite_controls"] += 1
             return False
-        u = self.u
-        u[0] = ch.fan_command(c[ch.FAN_CHANNELS[0]])
-        u[1] = ch.fan_command(c[ch.FAN_CHANNELS[1]])
-        u[2] = ch.fan_command(c[ch.FAN_CHANNELS[2]])
-        u[3] = c[ch.TILT_CHANNELS[0]] * ch.TILT_SCALE_RAD
-        u[4] = c[ch.TILT_CHANNELS[1]] * ch.TILT_SCALE_RAD
+        self.world.command(c)
         return True
 
     # --- stepping ------------------------------------------------------------------------------------
-    def _integrate(self) -> None:
-        """Advance one sensor step (in flight), then apply ground and bounds."""
-        if self.phase != ch.PHASE_FLIGHT:
-            return
-        if not self._disturbed and self.run_time_s() >= self.cfg.disturbance_start_s:
-            self.u[5:8] = self.cfg.disturbance_rad_s
-            self._disturbed = True
-        x = advance(self.k * self.dt, self.x, self.u, self.p, self.dt, self.cfg.substeps)
-        if self.cfg.ground and x[POS + 2] < 0.0:
-            # resting on the ground: no sinking, no sliding, and (on its legs) no turning
-            x[POS + 2] = 0.0
-            if x[VEL + 2] < 0.0:
-                x[VEL:VEL + 3] = 0.0
-            x[RATES:RATES + 3] = 0.0
-        self.x = x
-        self.flight_k += 1
-        if not math.isfinite(x.sum()):  # NaN and inf propagate through the sum
-            bad = [LOG_COLUMNS[2 + i] for i in range(len(x)) if not math.isfinite(x[i])]
-            raise StopRun(f"state not finite ({', '.join(bad[:4])})", ExitCode.DIVERGED)
-        if self._paper:
-            big = max(abs(x[EULER]), abs(x[EULER + 1]), abs(x[EULER + 2]))
-            if big > self.cfg.max_angle_rad:
-                raise StopRun(f"angle beyond {self.cfg.max_angle_rad:g} rad ({big:.4g})", ExitCode.DIVERGED)
-
-    def _snapshot(self) -> tuple | None:
-        """What the log row of this step needs: (t_s, phase, x_k, u_k); written after the next send."""
-        if self.log is None:
-            return None
-        if self.phase == ch.PHASE_HOLD:
-            t_s = -(self._hold_steps_total() - self.hold_k) * self.dt
-        else:
-            t_s = self.run_time_s()
-        return (t_s, self.phase, self.x, self.u.copy())
-
-    def _log(self, snap: tuple | None = None) -> None:
-        """One row: the state x_k at t_k and the command u_k applied over [t_k, t_k+1]."""
-        if self.log is None:
-            return
-        if snap is None:
-            snap = self._snapshot()
-        t_s, phase, x, u = snap
-        r = self.log.row
-        r[0] = t_s
-        r[1] = phase
-        r[2:15] = x[0:13]
-        roll, pitch, yaw = truth_euler_paper(x, self.p)
-        r[15], r[16], r[17] = roll, pitch, yaw
-        if self.vp.lag_rad_s > 0:
-            r[18:21] = x[ROTOR:ROTOR + 3]
-        else:
-            r[18:21] = u[0:3] + u[5:8]
-        r[21:24] = u[0:3]
-        r[24:26] = u[3:5]
-        om = self.vp.omega_max_rad_s
-        r[26] = 1.0 if (r[18] <= 0 or r[18] >= om or r[19] <= 0 or r[19] >= om or r[20] <= 0 or r[20] >= om) else 0.0
-        if self.vp.kinematics == "paper":
-            r[27] = math.acos(max(-1.0, min(1.0, math.cos(pitch) * math.cos(roll))))
-        else:
-            qx, qy = x[QUAT + 1], x[QUAT + 2]
-            r[27] = math.acos(max(-1.0, min(1.0, 1 - 2 * (qx * qx + qy * qy))))
-        self.log.write()
-
-    def _hold_steps_total(self) -> int:
-        return int(round(self.cfg.hold_s * self.cfg.sensor_rate_hz))
-
     def _advance_phase(self) -> bool:
-        """Phase bookkeeping after a step; returns False when the run is over."""
+        """Phase bookkeeping after a step (a new autopilot session first); returns False when the run is over."""
         if self._new_session:
             self._new_session = False
-            self._reset_vehicle(full=False)
-            self.phase = ch.PHASE_HOLD if self._hold_steps_total() > 0 else ch.PHASE_FLIGHT
-            self.hold_k = 0
-            self._phase_announce = True
+            self.world.back_to_hold()
             self.say("back in the hold phase for the new session")
             return True
-        if self.phase == ch.PHASE_HOLD:
-            self.hold_k += 1
-            if self.hold_k >= self._hold_steps_total():
-                self.phase = ch.PHASE_FLIGHT
-                self._phase_announce = True
-                self.say(f"released at step {self.k + 1}")
-        elif self.phase == ch.PHASE_FLIGHT and self.duration_s > 0 and self.flight_k >= round(
-                self.duration_s * self.cfg.sensor_rate_hz):
-            return False
-        return True
+        return self.world.advance_phase()
 
     def _wait_for_autopilot(self, timeout_s: float) -> None:
         self.say(f"waiting for an autopilot (system {self.system_id}) on {self.link.url} ...")
@@ -268,14 +174,10 @@ class Simulator:
                 raise StopRun(f"no autopilot appeared within {timeout_s:g} s", ExitCode.NO_AUTOPILOT)
         raise StopRun("stopped while waiting for an autopilot", ExitCode.OK)
 
-    def _start(self) -> None:
-        self.k = 1
-        self.phase = ch.PHASE_HOLD if self._hold_steps_total() > 0 else ch.PHASE_FLIGHT
-        self._phase_announce = True
-
     def run_lockstep(self, wait_s: float = 0.0, give_up_s: float = 10.0) -> None:
         self._wait_for_autopilot(wait_s)
-        self._start()
+        w = self.world
+        w.start()
         resend_after = self.cfg.lockstep_timeout_s
         t_print = time.monotonic()
         link = self.link
@@ -283,14 +185,14 @@ class Simulator:
         while not self._stop:
             frames = self._frames()
             datagram = b"".join(frames)
-            t_us = self.k * self.dt_us
+            t_us = w.k * w.dt_us
             link.send_bytes(datagram)
             # off the critical path: the autopilot is computing now
             if link.tlog is not None:
                 for f in frames:
                     link.tlog.write(f)
             if pending is not None:
-                self._log(pending)
+                w.log_row(pending)
                 pending = None
             waited = 0.0
             got = False
@@ -305,7 +207,7 @@ class Simulator:
                                       ExitCode.AUTOPILOT_LOST)
                     self.counters["resends"] += 1
                     if self.counters["resends"] <= 5 or self.counters["resends"] % 100 == 0:
-                        self.say(f"no reply to step {self.k} after {waited:.2f} s, resending "
+                        self.say(f"no reply to step {w.k} after {waited:.2f} s, resending "
                                  f"(resends so far: {self.counters['resends']})")
                     if self._new_session:  # a restarted autopilot: re-announce the phase
                         break
@@ -315,30 +217,28 @@ class Simulator:
                     continue
                 for m in msgs:
                     if m._type == "HIL_ACTUATOR_CONTROLS":
-                        if m.time_usec == t_us:
-                            if not got:
-                                self._accept_controls(m)
-                                got = True
-                            else:
-                                self.counters["late_replies"] += 1
-                        else:
+                        if m.time_usec == t_us and not got:
+                            self._accept_controls(m)
+                            self._answered(t_us)
+                            got = True
+                        else:  # a reply to an earlier step, or a second copy of this one
                             self.counters["late_replies"] += 1
             if not got and self._new_session:
                 self._advance_phase()
                 continue
-            pending = self._snapshot()
-            self._integrate()
+            pending = w.snapshot()
+            w.integrate()
             self.counters["steps"] += 1
             if not self._advance_phase():
                 break
-            self.k += 1
-            if self.progress and (self.k & 1023) == 0:
+            w.k += 1
+            if self.progress and (w.k & 1023) == 0:
                 now = time.monotonic()
                 if now - t_print > 1.0:
                     t_print = now
                     self._print_progress()
         if pending is not None:
-            self._log(pending)
+            w.log_row(pending)
         self._finish()
 
     def run_realtime(self, wait_s: float = 0.0) -> None:
@@ -351,16 +251,17 @@ class Simulator:
         stale-command timeout is measured in simulated time, so a simulator that was held up does not take
         its own pause for a silent autopilot."""
         self._wait_for_autopilot(wait_s)
-        self._start()
+        w = self.world
+        w.start()
         link = self.link
         link.send_bytes(b"".join(self._frames()))
         t0 = time.monotonic()
-        last_cmd_k = self.k
-        stale_steps = self.cfg.stale_timeout_s / self.dt
+        last_cmd_k = w.k
+        stale_steps = self.cfg.stale_timeout_s / w.dt
         stale = False
         t_print = t0
         while not self._stop:
-            deadline = t0 + self.k * self.dt
+            deadline = t0 + w.k * w.dt
             lag = time.monotonic() - deadline
             if lag > REALTIME_MAX_LAG_S:
                 t0 += lag
@@ -379,24 +280,24 @@ class Simulator:
                     continue
                 for m in msgs:
                     if m._type == "HIL_ACTUATOR_CONTROLS" and self._accept_newer(m):
-                        last_cmd_k = self.k
+                        last_cmd_k = w.k
                         if stale:
                             stale = False
                             self.say("commands are back")
-            if self.k - last_cmd_k > stale_steps and self.phase == ch.PHASE_FLIGHT:
+            if w.k - last_cmd_k > stale_steps and w.phase == ch.PHASE_FLIGHT:
                 if not stale:
                     stale = True
                     self.counters["stale_events"] += 1
-                    self.say(f"no command for {(self.k - last_cmd_k) * self.dt:.2f} s: "
+                    self.say(f"no command for {(w.k - last_cmd_k) * w.dt:.2f} s: "
                              f"stale action '{self.cfg.stale_action}'")
                 if self.cfg.stale_action == "zero":
-                    self.u[0:3] = 0.0
-            self._log()
-            self._integrate()
+                    w.cut_thrust()
+            w.log_row()
+            w.integrate()
             self.counters["steps"] += 1
             if not self._advance_phase():
                 break
-            self.k += 1
+            w.k += 1
             link.send_bytes(b"".join(self._frames()))
             now = time.monotonic()
             if self.progress and now - t_print > 1.0:
@@ -410,32 +311,48 @@ class Simulator:
         if m.time_usec <= self._cmd_usec:
             self.counters["late_replies"] += 1
             return False
+        self._answered(m.time_usec)
         if not self._accept_controls(m):
             return False
         self._cmd_usec = m.time_usec
         return True
 
     def _print_progress(self) -> None:
-        roll, pitch, _ = truth_euler_paper(self.x, self.p)
-        ph = ch.PHASE_NAMES[self.phase]
-        print(f"[sim] {ph} t={self.run_time_s():7.2f}/{self.duration_s:g} s roll={roll:+.4f} "
-              f"pitch={pitch:+.4f} z={self.x[2]:.1f} m", flush=True)
+        print(f"[sim] {self.world.progress()}", flush=True)
 
     def _finish(self) -> None:
-        self._log()  # the final state, at t = duration
-        self.phase = ch.PHASE_FINISHED
-        for _ in range(3):
-            self.link.send_bytes(self.link.pack(hil.heartbeat(0, 8, 0, ch.PHASE_FINISHED, 4)))
+        self.world.finish()
+        link = self.link
+        for _ in range(finish_copies(self.cfg.link) if self.cfg.link.active else FINISH_COPIES):
+            link.send_bytes(link.pack(self._heartbeat(ch.PHASE_FINISHED)))
+        if isinstance(link, FaultyLink):  # what the faults still hold leaves at its time
+            f = self.cfg.link
+            link.flush((f.delay_ms + f.jitter_ms + f.late_ms) * 1e-3 + REORDER_HOLD_S + 0.05)
 
     def result(self, outcome: str, reason: str) -> dict:
-        return {"outcome": outcome, "reason": reason, "sim_time_s": self.run_time_s(), "steps": self.k,
-                "clamped_fields": self.clamp.fields, "clamped_messages": self.clamp.messages,
-                **self.counters, "link": self.link.stats.as_dict()}
+        link = self.link
+        return {"outcome": outcome, "reason": reason, "sim_time_s": self.run_time_s(), "steps": self.world.k,
+                "session": self.session, "clamped_fields": self.clamp.fields, "clamped_messages": self.clamp.messages,
+                **self.counters, "link": link.stats.as_dict(),
+                "link_faults": link.fault_stats() if isinstance(link, FaultyLink) else None}
 
     def close(self) -> None:
-        if self.log is not None:
-            self.log.close()
+        if self.world.log is not None:
+            self.world.log.close()
         self.link.close()
+
+
+def faults_text(faults: dict | None) -> str:
+    """The summary of what the link's faults did, for the last line of the run ("" on a clean link)."""
+    if not faults:
+        return ""
+    parts = []
+    for side, verb in (("send", "sent"), ("receive", "received")):
+        st = faults[side]
+        done = ", ".join(f"{k} {st[k]}" for k in ("dropped", "duplicated", "reordered", "delayed", "late",
+                                                  "corrupted") if st[k])
+        parts.append(f"{verb} {st['datagrams']}" + (f" ({done})" if done else ""))
+    return "; link faults: " + ", ".join(parts)
 
 
 def port_in_use_hint(port: int) -> str:
@@ -469,6 +386,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--log-dir", default=None, help="write simulator.csv, simulator.tlog, simulator.json here")
     ap.add_argument("--wait", type=float, default=0.0, help="give up after this long without an autopilot")
     ap.add_argument("--give-up", type=float, default=10.0, help="lockstep: stop after this long without a reply")
+    ap.add_argument("--link-loss", type=float, default=None, metavar="P",
+                    help="lose this share of the datagrams, each direction (over the scenario's [simulator.link])")
+    ap.add_argument("--link-delay-ms", type=float, default=None, metavar="D",
+                    help="delay every datagram this long, each direction (over the scenario's [simulator.link])")
     ap.add_argument("--signing-key", default=None,
                     help="file with the MAVLink 2 signing key (32 bytes, 64 hex digits or a passphrase)")
     ap.add_argument("--progress", action="store_true")
@@ -487,6 +408,7 @@ def main(argv: list[str] | None = None) -> int:
             simconfig.set_sensor_rate(cfg, args.rate)
         if args.kinematics is not None:
             cfg.kinematics = cfg.vehicle.kinematics = Kinematics(args.kinematics)
+        simconfig.set_link_faults(cfg, loss=args.link_loss, delay_ms=args.link_delay_ms)
     except (ValueError, FileNotFoundError) as e:
         print(f"vtav sim: {e}", file=sys.stderr)
         return ExitCode.REFUSED
@@ -542,5 +464,6 @@ def main(argv: list[str] | None = None) -> int:
             (log_dir / "simulator.json").write_text(json.dumps(res, indent=2))
     sim.say(f"{outcome}: {reason}; steps {res['steps']}, resends {res['resends']}, "
             f"dropped {res['link']['dropped']}, clamped fields {res['clamped_fields']}"
-            + (f", clock slips {res['realtime_slips']} ({res['slipped_s']:.2f} s)" if res["realtime_slips"] else ""))
+            + (f", clock slips {res['realtime_slips']} ({res['slipped_s']:.2f} s)" if res["realtime_slips"] else "")
+            + faults_text(res["link_faults"]))
     return code

@@ -8,7 +8,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from protocols.kinds import ControllerKind, Kinematics
-from protocols.run_settings import DEFAULT_KINEMATICS, DEFAULT_RATE_HZ, RATE_RANGE_HZ, RunSettings
+from protocols.run_settings import (
+    DEFAULT_KINEMATICS,
+    DEFAULT_RATE_HZ,
+    HOME_KEYS,
+    HOME_RANGES,
+    RATE_RANGE_HZ,
+    RunSettings,
+)
 from protocols.run_settings import parse as parse_run_settings
 from protocols.schema import ConfigError, Section, read_section
 from simulator.sensors import SensorConfig
@@ -36,6 +43,42 @@ class InitialState:
 
 
 @dataclass
+class LinkFaultConfig:
+    """The ``[simulator.link]`` table: faults of the simulator's side of its link, for each direction
+    (``simulator/link_faults.py`` applies them). Probabilities are per datagram; all 0 is a clean link.
+    ``start_s``/``end_s`` (seconds from release, negative in the hold; None: from the start, to the end)
+    bound when the faults apply."""
+
+    loss: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    delay_ms: float = 0.0
+    jitter_ms: float = 0.0
+    late: float = 0.0
+    late_ms: float = 0.0
+    corrupt: float = 0.0
+    start_s: float | None = None
+    end_s: float | None = None
+
+    @property
+    def active(self) -> bool:
+        """Whether anything at all happens to a datagram (a clean link bypasses the faults entirely)."""
+        return any((self.loss, self.duplicate, self.reorder, self.delay_ms, self.jitter_ms,
+                    self.late and self.late_ms, self.corrupt))
+
+    def covers(self, t_s: float | None) -> bool:
+        """Whether the faults apply at run time ``t_s`` (None: before the run has a clock, while waiting)."""
+        if t_s is None:
+            return self.start_s is None
+        return (self.start_s is None or t_s >= self.start_s) and (self.end_s is None or t_s < self.end_s)
+
+
+#: probability keys of [simulator.link] that cannot be 1 (nothing would get through)
+LINK_BELOW_ONE = ("loss", "corrupt")
+LINK_MAX_MS = 10000.0
+
+
+@dataclass
 class SimConfig:
     kinematics: Kinematics = DEFAULT_KINEMATICS
     sensor_rate_hz: float = DEFAULT_RATE_HZ
@@ -53,6 +96,7 @@ class SimConfig:
     disturbance_start_s: float = 0.0
     stale_timeout_s: float = 0.2
     stale_action: str = "zero"  # or "hold"
+    link: LinkFaultConfig = field(default_factory=LinkFaultConfig)
     lockstep_timeout_s: float = 0.05
     max_angle_rad: float = 1e4
     source: str = "<defaults>"
@@ -66,8 +110,9 @@ class SimConfig:
 
     @property
     def run_settings(self) -> RunSettings:
-        """The rate and the kinematics the autopilot must be given for this configuration."""
-        return RunSettings(rate_hz=self.sensor_rate_hz, kinematics=self.kinematics)
+        """The rate, the kinematics and the ground the autopilot must be given for this configuration."""
+        home = (self.sensors.home_lat_deg, self.sensors.home_lon_deg, self.sensors.home_alt_amsl_m)
+        return RunSettings(rate_hz=self.sensor_rate_hz, kinematics=self.kinematics, home=home, ground=self.ground)
 
 
 def check_rates(physics_rate_hz: float, sensor_rate_hz: float, gps_rate_hz: float, source: str = "") -> None:
@@ -143,9 +188,8 @@ def parse(data: dict | None, source: str) -> SimConfig:
     sc.accel_bias_tau_s = n.number("accel_bias_tau_s", sc.accel_bias_tau_s, 0.0, 1e9)
     sc.gps_rate_hz = n.number("gps_rate_hz", sc.gps_rate_hz, 0.0, 1000.0, lo_open=True)
     sc.mag_field_ned_gauss = n.vector("mag_field_ned_gauss", sc.mag_field_ned_gauss, 3, -2.0, 2.0)
-    sc.home_lat_deg = n.number("home_lat_deg", sc.home_lat_deg, -89.0, 89.0)
-    sc.home_lon_deg = n.number("home_lon_deg", sc.home_lon_deg, -180.0, 180.0)
-    sc.home_alt_amsl_m = n.number("home_alt_amsl_m", sc.home_alt_amsl_m, -400.0, 9000.0)
+    for key, rng in zip(HOME_KEYS, HOME_RANGES, strict=True):
+        setattr(sc, key, n.number(key, getattr(sc, key), *rng))
     n.finish()
     c.sensors = sc
 
@@ -158,10 +202,48 @@ def parse(data: dict | None, source: str) -> SimConfig:
     c.stale_timeout_s = rt.number("stale_timeout_s", c.stale_timeout_s, 0.0, 60.0, lo_open=True)
     c.stale_action = rt.choice("stale_action", c.stale_action, ("zero", "hold"))
     rt.finish()
+    c.link = parse_link(s.sub("link"))
     c.lockstep_timeout_s = s.number("lockstep_timeout_s", c.lockstep_timeout_s, 0.001, 10.0)
     s.finish()
     check_rates(c.physics_rate_hz, c.sensor_rate_hz, c.sensors.gps_rate_hz, source)
     return c
+
+
+def parse_link(t: Section) -> LinkFaultConfig:
+    """The ``[simulator.link]`` table; every key optional, a bad one refused with what is accepted."""
+    f = LinkFaultConfig()
+    for key in ("loss", "duplicate", "reorder", "late", "corrupt"):
+        setattr(f, key, _probability(t, key))
+    for key in ("delay_ms", "jitter_ms", "late_ms"):
+        setattr(f, key, t.number(key, 0.0, 0.0, LINK_MAX_MS))
+    for key in ("start_s", "end_s"):  # optional: absent means from the start, to the end
+        t.used.add(key)
+        if t.has(key):
+            setattr(f, key, t.number(key, 0.0, -3600.0, 1e6))
+    if f.start_s is not None and f.end_s is not None and f.end_s <= f.start_s:
+        raise ConfigError(t.source, f"{t.prefix}.end_s", f.end_s, f"a time after start_s = {f.start_s:g}")
+    t.finish()
+    return f
+
+
+def _probability(t: Section, key: str) -> float:
+    v = t.number(key, 0.0, 0.0, 1.0)
+    if key in LINK_BELOW_ONE and v >= 1.0:  # nothing would ever get through: no run could happen
+        raise ConfigError(t.source, f"{t.prefix}.{key}", v, "a probability in [0 .. 1) (1 would let nothing through)")
+    return v
+
+
+def set_link_faults(c: SimConfig, loss: float | None = None, delay_ms: float | None = None) -> None:
+    """The command line's ``--link-loss`` and ``--link-delay-ms`` over the scenario's ``[simulator.link]``;
+    ConfigError naming the option and what is accepted."""
+    if loss is not None:
+        if not (math.isfinite(loss) and 0.0 <= loss < 1.0):
+            raise ConfigError(c.source, "--link-loss", loss, "a probability in [0 .. 1)")
+        c.link.loss = float(loss)
+    if delay_ms is not None:
+        if not (math.isfinite(delay_ms) and 0.0 <= delay_ms <= LINK_MAX_MS):
+            raise ConfigError(c.source, "--link-delay-ms", delay_ms, f"milliseconds in [0 .. {LINK_MAX_MS:g}]")
+        c.link.delay_ms = float(delay_ms)
 
 
 def load(path: str | Path) -> SimConfig:

@@ -15,6 +15,7 @@ import numpy as np
 
 from protocols.frames import vec_ned_to_paper, vec_paper_to_ned
 from protocols.geo import geodetic_from_ne
+from protocols.run_settings import DEFAULT_HOME
 from simulator.jit import njit
 from simulator.vehicle import EULER, P_G, P_KIN, RATES, VEL, rotation_columns, specific_force_body
 
@@ -40,9 +41,9 @@ class SensorConfig:
     gps_rate_hz: float = 10.0
     gps_pos_noise_m: float = 0.3
     gps_vel_noise_m_s: float = 0.05
-    home_lat_deg: float = 47.397742
-    home_lon_deg: float = 8.545594
-    home_alt_amsl_m: float = 488.0
+    home_lat_deg: float = DEFAULT_HOME[0]
+    home_lon_deg: float = DEFAULT_HOME[1]
+    home_alt_amsl_m: float = DEFAULT_HOME[2]
 
 
 @njit

@@ -25,6 +25,11 @@ def _scenario(argv: list[str]) -> int:
         p.add_argument("--seed", type=int, default=1)
         p.add_argument("--kinematics", choices=Kinematics.names(), default=None,
                        help="override the scenario's: the paper's simplification or rigid-body quaternions")
+        p.add_argument("--link-loss", type=float, default=None, metavar="P",
+                       help="the simulator link loses this share of the datagrams, each direction (lockstep: "
+                            "resent, the run is the same)")
+        p.add_argument("--link-delay-ms", type=float, default=None, metavar="D",
+                       help="the simulator link delays every datagram this long, each direction (in wall time)")
         p.add_argument("--out", default=None, help="output folder (default runs/NAME-CONTROLLER-ESTIMATOR)")
         p.add_argument("--quiet", action="store_true", help="no progress line")
     a = ap.parse_args(argv)
@@ -46,14 +51,16 @@ def _scenario(argv: list[str]) -> int:
     try:
         if a.cmd == "run":
             m = run(RunSpec(a.name, a.controller, a.estimator, a.rate, a.duration, a.seed,
-                            Path(a.out) if a.out else None, progress=not a.quiet, kinematics=a.kinematics))
+                            Path(a.out) if a.out else None, progress=not a.quiet, kinematics=a.kinematics,
+                            link_loss=a.link_loss, link_delay_ms=a.link_delay_ms))
             _report(m)
             return 0
         results = []
         for c in ControllerKind:
             out = Path(a.out) / c if a.out else None
             results.append(run(RunSpec(a.name, c, a.estimator, a.rate, a.duration, a.seed, out,
-                                       progress=not a.quiet, kinematics=a.kinematics)))
+                                       progress=not a.quiet, kinematics=a.kinematics,
+                                       link_loss=a.link_loss, link_delay_ms=a.link_delay_ms)))
             _report(results[-1])
         from protocols.columnlog import read_log
         from vtav.runner.figures import plot_runs

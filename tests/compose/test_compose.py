@@ -29,12 +29,18 @@ def json_lines(text: str) -> list[dict]:
     return [json.loads(x) for x in text.splitlines() if x.strip().startswith("{")]
 
 
+#: Flying upright, not tumbling. Real time on a shared host: a container started beside the stack can hold
+#: a process up for a few hundred ms (the commands in force are held meanwhile), after which the vehicle is
+#: a few tenths of a radian off and recovers (measured: a 0.3 s pause of the autopilot, 0.28 rad).
+UPRIGHT_RAD = 0.5
+
+
 def check_flying(samples: list[dict], vehicle: str = "v0") -> None:
     assert samples, "no telemetry"
     for t in samples:
         assert t["vehicle"] == vehicle
         assert t["armed"] is True, t
-        assert abs(t["roll_rad"]) < 0.2 and abs(t["pitch_rad"]) < 0.2, t
+        assert abs(t["roll_rad"]) < UPRIGHT_RAD and abs(t["pitch_rad"]) < UPRIGHT_RAD, t
     seqs = [t["seq"] for t in samples]
     assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs), seqs
 

@@ -39,6 +39,7 @@ class ScriptedAutopilot(threading.Thread):
         self.index: dict[int, int] = {}
         self._answered: set[int] = set()
         self.phases: list[int] = []
+        self.session: int | None = None  # the simulator's session id, from its HEARTBEAT
         self.finished = False
         self.stop = False
 
@@ -61,8 +62,9 @@ class ScriptedAutopilot(threading.Thread):
             seen_any = True
             for m in self.mav.parse_buffer(data) or []:
                 if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == SIMULATOR_COMPONENT_ID:
-                    self.phases.append(m.custom_mode)
-                    if m.custom_mode == ch.PHASE_FINISHED:
+                    phase, self.session = ch.split_sim_mode(m.custom_mode)
+                    self.phases.append(phase)
+                    if phase == ch.PHASE_FINISHED:
                         self.finished = True
                 if m.get_type() != "HIL_SENSOR":
                     continue

@@ -50,7 +50,9 @@ def test_sensor_timeout_enters_and_leaves_failsafe_with_its_action_in_the_output
                                    "--estimator", "truth", "--mode", "realtime", "--param", "FS_ACTION=0")
     assert "failsafe sensor_timeout entered" in text and "failsafe sensor_timeout cleared" in text, text
     assert res["failsafe_trips"] >= 1
-    gap_t0 = sim.replies[699][0] if len(sim.replies) > 699 else None
+    # the pause starts with the answer to step 700 (found by its time: a loop behind answers only the newest
+    # sample; the unsolicited failsafe outputs carry the time of the last step too)
+    gap_t0 = next((r[0] for r in sim.replies if r[1] >= 700 * 1000), None)
     during = [r for r in sim.replies if r[1] == 700 * 1000 - 1000 or (gap_t0 and gap_t0 + 0.15 < r[0] < gap_t0 + 0.45)]
     unsolicited = [r for r in during if r[2][0] == 0.0]
     assert unsolicited, "no zero-thrust command was sent while sensor data were missing"

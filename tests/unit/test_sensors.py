@@ -80,11 +80,12 @@ def test_a_fall_past_327_m_s_keeps_every_message_valid(tmp_path):
     sim = Simulator(cfg, controller="pid", duration_s=100.0, seed=1, listen="udpin:127.0.0.1:0", system_id=1,
                     log_dir=None, quiet=True)
     try:
-        sim._start()
-        sim.phase = ch.PHASE_FLIGHT
-        sim.k = 90000
-        sim.x[2] = -12000.0
-        sim.x[VEL:VEL + 3] = (150.0, -40.0, -420.0)
+        w = sim.world
+        w.start()
+        w.phase = ch.PHASE_FLIGHT
+        w.k = 90000
+        w.x[2] = -12000.0
+        w.x[VEL:VEL + 3] = (150.0, -40.0, -420.0)
         msgs = _decode_all(sim._frames())
         kinds = {m.get_type(): m for m in msgs}
         assert {"HIL_SENSOR", "HIL_GPS", "HIL_STATE_QUATERNION", "HIL_STATE"} <= set(kinds)

@@ -42,6 +42,8 @@ class RunSpec:
     pause_autopilot_s: float = 0.0  # stop the autopilot process (SIGSTOP) this long, mid-run (tests)
     extra_ap_args: tuple = ()
     extra_sim_args: tuple = ()
+    link_loss: float | None = None  # over the scenario's [simulator.link] loss (--link-loss)
+    link_delay_ms: float | None = None  # over its delay_ms (--link-delay-ms)
 
 
 def free_udp_port() -> int:
@@ -87,6 +89,10 @@ def commands(spec: RunSpec, path: Path, sim_cfg: simconfig.SimConfig, controller
         sim_cmd += ["--kinematics", sim_cfg.kinematics.value]
     if estimator != EstimatorMode.TRUTH:
         sim_cmd.append("--no-truth")  # nothing but sensors reaches the autopilot
+    if spec.link_loss is not None:
+        sim_cmd += ["--link-loss", repr(spec.link_loss)]
+    if spec.link_delay_ms is not None:
+        sim_cmd += ["--link-delay-ms", repr(spec.link_delay_ms)]
     sim_cmd += list(spec.extra_sim_args)
     ap_cmd = [py, "-m", "autopilot", "--scenario", str(path), "--controller", controller.value,
               "--estimator", estimator.value, "--mode", "lockstep", *sim_cfg.run_settings.as_args(),
@@ -97,6 +103,7 @@ def commands(spec: RunSpec, path: Path, sim_cfg: simconfig.SimConfig, controller
 
 def run(spec: RunSpec) -> dict:
     path, sim_cfg, ap_cfg, _ = load_scenario(spec.scenario)
+    simconfig.set_link_faults(sim_cfg, loss=spec.link_loss, delay_ms=spec.link_delay_ms)  # refused before a start
     controller = ControllerKind(spec.controller or ap_cfg.controller)
     estimator = EstimatorMode(spec.estimator or ap_cfg.estimator)
     duration = spec.duration_s if spec.duration_s is not None else sim_cfg.duration_for(controller)

@@ -116,6 +116,7 @@ def commands(a: argparse.Namespace, out: Path, sim_cfg: simconfig.SimConfig) -> 
     ap_cmd = [py, "-m", "autopilot", "--scenario", a.scenario, "--mode", "realtime", "--instance",
               str(a.instance), "--log-dir", str(out), "--params-file", str(out / "params.json"),
               *sim_cfg.run_settings.as_args()]
+    sim_cmd += link_args(getattr(a, "link_loss", None), getattr(a, "link_delay_ms", None))  # (both optional)
     if a.controller:
         ap_cmd += ["--controller", a.controller]
     if a.gcs_link:
@@ -125,6 +126,16 @@ def commands(a: argparse.Namespace, out: Path, sim_cfg: simconfig.SimConfig) -> 
     if a.zenoh != "off":  # a listener that cannot open ends the autopilot, and so the run, with the reason
         ap_cmd.append("--zenoh-required")
     return sim_cmd, ap_cmd
+
+
+def link_args(loss: float | None, delay_ms: float | None) -> list[str]:
+    """The simulator's options for the faults of its link given on the command line (none when not given)."""
+    out = []
+    if loss is not None:
+        out += ["--link-loss", repr(loss)]
+    if delay_ms is not None:
+        out += ["--link-delay-ms", repr(delay_ms)]
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -137,6 +148,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gcs-link", default=None, help="MAVLink GCS link target (default udpout:127.0.0.1:14550+i)")
     ap.add_argument("--zenoh", default=None, metavar="ENDPOINT|off",
                     help="zenoh listen endpoint (default tcp/127.0.0.1:7447+i); off runs without zenoh")
+    ap.add_argument("--link-loss", type=float, default=None, metavar="P",
+                    help="the simulator link loses this share of the datagrams, each direction")
+    ap.add_argument("--link-delay-ms", type=float, default=None, metavar="D",
+                    help="the simulator link delays every datagram this long, each direction")
     a = ap.parse_args(argv)
     try:
         inst = Instance(a.instance)
@@ -144,6 +159,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(e))
     try:  # the simulator's own check of its table, before anything starts: the autopilot is given its values
         sim_cfg = simconfig.load(resolve_scenario(a.scenario))
+        simconfig.set_link_faults(sim_cfg, loss=a.link_loss, delay_ms=a.link_delay_ms)
     except (ValueError, FileNotFoundError) as e:  # a ConfigError names the file, the key and what is accepted
         print(f"vtav sitl: {e}", file=sys.stderr)
         return REFUSED

@@ -1,0 +1,257 @@
+"""The simulator's world, apart from its link and its clocks: one vehicle's state, the sensors that see it, the
+phases of a run (hold, flight), the disturbance, the ground, and the checks that end a run that diverged.
+
+The process shell (``simulator/app.py``) owns the link and both clocks: it asks the world for the readings of
+step k (:meth:`World.readings`), hands it the command that answers them (:meth:`World.command`), and steps it
+(:meth:`World.integrate`, :meth:`World.advance_phase`). Nothing here knows of sockets or wall time, so what
+happens to the vehicle is one place, whatever the link does.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+
+from protocols import channels as ch
+from protocols.columnlog import ColumnLog
+from protocols.frames import euler_paper_to_ned, euler_to_quat, quat_paper_to_ned, vec_paper_to_ned
+from protocols.kinds import ExitCode, Kinematics
+from simulator import config as simconfig
+from simulator.config import LOG_COLUMNS
+from simulator.integrate import advance
+from simulator.sensors import SensorSuite, truth_euler_paper
+from simulator.vehicle import EULER, POS, QUAT, RATES, ROTOR, VEL, initial_state
+
+
+class StopRun(Exception):
+    """The run ended early; ``reason`` says why."""
+
+    def __init__(self, reason: str, code: ExitCode) -> None:
+        super().__init__(reason)
+        self.reason, self.code = reason, code
+
+
+class Truth(NamedTuple):
+    """The ground truth of one step, NED / FRD: ``euler`` only under the paper's kinematics (unwrapped)."""
+
+    quat: tuple
+    rates: tuple
+    lat: float
+    lon: float
+    alt: float
+    vel: tuple
+    euler: tuple | None
+
+
+class Readings(NamedTuple):
+    """What the sensors read at step k (body FRD, NED), what the GPS reads every ``gps_div`` steps
+    ((lat, lon, alt, velocity NED) or None), and the truth (None without ``truth``)."""
+
+    t_us: int
+    acc: tuple
+    gyro: tuple
+    mag: tuple
+    abs_pressure_hpa: float
+    pressure_alt_m: float
+    temperature_c: float
+    gps: tuple | None
+    truth: Truth | None
+
+
+class World:
+    """One vehicle, its sensors and the phases of its run; stepped one sensor step at a time."""
+
+    def __init__(self, cfg: simconfig.SimConfig, *, duration_s: float, seed: int, log: ColumnLog | None = None,
+                 say: Callable[[str], None] = print) -> None:
+        self.cfg = cfg
+        self.duration_s = duration_s
+        self.vp = cfg.vehicle
+        self.p = self.vp.as_array()
+        self.dt = 1.0 / cfg.sensor_rate_hz
+        self.dt_us = int(round(1e6 / cfg.sensor_rate_hz))
+        self.sensors = SensorSuite(cfg.sensors, cfg.sensor_rate_hz, seed)
+        self.gps_div = int(round(cfg.sensor_rate_hz / cfg.sensors.gps_rate_hz))
+        self.log = log
+        self.say = say
+        self._paper = self.vp.kinematics == Kinematics.PAPER
+        self._disturbed = False
+        self._reset_vehicle(full=True)
+        self.u = np.zeros(8)
+        self.u[0:3] = cfg.initial.rotor_rad_s
+        self._warm_up()
+        self.phase = ch.PHASE_WAITING
+        self.phase_epoch = 0  # counts the starts of a phase (a new session's hold too): each is announced
+        self.k = 0  # sensor steps sent
+        self.flight_k = 0  # steps integrated since release
+        self.hold_k = 0
+
+    # --- the vehicle -----------------------------------------------------------------------------------
+    resting = False  # on the ground, the support force holding the vehicle up (set by each step)
+
+    def _reset_vehicle(self, full: bool) -> None:
+        i = self.cfg.initial
+        pos = (0.0, 0.0, self.cfg.start_altitude_m) if full else tuple(self.x[POS:POS + 3])
+        self.x = initial_state(self.vp, i.roll_rad, i.pitch_rad, i.yaw_rad, position_m=pos,
+                               velocity_m_s=i.velocity_m_s if full else (0, 0, 0),
+                               rates_rad_s=i.rates_rad_s if full else (0, 0, 0), rotor_rad_s=i.rotor_rad_s)
+
+    def _warm_up(self) -> None:
+        """Load the compiled kernels now, not on the first step (real time would see a 0.5 s gap)."""
+        advance(0.0, self.x.copy(), self.u.copy(), self.p, self.dt, self.cfg.substeps)
+        SensorSuite(self.cfg.sensors, self.cfg.sensor_rate_hz, 0).imu(self.x, self.u, self.p, False)
+
+    def run_time_s(self) -> float:
+        return self.flight_k * self.dt
+
+    def clock_s(self) -> float | None:
+        """The run's clock as the log has it: negative in the hold, from release in flight; None while waiting."""
+        if self.phase == ch.PHASE_WAITING:
+            return None
+        if self.phase == ch.PHASE_HOLD:
+            return -(self._hold_steps_total() - self.hold_k) * self.dt
+        return self.run_time_s()
+
+    # --- what the sensors read, what the autopilot commands ------------------------------------------------
+    def readings(self) -> Readings:
+        """The sensors at step k (one draw of the noise: call once per step, resends reuse what it gave)."""
+        x, p, k = self.x, self.p, self.k
+        held = self.phase == ch.PHASE_HOLD
+        # held, or resting on the ground: the IMU feels the support force, not the thrust alone
+        s = self.sensors.imu(x, self.u, p, held or self.resting).tolist()
+        acc = vec_paper_to_ned(s[0], s[1], s[2])  # body FLU -> FRD
+        gyro = vec_paper_to_ned(s[3], s[4], s[5])
+        mag = vec_paper_to_ned(s[6], s[7], s[8])
+        gps = self.sensors.gps(x) if k % self.gps_div == 0 else None
+        truth = None
+        if self.cfg.truth:
+            xl = x.tolist()
+            lat, lon, alt = self.sensors.geodetic(xl)
+            vel_ned = vec_paper_to_ned(*xl[VEL:VEL + 3])
+            rates = (0.0, 0.0, 0.0) if held else vec_paper_to_ned(*xl[RATES:RATES + 3])
+            if self._paper:
+                q = quat_paper_to_ned(*euler_to_quat(*xl[EULER:EULER + 3]))
+            else:
+                q = quat_paper_to_ned(*xl[QUAT:QUAT + 4])
+            eul = euler_paper_to_ned(*xl[EULER:EULER + 3]) if self._paper else None
+            truth = Truth(q, rates, lat, lon, alt, vel_ned, eul)
+        return Readings(k * self.dt_us, acc, gyro, mag, s[9], s[10], s[11], gps, truth)
+
+    def command(self, c) -> None:
+        """Take the channels of a HIL_ACTUATOR_CONTROLS (already checked finite) as the command in force."""
+        u = self.u
+        u[0] = ch.fan_command(c[ch.FAN_CHANNELS[0]])
+        u[1] = ch.fan_command(c[ch.FAN_CHANNELS[1]])
+        u[2] = ch.fan_command(c[ch.FAN_CHANNELS[2]])
+        u[3] = c[ch.TILT_CHANNELS[0]] * ch.TILT_SCALE_RAD
+        u[4] = c[ch.TILT_CHANNELS[1]] * ch.TILT_SCALE_RAD
+
+    def cut_thrust(self) -> None:
+        """The stale action 'zero': no thrust until a command comes again."""
+        self.u[0:3] = 0.0
+
+    # --- stepping ----------------------------------------------------------------------------------------
+    def start(self) -> None:
+        """The autopilot is there: step 1, in the hold phase (or in flight at once without one)."""
+        self.k = 1
+        self.phase = ch.PHASE_HOLD if self._hold_steps_total() > 0 else ch.PHASE_FLIGHT
+        self.phase_epoch += 1
+
+    def integrate(self) -> None:
+        """Advance one sensor step (in flight), then apply ground and bounds."""
+        if self.phase != ch.PHASE_FLIGHT:
+            return
+        if not self._disturbed and self.run_time_s() >= self.cfg.disturbance_start_s:
+            self.u[5:8] = self.cfg.disturbance_rad_s
+            self._disturbed = True
+        x = advance(self.k * self.dt, self.x, self.u, self.p, self.dt, self.cfg.substeps)
+        self.resting = self.cfg.ground and x[POS + 2] < 0.0
+        if self.resting:
+            # resting on the ground: no sinking, no sliding, and (on its legs) no turning
+            x[POS + 2] = 0.0
+            if x[VEL + 2] < 0.0:
+                x[VEL:VEL + 3] = 0.0
+            x[RATES:RATES + 3] = 0.0
+        self.x = x
+        self.flight_k += 1
+        self._check(x)
+
+    def _check(self, x) -> None:
+        """End a run whose state is no longer finite, or (paper's kinematics) whose angles ran away."""
+        if not math.isfinite(x.sum()):  # NaN and inf propagate through the sum
+            bad = [LOG_COLUMNS[2 + i] for i in range(len(x)) if not math.isfinite(x[i])]
+            raise StopRun(f"state not finite ({', '.join(bad[:4])})", ExitCode.DIVERGED)
+        if self._paper:
+            big = max(abs(x[EULER]), abs(x[EULER + 1]), abs(x[EULER + 2]))
+            if big > self.cfg.max_angle_rad:
+                raise StopRun(f"angle beyond {self.cfg.max_angle_rad:g} rad ({big:.4g})", ExitCode.DIVERGED)
+
+    def _hold_steps_total(self) -> int:
+        return int(round(self.cfg.hold_s * self.cfg.sensor_rate_hz))
+
+    def advance_phase(self) -> bool:
+        """Phase bookkeeping after a step; returns False when the run is over."""
+        if self.phase == ch.PHASE_HOLD:
+            self.hold_k += 1
+            if self.hold_k >= self._hold_steps_total():
+                self.phase = ch.PHASE_FLIGHT
+                self.phase_epoch += 1
+                self.say(f"released at step {self.k + 1}")
+        elif self.phase == ch.PHASE_FLIGHT and self.duration_s > 0 and self.flight_k >= round(
+                self.duration_s * self.cfg.sensor_rate_hz):
+            return False
+        return True
+
+    def back_to_hold(self) -> None:
+        """A new autopilot session with ``hold_on_new_session``: held again where the vehicle is, at rest."""
+        self._reset_vehicle(full=False)
+        self.phase = ch.PHASE_HOLD if self._hold_steps_total() > 0 else ch.PHASE_FLIGHT
+        self.hold_k = 0
+        self.phase_epoch += 1
+
+    def finish(self) -> None:
+        self.log_row()  # the final state, at t = duration
+        self.phase = ch.PHASE_FINISHED
+
+    # --- the log --------------------------------------------------------------------------------------------
+    def snapshot(self) -> tuple | None:
+        """What the log row of this step needs: (t_s, phase, x_k, u_k); written after the next send."""
+        if self.log is None:
+            return None
+        t_s = -(self._hold_steps_total() - self.hold_k) * self.dt if self.phase == ch.PHASE_HOLD else self.run_time_s()
+        return (t_s, self.phase, self.x, self.u.copy())
+
+    def log_row(self, snap: tuple | None = None) -> None:
+        """One row: the state x_k at t_k and the command u_k applied over [t_k, t_k+1]."""
+        if self.log is None:
+            return
+        if snap is None:
+            snap = self.snapshot()
+        t_s, phase, x, u = snap
+        r = self.log.row
+        r[0] = t_s
+        r[1] = phase
+        r[2:15] = x[0:13]
+        roll, pitch, yaw = truth_euler_paper(x, self.p)
+        r[15], r[16], r[17] = roll, pitch, yaw
+        if self.vp.lag_rad_s > 0:
+            r[18:21] = x[ROTOR:ROTOR + 3]
+        else:
+            r[18:21] = u[0:3] + u[5:8]
+        r[21:24] = u[0:3]
+        r[24:26] = u[3:5]
+        om = self.vp.omega_max_rad_s
+        r[26] = 1.0 if (r[18] <= 0 or r[18] >= om or r[19] <= 0 or r[19] >= om or r[20] <= 0 or r[20] >= om) else 0.0
+        if self.vp.kinematics == "paper":
+            r[27] = math.acos(max(-1.0, min(1.0, math.cos(pitch) * math.cos(roll))))
+        else:
+            qx, qy = x[QUAT + 1], x[QUAT + 2]
+            r[27] = math.acos(max(-1.0, min(1.0, 1 - 2 * (qx * qx + qy * qy))))
+        self.log.write()
+
+    def progress(self) -> str:
+        roll, pitch, _ = truth_euler_paper(self.x, self.p)
+        return (f"{ch.PHASE_NAMES[self.phase]} t={self.run_time_s():7.2f}/{self.duration_s:g} s roll={roll:+.4f} "
+                f"pitch={pitch:+.4f} z={self.x[2]:.1f} m")
