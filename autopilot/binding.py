@@ -28,6 +28,8 @@ from autopilot.control.holds import HeightHold, VelocityHold
 from autopilot.control.stability import sac_gain_limit
 from autopilot.estimator import make_estimator
 from autopilot.failsafe import ACTIONS, FailsafeSettings
+from autopilot.flight import FlightSettings
+from autopilot.land_detector import LandDetectorSettings, check_settings
 from protocols.kinds import ControllerKind, EstimatorMode, Kinematics
 
 # What each derived quantity is computed from (named in refusals).
@@ -74,6 +76,8 @@ class Binding:
     height_hold, velocity_hold : HeightHold or None, VelocityHold or None
         The outer loops, None when off (``HGT_HOLD_EN``, ``VEL_HOLD_EN``).
     failsafe : FailsafeSettings
+    flight : FlightSettings
+        The land detector's thresholds, the auto-disarm delay, takeoff and landing.
     auto_arm : bool
         ``COM_AUTO_ARM``.
     telemetry_hz, status_hz : float
@@ -93,6 +97,7 @@ class Binding:
     height_hold: HeightHold | None
     velocity_hold: VelocityHold | None
     failsafe: FailsafeSettings
+    flight: FlightSettings
     auto_arm: bool
     telemetry_hz: float
     status_hz: float
@@ -210,11 +215,25 @@ def bind(values: Mapping[str, float | int], *, rate_hz: float, delay_samples: in
     fs = FailsafeSettings(sensor_timeout_s=float(v["FS_SENS_TO"]), action=ACTIONS[int(v["FS_ACTION"])],
                           attitude=v["FS_ATT_EN"] > 0.5, attitude_max_rad=float(v["FS_ATT_MAX"]),
                           estimator=v["FS_EST_EN"] > 0.5, estimator_max=float(v["FS_EST_MAX"]))
+    detector = LandDetectorSettings(
+        vz_max_m_s=float(v["LND_Z_VEL_MAX"]), rot_max_rad_s=float(v["LND_ROT_MAX"]),
+        contact_thrust_ratio=float(v["LND_THR_CONTACT"]), min_thrust_ratio=float(v["LND_THR_MIN"]),
+        height_max_m=float(v["LND_HGT_MAX"]), ground_contact_s=float(v["LND_GC_TIME"]),
+        maybe_landed_s=float(v["LND_ML_TIME"]), landed_s=float(v["LND_LAND_TIME"]),
+        disarm_delay_s=float(v["COM_DISARM_LAND"]))
+    try:
+        check_settings(detector)
+    except ValueError as e:
+        raise BindError("the land detector", ("LND_THR_MIN", "LND_THR_CONTACT"), str(e),
+                        "LND_THR_MIN <= LND_THR_CONTACT") from None
+    flight = FlightSettings(detector, land_speed_m_s=float(v["NAV_LAND_SPEED"]),
+                            takeoff_speed_m_s=float(v["NAV_TKO_SPEED"]), takeoff_height_m=float(v["NAV_TKO_HGT"]),
+                            cut_time_s=float(v["NAV_CUT_TIME"]))
     return Binding(values=v, controller=controller, estimator=estimator, mixer=mix, loop_gain=loop_gain,
                    k_limit=k_limit, sac=sac, sac_error=sac_error, pid=pid, estimator_options=opts,
                    height_hold=HeightHold(v["HGT_KP"], v["HGT_KD"], loop_gain) if v["HGT_HOLD_EN"] > 0.5 else None,
                    velocity_hold=VelocityHold(v["VEL_KP"], v["VEL_MAX_TILT"]) if v["VEL_HOLD_EN"] > 0.5 else None,
-                   failsafe=fs, auto_arm=v["COM_AUTO_ARM"] > 0.5, telemetry_hz=float(v["TEL_RATE_HZ"]),
+                   failsafe=fs, flight=flight, auto_arm=v["COM_AUTO_ARM"] > 0.5, telemetry_hz=float(v["TEL_RATE_HZ"]),
                    status_hz=float(v["TEL_STATUS_HZ"]))
 
 

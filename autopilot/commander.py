@@ -14,12 +14,32 @@ from collections.abc import Callable
 
 from autopilot.commands import CommandError
 from protocols import channels as ch
+from protocols.kinds import EstimatorMode
 
 AUTO_ARM_EVERY = 100  # samples between two automatic arming attempts
 
 
 def when(t_s: float) -> str:
     return "before release:" if t_s < 0 else f"t={t_s:.3f} s"
+
+
+def prearm_checks(sensor_count: int, sensor_timeout: bool, estimator_mode: str, truth_seen: bool, gps_count: int,
+                  est) -> str | None:
+    """The first failing pre-arm check, named (sensors, then the estimator); None when all pass."""
+    if sensor_count == 0:
+        return "sensors: no HIL_SENSOR received"
+    if sensor_timeout:
+        return "sensors: sensor data timed out"
+    if estimator_mode == EstimatorMode.TRUTH:
+        if not truth_seen:
+            return "estimator: truth mode but the simulator sends no ground truth (started with --no-truth?)"
+    else:
+        if gps_count == 0:
+            return "estimator: no GPS fix yet"
+        if not est.aligned:
+            rep = est.alignment_report()
+            return f"estimator: not aligned{' (' + str(rep) + ')' if rep else ''}"
+    return None
 
 
 class Commander:

@@ -22,7 +22,8 @@ from protocols.kinds import CONTROLLER_KINDS
 
 #: The commands, and what each takes.
 KINDS: dict[str, str] = {
-    "arm": "", "disarm": "", "reset_adaptation": "",
+    "arm": "", "disarm": "force (optional: true disarms even in the air)", "reset_adaptation": "",
+    "land": "", "takeoff": "height_m (optional, above home, > 0; default NAV_TKO_HGT)",
     "controller": "kind: sac or pid",
     "setpoint": "roll_rad, pitch_rad (within +-SETPOINT_MAX_TILT_RAD), height_m (needs HGT_HOLD_EN = 1)",
     "param_set": "name, value",
@@ -79,6 +80,14 @@ def validate(kind: str, a: dict, params: ParamStore, height_hold: bool) -> None:
                 raise CommandError(f"setpoint height_m = {h!r} is not accepted; accepted: a finite number")
             if not height_hold:
                 raise CommandError("setpoint height_m refused: height hold is off (set HGT_HOLD_EN = 1)")
+    elif kind == "takeoff":
+        h = a.get("height_m")
+        if h is not None and not (_number(h) and 0.0 < h <= 10000.0):
+            raise CommandError(f"takeoff height_m = {h!r} is not accepted; accepted: a number of metres above "
+                               "home, 0 < h <= 10000")
+    elif kind == "disarm":
+        if not isinstance(a.get("force", False), bool):
+            raise CommandError(f"disarm force = {a.get('force')!r} is not accepted; accepted: true or false")
     elif kind not in KINDS:
         raise CommandError(f"command {kind!r} is not known; accepted: {', '.join(KINDS)}")
 

@@ -13,17 +13,17 @@ import math
 import time
 
 from autopilot.binding import BindError, Binding, InForce
-from autopilot.commander import Commander
+from autopilot.commander import Commander, prearm_checks, when
 from autopilot.commands import CommandBus, CommandError, Pending, validate
 from autopilot.config import AutopilotConfig
 from autopilot.failsafe import Failsafe
+from autopilot.flight import Flight, thrust_ratio
 from autopilot.flightlog import fill_row
 from autopilot.params import ParamStore, check_value
 from autopilot.record import CoreStatus, Sample, StepRecord
 from protocols import channels as ch
 from protocols.frames import euler_ned_to_paper, vec_ned_to_paper
-from protocols.geo import ne_from_geodetic
-from protocols.kinds import ControllerKind, EstimatorMode, Kinematics
+from protocols.kinds import ControllerKind, EstimatorMode, FlightMode, Kinematics
 
 #: The time step given to the laws is bounded to these multiples of the nominal period (lost datagrams,
 #: a stalled sender); each bounded step is counted.
@@ -50,12 +50,15 @@ class Autopilot:
     lockstep : bool
         Lockstep (no command delay) or real time (REALTIME_DELAY_SAMPLES of delay, for the bound of K).
     kinematics : str
-        The estimator's kinematics. Read :attr:`latest` (the last step's record; at start the state before
-        the first) and :meth:`status`.
+        The estimator's kinematics.
+    home : (lat_deg, lon_deg, alt_m) or None
+        The ground under the start point (``--home``); None: the first fix. ``ground``: False when there is
+        none (never landed). Read :attr:`latest` (the last step's record; at start the state before the
+        first) and :meth:`status`.
     """
 
     def __init__(self, cfg: AutopilotConfig, params: ParamStore, rate_hz: float, *, lockstep: bool,
-                 kinematics: str = Kinematics.QUATERNION, say=print) -> None:
+                 kinematics: str = Kinematics.QUATERNION, home=None, ground: bool = True, say=print) -> None:
         self.cfg = cfg
         self.params = params
         self.rate_hz = rate_hz
@@ -74,7 +77,6 @@ class Autopilot:
         self.release_usec: int | None = None
         self.last_sensor_usec: int | None = None
         self.sensor_count = self.gps_count = 0
-        self.gps_origin = None
         self.last_v = self.last_cmd = (0.0, 0.0, 0.0)
         self.cmd_limited = 0  # steps whose rotor commands were limited to CMD_LIMIT_RAD_S
         self.dt_bounded = 0  # steps whose time step was bounded to DT_BOUNDS x the nominal period
@@ -82,6 +84,7 @@ class Autopilot:
         # the binding in force and what is built from it: raises BindError at start when the values cannot fly
         self.laws = InForce(params, rate_hz=rate_hz, delay_samples=self.delay_samples, kinematics=kinematics,
                             say=say)
+        self.flight = Flight(self.laws.binding.flight, home, ground, say)
         self._ctx = (0, -1.0, self.laws.est.estimate(), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.ref_roll, self.ref_pitch,
                      (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
         self.latest: StepRecord = self._record()
@@ -120,7 +123,8 @@ class Autopilot:
             commands_applied=len(self.bus.log),
             commands_refused=self.bus.refused, dt_bounded=self.dt_bounded, cmd_limited=self.cmd_limited,
             notices=tuple(self.notices), k_max=b.k_max, k_limit=b.k_limit, trim_rad_s=b.trim_rad_s,
-            run_time_s=self.run_time_s())
+            run_time_s=self.run_time_s(), landed_state=self.flight.landed_state, flight_mode=self.flight.mode,
+            home=self.flight.home)
 
     # --- the parameter binding (binding.py) -----------------------------------------------------------
     def _set_param(self, name: str, value) -> float | int:
@@ -170,8 +174,14 @@ class Autopilot:
                 self._on_armed()
             return True
         if kind == "disarm":
+            refusal = self.flight.disarm_refusal(bool(a.get("force"))) if self.commander.armed else None
+            if refusal:
+                raise CommandError(refusal)
             self.commander.disarm_command()
+            self.flight.on_disarmed()
             return True
+        if kind in ("land", "takeoff"):
+            return self._nav_command(kind, a)
         if kind == "controller":
             self._set_param("CTL_TYPE", ControllerKind(a["kind"]).code)
             return self.laws.controller_kind
@@ -184,31 +194,34 @@ class Autopilot:
             if a.get("pitch_rad") is not None:
                 self.ref_pitch = float(a["pitch_rad"])
             if a.get("height_m") is not None:
+                if self.flight.mode == FlightMode.IDLE:
+                    raise CommandError("setpoint height_m refused: on the ground (vtav gcs takeoff first)")
                 self.ref_height_m = float(a["height_m"])
+                self.flight.hold()
             return {"roll_rad": self.ref_roll, "pitch_rad": self.ref_pitch, "height_m": self.ref_height_m}
         raise CommandError(f"command {kind!r} is not known")
 
     # --- arming (commander.py) -------------------------------------------------------------------------
     def prearm_failure(self) -> str | None:
         """The first failing pre-arm check, named; None when all pass."""
-        if self.sensor_count == 0:
-            return "sensors: no HIL_SENSOR received"
-        if self.failsafe.active["sensor_timeout"]:
-            return "sensors: sensor data timed out"
-        if self.laws.estimator_mode == EstimatorMode.TRUTH:
-            if self.truth is None:
-                return "estimator: truth mode but the simulator sends no ground truth (started with --no-truth?)"
-        else:
-            if self.gps_count == 0:
-                return "estimator: no GPS fix yet"
-            if not self.laws.est.aligned:
-                rep = self.laws.est.alignment_report()
-                return f"estimator: not aligned{' (' + str(rep) + ')' if rep else ''}"
-        return None
+        return prearm_checks(self.sensor_count, self.failsafe.active["sensor_timeout"], self.laws.estimator_mode,
+                             self.truth is not None, self.gps_count, self.laws.est)
 
     def _on_armed(self) -> None:
         self.laws.start_from = None
         self.laws.controller.reset()
+        self.flight.on_armed()
+
+    def _nav_command(self, kind: str, a: dict) -> object:
+        """Takeoff and landing (``flight.py``): they move the height reference of the height hold."""
+        refusal = self.flight.command(kind, a.get("height_m"), armed=self.commander.armed,
+                                      height_hold=self.laws.binding.height_hold is not None,
+                                      height_now=self.latest.height_m, ref_height_m=self.ref_height_m)
+        if refusal:
+            raise CommandError(refusal)
+        if kind == "takeoff":
+            self.laws.controller.reset()
+        return self.flight.mode.value
 
     # --- inputs ------------------------------------------------------------------------------------------
     def on_phase(self, phase: int, t_s: float) -> None:
@@ -223,19 +236,17 @@ class Autopilot:
             self.laws.controller.reset()
 
     def on_gps(self, t_s: float, lat_deg: float, lon_deg: float, alt_m: float, vel_ned) -> None:
-        if self.gps_origin is None:
-            self.gps_origin = (lat_deg, lon_deg, alt_m)
-        lat0, lon0, alt0 = self.gps_origin
-        n, e = ne_from_geodetic(lat0, lon0, lat_deg, lon_deg)
         self.gps_count += 1
-        self.laws.est.update_gps(t_s, (n, e, -(alt_m - alt0)), vel_ned)
+        self.laws.est.update_gps(t_s, self.flight.local_ned(lat_deg, lon_deg, alt_m), vel_ned)
 
-    def on_truth(self, t_s: float, roll, pitch, yaw, p, q, r) -> None:
-        self.truth = (roll, pitch, yaw, p, q, r)
-        self.laws.est.update_truth(t_s, roll, pitch, yaw, p, q, r)
+    def on_truth(self, t_s: float, euler_ned, rates_frd, geodetic=None, vel_ned=(0.0, 0.0, 0.0)) -> None:
+        """Ground truth (HIL_STATE[_QUATERNION]): attitude NED, rates FRD, position (lat, lon deg; alt m)."""
+        self.truth = (*euler_ned, *rates_frd)
+        pos = self.flight.local_ned(*geodetic) if geodetic is not None else (0.0, 0.0, 0.0)
+        self.laws.est.update_truth(t_s, *euler_ned, *rates_frd, vel_ned=vel_ned, pos_ned=pos)
 
     def new_session(self) -> None:
-        """The simulator started over (its time went back): the next sample starts a new time base."""
+        """A new simulator session (a new session id in its HEARTBEAT): the next sample starts a new time base."""
         self.last_sensor_usec = None
 
     def sensor_timeout(self, tripped: bool, t_s: float, waited_s: float) -> None:
@@ -276,11 +287,18 @@ class Autopilot:
         # MAVLink (NED/FRD) -> the paper's frame for the control laws
         roll, pitch, yaw = euler_ned_to_paper(e.roll, e.pitch, e.yaw)
         p_rate, q_rate, r_rate = vec_ned_to_paper(e.p, e.q, e.r)
-        ref_roll, ref_pitch, v_z = self.ref_roll, self.ref_pitch, 0.0
-        if laws.estimator_mode != EstimatorMode.TRUTH and (b.height_hold is not None or b.velocity_hold is not None):
-            ref_roll, ref_pitch, v_z = self._outer_loops(dt, e, yaw, b)
-        self._monitors(t_s, roll, pitch, b)
-        if commander.armed:
+        vel, z_up = vec_ned_to_paper(*e.vel_ned), -e.pos_ned[2] + 0.0  # (no negative zero in telemetry)
+        nav = self._flight_step(t_s, dt, z_up, vel[2], (p_rate, q_rate, r_rate), b)
+        ref_roll, ref_pitch, v_z = (0.0, 0.0, 0.0) if nav.level else (self.ref_roll, self.ref_pitch, 0.0)
+        if b.height_hold is not None or b.velocity_hold is not None:
+            ref_roll, ref_pitch, v_z, self.ref_height_m = self.flight.outer_loops(
+                dt, b, ref_roll, ref_pitch, self.ref_height_m, yaw, z_up, vel,
+                commander.armed and commander.phase == ch.PHASE_FLIGHT)
+        if commander.phase == ch.PHASE_FLIGHT:
+            truth = laws.estimator_mode == EstimatorMode.TRUTH
+            for msg in self.failsafe.monitor(t_s, roll, pitch, b.failsafe, None if truth else est.innovation_check):
+                self.say(msg)
+        if commander.armed and nav.thrust_scale > 0.0:
             try:
                 if laws.start_from is not None:  # a switch of law: bumpless where the mathematics allows
                     self.bumpless_switch = controller.start_from(
@@ -300,15 +318,14 @@ class Autopilot:
                     and -CMD_LIMIT_RAD_S < cmd[2] < CMD_LIMIT_RAD_S):  # also false for NaN
                 cmd = tuple(min(max(c, -CMD_LIMIT_RAD_S), CMD_LIMIT_RAD_S) if c == c else 0.0 for c in cmd)
                 self.cmd_limited += 1
-        else:
-            v_roll = v_pitch = 0.0
+            if nav.thrust_scale < 1.0:  # a landing cutting the rotors at touchdown
+                cmd = tuple(c * nav.thrust_scale for c in cmd)
+        else:  # disarmed, or idle on the ground (the laws wait for a takeoff)
+            v_roll = v_pitch = v_z = 0.0
             cmd = (0.0, 0.0, 0.0)
         self.last_v = (v_roll, v_pitch, v_z)
         self.last_cmd = cmd
-        controls = [0.0] * ch.N_CONTROLS
-        controls[0] = ch.fan_channel(cmd[0])
-        controls[1] = ch.fan_channel(cmd[1])
-        controls[2] = ch.fan_channel(cmd[2])
+        controls = ch.rotor_controls(cmd)
         self._ctx = (s.time_usec, t_s, e, roll, pitch, yaw, p_rate, q_rate, r_rate, ref_roll, ref_pitch,
                      (v_roll, v_pitch, v_z), cmd, time.perf_counter() - t0)
         return controls
@@ -339,41 +356,29 @@ class Autopilot:
             time_usec=t_us, t_s=t_s, phase=self.commander.phase, armed=self.commander.armed,
             failsafe=self.failsafe.any, controller=laws.controller_kind, estimator=laws.estimator_mode,
             roll=roll, pitch=pitch, yaw=yaw, p=p_rate, q=q_rate, r=r_rate,
-            height_m=vec_ned_to_paper(*e.pos_ned)[2] + 0.0, tilt_std=float(e.tilt_std), aligned=bool(e.aligned),
+            height_m=-e.pos_ned[2] + 0.0, tilt_std=float(e.tilt_std), aligned=bool(e.aligned),
             attitude_ned=(e.roll, e.pitch, e.yaw), rates_frd=(e.p, e.q, e.r), quaternion_ned=tuple(e.quaternion),
             truth_roll=tr, truth_pitch=tp, est_err=err, ref_roll=self.ref_roll, ref_pitch=self.ref_pitch,
             ctl_ref_roll=ref_roll, ctl_ref_pitch=ref_pitch, ref_height_m=self.ref_height_m,
             y_a_roll=sr.get("y_a"), y_a_pitch=sp.get("y_a"), k_roll=sr.get("k"), k_pitch=sp.get("k"),
             k_bound_active=bool(sr.get("bound_active") or sp.get("bound_active")),
-            v_roll=v[0], v_pitch=v[1], v_z=v[2], cmd=cmd, compute_us=compute_s * 1e6)
+            v_roll=v[0], v_pitch=v[1], v_z=v[2], cmd=cmd, compute_us=compute_s * 1e6,
+            landed_state=self.flight.landed_state, flight_mode=self.flight.mode)
 
-    def _outer_loops(self, dt: float, e, yaw: float, b: Binding):
-        """Height hold (through v_z) and horizontal velocity hold (attitude references), paper's frame."""
-        ref_roll, ref_pitch, v_z = self.ref_roll, self.ref_pitch, 0.0
-        vx, vy, vz = vec_ned_to_paper(*e.vel_ned)
-        if b.height_hold is not None:
-            z_up = vec_ned_to_paper(*e.pos_ned)[2]
-            if self.ref_height_m is None:
-                self.ref_height_m = z_up + 0.0  # (no negative zero in telemetry)
-            v_z = b.height_hold.update(dt, self.ref_height_m, z_up, vz)
-        if b.velocity_hold is not None and self.ref_roll == 0.0 and self.ref_pitch == 0.0:
-            # while no attitude setpoint is given (an attitude setpoint flies that attitude; setting roll
-            # and pitch back to 0 resumes the velocity hold)
-            ref_roll, ref_pitch = b.velocity_hold.update(dt, self.ref_roll, self.ref_pitch, yaw, vx, vy)
-        return ref_roll, ref_pitch, v_z
-
-    def _monitors(self, t_s: float, roll: float, pitch: float, b: Binding) -> None:
-        if self.commander.phase != ch.PHASE_FLIGHT:
-            return
-        fs = b.failsafe  # FS_ATT_EN, FS_EST_EN: the scenario's failsafe.attitude / .estimator by default
-        if fs.attitude:
-            msg = self.failsafe.check_attitude(t_s, roll, pitch, fs.attitude_max_rad)
-            if msg:
-                self.say(msg)
-        if fs.estimator and self.laws.estimator_mode != EstimatorMode.TRUTH:
-            msg = self.failsafe.check_estimator(t_s, self.laws.est.innovation_check(), fs.estimator_max)
-            if msg:
-                self.say(msg)
+    def _flight_step(self, t_s: float, dt: float, z_up: float, vz_up: float, rates, b: Binding):
+        """The land detector and the flight mode (``flight.py``) on this step; an automatic disarm."""
+        fl = self.flight
+        if fl.settings is not b.flight:
+            fl.configure(b.flight)
+        nav = fl.update(t_s, dt, armed=self.commander.armed, height_m=z_up, vz_up_m_s=vz_up, rates=rates,
+                        thrust_ratio=thrust_ratio(self.last_cmd, b.trim_rad_s))
+        if nav.ref_height_m is not None:
+            self.ref_height_m = nav.ref_height_m
+        if nav.disarm:
+            self.commander.disarm_command()  # automatic arming stays off, as after an operator's disarm
+            fl.on_disarmed()
+            self.say(f"{when(t_s)} disarmed: landed for COM_DISARM_LAND = {b.flight.detector.disarm_delay_s:g} s")
+        return nav
 
     # --- what the loop sends ---------------------------------------------------------------------------
     def run_time_s(self) -> float:
@@ -384,15 +389,10 @@ class Autopilot:
 
     def failsafe_controls(self) -> list[float]:
         """What to send unsolicited while sensor data is missing (real time)."""
-        if self.commander.armed:
-            b = self.laws.binding
-            cmd = Failsafe.output(b.failsafe.action, self.last_cmd, b.trim_rad_s, self.last_cmd)
-        else:
-            cmd = (0.0, 0.0, 0.0)
-        controls = [0.0] * ch.N_CONTROLS
-        for i in range(3):
-            controls[i] = ch.fan_channel(cmd[i])
-        return controls
+        b = self.laws.binding
+        armed = self.commander.armed
+        return ch.rotor_controls(Failsafe.output(b.failsafe.action, self.last_cmd, b.trim_rad_s, self.last_cmd)
+                                 if armed else (0.0, 0.0, 0.0))
 
     def mode_flags(self) -> tuple[int, int]:
         mode = ch.MODE_FLAG_HIL_ENABLED | (ch.MODE_FLAG_SAFETY_ARMED if self.commander.armed else 0)

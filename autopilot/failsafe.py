@@ -55,6 +55,16 @@ class Failsafe:
     def check_sensors(self, tripped: bool, t_s: float, waited_s: float) -> str | None:
         return self.set("sensor_timeout", tripped, t_s, f"no HIL_SENSOR for {waited_s:.3f} s")
 
+    def monitor(self, t_s: float, roll: float, pitch: float, fs: FailsafeSettings, innovation) -> list[str]:
+        """The in-flight monitors the settings turn on (``innovation``: a callable giving the estimator's
+        largest normalised innovation, or None for an estimator without one); the messages of changes."""
+        out = []
+        if fs.attitude:
+            out.append(self.check_attitude(t_s, roll, pitch, fs.attitude_max_rad))
+        if fs.estimator and innovation is not None:
+            out.append(self.check_estimator(t_s, innovation(), fs.estimator_max))
+        return [m for m in out if m]
+
     @staticmethod
     def output(action: str, cmd: tuple, trim: tuple, last: tuple) -> tuple:
         """The rotor commands while a monitor is tripped: zero thrust, trim thrust, or the last command."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from protocols.columnlog import ColumnLog
-from protocols.kinds import ControllerKind
+from protocols.kinds import ControllerKind, FlightMode
 
 COLUMNS = [
     "t_s", "time_usec", "phase", "armed", "failsafe", "controller",
@@ -14,7 +14,10 @@ COLUMNS = [
     "ref_roll_rad", "ref_pitch_rad",
     "ya_roll", "ya_pitch", "k_roll", "k_pitch", "v_roll", "v_pitch", "v_z", "k_bound_active",
     "cmd0_rad_s", "cmd1_rad_s", "cmd2_rad_s", "compute_us",
+    "height_m", "ref_height_m", "landed_state", "flight_mode",
 ]
+#: The ``flight_mode`` column's codes: the position in protocols.kinds.FlightMode.
+FLIGHT_MODE_CODES = {m: float(i) for i, m in enumerate(FlightMode)}
 IDX = {c: i for i, c in enumerate(COLUMNS)}
 
 
@@ -48,3 +51,7 @@ def fill_row(r, rec) -> None:
     r[23] = 1.0 if rec.k_bound_active else 0.0
     r[24], r[25], r[26] = rec.cmd
     r[27] = rec.compute_us
+    r[28] = rec.height_m
+    r[29] = _NAN if rec.ref_height_m is None else rec.ref_height_m
+    r[30] = float(rec.landed_state)
+    r[31] = FLIGHT_MODE_CODES[rec.flight_mode]

@@ -4,7 +4,8 @@ detector (``src/modules/land_detector``), adapted to this vehicle. Three stages,
 condition has held without a break for its hysteresis time, all left at once when a condition fails:
 
 - ground contact: ``|vz| <= vz_max``, height above home ``<= height_max`` (when known), collective thrust at
-  most ``contact_thrust_ratio`` of hover (PX4: 30 % of the range from minimum to hover; the minimum is 0 here);
+  most ``contact_thrust_ratio`` of hover (PX4: 30 % of the range from minimum to hover; the minimum is 0 here),
+  or any thrust while a descent is commanded (a landing that has hit the ground);
 - maybe landed: ground contact, thrust at most ``min_thrust_ratio`` of hover (PX4: 10 %) and no roll or
   pitch rotation, ``hypot(p, q) <= rot_max`` (yaw is left out: this vehicle has no yaw control);
 - landed: maybe landed, held.
@@ -117,6 +118,15 @@ class LandDetector:
         self.settings = check_settings(settings or LandDetectorSettings())
         self.reset()
 
+    def set_settings(self, settings: LandDetectorSettings) -> None:
+        """New thresholds (checked); the stage reached is kept, the hysteresis clocks start again."""
+        state, flown = self._state, self._flown
+        self.settings = check_settings(settings)
+        self.reset()
+        self._state, self._flown = state, flown
+        if state in (DetectorState.LANDED, DetectorState.IN_AIR):
+            self._from = state
+
     def reset(self) -> None:
         """Forget everything: the next update is taken as the first (stages that hold are taken at once)."""
         s = self.settings
@@ -128,7 +138,8 @@ class LandDetector:
         self._disarm_due = False
 
     def update(self, t_s: float, *, armed: bool, vz_up_m_s: float, height_m: float | None,
-               thrust_ratio: float, rates_rad_s: tuple[float, float, float], free_fall: bool) -> LandedState:
+               thrust_ratio: float, rates_rad_s: tuple[float, float, float], free_fall: bool,
+               descending: bool = False) -> LandedState:
         """Take one step and return the MAVLink landed state.
 
         Parameters
@@ -147,6 +158,9 @@ class LandDetector:
             Body rates ``(p, q, r)`` (rad/s), either the paper's frame or FRD (only ``hypot(p, q)`` is used).
         free_fall : bool
             The scenario has no ground: ground contact is never reported.
+        descending : bool
+            A descent is commanded (landing): when the vehicle is low and not moving, that is ground
+            contact whatever the thrust (PX4's "hit ground"), so that the landing can cut the thrust.
 
         Returns
         -------
@@ -161,7 +175,8 @@ class LandDetector:
         can_touch = still and low and not free_fall
         if armed:
             steady = math.hypot(rates_rad_s[0], rates_rad_s[1]) <= s.rot_max_rad_s * widen
-            contact = self._contact.update(t_s, can_touch and thrust_ratio <= s.contact_thrust_ratio, at_once)
+            contact = self._contact.update(
+                t_s, can_touch and (descending or thrust_ratio <= s.contact_thrust_ratio), at_once)
             maybe = self._maybe.update(t_s, contact and steady and thrust_ratio <= s.min_thrust_ratio, at_once)
         else:
             contact = self._contact.update(t_s, can_touch, True)

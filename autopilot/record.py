@@ -66,6 +66,8 @@ class StepRecord(NamedTuple):
     v_z: float
     cmd: tuple  # rotor speed commands (rad/s), fans 0..2
     compute_us: float
+    landed_state: int  # the land detector's, numbered as MAV_LANDED_STATE (land_detector.LandedState)
+    flight_mode: str  # protocols.kinds.FlightMode
 
 
 class CoreStatus(NamedTuple):
@@ -99,3 +101,6 @@ class CoreStatus(NamedTuple):
     k_limit: float | None  # SAC_KMAX_MRG x the stability limit (None: cannot be computed)
     trim_rad_s: tuple
     run_time_s: float  # time of the last sample since release (-1 before it)
+    landed_state: int  # land_detector.LandedState (MAV_LANDED_STATE)
+    flight_mode: str  # protocols.kinds.FlightMode
+    home: tuple | None  # (lat_deg, lon_deg, alt_m) of the local frame's origin; None before the first fix

@@ -36,7 +36,7 @@ def make_core() -> tuple[Autopilot, list[int]]:
 def step(core: Autopilot, clock: list[int]) -> float:
     clock[0] += 1000
     t = clock[0]
-    core.on_truth(t * 1e-6, 0.01, -0.01, 0.0, 0.0, 0.0, 0.0)
+    core.on_truth(t * 1e-6, (0.01, -0.01, 0.0), (0.0, 0.0, 0.0))
     t0 = time.perf_counter()
     core.step(Sample(t, (0.0, 0.0, 0.0), (0.0, 0.0, -9.81), (0.2, 0.0, 0.4), 10.0))
     dt = time.perf_counter() - t0

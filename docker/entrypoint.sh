@@ -3,7 +3,7 @@
 #
 #   entrypoint simulator [EXTRA vtav sim ARGS]        the physics, real time, until stopped
 #   entrypoint autopilot [EXTRA vtav autopilot ARGS]  the autopilot, real time, zenoh + MAVLink GCS link; its
-#                                                     --rate and --kinematics are the scenario's, as the
+#                                                     --rate, --kinematics and --home are the scenario's, as the
 #                                                     simulator reads them (vtav sim --print-run-settings)
 #   entrypoint gcs COMMAND [ARGS]                     `vtav gcs COMMAND --connect $VTAV_GCS_CONNECT ...`
 #   entrypoint healthcheck simulator|autopilot        exit 0 when that role is healthy (compose healthcheck)

@@ -58,7 +58,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--pitch-deg", type=float, default=None)
     sp.add_argument("--height-m", type=float, default=None, help="needs height hold (HGT_HOLD_EN = 1)")
     add("arm", "arm (refused, with the reason, when a pre-arm check fails)")
-    add("disarm", "disarm")
+    d = add("disarm", "disarm (refused in the air: land first, or --force)")
+    d.add_argument("--force", action="store_true", help="disarm even in the air: the rotors stop at once")
+    add("land", "land where the vehicle is: descend at NAV_LAND_SPEED, then disarm (needs HGT_HOLD_EN = 1)")
+    tk = add("takeoff", "take off from the ground (armed, HGT_HOLD_EN = 1) and hold a height")
+    tk.add_argument("--height-m", type=float, default=None, help="height above home (default NAV_TKO_HGT)")
     c = add("controller", "select the attitude law")
     c.add_argument("kind", choices=ControllerKind.names())
     add("reset-adaptation", "reset the adaptive controller's state (K back to K(0))")
@@ -125,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
 
         if not isinstance(e, GcsError):
             raise
-        print(f"vtav gcs: {e}", file=sys.stderr)
+        print(f"vtav gcs: {'refused: ' if e.exit_code == 1 else ''}{e}", file=sys.stderr)
         _emit(as_json, {"ok": False, "error": str(e), "exit_code": e.exit_code})
         return e.exit_code
 
@@ -208,10 +212,16 @@ def _command(cl, args, as_json: bool) -> int:
               f"{cl.vehicle}: setpoint roll {math.degrees(res['roll_rad']):+.2f} deg, pitch "
               f"{math.degrees(res['pitch_rad']):+.2f} deg, height {'-' if h is None else f'{h:.2f} m'}")
         return 0
-    if cmd in ("arm", "disarm", "reset-adaptation", "controller"):
+    if cmd in ("arm", "disarm", "reset-adaptation", "controller", "land", "takeoff"):
         if cmd == "controller":
             res = cl.controller(args.kind)
             text = f"{cl.vehicle}: controller {res}"
+        elif cmd == "disarm":
+            res = cl.disarm(force=args.force)
+            text = f"{cl.vehicle}: disarmed{' (forced)' if args.force else ''}"
+        elif cmd in ("land", "takeoff"):
+            res = cl.land() if cmd == "land" else cl.takeoff(args.height_m)
+            text = f"{cl.vehicle}: {cmd}: flight mode {res}"
         else:
             res = getattr(cl, cmd.replace("-", "_"))()
             text = f"{cl.vehicle}: {({'arm': 'armed', 'disarm': 'disarmed'}).get(cmd, 'adaptation reset')}"

@@ -197,14 +197,24 @@ class Client:
 
     # --- commands and setpoints ----------------------------------------------------------------------
     def command(self, command: str, **args: Any) -> Any:
-        """Send a command; returns its result (arm/disarm/reset_adaptation: true, controller: the kind)."""
+        """Send a command; returns its result (arm/disarm/reset_adaptation: true, controller: the kind,
+        land/takeoff: the flight mode)."""
         return self.request(zk.command_key(self.vehicle), zk.command_request(command, **args)).get("result")
 
     def arm(self) -> Any:
         return self.command("arm")
 
-    def disarm(self) -> Any:
-        return self.command("disarm")
+    def disarm(self, force: bool = False) -> Any:
+        """Disarm; refused in the air unless ``force`` (the rotors stop at once)."""
+        return self.command("disarm", force=True) if force else self.command("disarm")
+
+    def land(self) -> Any:
+        """Land where the vehicle is (needs the height hold); returns the flight mode."""
+        return self.command("land")
+
+    def takeoff(self, height_m: float | None = None) -> Any:
+        """Take off from the ground to ``height_m`` above home (None: NAV_TKO_HGT); returns the flight mode."""
+        return self.command("takeoff", height_m=height_m) if height_m is not None else self.command("takeoff")
 
     def controller(self, kind: str) -> Any:
         if kind not in CONTROLLER_KINDS:

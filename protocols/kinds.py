@@ -77,6 +77,16 @@ ESTIMATOR_MODES: tuple[EstimatorMode, ...] = tuple(EstimatorMode)
 KINEMATICS: tuple[Kinematics, ...] = tuple(Kinematics)
 
 
+class FlightMode(Names):
+    """What the vehicle is doing (``autopilot/flight.py``): flying the operator's setpoints, taking off,
+    landing, or armed on the ground with the rotors at idle."""
+
+    HOLD = "hold"
+    TAKEOFF = "takeoff"
+    LAND = "land"
+    IDLE = "idle"
+
+
 class ExitCode(enum.IntEnum):
     """The exit status of the simulator and the autopilot processes (``vtav sim``, ``vtav autopilot``)."""
 

@@ -26,9 +26,11 @@ VEHICLE_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 
 COMMANDS: dict[str, tuple[str, ...]] = {  # command -> its accepted arguments
     "arm": (),
-    "disarm": (),
+    "disarm": ("force",),
     "controller": ("kind",),
     "reset_adaptation": (),
+    "land": (),
+    "takeoff": ("height_m",),
 }
 PARAM_OPS = ("list", "get", "set")
 
@@ -48,7 +50,9 @@ TELEMETRY_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("p_rad_s", "rad/s", "estimated roll rate, paper frame (= FRD p)"),
     ("q_rad_s", "rad/s", "estimated pitch rate, paper frame (= -FRD q)"),
     ("r_rad_s", "rad/s", "estimated yaw rate, paper frame (= -FRD r)"),
-    ("height_m", "m", "estimated height above the first GPS fix (up)"),
+    ("height_m", "m", "estimated height above home (up): the ground under the start point, else the first fix"),
+    ("landed_state", "", "land detector: undefined, on_ground, in_air, takeoff or landing (MAV_LANDED_STATE)"),
+    ("flight_mode", "", "hold (the operator's setpoints), takeoff, land, or idle (armed on the ground)"),
     ("ref_roll_rad", "rad", "operator roll setpoint, paper frame"),
     ("ref_pitch_rad", "rad", "operator pitch setpoint, paper frame"),
     ("ctl_ref_roll_rad", "rad",
@@ -106,6 +110,9 @@ STATUS_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("commands_refused", "", "commands refused at step boundaries so far (from every source)"),
     ("dt_bounded", "", "steps whose time step was bounded (after lost samples)"),
     ("param_notices", "", "start-up warnings: saved parameters set aside, with the reason (empty list when none)"),
+    ("landed_state", "", "land detector: undefined, on_ground, in_air, takeoff or landing (MAV_LANDED_STATE)"),
+    ("flight_mode", "", "hold (the operator's setpoints), takeoff, land, or idle (armed on the ground)"),
+    ("home", "", "[lat_deg, lon_deg, alt_m] of home, the origin of the local frame (null before the first fix)"),
 )
 STATUS_NAMES: tuple[str, ...] = tuple(f[0] for f in STATUS_FIELDS)
 
@@ -271,7 +278,8 @@ def parse_param_request(msg: Mapping[str, Any]) -> tuple[str, str | None, object
 
 
 def command_request(command: str, **args: Any) -> bytes:
-    """A command request: ``arm``, ``disarm``, ``controller`` (kind=sac|pid) or ``reset_adaptation``."""
+    """A command request: ``arm``, ``disarm`` (force=true: even in the air), ``controller`` (kind=sac|pid),
+    ``reset_adaptation``, ``land`` or ``takeoff`` (height_m above home, optional)."""
     return encode({"command": command, **args})
 
 
@@ -285,6 +293,12 @@ def parse_command_request(msg: Mapping[str, Any]) -> tuple[str, dict[str, Any]]:
     if cmd == "controller" and args.get("kind") not in CONTROLLER_KINDS:
         raise PayloadError(f"command controller: kind {args.get('kind')!r} is not accepted; accepted: "
                            f"{', '.join(CONTROLLER_KINDS)}")
+    if cmd == "disarm" and not isinstance(args.get("force", False), bool):
+        raise PayloadError(f"command disarm: force {args['force']!r} is not accepted; accepted: true or false")
+    if cmd == "takeoff" and args.get("height_m") is not None:
+        args["height_m"] = _number(args["height_m"], "command takeoff: height_m", 0.0, 1e4, "m")
+        if args["height_m"] <= 0.0:
+            raise PayloadError("command takeoff: height_m must be above home, > 0 m")
     return cmd, args
 
 

@@ -1,15 +1,19 @@
 """The command microservice of the MAVLink ground-station link: COMMAND_LONG and COMMAND_INT, each
-answered by one COMMAND_ACK. Arm and disarm go through the core's one command path and are acknowledged
-when applied at a step boundary, or refused with the reason as STATUSTEXT; the message-interval and
+answered by one COMMAND_ACK. Arm and disarm (param2 = 21196 forces a disarm in the air), land and takeoff
+go through the core's one command path and are acknowledged when applied at a step boundary, or refused
+with the reason as STATUSTEXT (a disarm in the air: DENIED); the message-interval and
 request-message commands are answered by the streams (autopilot/links/gcs_rates.py); anything else is
 UNSUPPORTED.
 """
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.flight import DISARM_REFUSED, FORCE_DISARM_MAGIC
 
 if TYPE_CHECKING:
     from autopilot.links.gcs_link import GcsLink
@@ -47,6 +51,8 @@ class Commands:
         extra["commands"] += 1
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
             self._cmd_arm(m, cmd, p)
+        elif cmd in (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_TAKEOFF):
+            self._cmd_nav(m, cmd, p)
         elif not self.streams.command(cmd, p, lambda result: self._ack(m, cmd, result)):
             extra["commands_refused"] += 1
             self._ack(m, cmd, M.MAV_RESULT_UNSUPPORTED)
@@ -60,6 +66,7 @@ class Commands:
                       key="cmd-arm-param")
             return
         kind = "arm" if p[0] == 1.0 else "disarm"
+        args = {"force": True} if kind == "disarm" and p[1] == FORCE_DISARM_MAGIC else {}
 
         def done(result, error):
             if error is None:
@@ -68,7 +75,7 @@ class Commands:
             link.stats.extra["commands_refused"] += 1
             if error == link.TIMED_OUT:
                 result = M.MAV_RESULT_FAILED
-            elif "no ground truth" in error:  # cannot pass in this run
+            elif "no ground truth" in error or error == DISARM_REFUSED:  # not now, nor by retrying
                 result = M.MAV_RESULT_DENIED
             else:  # a pre-arm check that will pass (sensors, GPS, alignment), or too many requests
                 result = M.MAV_RESULT_TEMPORARILY_REJECTED
@@ -76,5 +83,38 @@ class Commands:
             link.text(M.MAV_SEVERITY_CRITICAL if kind == "arm" else M.MAV_SEVERITY_WARNING,
                       error if error.startswith("arming") else f"{kind} refused: {error}", key=f"cmd-{kind}")
 
-        if not link.submit(kind, done):
+        if not link.submit(kind, done, **args):
             done(None, f"{kind}: too many requests on this link, try again")
+
+    def _cmd_nav(self, m, cmd: int, p: tuple) -> None:
+        """MAV_CMD_NAV_LAND where the vehicle is (its position parameters are not used), MAV_CMD_NAV_TAKEOFF
+        to param7, an altitude above mean sea level (NaN: NAV_TKO_HGT above home)."""
+        link = self.link
+        kind = "land" if cmd == M.MAV_CMD_NAV_LAND else "takeoff"
+        args = {}
+        if kind == "takeoff" and math.isfinite(p[6]):
+            home = link.core.status().home
+            if home is None:
+                self._deny(m, cmd, "takeoff refused: no home position yet (no position fix)")
+                return
+            args["height_m"] = float(p[6]) - home[2]
+            if args["height_m"] <= 0.0:
+                self._deny(m, cmd, f"takeoff refused: altitude {p[6]:.2f} m is not above home ({home[2]:.2f} m)")
+                return
+
+        def done(result, error):
+            if error is None:
+                self._ack(m, cmd, M.MAV_RESULT_ACCEPTED)
+            elif error == link.TIMED_OUT:
+                link.stats.extra["commands_refused"] += 1
+                self._ack(m, cmd, M.MAV_RESULT_FAILED)
+            else:
+                self._deny(m, cmd, error)
+
+        if not link.submit(kind, done, **args):
+            done(None, f"{kind}: too many requests on this link, try again")
+
+    def _deny(self, m, cmd: int, reason: str) -> None:
+        self.link.stats.extra["commands_refused"] += 1
+        self._ack(m, cmd, M.MAV_RESULT_DENIED)
+        self.link.text(M.MAV_SEVERITY_WARNING, reason, key=f"cmd-{cmd}")

@@ -13,6 +13,7 @@ import queue
 import threading
 import time
 
+from autopilot.land_detector import LandedState
 from protocols import channels as ch
 from protocols import zenoh_keys as zk
 from protocols.zenoh_session import open_session
@@ -34,7 +35,8 @@ def telemetry_snapshot(core, loop) -> dict:
         "armed": rec.armed, "controller": rec.controller,
         "roll_rad": rec.roll, "pitch_rad": rec.pitch, "yaw_rad": rec.yaw,
         "p_rad_s": rec.p, "q_rad_s": rec.q, "r_rad_s": rec.r,
-        "height_m": rec.height_m,
+        "height_m": rec.height_m, "landed_state": LandedState(rec.landed_state).name.lower(),
+        "flight_mode": str(rec.flight_mode),
         "ref_roll_rad": rec.ref_roll, "ref_pitch_rad": rec.ref_pitch,
         "ctl_ref_roll_rad": rec.ctl_ref_roll, "ctl_ref_pitch_rad": rec.ctl_ref_pitch,
         "ref_height_m": rec.ref_height_m,
@@ -198,7 +200,8 @@ class ZenohNode:
             "link": loop.link.stats.as_dict(), "commands_applied": st.commands_applied,
             "requests_refused": self.refused, "last_refusal": self.last_refusal,
             "commands_refused": st.commands_refused, "dt_bounded": st.dt_bounded,
-            "param_notices": list(st.notices),
+            "param_notices": list(st.notices), "landed_state": LandedState(st.landed_state).name.lower(),
+            "flight_mode": str(st.flight_mode), "home": list(st.home) if st.home is not None else None,
         }
 
     # --- requests ------------------------------------------------------------------------------------

@@ -67,6 +67,37 @@ and acknowledged; one that does not is refused with the parameter, the derived q
 be accepted, and the previous values stay in force. With the PID flying, SAC values that do not bind are
 accepted, and a switch to the SAC is then refused with the reason. The `EST_*` parameters change only
 while disarmed (the estimator restarts with them).
+
+## Arming, disarming, takeoff and landing
+
+**Before arming** these checks must pass, in this order (the first that fails is the refusal's reason,
+also in the status as `prearm_failure`): sensor samples have arrived and have not timed out
+(`FS_SENS_TO`); with the real estimator (`EST_MODE = 0`) a GPS fix has come and the estimator is
+aligned; with the truth estimator the simulator sends ground truth. The scenario's `arm` says when
+arming is tried: at release (`"release"`), as soon as the checks pass (`"auto"`, `COM_AUTO_ARM = 1`,
+tried every 100 samples), or only on an operator's arm (`"manual"`). An operator's disarm, and an
+automatic one after landing, hold until the next arm command.
+
+**Where the vehicle is.** Heights are above home, the origin of the autopilot's local frame: the ground
+under the simulator's start point, which the runners give the autopilot (`--home`, from the scenario),
+or else the first position fix. The land detector (`LND_*`, after PX4's) reports on the ground, in the
+air, or touching down / taking off, from the vertical speed, the collective thrust against hover, the
+roll and pitch rates and the height; a scenario without ground is in the air throughout.
+
+**A plain disarm is refused unless the land detector says landed**: `vtav gcs disarm` exits 1 with
+"refused: in flight; land first (vtav gcs land) or --force", and
+MAV_CMD_COMPONENT_ARM_DISARM gets MAV_RESULT_DENIED and a STATUSTEXT with the reason. A forced disarm
+(`vtav gcs disarm --force`, or param2 = 21196 on MAVLink, as PX4 and ArduPilot) stops the rotors at once,
+in the air too, and the log says so.
+
+**Landing** (`vtav gcs land`, MAV_CMD_NAV_LAND) needs the height hold (`HGT_HOLD_EN = 1`): the height
+reference descends at `NAV_LAND_SPEED` with the attitude level; when the detector sees ground contact
+(low and still while descending) the rotors are cut over `NAV_CUT_TIME`; once landed the rotors idle and,
+`COM_DISARM_LAND` seconds later, the vehicle disarms by itself. **Takeoff** (`vtav gcs takeoff
+--height-m H`, MAV_CMD_NAV_TAKEOFF with the altitude above mean sea level in param7, NaN for
+`NAV_TKO_HGT`) needs an armed vehicle on the ground: arming on the ground idles the rotors until the
+takeoff, which climbs at `NAV_TKO_SPEED` to H and then holds. A height setpoint during a takeoff or a
+landing ends it and holds that height; on the ground a height setpoint is refused (take off first).
 """
 
 

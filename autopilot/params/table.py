@@ -19,6 +19,8 @@ GROUPS: dict[str, str] = {
     "FS_": "failsafes",
     "TEL_": "telemetry",
     "COM_": "commander: arming and modes",
+    "LND_": "land detector (not in the paper)",
+    "NAV_": "takeoff and landing (not in the paper)",
 }
 
 NAME_MAX_LEN = 16
@@ -182,6 +184,30 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("COM_AUTO_ARM", "int", 0, 0, 1, "",
              "1 = arm as soon as the pre-arm checks pass (scenario arm = \"auto\"; an operator's disarm "
              "holds until the next arm); 0 = arm at release or by command"),
+    ParamDef("COM_DISARM_LAND", "float", 2.0, 0.0, 600.0, "s",
+             "Disarm this long after landing (landed, after having been in the air since arming); 0 = never"),
+    # --- land detector ---
+    ParamDef("LND_Z_VEL_MAX", "float", 0.25, 0.01, 10.0, "m/s",
+             "Largest vertical speed, either way, for ground contact (widened 2.5x once maybe landed)"),
+    ParamDef("LND_ROT_MAX", "float", 0.35, 0.01, 10.0, "rad/s",
+             "Largest roll/pitch rate hypot(p, q) for maybe landed"),
+    ParamDef("LND_THR_CONTACT", "float", 0.3, 0.0, 1.0, "",
+             "Collective thrust over hover at or below which ground contact is possible (any thrust "
+             "while landing)"),
+    ParamDef("LND_THR_MIN", "float", 0.1, 0.0, 1.0, "",
+             "Collective thrust over hover at or below which maybe landed is possible (<= LND_THR_CONTACT)"),
+    ParamDef("LND_HGT_MAX", "float", 2.0, 0.0, 1000.0, "m",
+             "Largest height above home at which the vehicle may be landed"),
+    ParamDef("LND_GC_TIME", "float", 0.3, 0.0, 10.0, "s", "Ground contact held this long before it counts"),
+    ParamDef("LND_ML_TIME", "float", 0.3, 0.0, 10.0, "s", "Maybe landed held this long before it counts"),
+    ParamDef("LND_LAND_TIME", "float", 0.4, 0.0, 10.0, "s", "Landed held this long before it counts"),
+    # --- takeoff and landing ---
+    ParamDef("NAV_LAND_SPEED", "float", 0.7, 0.1, 5.0, "m/s", "Descent rate of a landing (vtav gcs land)"),
+    ParamDef("NAV_TKO_SPEED", "float", 1.5, 0.1, 5.0, "m/s", "Climb rate of a takeoff (vtav gcs takeoff)"),
+    ParamDef("NAV_TKO_HGT", "float", 2.5, 0.5, 1000.0, "m",
+             "Height above home of a takeoff that names none (MAV_CMD_NAV_TAKEOFF with a NaN altitude)"),
+    ParamDef("NAV_CUT_TIME", "float", 0.5, 0.0, 10.0, "s",
+             "Time over which a landing cuts the rotors once ground contact is detected"),
 )
 
 #: Hover trim implied by the default belief, sqrt(m g / (3 alpha)); CTL_TRIM* defaults are its printed value.

@@ -233,10 +233,13 @@ def test_malformed_requests_from_any_peer_are_refused_and_the_vehicle_flies_on(v
 
 
 def test_commands_are_acknowledged_and_take_effect(v1):
-    r = gcs("disarm", stack=v1)
-    assert r.returncode == 0 and "vtest1: disarmed" in r.stdout
+    r = gcs("disarm", stack=v1)  # hovering: refused, and it keeps flying
+    assert r.returncode == 1 and "refused: in flight; land first (vtav gcs land) or --force" in r.stderr
+    assert gcs_json("status", stack=v1)["armed"] is True
+    r = gcs("disarm", "--force", stack=v1)
+    assert r.returncode == 0 and "vtest1: disarmed (forced)" in r.stdout
     # An operator's disarm sticks: the hover scenario's automatic arming does not undo it.
-    assert "zenoh: disarm {} -> ok" in v1.log()
+    assert "zenoh: disarm {'force': True} -> ok" in v1.log() and "forced disarm in the air" in v1.log()
     time.sleep(0.5)
     assert gcs_json("status", stack=v1)["armed"] is False
     assert all(s["armed"] is False for s in samples(v1, 3))

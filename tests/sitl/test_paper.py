@@ -95,3 +95,16 @@ def test_rigid_body_kinematics_change_the_tumbling_pid_run_not_the_proposed_one(
     assert pid_q["outcome"] != "diverged"
     assert pid_q["max_abs_roll_rad"] <= 3.1416 < pid_p["max_abs_roll_rad"]  # wrapped vs unwrapped angles
     assert pid_q["settling_time_s"] is None or abs(pid_q["settling_time_s"] - pid_p["settling_time_s"]) > 5.0
+
+
+@pytest.mark.parametrize("scenario", ["nominal", "parametric", "unmodeled"])
+def test_the_land_detector_reads_in_the_air_all_through_the_papers_runs(scenario):
+    """No ground, 1000 m up: in the air from the hold to the end, with either law and either estimator."""
+    from autopilot.land_detector import LandedState
+    from protocols.columnlog import read_log
+
+    for est in ESTIMATORS:
+        result(scenario, "sac", est)
+        log = read_log(_ROOT / f"{scenario}-sac-{est}-None" / "autopilot")
+        assert len(log) > 1000
+        assert set(log["landed_state"].astype(int)) == {int(LandedState.IN_AIR)}, (scenario, est)

@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
+from autopilot.links.gcs_link import SUBMIT_RATE_HZ
 from autopilot.params import PARAMS
 from autopilot.params.saved import FORMAT
 from protocols.addresses import Instance
@@ -151,6 +152,7 @@ def test_every_end_of_every_range_set_in_flight_leaves_the_autopilot_answering(s
                     _restore(c, p.name, old)
                     ptype = M.MAV_PARAM_TYPE_INT32 if p.type == "int" else M.MAV_PARAM_TYPE_REAL32
                     applied = c.status()["commands_applied"]
+                    time.sleep(1.0 / SUBMIT_RATE_HZ)  # within the link's budget (more is refused as too many)
                     echo = param_set(gcs, p.name, float(value), ptype, timeout=5.0)
                     assert echo is not None, f"no PARAM_VALUE after {p.name} = {value} over MAVLink"
                     deadline = time.monotonic() + 5.0

@@ -42,7 +42,7 @@ class Vehicle:
     def step(self, dt_us: int = 1000) -> list[float]:
         c = self.core
         self.t_us += dt_us
-        c.on_truth(self.t_us * 1e-6, 0.01, -0.01, 0.0, 0.0, 0.0, 0.0)
+        c.on_truth(self.t_us * 1e-6, (0.01, -0.01, 0.0), (0.0, 0.0, 0.0))
         if self.t_us % 100_000 < dt_us:
             c.on_gps(self.t_us * 1e-6, 47.0, 8.0, 10.0, (0.0, 0.0, 0.0))
         out = c.step(Sample(self.t_us, (0.0, 0.0, 0.0), (0.0, 0.0, -9.81), (0.2, 0.0, 0.4), 10.0))
@@ -60,7 +60,9 @@ def _values(p):
 
 COMMANDS = st.one_of(
     st.sampled_from(PARAMS).flatmap(lambda p: st.tuples(st.just("param_set"), st.just(p.name), _values(p))),
-    st.tuples(st.sampled_from(["arm", "disarm", "reset_adaptation"])),
+    st.tuples(st.sampled_from(["arm", "disarm", "reset_adaptation", "land"])),
+    st.tuples(st.just("disarm_force"), st.sampled_from([True, False, 1, "yes", None])),
+    st.tuples(st.just("takeoff"), st.one_of(st.none(), st.floats(-5, 50), st.just(math.nan), st.just("3"))),
     st.tuples(st.just("controller"), st.sampled_from(["sac", "pid", "lqr", 1])),
     st.tuples(st.just("setpoint"), st.one_of(st.none(), st.floats(-0.6, 0.6), st.just(math.nan), st.just(3.0)),
               st.one_of(st.none(), st.floats(-50, 50), st.just(math.inf))),
@@ -75,6 +77,10 @@ def _send(core: Autopilot, cmd: tuple):
         return core.submit("controller", source="test", kind=cmd[1])
     if kind == "setpoint":
         return core.submit("setpoint", source="test", roll_rad=cmd[1], height_m=cmd[2])
+    if kind == "disarm_force":
+        return core.submit("disarm", source="test", force=cmd[1])
+    if kind == "takeoff":
+        return core.submit("takeoff", source="test", height_m=cmd[1])
     return core.submit(kind, source="test")
 
 

@@ -310,3 +310,35 @@ def test_random_inputs_keep_the_state_sound(segments, widen):
             if det.disarm_due:
                 assert kw["armed"] and det.state == DetectorState.LANDED
             prev = det.state
+
+
+def test_a_commanded_descent_that_stops_low_is_ground_contact_whatever_the_thrust():
+    """Landing (descending=True): low and still at hover thrust is ground contact after its time, never
+    maybe landed (the thrust is not minimal); without the descent the same inputs are in the air."""
+    det = LandDetector()
+    run(det, [HOVER] * 5)
+    trace = run(det, [dict(GROUND, thrust_ratio=1.0, descending=True)] * 100, k0=5)
+    t_contact = first_time(trace, DetectorState.GROUND_CONTACT)
+    assert t_contact is not None and t_contact - t_of(5) == pytest.approx(DEFAULTS.ground_contact_s, abs=DT + EPS)
+    assert det.state == DetectorState.GROUND_CONTACT and det.landed_state == LandedState.LANDING
+    other = LandDetector()
+    run(other, [HOVER] * 5)
+    run(other, [dict(GROUND, thrust_ratio=1.0)] * 100, k0=5)
+    assert other.state == DetectorState.IN_AIR
+    # the edge of the height check: just above LND_HGT_MAX is never contact, at it is
+    edge = DEFAULTS.height_max_m
+    for h, want in ((edge + EPS, DetectorState.IN_AIR), (edge, DetectorState.GROUND_CONTACT)):
+        d = LandDetector()
+        run(d, [HOVER] * 5)
+        run(d, [dict(GROUND, height_m=h, thrust_ratio=1.0, descending=True)] * 100, k0=5)
+        assert d.state == want, h
+
+
+def test_new_thresholds_keep_the_stage_reached():
+    det = LandDetector()
+    run(det, [GROUND] * 200)
+    assert det.state == DetectorState.LANDED
+    det.set_settings(LandDetectorSettings(vz_max_m_s=0.5))
+    assert det.state == DetectorState.LANDED and det.settings.vz_max_m_s == 0.5
+    with pytest.raises(ValueError, match="min_thrust_ratio"):
+        det.set_settings(LandDetectorSettings(min_thrust_ratio=0.5, contact_thrust_ratio=0.2))

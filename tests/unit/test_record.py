@@ -23,14 +23,15 @@ COLUMN_OF = {"t_s": "t_s", "time_usec": "time_usec", "phase": "phase", "roll": "
              "truth_roll": "truth_roll_rad", "truth_pitch": "truth_pitch_rad", "est_err": "est_err_rad",
              "ctl_ref_roll": "ref_roll_rad", "ctl_ref_pitch": "ref_pitch_rad", "y_a_roll": "ya_roll",
              "y_a_pitch": "ya_pitch", "k_roll": "k_roll", "k_pitch": "k_pitch", "v_roll": "v_roll",
-             "v_pitch": "v_pitch", "v_z": "v_z", "compute_us": "compute_us"}
+             "v_pitch": "v_pitch", "v_z": "v_z", "compute_us": "compute_us", "height_m": "height_m",
+             "ref_height_m": "ref_height_m", "landed_state": "landed_state"}
 
 
 def record(**over) -> StepRecord:
     base = {f: float(i + 1) for i, f in enumerate(StepRecord._fields)}
     base.update(armed=True, failsafe=False, controller="pid", estimator="imu", aligned=True, k_bound_active=True,
                 attitude_ned=(0.1, 0.2, 0.3), rates_frd=(0.0, 0.0, 0.0), quaternion_ned=(1.0, 0.0, 0.0, 0.0),
-                cmd=(5.0, 6.0, 7.0), ref_height_m=None)
+                cmd=(5.0, 6.0, 7.0), ref_height_m=2.5, landed_state=2, flight_mode="land")
     base.update(over)
     return StepRecord(**base)
 
@@ -45,15 +46,17 @@ def test_the_log_row_takes_each_field_to_its_column():
     assert row[idx["armed"]] == 1.0 and row[idx["failsafe"]] == 0.0 and row[idx["controller"]] == 1.0
     assert row[idx["k_bound_active"]] == 1.0
     assert [row[idx[f"cmd{i}_rad_s"]] for i in range(3)] == [5.0, 6.0, 7.0]
+    assert row[idx["flight_mode"]] == 2.0  # FlightMode's order: hold, takeoff, land, idle
     assert not any(math.isnan(x) for x in row)  # every column written
 
 
 def test_what_does_not_apply_is_nan_in_the_log():
     row = [0.0] * len(COLUMNS)
     fill_row(row, record(k_roll=None, k_pitch=None, y_a_roll=None, y_a_pitch=None, truth_roll=None,
-                         truth_pitch=None, est_err=None))
+                         truth_pitch=None, est_err=None, ref_height_m=None))
     idx = {c: i for i, c in enumerate(COLUMNS)}
-    for col in ("k_roll", "k_pitch", "ya_roll", "ya_pitch", "truth_roll_rad", "truth_pitch_rad", "est_err_rad"):
+    for col in ("k_roll", "k_pitch", "ya_roll", "ya_pitch", "truth_roll_rad", "truth_pitch_rad", "est_err_rad",
+                "ref_height_m"):
         assert math.isnan(row[idx[col]]), col
 
 

@@ -39,10 +39,11 @@ def _value(cmd: list[str], flag: str) -> str:
 def test_the_settings_of_a_scenario_are_the_simulators(tmp_path):
     path = scenario(tmp_path, 'sensor_rate_hz = 500\nkinematics = "paper"\nhold_s = 1.0')
     s = run_settings.read(path)
-    assert s == run_settings.RunSettings(500.0, Kinematics.PAPER) == simconfig.load(path).run_settings
-    assert s.as_args() == ["--rate", "500.0", "--kinematics", "paper"]
+    home = run_settings.DEFAULT_HOME
+    assert s == run_settings.RunSettings(500.0, Kinematics.PAPER, home) == simconfig.load(path).run_settings
+    assert s.as_args() == ["--rate", "500.0", "--kinematics", "paper", "--home", "47.397742,8.545594,488.0"]
     empty = scenario(tmp_path, name="empty.toml")
-    assert run_settings.read(empty) == run_settings.RunSettings(1000.0, Kinematics.QUATERNION)
+    assert run_settings.read(empty) == run_settings.RunSettings(1000.0, Kinematics.QUATERNION, home)
     assert simconfig.load(empty).run_settings == run_settings.read(empty)
     for name in available():  # the scenarios' own tables
         assert run_settings.read(resolve_scenario(name)) == simconfig.load(resolve_scenario(name)).run_settings
@@ -51,8 +52,9 @@ def test_the_settings_of_a_scenario_are_the_simulators(tmp_path):
 def test_given_settings_win_and_the_scenario_fills_in(tmp_path):
     path = scenario(tmp_path, 'sensor_rate_hz = 500\nkinematics = "paper"')
     assert run_settings.resolve(path, 250.0, "quaternion") == run_settings.RunSettings(250.0, Kinematics.QUATERNION)
-    assert run_settings.resolve(path, None, None) == run_settings.RunSettings(500.0, Kinematics.PAPER)
-    assert run_settings.resolve(path, 300.0, None) == run_settings.RunSettings(300.0, Kinematics.PAPER)
+    home = run_settings.DEFAULT_HOME  # read with the file; a runner that gives the rate gives --home too
+    assert run_settings.resolve(path, None, None) == run_settings.RunSettings(500.0, Kinematics.PAPER, home)
+    assert run_settings.resolve(path, 300.0, None) == run_settings.RunSettings(300.0, Kinematics.PAPER, home)
     bad = scenario(tmp_path, 'kinematics = "euler"', name="bad.toml")
     with pytest.raises(ConfigError, match=r"simulator\.kinematics = 'euler' is not valid; accepted: one of "
                                           r"'quaternion', 'paper'"):
@@ -104,11 +106,11 @@ def test_the_simulator_prints_the_autopilots_options(tmp_path, capsys):
 
     path = scenario(tmp_path, 'sensor_rate_hz = 500\nkinematics = "paper"')
     assert main(["--scenario", str(path), "--print-run-settings"]) == 0
-    assert capsys.readouterr().out == "--rate 500.0 --kinematics paper\n"
+    assert capsys.readouterr().out == "--rate 500.0 --kinematics paper --home 47.397742,8.545594,488.0\n"
     assert main(["--scenario", str(path), "--rate", "250", "--kinematics", "quaternion", "--print-run-settings"]) == 0
-    assert capsys.readouterr().out == "--rate 250.0 --kinematics quaternion\n"
+    assert capsys.readouterr().out == "--rate 250.0 --kinematics quaternion --home 47.397742,8.545594,488.0\n"
     assert main(["--scenario", "hover", "--print-run-settings"]) == 0
-    assert capsys.readouterr().out == "--rate 1000.0 --kinematics quaternion\n"
+    assert capsys.readouterr().out == "--rate 1000.0 --kinematics quaternion --home 47.397742,8.545594,488.0\n"
 
 
 # --- scenario keys that are parameters -------------------------------------------------------------------
@@ -170,3 +172,16 @@ def test_the_runner_reads_the_log_columns_without_the_simulator_process():
     assert simapp.LOG_COLUMNS is simconfig.LOG_COLUMNS
     code = "import sys, vtav.runner.run; assert 'simulator.app' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT, timeout=60)
+
+
+def test_home_and_ground_reach_the_autopilot(tmp_path):
+    """The ground under the start point and whether there is one: read once, passed as --home / --no-ground."""
+    path = scenario(tmp_path, "ground = false\n[simulator.sensors]\nhome_lat_deg = 10.5\nhome_alt_amsl_m = -20.0")
+    s = run_settings.read(path)
+    assert s == simconfig.load(path).run_settings
+    assert s.home == (10.5, run_settings.DEFAULT_HOME[1], -20.0) and s.ground is False
+    assert _value(s.as_args(), "--home") == "10.5,8.545594,-20.0" and s.as_args()[-1] == "--no-ground"
+    assert run_settings.parse_home(_value(s.as_args(), "--home")) == s.home
+    for bad in ("1,2", "a,b,c", "91,0,0", "0,0,1e9"):
+        with pytest.raises(ValueError, match="accepted"):
+            run_settings.parse_home(bad)

@@ -1,0 +1,225 @@
+"""Flight state (not in the paper): home, the land detector, what the vehicle is doing, and the disarm rule.
+
+- **Home** is the origin of the autopilot's local frame (north, east, down). A runner gives the ground under
+  the simulator's start point (``--home``, from the scenario), so a vehicle held at 10 m reads 10 m; without
+  it, home is the first position fix (a vehicle started on the ground, as a real one is).
+- **The land detector** (``land_detector.py``) runs every step on the estimate and on the last rotor command.
+- **The flight mode** (:class:`~protocols.kinds.FlightMode`): ``hold`` flies the operator's setpoints;
+  ``takeoff`` climbs from the ground to a height at ``NAV_TKO_SPEED``; ``land`` descends at
+  ``NAV_LAND_SPEED``, level, and once the detector sees ground contact cuts the thrust over
+  ``NAV_CUT_TIME``; ``idle`` is armed on the ground with the rotors stopped. Arming on the ground idles;
+  landed and idle for ``COM_DISARM_LAND`` after a flight, the vehicle disarms.
+- **Disarming**: a plain disarm is refused unless the detector says landed (or knows nothing yet, before the
+  first sample); a forced one (``--force``, MAVLink param2 = 21196) always disarms.
+
+Takeoff and landing move the height reference; they need the height hold (``HGT_HOLD_EN = 1``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from autopilot.land_detector import DetectorState, LandDetector, LandDetectorSettings, LandedState
+from protocols.geo import ne_from_geodetic
+from protocols.kinds import FlightMode
+
+#: MAV_CMD_COMPONENT_ARM_DISARM param2 that forces a disarm in the air (PX4's and ArduPilot's magic number).
+FORCE_DISARM_MAGIC = 21196
+#: Within this of the takeoff height (m), the takeoff is done and the vehicle holds.
+TAKEOFF_DONE_M = 0.1
+
+DISARM_REFUSED = "in flight; land first (vtav gcs land) or --force"
+
+
+def thrust_ratio(cmd: tuple[float, float, float], trim: tuple[float, float, float]) -> float:
+    """Collective thrust of rotor commands over hover thrust: ``sum(max(w, 0)^2) / sum(trim^2)``."""
+    return sum(max(c, 0.0) ** 2 for c in cmd) / max(sum(w * w for w in trim), 1e-9)
+
+
+class FlightSettings(NamedTuple):
+    """The navigation parameters (``NAV_*``) and the detector's thresholds (``LND_*``, ``COM_DISARM_LAND``)."""
+
+    detector: LandDetectorSettings
+    land_speed_m_s: float = 0.7
+    takeoff_speed_m_s: float = 1.5
+    takeoff_height_m: float = 2.5
+    cut_time_s: float = 0.5
+
+
+class FlightStep(NamedTuple):
+    """What the core takes from :meth:`Flight.update` for one step."""
+
+    ref_height_m: float | None  # the height reference (None: the operator's, unchanged)
+    level: bool  # fly level (landing): the attitude references are zero
+    thrust_scale: float  # factor on the rotor speeds (1 in flight; down to 0 at touchdown)
+    disarm: bool  # landed long enough after a flight: disarm now
+
+
+class Flight:
+    """Home, the land detector and the flight mode of one vehicle.
+
+    Parameters
+    ----------
+    settings : FlightSettings
+    home : (lat_deg, lon_deg, alt_m) or None
+        The ground under the start point; None: the first fix.
+    ground : bool
+        False for the paper's runs without ground: never landed.
+    """
+
+    def __init__(self, settings: FlightSettings, home: tuple[float, float, float] | None = None,
+                 ground: bool = True, say=print) -> None:
+        self.settings = settings
+        self.home = tuple(home) if home is not None else None
+        self.home_given = home is not None
+        self.ground = ground
+        self.say = say
+        self.detector = LandDetector(settings.detector)
+        self.mode = FlightMode.HOLD
+        self._ref: float | None = None  # the moving height reference of a takeoff or landing
+        self._target: float | None = None
+        self._scale = 1.0
+
+    def configure(self, settings: FlightSettings) -> None:
+        """New parameter values; the detector keeps its stage when its thresholds are unchanged."""
+        if settings.detector != self.settings.detector:
+            self.detector.set_settings(settings.detector)
+        self.settings = settings
+
+    # --- home and the local frame ---------------------------------------------------------------------
+    def local_ned(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
+        """A position fix in the local frame (m, NED from home); the first fix is home if none was given."""
+        if self.home is None:
+            self.home = (lat_deg, lon_deg, alt_m)
+            self.say(f"home set at the first fix: {lat_deg:.7f}, {lon_deg:.7f}, {alt_m:.2f} m")
+        lat0, lon0, alt0 = self.home
+        n, e = ne_from_geodetic(lat0, lon0, lat_deg, lon_deg)
+        return n, e, -(alt_m - alt0)
+
+    # --- what the detector says -----------------------------------------------------------------------
+    @property
+    def landed_state(self) -> LandedState:
+        return self.detector.landed_state
+
+    @property
+    def landed(self) -> bool:
+        return self.detector.state == DetectorState.LANDED
+
+    def disarm_refusal(self, force: bool) -> str | None:
+        """Why a disarm of an armed vehicle is refused now (None: it may go ahead; a forced one in the air
+        is said)."""
+        if self.detector.state is None or self.landed:
+            return None
+        if force:
+            self.say("forced disarm in the air: the rotors stop")
+            return None
+        return DISARM_REFUSED
+
+    # --- commands -------------------------------------------------------------------------------------
+    def on_armed(self) -> None:
+        """Arming on the ground idles the rotors; in the air (a vehicle released at height) it holds."""
+        self.mode = FlightMode.IDLE if self.landed else FlightMode.HOLD
+        self._scale = 0.0 if self.mode == FlightMode.IDLE else 1.0
+
+    def on_disarmed(self) -> None:
+        self.mode = FlightMode.HOLD
+        self._ref = self._target = None
+        self._scale = 1.0
+
+    def takeoff(self, height_m: float | None, *, armed: bool, height_hold: bool, height_now: float) -> str | None:
+        """Start a takeoff to ``height_m`` above home (None: ``NAV_TKO_HGT``); the refusal, or None."""
+        target = self.settings.takeoff_height_m if height_m is None else float(height_m)
+        if not math.isfinite(target) or target <= 0.0:
+            return f"takeoff height {height_m!r} is not accepted; accepted: a height above home > 0 m"
+        if not armed:
+            return "takeoff refused: not armed (vtav gcs arm first)"
+        if not height_hold:
+            return "takeoff refused: the height hold is off (set HGT_HOLD_EN = 1)"
+        if self.mode != FlightMode.IDLE:
+            return "takeoff refused: already in the air (change the height with vtav gcs setpoint --height-m)"
+        self.mode = FlightMode.TAKEOFF
+        self._ref, self._target, self._scale = height_now, target, 1.0
+        self.say(f"takeoff to {target:g} m")
+        return None
+
+    def land(self, *, armed: bool, height_hold: bool, height_now: float, ref_height_m: float | None) -> str | None:
+        """Start a landing from where the vehicle is; the refusal, or None."""
+        if not armed:
+            return "land refused: not armed"
+        if not height_hold:
+            return "land refused: the height hold is off (set HGT_HOLD_EN = 1)"
+        if self.mode in (FlightMode.IDLE, FlightMode.LAND):
+            return None  # on the ground already, or landing
+        self.mode = FlightMode.LAND
+        self._ref = min(height_now, ref_height_m if ref_height_m is not None else height_now)
+        self._target = None
+        self.say(f"landing from {height_now:.2f} m")
+        return None
+
+    def command(self, kind: str, height_m: float | None, *, armed: bool, height_hold: bool, height_now: float,
+                ref_height_m: float | None) -> str | None:
+        """``land`` or ``takeoff`` (to ``height_m``); the refusal, or None."""
+        if kind == "land":
+            return self.land(armed=armed, height_hold=height_hold, height_now=height_now, ref_height_m=ref_height_m)
+        return self.takeoff(height_m, armed=armed, height_hold=height_hold, height_now=height_now)
+
+    def hold(self) -> None:
+        """An operator's height setpoint ends a takeoff or a landing in the air."""
+        if self.mode in (FlightMode.TAKEOFF, FlightMode.LAND):
+            self.mode = FlightMode.HOLD
+            self._ref = self._target = None
+            self._scale = 1.0
+
+    # --- each step ------------------------------------------------------------------------------------
+    def update(self, t_s: float, dt: float, *, armed: bool, height_m: float, vz_up_m_s: float,
+               thrust_ratio: float, rates: tuple[float, float, float]) -> FlightStep:
+        """Run the detector on this step's estimate and the last command, then the flight mode."""
+        s = self.settings
+        self.detector.update(t_s, armed=armed, vz_up_m_s=vz_up_m_s, height_m=height_m, thrust_ratio=thrust_ratio,
+                             rates_rad_s=rates, free_fall=not self.ground,
+                             descending=self.mode == FlightMode.LAND)
+        state = self.detector.state
+        mode = self.mode
+        if not armed:
+            return FlightStep(None, False, 1.0, False)
+        if mode == FlightMode.TAKEOFF:
+            self._ref = min(self._target, self._ref + s.takeoff_speed_m_s * dt)
+            if self._ref >= self._target and abs(height_m - self._target) <= TAKEOFF_DONE_M:
+                self.mode = FlightMode.HOLD
+                self.say(f"takeoff done at {height_m:.2f} m")
+                return FlightStep(self._target, False, 1.0, False)
+            return FlightStep(self._ref, False, 1.0, False)
+        if mode == FlightMode.LAND:
+            self._ref -= s.land_speed_m_s * dt
+            touching = state is not None and state >= DetectorState.GROUND_CONTACT
+            rate = dt / s.cut_time_s if s.cut_time_s > 0 else 1.0
+            self._scale = max(0.0, self._scale - rate) if touching else min(1.0, self._scale + rate)
+            if self.landed and self._scale == 0.0:
+                self.mode = FlightMode.IDLE
+                self.say("landed: rotors at idle")
+            return FlightStep(self._ref, True, self._scale, False)
+        if mode == FlightMode.IDLE:
+            return FlightStep(None, True, 0.0, self.detector.disarm_due)
+        return FlightStep(None, False, 1.0, False)
+
+    @staticmethod
+    def outer_loops(dt: float, b, ref_roll: float, ref_pitch: float, ref_height_m: float | None, yaw: float,
+                    z_up: float, vel: tuple, engage: bool) -> tuple[float, float, float, float | None]:
+        """Height hold (through ``v_z``) and horizontal velocity hold (through the attitude references), in
+        the paper's frame, with the holds of binding ``b``: ``(ref_roll, ref_pitch, v_z, ref_height_m)``.
+        Without a height reference given, the first step that ``engage``s (armed, in flight) takes the
+        height there. The velocity hold acts while no attitude setpoint is given (an attitude setpoint flies
+        that attitude; setting roll and pitch back to 0 resumes it)."""
+        v_z = 0.0
+        if b.height_hold is not None and (ref_height_m is not None or engage):
+            if ref_height_m is None:
+                ref_height_m = z_up
+            v_z = b.height_hold.update(dt, ref_height_m, z_up, vel[2])
+        if b.velocity_hold is not None and ref_roll == 0.0 and ref_pitch == 0.0:
+            ref_roll, ref_pitch = b.velocity_hold.update(dt, ref_roll, ref_pitch, yaw, vel[0], vel[1])
+        return ref_roll, ref_pitch, v_z, ref_height_m
+
+    def status(self) -> dict:
+        return {"mode": self.mode.value, "landed_state": self.landed_state.name.lower(), "home": self.home,
+                "home_given": self.home_given}

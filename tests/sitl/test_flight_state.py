@@ -1,0 +1,216 @@
+"""Flight state through the real processes (`vtav sitl` in real time, zenoh and the MAVLink GCS link): a plain
+disarm in the air is refused and the vehicle keeps its height, a forced one disarms; `land` brings the hover
+vehicle down and it disarms by itself; from `ground-start`, arm, take off, land, over zenoh and MAVLink."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from protocols.addresses import Instance
+from tests.sitl.test_gcs_mavlink import connect, wait_for, wait_text
+
+pytestmark = pytest.mark.sitl
+
+REPO = Path(__file__).resolve().parents[2]
+PY = sys.executable
+M = mavutil.mavlink
+
+
+def _free(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Sitl:
+    """`vtav sitl` on ``instance`` with its zenoh listener and GCS link on free ports."""
+
+    def __init__(self, log_dir: Path, instance: int, *args: str) -> None:
+        self.instance, self.log_dir = instance, log_dir
+        self.system = Instance(instance).system_id
+        self.endpoint = f"tcp/127.0.0.1:{_free(socket.SOCK_STREAM)}"
+        self.gcs_port = _free(socket.SOCK_DGRAM)
+        self.out_path = log_dir / "sitl.out"
+        self._out = open(self.out_path, "w")
+        self.proc = subprocess.Popen(
+            [PY, "-m", "vtav.cli", "sitl", "--instance", str(instance), "--log-dir", str(log_dir),
+             "--zenoh", self.endpoint, "--gcs-link", f"udpout:127.0.0.1:{self.gcs_port}", *args],
+            stdout=self._out, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"), cwd=REPO)
+
+    def output(self) -> str:
+        return self.out_path.read_text(errors="replace")[-5000:]
+
+    def gcs(self, *args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
+        return subprocess.run([PY, "-m", "vtav.cli", "gcs", "--connect", self.endpoint, "--vehicle",
+                               f"v{self.instance}", *args], capture_output=True, text=True, timeout=timeout,
+                              cwd=REPO)
+
+    def status(self) -> dict:
+        from gcs.client import Client
+
+        with Client(self.endpoint, vehicle=f"v{self.instance}", timeout=3.0) as c:
+            return c.status()
+
+    def telemetry(self, n: int) -> list[dict]:
+        from gcs.client import Client
+
+        with Client(self.endpoint, vehicle=f"v{self.instance}", timeout=3.0) as c:
+            return list(c.telemetry(count=n))
+
+    def wait(self, what: str, cond, timeout: float) -> dict:
+        """Poll the status until ``cond(status)``; fail with the last status and the output."""
+        deadline = time.monotonic() + timeout
+        st = None
+        while time.monotonic() < deadline:
+            assert self.proc.poll() is None, f"vtav sitl exited:\n{self.output()}"
+            try:
+                st = self.status()
+                if cond(st):
+                    return st
+            except Exception:  # not up yet
+                pass
+            time.sleep(0.25)
+        raise AssertionError(f"{what}: not within {timeout:g} s; last status {st}\n{self.output()}")
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=5)
+        self._out.close()
+
+
+def command(c, system: int, cmd: int, *params: float, timeout: float = 2.0, tries: int = 3):
+    """COMMAND_LONG, resent (confirmation 1, 2) when no COMMAND_ACK comes, as ground stations do."""
+    p = list(params) + [0.0] * (7 - len(params))
+    for confirmation in range(tries):
+        c.mav.command_long_send(system, 1, cmd, confirmation, *p)
+        ack = wait_for(c, "COMMAND_ACK", lambda m: m.command == cmd, timeout)
+        if ack is not None:
+            return ack
+    return None
+
+
+def heights(sitl: Sitl, n: int = 10) -> list[float]:
+    return [t["height_m"] for t in sitl.telemetry(n)]
+
+
+@pytest.fixture(scope="module")
+def hover(tmp_path_factory):
+    s = Sitl(tmp_path_factory.mktemp("flight-hover"), 25)
+    try:
+        s.wait("armed and flying", lambda st: st["armed"] and st["phase"] == "flight", 60)
+        yield s
+    finally:
+        s.stop()
+
+
+def test_hover_reads_its_height_above_the_ground_and_in_the_air(hover):
+    st = hover.status()
+    assert st["landed_state"] == "in_air" and st["flight_mode"] == "hold"
+    assert st["home"] is not None
+    h = heights(hover)
+    assert all(9.0 < x < 11.0 for x in h), h  # held at 10 m above a ground at 0, read as 10 m
+
+
+def test_a_plain_disarm_in_flight_is_refused_on_both_links_and_the_vehicle_keeps_its_height(hover):
+    r = hover.gcs("disarm")
+    assert r.returncode == 1, (r.stdout, r.stderr)
+    assert "refused: in flight; land first (vtav gcs land) or --force" in r.stderr
+    c = connect(f"udpin:127.0.0.1:{hover.gcs_port}", wait_s=10)
+    try:
+        ack = command(c, hover.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+        assert ack is not None and ack.result == M.MAV_RESULT_DENIED
+        assert wait_text(c, "in flight; land first") is not None
+    finally:
+        c.close()
+    time.sleep(1.0)
+    st = hover.status()
+    assert st["armed"] is True and st["landed_state"] == "in_air"
+    assert all(9.0 < x < 11.0 for x in heights(hover)), "the vehicle did not keep its height"
+
+
+def test_land_brings_the_hover_vehicle_down_and_it_disarms_by_itself(hover):
+    r = hover.gcs("land")
+    assert r.returncode == 0 and "flight mode land" in r.stdout, (r.stdout, r.stderr)
+    hover.wait("landing", lambda st: st["flight_mode"] == "land", 5)
+    # 10 m at NAV_LAND_SPEED 0.7 m/s, touchdown, then COM_DISARM_LAND 2 s
+    st = hover.wait("landed and disarmed", lambda st: not st["armed"], 45)
+    assert st["landed_state"] == "on_ground"
+    h = heights(hover, 5)
+    assert all(abs(x) < 1.5 for x in h), h  # the estimate on GPS and baro: within about a metre
+    out = hover.output()
+    assert "landed: rotors at idle" in out and "disarmed: landed for COM_DISARM_LAND" in out
+
+
+@pytest.fixture(scope="module")
+def ground(tmp_path_factory):
+    s = Sitl(tmp_path_factory.mktemp("flight-ground"), 26, "--scenario", "ground-start")
+    try:
+        s.wait("released on the ground", lambda st: st["phase"] == "flight" and st["aligned"], 60)
+        yield s
+    finally:
+        s.stop()
+
+
+def test_ground_start_takeoff_then_land_over_zenoh(ground):
+    st = ground.status()
+    assert st["armed"] is False and st["landed_state"] == "on_ground"
+    assert ground.gcs("takeoff", "--height-m", "3").returncode == 1  # not armed
+    r = ground.gcs("arm")
+    assert r.returncode == 0, r.stderr
+    st = ground.wait("idle on the ground", lambda st: st["flight_mode"] == "idle", 5)
+    assert st["landed_state"] == "on_ground"
+    assert all(t["cmd0_rad_s"] == 0.0 for t in ground.telemetry(3))  # armed on the ground: rotors at idle
+    r = ground.gcs("takeoff", "--height-m", "3")
+    assert r.returncode == 0 and "flight mode takeoff" in r.stdout, (r.stdout, r.stderr)
+    st = ground.wait("took off", lambda st: st["flight_mode"] == "hold", 20)
+    assert st["landed_state"] == "in_air"
+    time.sleep(2.0)
+    h = heights(ground)
+    assert all(2.5 < x < 3.5 for x in h), h
+    assert ground.gcs("takeoff").returncode == 1  # already in the air
+    assert ground.gcs("land").returncode == 0
+    st = ground.wait("landed and disarmed", lambda st: not st["armed"], 30)
+    assert st["landed_state"] == "on_ground"
+
+
+def test_ground_start_over_mavlink_takeoff_land_and_a_forced_disarm(ground):
+    c = connect(f"udpin:127.0.0.1:{ground.gcs_port}", wait_s=10)
+    try:
+        assert command(c, ground.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+        # param7 NaN: NAV_TKO_HGT (2.5 m) above home
+        ack = command(c, ground.system, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, math.nan)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        ground.wait("took off", lambda st: st["flight_mode"] == "hold", 20)
+        time.sleep(1.0)
+        assert all(2.0 < x < 3.0 for x in heights(ground))
+        assert command(c, ground.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == M.MAV_RESULT_DENIED
+        assert command(c, ground.system, M.MAV_CMD_NAV_LAND).result == M.MAV_RESULT_ACCEPTED
+        ground.wait("landed and disarmed", lambda st: not st["armed"], 30)
+        # again, to 4 m above mean sea level + home, then forced down
+        assert command(c, ground.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+        home_alt = ground.status()["home"][2]
+        ack = command(c, ground.system, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, home_alt + 2.0)
+        assert ack.result == M.MAV_RESULT_ACCEPTED
+        ground.wait("took off", lambda st: st["flight_mode"] == "hold", 20)
+        ack = command(c, ground.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        ground.wait("forced down", lambda st: not st["armed"], 5)
+        assert "forced disarm in the air" in ground.output()
+        ground.wait("fallen to the ground", lambda st: st["landed_state"] == "on_ground", 10)
+    finally:
+        c.close()
