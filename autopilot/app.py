@@ -19,6 +19,7 @@ from autopilot.params.saved import ParamSaver, set_aside, start_values
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, Instance
 from protocols.kinds import ControllerKind, EstimatorMode, ExitCode, ExitReason, Kinematics, crash_reason
 from protocols.mavlink_link import MavlinkLink, TlogWriter, load_signing_key
+from protocols.run_settings import parse_home
 from protocols.run_settings import resolve as resolve_run_settings
 from protocols.scenarios import resolve_scenario
 from protocols.schema import ConfigError
@@ -35,7 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--connect", default=None, help="simulator link (default udpout:127.0.0.1:4560+instance)")
     ap.add_argument("--params-file", default=None, help="persist parameters here (JSON, written atomically)")
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="set a parameter")
-    ap.add_argument("--log-dir", default=None, help="write autopilot.csv, autopilot.tlog, autopilot.json here")
+    ap.add_argument("--log-dir", default=None,
+                    help="write autopilot.csv, autopilot.tlog (simulator link), gcs.tlog (GCS link) and "
+                         "autopilot.json here")
     ap.add_argument("--vehicle-id", default=None, help="zenoh vehicle id (default v<instance>)")
     ap.add_argument("--zenoh", default=None, metavar="ENDPOINT",
                     help="zenoh listen endpoint (default tcp/127.0.0.1:7447+instance); 'off' disables")
@@ -51,6 +54,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--kinematics", choices=Kinematics.names(), default=None,
                     help="the simulator's kinematics, which the estimator follows (default: the scenario's "
                          "[simulator] kinematics, else quaternion)")
+    ap.add_argument("--home", default=None, metavar="LAT,LON,ALT",
+                    help="the ground under the start point, the origin of the local frame (the runners give the "
+                         "scenario's); default: the first GPS fix (or ground-truth position)")
+    ap.add_argument("--no-ground", action="store_true",
+                    help="the simulator has no ground (the paper's free falls): the vehicle is never landed")
     ap.add_argument("--quiet", action="store_true")
     return ap
 
@@ -72,6 +80,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = apconfig.load(path)
         run = resolve_run_settings(path, rate_hz=args.rate, kinematics=args.kinematics)  # the runners give both
         kinematics, rate = run.kinematics, run.rate_hz
+        home = parse_home(args.home) if args.home else run.home  # the runners give it; else the scenario's
         session = dict(_parse_param(text) for text in args.param)
         if args.controller:
             cfg.controller = args.controller
@@ -97,7 +106,8 @@ def main(argv: list[str] | None = None) -> int:
         say(f"{saved_path}: read as the operator changes of a whole-table file; rewritten as changes only")
     inst = Instance(args.instance)
     lockstep = args.mode == "lockstep"
-    core = Autopilot(cfg, params, rate, lockstep=lockstep, kinematics=kinematics, say=say)
+    core = Autopilot(cfg, params, rate, lockstep=lockstep, kinematics=kinematics, home=home,
+                     ground=run.ground and not args.no_ground, say=say)
     for text in notices:
         core.add_notice(text)
     problem = check_rate(core, rate)
@@ -230,9 +240,11 @@ def start_interfaces(args, inst, core, loop, say, key) -> list:
         except ImportError:
             GcsLink = None
         if GcsLink is not None:
+            # its traffic, both ways, as gcs.tlog beside the simulator link's autopilot.tlog
+            tlog = str(Path(args.log_dir) / "gcs.tlog") if args.log_dir else None
             try:
                 out.append(GcsLink(core, loop, url=args.gcs_link or inst.gcs_mavlink(), system_id=inst.system_id,
-                                   signing_key=key, say=say))
+                                   signing_key=key, say=say, tlog=tlog))
             except Exception as e:
                 say(f"MAVLink GCS link not started: {e}")
     return out

@@ -9,7 +9,8 @@ This module is the shell: the thread and its bounded tick, the dispatch of what 
 and what may reach the core from the link. Each microservice is its own room with its own state, composed
 by :class:`GcsLink`: heartbeat and streams (autopilot/links/gcs_rates.py), parameters (gcs_params.py),
 commands (gcs_commands.py), attitude setpoints (gcs_setpoints.py); the messages are built by
-gcs_streams.py.
+gcs_streams.py. With a ``tlog`` path, every frame sent and every frame accepted is recorded there in the
+.tlog format (``gcs.tlog`` in the log dir), readable by ``mavlogdump.py`` and MAVExplorer.
 
 Everything the ground station asks of the vehicle goes through ``core.submit`` (the one validated path,
 applied at a step boundary); the thread never waits on it, it polls the pending commands each tick and
@@ -34,7 +35,7 @@ from autopilot.links.gcs_params import ParamProtocol
 from autopilot.links.gcs_rates import StreamRates
 from autopilot.links.gcs_setpoints import Setpoints
 from protocols.addresses import AUTOPILOT_COMPONENT_ID
-from protocols.mavlink_link import UDP_MAX, MavlinkLink
+from protocols.mavlink_link import UDP_MAX, MavlinkLink, TlogWriter
 
 M = mavlink
 
@@ -71,13 +72,20 @@ class GcsLink:
     TIMED_OUT = TIMED_OUT
 
     def __init__(self, core, loop, *, url: str, system_id: int, signing_key: bytes | None = None,
-                 say=print, component_id: int = AUTOPILOT_COMPONENT_ID, start: bool = True) -> None:
+                 say=print, component_id: int = AUTOPILOT_COMPONENT_ID, start: bool = True,
+                 tlog: str | None = None) -> None:
         self.core = core
         self.loop = loop
         self.say = say
         self.system_id = system_id
         self.component_id = component_id
         self.link = MavlinkLink(url, system_id, component_id, signing_key=signing_key)
+        if tlog:  # once the link is open, so a link that cannot open leaves no file behind
+            try:
+                self.link.tlog = TlogWriter(tlog)  # the link records what it accepts and closes it with itself
+            except OSError:
+                self.link.close()
+                raise
         self.stats = self.link.stats
         for k in ("rate_limited", "not_for_us", "handler_errors", "stream_errors", "param_unknown",
                   "commands", "commands_refused", "param_sets", "param_sets_refused", "setpoints",
@@ -100,12 +108,13 @@ class GcsLink:
         self.commands = Commands(self, self.streams)
         self.setpoints = Setpoints(self)
         self._handlers = {**self.parameters.handlers(), **self.commands.handlers(), **self.setpoints.handlers(),
-                          "TIMESYNC": self._on_timesync, "MISSION_REQUEST_LIST": self._on_mission_request_list,
-                          "FILE_TRANSFER_PROTOCOL": self._on_ftp}
+                          "TIMESYNC": self._on_timesync, "PING": self._on_ping,
+                          "MISSION_REQUEST_LIST": self._on_mission_request_list, "FILE_TRANSFER_PROTOCOL": self._on_ftp}
         self._thread = threading.Thread(target=self._run, name="gcs-mavlink", daemon=True)
         signing = ", signed" if signing_key is not None else ""
+        logged = f", recorded in {tlog}" if tlog else ""
         say(f"MAVLink GCS link {url} (system {system_id}, component {component_id}{signing}), "
-            f"local {self.link.local_address[0]}:{self.link.local_address[1]}")
+            f"local {self.link.local_address[0]}:{self.link.local_address[1]}{logged}")
         if start:
             self._thread.start()
 
@@ -251,8 +260,13 @@ class GcsLink:
         return ok
 
     def reply(self, *msgs) -> None:
+        """Send each message in its own datagram (recorded in the tlog, received ones are by the link)."""
+        link = self.link
         for msg in msgs:
-            self.link.send_bytes(self.link.pack(msg))
+            frame = link.pack(msg)
+            link.send_bytes(frame)
+            if link.tlog is not None:
+                link.tlog.write(frame)
 
     def text(self, severity: int, text: str, key: str | None = None) -> None:
         """STATUSTEXT to the ground station; with ``key``, the same key at most every TEXT_MIN_GAP_S."""
@@ -337,6 +351,12 @@ class GcsLink:
     def _on_timesync(self, m) -> None:
         if m.tc1 == 0:
             self.reply(M.MAVLink_timesync_message(time.monotonic_ns(), m.ts1))
+
+    def _on_ping(self, m) -> None:
+        """The ping protocol: a PING with target_system 0 is a request, answered with its time_usec and seq
+        to its sender; one addressed to us would answer a ping of ours, and we send none."""
+        if m.target_system == 0:
+            self.reply(gs.ping_reply(m))
 
     def _on_mission_request_list(self, m) -> None:
         if self.for_us(m):  # no missions: an empty list, so a GCS does not wait for one

@@ -22,7 +22,10 @@ M = mavlink
 # --- identity ---------------------------------------------------------------------------------------
 MAV_TYPE = M.MAV_TYPE_TRICOPTER  # three fans
 MAV_AUTOPILOT = M.MAV_AUTOPILOT_GENERIC
-#: Parameter values travel C-cast into the float field (as ArduPilot), never bytewise (as PX4).
+#: Every parameter travels as MAV_PARAM_TYPE_REAL32, the integer ones as whole floats (a float32 holds every
+#: integer up to 2**24 exactly): the one encoding every client decodes alike, whatever autopilot it takes
+#: the vehicle for. PARAM_ENCODE_C_CAST stays declared: for a float it is the same bytes as bytewise, and
+#: a PARAM_SET of an integer type is read right C-cast (and bytewise too: autopilot/links/gcs_params.py).
 CAPABILITIES = (
     M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
     | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT  # the deprecated name of the same encoding, for older tools
@@ -230,11 +233,28 @@ def autopilot_version(system_id: int):
 
 
 def param_value(entry, index: int, count: int):
-    """PARAM_VALUE, C-cast: the value as a float, INT32 or REAL32 as declared."""
+    """PARAM_VALUE: every parameter as MAV_PARAM_TYPE_REAL32, an ``int`` one as its whole value (1 -> 1.0).
+
+    Integer types would be decoded differently by each client for a generic autopilot (MAVSDK bytewise,
+    MAVProxy C-cast, QGroundControl bytewise), so none is sent; a float reads the same in all of them.
+    """
     d, value = entry
-    ptype = M.MAV_PARAM_TYPE_INT32 if d.type == "int" else M.MAV_PARAM_TYPE_REAL32
     wire = to_float32(float(value))
-    return M.MAVLink_param_value_message(d.name.encode("ascii"), wire, ptype, count, index)
+    return M.MAVLink_param_value_message(d.name.encode("ascii"), wire, M.MAV_PARAM_TYPE_REAL32, count, index)
+
+
+def param_error(target_system: int, target_component: int, name: str, index: int, error: int):
+    """PARAM_ERROR (345) to the client whose request was refused: the parameter as it asked for it (its
+    name with ``index`` -1, or the index it gave with an empty name) and the MAV_PARAM_ERROR code."""
+    raw = name.encode("ascii", errors="replace")[:16]
+    return M.MAVLink_param_error_message(target_system, target_component, raw, max(-32768, min(32767, index)),
+                                         error & 0xFF)
+
+
+def ping_reply(request):
+    """The answer to a PING request (target_system 0): its ``time_usec`` and ``seq``, to its sender."""
+    return M.MAVLink_ping_message(request.time_usec, request.seq, request.get_srcSystem(),
+                                  request.get_srcComponent())
 
 
 def statustext(severity: int, text: str, chunk_id: int = 0) -> list:

@@ -15,6 +15,7 @@ import re
 import shutil
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -245,8 +246,9 @@ def test_in_process_link_answers_even_when_the_loop_does_not_apply(monkeypatch):
 def stack(tmp_path_factory):
     logdir = tmp_path_factory.mktemp("gcs-mavlink")
     port = free_udp_port()
-    s = Stack(logdir, "main", f"udpout:127.0.0.1:{port}")
+    s = Stack(logdir, "main", f"udpout:127.0.0.1:{port}", "--log-dir", str(logdir / "main"))
     s.gcs_port = port
+    s.tlog = logdir / "main" / "gcs.tlog"
     c = connect(f"udpin:127.0.0.1:{port}", wait_s=30.0)
     try:  # released and armed (the hover scenario arms itself once the estimator has aligned)
         hb = wait_for(c, "HEARTBEAT", lambda m: m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
@@ -300,14 +302,13 @@ def test_full_parameter_download_and_reads(gcs):
     for i, d in enumerate(PARAMS):
         m = got[i]
         assert m.param_id == d.name
-        if d.type == "int":  # C-cast: the integer's value as a float, typed INT32
-            assert m.param_type == M.MAV_PARAM_TYPE_INT32
+        assert m.param_type == M.MAV_PARAM_TYPE_REAL32  # every one, the int ones as whole values
+        if d.type == "int":
             assert m.param_value == math.floor(m.param_value) and d.min <= m.param_value <= d.max
-        else:
-            assert m.param_type == M.MAV_PARAM_TYPE_REAL32
     by_name = {m.param_id: m for m in got.values()}
     assert by_name["SAC_GAMMA"].param_value == 1000.0
     assert by_name["HGT_HOLD_EN"].param_value == 1.0  # the hover scenario's override
+    assert by_name["FS_ATT_EN"].param_value == 1.0  # not 1.4e-45, nor 1065353216
     # read one by name and one by index
     gcs.mav.param_request_read_send(1, 1, b"SAC_KP", -1)
     m = wait_for(gcs, "PARAM_VALUE", lambda m: m.param_id == "SAC_KP")
@@ -315,42 +316,104 @@ def test_full_parameter_download_and_reads(gcs):
     idx = [d.name for d in PARAMS].index("FS_ACTION")
     gcs.mav.param_request_read_send(1, 1, b"", idx)
     m = wait_for(gcs, "PARAM_VALUE", lambda m: m.param_index == idx)
-    assert m is not None and m.param_id == "FS_ACTION" and m.param_type == M.MAV_PARAM_TYPE_INT32
+    assert m is not None and m.param_id == "FS_ACTION" and m.param_type == M.MAV_PARAM_TYPE_REAL32
+    # an unknown name, and an index beyond the table: PARAM_ERROR DOES_NOT_EXIST, to the one who asked
+    gcs.mav.param_request_read_send(1, 1, b"NO_SUCH_PARAM", -1)
+    e = wait_for(gcs, "PARAM_ERROR", lambda m: m.param_id == "NO_SUCH_PARAM")
+    assert e is not None and (e.error, e.param_index) == (M.MAV_PARAM_ERROR_DOES_NOT_EXIST, -1)
+    assert (e.target_system, e.target_component) == (255, 190)
+    gcs.mav.param_request_read_send(1, 1, b"", N_PARAMS)
+    e = wait_for(gcs, "PARAM_ERROR", lambda m: m.param_index == N_PARAMS)
+    assert e is not None and e.error == M.MAV_PARAM_ERROR_DOES_NOT_EXIST and e.param_id == ""
 
 
-def test_param_set_is_confirmed_by_its_echo_and_a_refusal_echoes_the_old_value(gcs):
+def set_answers(c, name: str, value: float, ptype: int = M.MAV_PARAM_TYPE_REAL32, timeout: float = 3.0) -> list:
+    """Send a PARAM_SET; the PARAM_ERRORs and the PARAM_VALUE echo of ``name``, in the order they came."""
+    drain(c)
+    c.mav.param_set_send(1, 1, name.encode(), value, ptype)
+    out = []
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        m = c.recv_match(type=["PARAM_ERROR", "PARAM_VALUE", "STATUSTEXT"], blocking=True, timeout=0.2)
+        _seen(c, m)
+        if m is not None and m.get_type() != "STATUSTEXT" and m.param_id == name:
+            out.append(m)
+            if m.get_type() == "PARAM_VALUE":
+                return out
+    return out
+
+
+def bytewise(n: int) -> float:
+    """An int32 as a bytewise client puts it in the float field."""
+    return struct.unpack("<f", struct.pack("<i", n))[0]
+
+
+def test_param_set_is_confirmed_by_its_echo_and_a_refusal_is_a_param_error_then_the_old_value(gcs):
+    real32 = M.MAV_PARAM_TYPE_REAL32
     try:
         m = param_set(gcs, "SAC_GAMMA", 900.0)
-        assert m is not None and m.param_value == 900.0 and m.param_type == M.MAV_PARAM_TYPE_REAL32
+        assert m is not None and m.param_value == 900.0 and m.param_type == real32
         m = param_set(gcs, "SAC_SIGMA", 0.002)  # comes back as the very same float32
         assert m is not None and m.param_value == pytest.approx(0.002, rel=1e-7)
-        drain(gcs)
-        m = param_set(gcs, "SAC_GAMMA", 1e6)  # beyond its range
-        assert m is not None and m.param_value == 900.0
+        # refused: PARAM_ERROR with the code first, then the echo of the value in force, and the reason
+        for value in (1e6, float("nan")):
+            got = set_answers(gcs, "SAC_GAMMA", value)
+            assert [a.get_type() for a in got] == ["PARAM_ERROR", "PARAM_VALUE"], got
+            assert got[0].error == M.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE
+            assert (got[0].target_system, got[0].target_component) == (255, 190)
+            assert got[1].param_value == 900.0
         t = wait_text(gcs, "SAC_GAMMA")
         assert t is not None and "out of range" in t
-        m = param_set(gcs, "SAC_GAMMA", float("nan"))
-        assert m is not None and m.param_value == 900.0
-        # an int parameter: C-cast both ways; a fraction is refused with the old value
-        m = param_set(gcs, "COM_AUTO_ARM", 1.0, M.MAV_PARAM_TYPE_INT32)
-        assert m is not None and m.param_value == 1.0 and m.param_type == M.MAV_PARAM_TYPE_INT32
-        m = param_set(gcs, "COM_AUTO_ARM", 0.5, M.MAV_PARAM_TYPE_INT32)
-        assert m is not None and m.param_value == 1.0
+        # a value that does not bind with the rest: out of range too (docs/protocol.md says why)
+        got = set_answers(gcs, "SAC_KP", 0.0)
+        assert [(a.get_type(), getattr(a, "error", None)) for a in got] == [
+            ("PARAM_ERROR", M.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE), ("PARAM_VALUE", None)]
+        assert got[1].param_value == 5.0 and wait_text(gcs, "bound of the adaptive gain") is not None
+        # an estimator parameter in flight: the state forbids it
+        got = set_answers(gcs, "EST_GPS_VEL_STD", 0.2)
+        assert got[0].error == M.MAV_PARAM_ERROR_PERMISSION_DENIED and got[1].param_value == pytest.approx(0.1)
+        # an int parameter in every encoding: REAL32, C-cast INT32, bytewise INT32; echoed as REAL32
+        for value, ptype, want in ((1.0, real32, 1.0), (0.0, M.MAV_PARAM_TYPE_INT32, 0.0),
+                                   (bytewise(1), M.MAV_PARAM_TYPE_INT32, 1.0),
+                                   (bytewise(2), M.MAV_PARAM_TYPE_UINT8, 2.0)):
+            got = set_answers(gcs, "FS_ACTION", value, ptype)
+            assert [a.get_type() for a in got] == ["PARAM_VALUE"], (value, ptype, got)
+            assert got[0].param_value == want and got[0].param_type == real32
+        for value, ptype in ((0.5, real32), (bytewise(7), M.MAV_PARAM_TYPE_INT32)):  # a fraction; out of range
+            got = set_answers(gcs, "FS_ACTION", value, ptype)
+            assert got[0].error == M.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE and got[1].param_value == 2.0, got
+        got = set_answers(gcs, "FS_ACTION", 1.0, M.MAV_PARAM_TYPE_INT64)  # a 64-bit type is not read
+        assert got[0].error == 6 and got[1].param_value == 2.0  # MAV_PARAM_ERROR_TYPE_UNSUPPORTED
         gcs.mav.param_request_read_send(1, 1, b"SAC_GAMMA", -1)
         assert wait_for(gcs, "PARAM_VALUE", lambda m: m.param_id == "SAC_GAMMA").param_value == 900.0
-        # an unknown name: nothing to echo, a STATUSTEXT says why
-        gcs.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 1.0, M.MAV_PARAM_TYPE_REAL32)
+        # an unknown name: nothing to echo; PARAM_ERROR, and a STATUSTEXT says why
+        got = set_answers(gcs, "NO_SUCH_PARAM", 1.0, timeout=1.0)
+        assert [(a.get_type(), a.error) for a in got] == [("PARAM_ERROR", M.MAV_PARAM_ERROR_DOES_NOT_EXIST)]
         assert wait_text(gcs, "unknown parameter") is not None
     finally:
         param_set(gcs, "SAC_GAMMA", 1000.0)
         param_set(gcs, "SAC_SIGMA", 0.001)
-        param_set(gcs, "COM_AUTO_ARM", 0.0, M.MAV_PARAM_TYPE_INT32)
+        param_set(gcs, "FS_ACTION", 0.0)
+
+
+def test_a_ping_request_is_answered_with_its_time_and_sequence(gcs):
+    gcs.mav.ping_send(123456789, 42, 0, 0)  # target 0: a request
+    r = wait_for(gcs, "PING", lambda m: m.seq == 42)
+    assert r is not None and r.time_usec == 123456789 and (r.target_system, r.target_component) == (255, 190)
+    assert r.get_srcSystem() == 1 and r.get_srcComponent() == 1
+    gcs.mav.ping_send(5, 43, 1, 1)  # addressed to the vehicle: the answer to a ping of its own (it sends none)
+    assert wait_for(gcs, "PING", lambda m: m.seq == 43, timeout=1.0) is None
 
 
 def test_disarm_and_arm_are_acknowledged(gcs):
+    # hovering: a plain disarm is refused with the reason, a forced one (param2 = 21196) disarms at once
     ack = command(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+    assert ack is not None and ack.result == M.MAV_RESULT_DENIED
+    assert wait_text(gcs, "disarm refused: in flight; land first") is not None
+    assert wait_for(gcs, "HEARTBEAT", timeout=2.5).base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    ack = command(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)
     assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
-    ack = command(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    ack = command(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)  # at once, in the air: it holds its height again
     assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
     hb = wait_for(gcs, "HEARTBEAT", timeout=2.5)
     assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
@@ -430,6 +493,29 @@ def test_set_attitude_target_moves_the_reference(gcs):
         send(0.0, 0.0)
         assert reference(lambda e: abs(e[0]) < 1e-4 and abs(e[1]) < 1e-4) is not None
         command(gcs, M.MAV_CMD_SET_MESSAGE_INTERVAL, tgt, -1)
+
+
+def mavlogdump(tlog: Path, types: str) -> list[str]:
+    """What pymavlink's mavlogdump.py prints of ``types`` in ``tlog``, each line without its time stamp."""
+    script = shutil.which("mavlogdump.py") or str(Path(PY).parent / "mavlogdump.py")
+    out = subprocess.run([PY, script, "--types", types, str(tlog)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return [line.split(": ", 1)[1] for line in out.stdout.splitlines() if ": " in line]
+
+
+def test_the_ground_station_traffic_is_recorded_both_ways_in_gcs_tlog(gcs, stack):
+    sent = [wait_for(gcs, "ATTITUDE") for _ in range(5)]
+    assert all(m is not None for m in sent)
+    assert set_answers(gcs, "SAC_GAMMA", 1e6)[0].get_type() == "PARAM_ERROR"  # in, and its answers out
+    time.sleep(1.5)  # the tlog is flushed at least every second
+    lines = mavlogdump(stack.tlog, "ATTITUDE,PARAM_SET,PARAM_ERROR,PARAM_VALUE")
+    assert all(str(m) in lines for m in sent), "the attitude the client received is not in gcs.tlog"
+    assert any(line.startswith("PARAM_SET {target_system : 1, target_component : 1, param_id : SAC_GAMMA, "
+                               "param_value : 1000000.0") for line in lines)
+    assert any(line.startswith("PARAM_ERROR {target_system : 255, target_component : 190, param_id : SAC_GAMMA, "
+                               "param_index : -1, error : 2}") for line in lines)
+    assert any(line.startswith("PARAM_VALUE {param_id : SAC_GAMMA, param_value : 1000.0, param_type : 9")
+               for line in lines)
 
 
 def _hostile(rng: random.Random, i: int) -> bytes:
@@ -593,7 +679,24 @@ def test_mavproxy_downloads_sets_and_arms(stack, tmp_path):
         mark = sh.send("param set SAC_GAMMA 1000000")
         sh.expect(r"AP: SAC_GAMMA: 1e6 is out of range", since=mark)
         sh.expect(r"Failed to set SAC_GAMMA to 1000000 \(invalid returned value 900\.0\)", since=mark, timeout=15)
-        mark = sh.send("disarm")
+        # integer parameters: whole values, shown and set as such
+        mark = sh.send("param show FS_ATT_EN")
+        sh.expect(r"FS_ATT_EN\s+1(\.0*)?$", since=mark)
+        mark = sh.send("param show CTL_TYPE")
+        sh.expect(r"CTL_TYPE\s+0(\.0*)?$", since=mark)
+        sh.send("param watch FS_ACTION")
+        mark = sh.send("param set FS_ACTION 1")
+        sh.expect(r"> FS_ACTION=1\.0+$", since=mark)
+        mark = sh.send("param show FS_ACTION")
+        sh.expect(r"FS_ACTION\s+1(\.0*)?$", since=mark)
+        mark = sh.send("param set FS_ACTION 0.5")
+        sh.expect(r"AP: FS_ACTION: 0\.5 is not a whole number", since=mark)
+        sh.expect(r"Failed to set FS_ACTION to 0\.5 \(invalid returned value 1\.0\)", since=mark, timeout=15)
+        mark = sh.send("param set FS_ACTION 0")
+        sh.expect(r"> FS_ACTION=0\.0+$", since=mark)
+        mark = sh.send("disarm")  # hovering: refused; MAVProxy's forced disarm sends param2 = 21196
+        sh.expect(r"Got COMMAND_ACK: COMPONENT_ARM_DISARM: DENIED", since=mark)
+        mark = sh.send("disarm force")
         sh.expect(r"Got COMMAND_ACK: COMPONENT_ARM_DISARM: ACCEPTED", since=mark)
         mark = sh.send("arm throttle")
         sh.expect(r"Got COMMAND_ACK: COMPONENT_ARM_DISARM: ACCEPTED", since=mark)

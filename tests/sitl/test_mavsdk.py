@@ -1,0 +1,256 @@
+"""The MAVLink ground-station link driven by MAVSDK (the native C++ library through its Python binding, in
+this process) against a real `vtav sitl` in real time: discovery, identity, attitude at the default and at
+a requested rate, every parameter read and compared with `vtav gcs param list --json`, a float and an
+integer parameter set and read back, refusals reported with their PARAM_ERROR code (no resends, no time-out),
+arming and disarming, PING answered, and the traffic recorded in gcs.tlog as MAVSDK saw it.
+
+MAVSDK decodes integer parameters bytewise for any autopilot but ArduPilot; the vehicle sends every
+parameter as REAL32 (docs/protocol.md), so integer parameters are read with ``get_param_float`` and set
+with ``set_param_float``. Every wait is bounded (MAVSDK's own time-outs, or a deadline here), and the
+MAVSDK instance is destroyed at the end of the module."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+import subprocess
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+from autopilot.links import gcs_streams as gs
+from autopilot.params import BY_NAME
+from tests.sitl.test_flight_state import PY, Sitl
+
+pytestmark = pytest.mark.sitl
+
+INSTANCE = 27  # vtav sitl's instance for this module (its own simulator port, 4560 + 27)
+
+
+@dataclass
+class Vehicle:
+    sitl: Sitl
+    mavsdk: object
+    system: object
+    log: list = field(default_factory=list)  # MAVSDK's own log lines, (level, message)
+    plugins: dict = field(default_factory=dict)
+
+    def plugin(self, module: str, name: str):
+        """One instance of each plugin for the module (a new one knows nothing until the next message)."""
+        if name not in self.plugins:
+            mod = __import__(f"mavsdk.plugins.{module}.{module}", fromlist=[name])
+            self.plugins[name] = getattr(mod, name)(self.system)
+        return self.plugins[name]
+
+    def logged_since(self, mark: int, *words: str) -> list[str]:
+        return [m for _, m in self.log[mark:] if any(w in m for w in words)]
+
+
+@pytest.fixture(scope="module")
+def vehicle(tmp_path_factory):
+    mavsdk = pytest.importorskip("mavsdk", reason="MAVSDK is not installed (pip install 'mavsdk>=4,<5')")
+    log: list = []
+    lock = threading.Lock()
+
+    def on_log(level, message, file, line) -> bool:  # MAVSDK's threads: keep it, print nothing
+        with lock:
+            log.append((level, message))
+        return True
+
+    mavsdk.log_subscribe(on_log)
+    s = Sitl(tmp_path_factory.mktemp("mavsdk"), INSTANCE)
+    m = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION))
+    try:
+        assert m.add_any_connection(f"udpin://127.0.0.1:{s.gcs_port}") == mavsdk.ConnectionResult.SUCCESS
+        system = m.first_autopilot(30.0)
+        assert system is not None, f"MAVSDK found no autopilot within 30 s:\n{s.output()}"
+        s.wait("armed and flying", lambda st: st["armed"] and st["phase"] == "flight", 60)
+        v = Vehicle(s, m, system, log)
+        tel = v.plugin("telemetry", "Telemetry")
+        deadline = time.monotonic() + 5.0  # MAVSDK learns it from the next HEARTBEAT (1 Hz)
+        while not tel.armed() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        yield v
+    finally:
+        m.destroy()
+        mavsdk.log_unsubscribe()
+        s.stop()
+
+
+def test_discovery_and_identity(vehicle):
+    info = vehicle.plugin("info", "Info")
+    ident = info.get_identification()
+    assert ident.legacy_uid == (0x56544156 << 32) | vehicle.sitl.system  # 'VTAV' and the system id, 1 + 27
+    v = info.get_version()
+    sv = gs.software_version()
+    assert (v.flight_sw_major, v.flight_sw_minor, v.flight_sw_patch) == (sv >> 24, (sv >> 16) & 0xFF, (sv >> 8) & 0xFF)
+    assert vehicle.system.has_autopilot()
+
+
+def test_attitude_at_the_default_rate_and_at_a_requested_one(vehicle):
+    tel = vehicle.plugin("telemetry", "Telemetry")
+    assert tel.armed() and vehicle.sitl.status()["armed"]  # from the HEARTBEAT's base_mode
+
+    def count(seconds: float) -> list:
+        got = []
+        h = tel.subscribe_attitude_euler(lambda a, ud=None: got.append(a))
+        time.sleep(seconds)
+        tel.unsubscribe_attitude_euler(h)
+        return got
+
+    got = count(1.0)
+    assert 35 <= len(got) <= 65, len(got)  # TEL_RATE_HZ = 50 Hz
+    assert all(math.isfinite(a.roll_deg) and abs(a.roll_deg) < 10 and abs(a.pitch_deg) < 10 for a in got)
+    z = vehicle.sitl.telemetry(1)[0]  # the same estimate over zenoh, in the paper's frame (roll as NED roll)
+    assert got[-1].roll_deg == pytest.approx(math.degrees(z["roll_rad"]), abs=2.0)
+    tel.set_rate_attitude_euler(100.0)
+    try:
+        assert 75 <= len(count(1.0)) <= 125
+    finally:
+        tel.set_rate_attitude_euler(50.0)
+
+
+def test_every_parameter_reads_as_the_zenoh_ground_station_lists_it(vehicle):
+    p = vehicle.sitl.gcs("--json", "param", "list")
+    assert p.returncode == 0, p.stdout + p.stderr
+    listed = {e["name"]: e for e in json.loads(p.stdout)}
+    assert set(listed) == set(BY_NAME)
+    param = vehicle.plugin("param", "Param")
+    every = param.get_all_params()
+    assert every.int_params == []  # all of them travel as REAL32: none is misread bytewise
+    got = {x.name: x.value for x in every.float_params}
+    assert set(got) == set(listed)
+    for name, entry in listed.items():
+        assert got[name] == gs.to_float32(float(entry["value"])), name
+    for name in ("FS_ATT_EN", "FS_EST_EN", "HGT_HOLD_EN"):  # int ones at 1, as MAVSDK users read them
+        assert param.get_param_float(name) == 1.0 == listed[name]["value"]
+
+
+def test_a_float_and_an_integer_parameter_set_and_read_back(vehicle):
+    from mavsdk.plugins.param.param import ParamError, ParamResult
+
+    param = vehicle.plugin("param", "Param")
+    mark = len(vehicle.log)
+    gamma, action = param.get_param_float("SAC_GAMMA"), param.get_param_float("FS_ACTION")
+    assert gamma != 900.0 and action != 1.0  # so that both sets below change something
+    try:
+        assert param.set_param_float("SAC_GAMMA", 900.0) == ParamResult.SUCCESS
+        assert param.set_param_float("FS_ACTION", 1.0) == ParamResult.SUCCESS  # an int parameter, as a float
+        assert param.get_param_float("SAC_GAMMA") == 900.0 and param.get_param_float("FS_ACTION") == 1.0
+        assert _entry(vehicle, "SAC_GAMMA")["value"] == 900.0  # and so the zenoh ground station reads them
+        fs = _entry(vehicle, "FS_ACTION")
+        assert fs["value"] == 1 and fs["type"] == "int"
+        with pytest.raises(ParamError) as e:  # MAVSDK itself refuses: the vehicle says the type is REAL32
+            param.set_param_int("FS_ACTION", 2)
+        assert e.value.result == ParamResult.WRONG_TYPE
+    finally:
+        param.set_param_float("SAC_GAMMA", gamma)
+        param.set_param_float("FS_ACTION", action)
+    assert (param.get_param_float("SAC_GAMMA"), param.get_param_float("FS_ACTION")) == (gamma, action)
+    assert not vehicle.logged_since(mark, "sending again", "Retrying"), vehicle.log[mark:]
+
+
+@pytest.mark.parametrize("name, value, result", [
+    ("SAC_GAMMA", 1e6, "VALUE_OUT_OF_RANGE"),  # beyond its declared range
+    ("FS_ACTION", 0.5, "VALUE_OUT_OF_RANGE"),  # an int parameter takes whole numbers
+    ("SAC_KP", 0.0, "VALUE_OUT_OF_RANGE"),  # in range, but it does not bind with the rest
+    ("EST_GPS_VEL_STD", 0.2, "PERMISSION_DENIED"),  # an estimator parameter while armed
+    ("NO_SUCH_PARAM", 1.0, "DOES_NOT_EXIST"),
+])
+def test_a_refused_set_is_reported_with_its_code_at_once(vehicle, name, value, result):
+    from mavsdk.plugins.param.param import ParamError, ParamResult
+
+    param = vehicle.plugin("param", "Param")
+    mark = len(vehicle.log)
+    t0 = time.monotonic()
+    with pytest.raises(ParamError) as e:
+        param.set_param_float(name, value)
+    assert e.value.result == ParamResult[result], e.value
+    assert time.monotonic() - t0 < 1.0  # answered, not timed out after MAVSDK's resends
+    assert not vehicle.logged_since(mark, "sending again", "Retrying"), vehicle.log[mark:]
+    if name in BY_NAME:  # unchanged, as both ground stations read it
+        assert param.get_param_float(name) == gs.to_float32(float(_entry(vehicle, name)["value"]))
+
+
+def _entry(vehicle, name: str) -> dict:
+    """The parameter as `vtav gcs param get --json` prints it."""
+    p = vehicle.sitl.gcs("--json", "param", "get", name)
+    assert p.returncode == 0, p.stdout + p.stderr
+    return json.loads(p.stdout)
+
+
+def test_an_unknown_name_read_is_reported_as_such(vehicle):
+    from mavsdk.plugins.param.param import ParamError, ParamResult
+
+    t0 = time.monotonic()
+    with pytest.raises(ParamError) as e:
+        vehicle.plugin("param", "Param").get_param_float("NO_SUCH_PARAM")
+    assert e.value.result == ParamResult.DOES_NOT_EXIST and time.monotonic() - t0 < 1.0
+
+
+def test_disarm_in_flight_is_denied_and_arming_works(vehicle):
+    from mavsdk.plugins.action.action import ActionError, ActionResult
+
+    action = vehicle.plugin("action", "Action")
+    with pytest.raises(ActionError) as e:
+        action.disarm()  # hovering: a plain disarm is refused (land first)
+    assert e.value.result == ActionResult.COMMAND_DENIED
+    assert vehicle.sitl.status()["armed"]
+    assert action.kill() == ActionResult.SUCCESS  # MAVSDK's forced disarm (param2 = 21196)
+    assert action.arm() == ActionResult.SUCCESS  # at once, in the air: it holds its height again
+    st = vehicle.sitl.wait("armed again", lambda st: st["armed"], 5)
+    assert st["flight_mode"] == "hold"
+    want = [("disarm", "{}", "in flight"), ("disarm", "{'force': True}", "ok"), ("arm", "{}", "ok")]
+    deadline = time.monotonic() + 5.0
+    while (got := _arming_log(vehicle)[-3:]) != want and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert got == want
+
+
+def _arming_log(vehicle) -> list[tuple[str, str, str]]:
+    """The arm and disarm commands from this link in the autopilot's command log (its console): kind, arguments
+    and the start of the outcome."""
+    out = []
+    for line in (vehicle.sitl.log_dir / "autopilot.log").read_text(errors="replace").splitlines():
+        m = re.search(r" mavlink: (arm|disarm) (\{.*\}) -> (.*)$", line)
+        if m:
+            out.append((m.group(1), m.group(2), m.group(3)[:len("in flight")]))
+    return out
+
+
+def test_the_traffic_is_recorded_in_gcs_tlog_as_mavsdk_saw_it(vehicle):
+    tel = vehicle.plugin("telemetry", "Telemetry")
+    seen = []
+    h = tel.subscribe_attitude_euler(lambda a, ud=None: seen.append(a))
+    time.sleep(0.5)
+    tel.unsubscribe_attitude_euler(h)
+    assert len(seen) >= 10
+    time.sleep(1.5)  # the tlog is flushed at least every second
+    script = shutil.which("mavlogdump.py") or str(Path(PY).parent / "mavlogdump.py")
+    tlog = vehicle.sitl.log_dir / "gcs.tlog"
+    out = subprocess.run([PY, script, "--types", "ATTITUDE,PING", str(tlog)], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr[-2000:]
+    logged = {}
+    pings = []
+    for line in out.stdout.splitlines():
+        if " ATTITUDE {" in line:
+            fields = dict(kv.split(" : ") for kv in line.split("{", 1)[1].rstrip("}").split(", "))
+            logged[int(fields["time_boot_ms"])] = float(fields["roll"])
+        elif " PING {" in line:
+            pings.append(line.split(": ", 1)[1])
+    for a in seen:  # what MAVSDK received is what the vehicle recorded as sent
+        roll = logged.get(a.timestamp_us // 1000)
+        assert roll is not None and math.degrees(roll) == pytest.approx(a.roll_deg, rel=1e-5, abs=1e-6)
+    # MAVSDK pings every 5 s; each request (to all) is answered with its time and sequence, to MAVSDK
+    requests = [p for p in pings if "target_system : 0, target_component : 0" in p]
+    answers = [p for p in pings if "target_system : 245, target_component : 190" in p]
+    assert requests, "MAVSDK sent no PING"
+    for r in requests:
+        assert r.replace("target_system : 0, target_component : 0", "target_system : 245, target_component : 190") \
+            in answers
