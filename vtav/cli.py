@@ -1,4 +1,4 @@
-"""``vtav``: the one entry point (sim, autopilot, scenario, sitl, gcs)."""
+"""``vtav``: the one entry point (sim, autopilot, scenario, sitl, gcs, log)."""
 
 from __future__ import annotations
 
@@ -96,13 +96,40 @@ def _report(m: dict) -> None:
           f"{m['cycles']} cycles in {m['wall_time_s']:.1f} s; results in {m['_out']}")
 
 
+def _log(argv: list[str]) -> int:
+    """``vtav log export RUN [--csv] [--out DIR]``: the column logs of a run as CSV."""
+    from protocols.columnlog import log_dir, read_log
+
+    ap = argparse.ArgumentParser(prog="vtav log", description="The logs of a run (NAME.parquet/ datasets).")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    ex = sub.add_parser("export", help="write each column log of RUN as NAME.csv")
+    ex.add_argument("run", help="the run's log directory (a --log-dir or --out)")
+    ex.add_argument("--csv", action="store_true", default=True, help="as CSV (the only export format)")
+    ex.add_argument("--out", default=None, help="where to write (default: RUN)")
+    args = ap.parse_args(argv)
+    run = Path(args.run)
+    logs = sorted(p for p in run.glob("*.parquet") if p.is_dir()) if run.is_dir() else []
+    if not logs:
+        print(f"vtav log: no column log (NAME.parquet/) in {run}", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else run
+    out.mkdir(parents=True, exist_ok=True)
+    for d in logs:
+        name = d.name[: -len(".parquet")]
+        df = read_log(log_dir(d))
+        df.to_csv(out / f"{name}.csv", index=False, float_format="%.17g")
+        print(f"{out / (name + '.csv')}: {len(df)} rows, {len(df.columns)} columns")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     cmds = {"sim": "the physics process", "autopilot": "the autopilot process",
             "scenario": "run the paper's scenarios (list, run, compare)",
-            "sitl": "the full stack in real time, hovering", "gcs": "the zenoh ground station"}
+            "sitl": "the full stack in real time, hovering", "gcs": "the zenoh ground station",
+            "log": "the logs of a run (export as CSV)"}
     if not argv or argv[0] in ("-h", "--help") or argv[0] not in cmds:
-        print("usage: vtav {sim,autopilot,scenario,sitl,gcs} ...\n")
+        print("usage: vtav {sim,autopilot,scenario,sitl,gcs,log} ...\n")
         for k, v in cmds.items():
             print(f"  {k:10s} {v}")
         return 0 if (argv and argv[0] in ("-h", "--help")) else 2
@@ -117,6 +144,8 @@ def main(argv: list[str] | None = None) -> int:
         return ap_main(rest)
     if cmd == "scenario":
         return _scenario(rest)
+    if cmd == "log":
+        return _log(rest)
     if cmd == "sitl":
         from vtav.runner.sitl import main as sitl_main
 

@@ -196,7 +196,7 @@ def test_down_stops_everything(stack):
     vol = f"{PROJECT}_vtav-data"
     script = ("import json, pathlib; d = pathlib.Path('/data'); "
               "print(json.dumps({'kp': json.loads((d / 'params/hover.json').read_text())['changes'].get('SAC_KP'), "
-              "'ap': sorted(p.name for p in (d / 'logs/autopilot').iterdir() if (p / 'autopilot.csv').exists()), "
+              "'ap': sorted(p.name for p in (d / 'logs/autopilot').iterdir() if (p / 'autopilot.parquet').is_dir()), "
               "'ap_all': sorted(p.name for p in (d / 'logs/autopilot').iterdir()), "
               "'sim': sorted(p.name for p in (d / 'logs/simulator').iterdir() if (p / 'simulator.json').exists())}))")
     out = run(["docker", "run", "--rm", "-v", f"{vol}:/data", "--entrypoint", "python", stack.env["VTAV_IMAGE"],

@@ -6,9 +6,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pandas as pd
 import pytest
 
+from protocols.columnlog import read_log
 from tests.sitl.peers import ScriptedSimulator, free_udp_port, start_autopilot
 
 pytestmark = pytest.mark.sitl
@@ -27,7 +27,7 @@ def run_pair(tmp_path, name, sim_kw, *ap_args, scenario="nominal"):
         if ap.poll() is None:
             ap.kill()
     assert sim.error is None, sim.error
-    return sim, text, json.loads((out / "autopilot.json").read_text()), pd.read_csv(out / "autopilot.csv")
+    return sim, text, json.loads((out / "autopilot.json").read_text()), read_log(out / "autopilot")
 
 
 def test_one_reply_per_step_and_a_resend_never_steps_twice(tmp_path):

@@ -6,6 +6,7 @@ import json
 import pandas as pd
 import pytest
 
+from protocols.columnlog import read_log
 from vtav.runner.run import RunSpec, run
 
 pytestmark = pytest.mark.sitl
@@ -16,7 +17,7 @@ VOLATILE = {"wall_time_s", "resends", "dropped_packets"}
 def _run(tmp_path, name, **kw):
     out = tmp_path / name
     m = run(RunSpec("nominal", "sac", "imu", None, 20.0, 7, out, progress=False, **kw))
-    return m, pd.read_csv(out / "simulator.csv"), pd.read_csv(out / "autopilot.csv"), out
+    return m, read_log(out / "simulator"), read_log(out / "autopilot"), out
 
 
 def test_same_seed_same_run_and_a_paused_autopilot_changes_nothing(tmp_path):
@@ -40,6 +41,6 @@ def test_another_seed_gives_another_noise(tmp_path):
     _, s1, _, _ = _run(tmp_path, "a")
     out = tmp_path / "seed8"
     run(RunSpec("nominal", "sac", "imu", None, 20.0, 8, out, progress=False))
-    s2 = pd.read_csv(out / "simulator.csv")
+    s2 = read_log(out / "simulator")
     assert len(s1) == len(s2)
     assert not s1.equals(s2)

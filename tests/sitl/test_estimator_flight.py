@@ -7,14 +7,15 @@ import pandas as pd
 import pytest
 
 from protocols.channels import PHASE_FLIGHT
+from protocols.columnlog import read_log
 from vtav.runner.run import RunSpec, run
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 
 
 def max_attitude_error(out) -> tuple[float, pd.DataFrame]:
-    sim = pd.read_csv(out / "simulator.csv")
-    ap = pd.read_csv(out / "autopilot.csv")
+    sim = read_log(out / "simulator")
+    ap = read_log(out / "autopilot")
     sim = sim[sim["phase"] == PHASE_FLIGHT]
     ap = ap[(ap["phase"] == PHASE_FLIGHT) & (ap["t_s"] >= 0)]
     assert ap["truth_roll_rad"].isna().all()  # the autopilot never saw the truth

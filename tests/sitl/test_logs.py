@@ -7,10 +7,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pandas as pd
 import pytest
 
 from autopilot.flightlog import COLUMNS
+from protocols.columnlog import read_log
 from vtav.runner.run import RunSpec, run
 
 pytestmark = pytest.mark.sitl
@@ -30,10 +30,10 @@ def test_tlogs_and_columnar_logs_open_in_standard_tools(tmp_path):
     assert len(mavlogdump(tmp_path / "autopilot.tlog", "HIL_ACTUATOR_CONTROLS")) == steps
     assert len(mavlogdump(tmp_path / "simulator.tlog", "HIL_SENSOR")) == steps
     assert len(mavlogdump(tmp_path / "simulator.tlog", "HIL_STATE")) >= steps
-    ap = pd.read_csv(tmp_path / "autopilot.csv")
+    ap = read_log(tmp_path / "autopilot")
     assert list(ap.columns) == COLUMNS and len(ap) == steps
     assert ap["k_roll"].iloc[-1] > 50.0
-    sim = pd.read_csv(tmp_path / "simulator.csv")
+    sim = read_log(tmp_path / "simulator")
     assert len(sim) == steps + 1
     assert (tmp_path / "nominal.png").stat().st_size > 10000
 
@@ -73,7 +73,7 @@ def test_ctrl_c_stops_both_processes_and_says_so(tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "vtav.cli", "scenario", "run", "parametric", "--controller", "pid",
                           "--out", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
-    while not (tmp_path / "simulator.bin").exists():  # both processes are up and stepping
+    while not (tmp_path / "simulator.parquet" / "_open.bin").exists():  # both processes are up and stepping
         assert time.monotonic() < deadline and p.poll() is None
         time.sleep(0.1)
     time.sleep(1.0)
@@ -96,7 +96,7 @@ def test_when_a_process_dies_the_runner_says_which_and_why(tmp_path):
     while pid is None:
         assert time.monotonic() < deadline and p.poll() is None
         found = subprocess.run(["pgrep", "-f", f"autopilot --scenario .*{tmp_path}"], capture_output=True, text=True)
-        if found.stdout.strip() and (tmp_path / "simulator.bin").exists():
+        if found.stdout.strip() and (tmp_path / "simulator.parquet" / "_open.bin").exists():
             pid = int(found.stdout.split()[0])
         time.sleep(0.1)
     import os

@@ -15,6 +15,7 @@ import pandas as pd
 import pytest
 
 from protocols.channels import PHASE_FLIGHT
+from protocols.columnlog import read_log
 from simulator.app import FINISH_COPIES, finish_copies
 from simulator.config import LinkFaultConfig
 from tests.sitl.peers import free_udp_port, start_autopilot, start_sim, write_scenario
@@ -43,7 +44,7 @@ def lockstep(tmp_path: Path, name: str, link: str = ""):
     """One run on the real estimator (sensors alone: HEARTBEAT, HIL_SENSOR and HIL_GPS on the wire)."""
     out = tmp_path / name
     run(RunSpec(str(scenario(tmp_path, name, link)), "sac", "imu", None, None, 5, out, progress=False))
-    return (pd.read_csv(out / "simulator.csv"), pd.read_csv(out / "autopilot.csv"),
+    return (read_log(out / "simulator"), read_log(out / "autopilot"),
             json.loads((out / "simulator.json").read_text()), json.loads((out / "autopilot.json").read_text()),
             (out / "autopilot.log").read_text())
 
@@ -102,7 +103,7 @@ def test_realtime_hover_through_vtav_sitl_with_loss_and_delay(tmp_path):
                         "--zenoh", "off", "--link-loss", "0.1", "--link-delay-ms", "2", "--log-dir", str(tmp_path)],
                        capture_output=True, text=True, timeout=180)
     assert p.returncode == 0, p.stdout + p.stderr
-    log = pd.read_csv(tmp_path / "simulator.csv")
+    log = read_log(tmp_path / "simulator")
     fl = log[log["phase"] == PHASE_FLIGHT]
     assert fl["t_s"].iloc[-1] == pytest.approx(30.0, abs=0.01)
     assert fl["tilt_acos_r33"].max() < 0.05  # the bound: level within 0.05 rad of tilt throughout
@@ -145,7 +146,7 @@ def test_a_delay_longer_than_the_sensor_timeout_trips_the_failsafe_and_it_recove
     assert res["loop"]["stale_samples"] > 100 and res["loop"]["new_sessions"] == 0
     faults = json.loads((tmp_path / "run" / "simulator.json").read_text())["link_faults"]["send"]
     assert 400 < faults["delayed"] < 600  # the half second of the window at 1 kHz
-    log = pd.read_csv(tmp_path / "run" / "simulator.csv")
+    log = read_log(tmp_path / "run" / "simulator")
     after = log[log["t_s"] > 1.5]
     assert (after[["cmd0_rad_s", "cmd1_rad_s", "cmd2_rad_s"]] > 4.0).all().all()  # flying on fresh data again
 
@@ -161,7 +162,7 @@ def test_a_restarted_simulator_is_a_new_session_and_its_run_is_stepped_whole(tmp
     first = start_sim(long_run, port, tmp_path / "first")
     second = None
     try:
-        rows = tmp_path / "first" / "simulator.bin"
+        rows = tmp_path / "first" / "simulator.parquet" / "_open.bin"
         deadline = time.monotonic() + 30
         while (not rows.exists() or rows.stat().st_size < 300 * 8 * 28) and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -181,6 +182,6 @@ def test_a_restarted_simulator_is_a_new_session_and_its_run_is_stepped_whole(tmp
     assert res["loop"]["new_sessions"] == 1 and res["loop"]["stale_samples"] == 0, res["loop"]
     sim = json.loads((tmp_path / "second" / "simulator.json").read_text())
     assert sim["steps"] == 500 and sim["resends"] == 0 and sim["session"] > 0
-    log = pd.read_csv(tmp_path / "ap" / "autopilot.csv")
+    log = read_log(tmp_path / "ap" / "autopilot")
     assert list(log["time_usec"].iloc[-500:]) == [k * 1000 for k in range(1, 501)]  # the new run, whole
     assert len(log) > 800  # after the first run's steps

@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from protocols.columnlog import read_log
 from tests.sitl.peers import ScriptedAutopilot, free_udp_port, start_sim, write_scenario
 
 pytestmark = pytest.mark.sitl
@@ -30,7 +31,7 @@ def run_sim(tmp_path, name, script=None, mode="lockstep", duration=1.0, **scen):
             sim.kill()
     peer.join(timeout=5)
     assert sim.returncode == 0, text
-    return peer, pd.read_csv(out / "simulator.csv"), json.loads((out / "simulator.json").read_text()), text
+    return peer, read_log(out / "simulator"), json.loads((out / "simulator.json").read_text()), text
 
 
 def test_lockstep_answers_each_step_once_and_steps_once(tmp_path):
@@ -118,7 +119,7 @@ def test_realtime_simulator_held_up_slips_its_clock_instead_of_bursting(tmp_path
     peer.join(timeout=5)
     assert sim.returncode == 0, text
     res = json.loads((out / "simulator.json").read_text())
-    log = pd.read_csv(out / "simulator.csv")
+    log = read_log(out / "simulator")
     assert res["realtime_slips"] >= 3 and res["slipped_s"] >= 0.8, res
     assert "the simulated clock slips" in text
     assert res["stale_events"] == 0, text

@@ -3,10 +3,10 @@
 import subprocess
 import sys
 
-import pandas as pd
 import pytest
 
 from protocols.channels import PHASE_FLIGHT
+from protocols.columnlog import read_log
 
 pytestmark = pytest.mark.sitl
 
@@ -16,7 +16,7 @@ def test_sitl_hovers_in_place_and_ends_by_itself(tmp_path):
                         "--log-dir", str(tmp_path)], capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stdout + p.stderr
     assert "armed" in p.stdout and "flight t=" in p.stdout
-    sim = pd.read_csv(tmp_path / "simulator.csv")
+    sim = read_log(tmp_path / "simulator")
     fl = sim[sim["phase"] == PHASE_FLIGHT]
     assert fl["t_s"].iloc[-1] == pytest.approx(6.0, abs=0.01)
     assert (fl["z_m"] - 10.0).abs().max() < 0.5  # holds its height

@@ -33,7 +33,7 @@ def settling_time(t: np.ndarray, roll: np.ndarray, pitch: np.ndarray, tol: float
 
 def compute(sim, ap, sim_res: dict, ap_res: dict, *, scenario: str, controller: str, estimator: str,
             rate_hz: float, kinematics: str, wall_time_s: float, trim: tuple) -> dict:
-    """``sim``/``ap``: DataFrames of simulator.csv and autopilot.csv; ``*_res``: their JSON results."""
+    """``sim``/``ap``: DataFrames of the simulator's and the autopilot's logs; ``*_res``: their JSON results."""
     fl = sim[sim["phase"] == PHASE_FLIGHT]
     t = fl["t_s"].to_numpy()
     roll = fl["roll_rad"].to_numpy()

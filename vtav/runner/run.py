@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -15,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from autopilot import config as apconfig
-from protocols.columnlog import read_log
+from protocols.columnlog import RowCounter, log_dir, read_log
 from protocols.kinds import ControllerKind, EstimatorMode, ExitCode, Kinematics
 from protocols.scenarios import resolve_scenario
 from simulator import config as simconfig
@@ -113,8 +114,10 @@ def run(spec: RunSpec) -> dict:
     out = Path(spec.out or Path("runs") / f"{name}-{controller}-{estimator}")
     out.mkdir(parents=True, exist_ok=True)
     for old in ("simulator.csv", "autopilot.csv", "simulator.bin", "autopilot.bin", "simulator.tlog",
-                "autopilot.tlog", "metrics.json"):
+                "autopilot.tlog", "gcs.tlog", "metrics.json"):
         (out / old).unlink(missing_ok=True)
+    for stem in ("simulator", "autopilot"):  # an earlier run's logs: not to be read as this one's
+        shutil.rmtree(log_dir(out / stem), ignore_errors=True)
     port = free_udp_port()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     sim_cmd, ap_cmd = commands(spec, path, sim_cfg, controller, estimator, duration, out, port)
@@ -129,8 +132,7 @@ def run(spec: RunSpec) -> dict:
     paused = spec.pause_autopilot_s <= 0
     failure = None
     try:
-        bin_path = out / "simulator.bin"
-        row_bytes = 8 * len(LOG_COLUMNS)
+        counter = RowCounter(out / "simulator", len(LOG_COLUMNS))
         hold_rows = int(round(sim_cfg.hold_s * rate))
         last_print = 0.0
         while True:
@@ -148,8 +150,8 @@ def run(spec: RunSpec) -> dict:
                     _tail(out / "autopilot.log")
                 break
             now = time.monotonic()
-            if bin_path.exists():
-                rows = bin_path.stat().st_size // row_bytes
+            rows = counter.rows()
+            if rows is not None:
                 t_sim = max(rows - hold_rows, 0) / rate
                 if not paused and t_sim > duration / 2:
                     ap.send_signal(signal.SIGSTOP)
