@@ -22,6 +22,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 
+from autopilot.battery import CRITICAL_ACTIONS, BatterySettings
 from autopilot.control import AttitudeController, Mixer, PidAxis, SacAxis, VehicleModel
 from autopilot.control.decoupling import reading_from_index
 from autopilot.control.holds import HeightHold, VelocityHold
@@ -78,6 +79,8 @@ class Binding:
     failsafe : FailsafeSettings
     flight : FlightSettings
         The land detector's thresholds, the auto-disarm delay, takeoff and landing.
+    battery : BatterySettings
+        The low and critical levels of the battery and the critical action.
     auto_arm : bool
         ``COM_AUTO_ARM``.
     telemetry_hz, status_hz : float
@@ -98,6 +101,7 @@ class Binding:
     velocity_hold: VelocityHold | None
     failsafe: FailsafeSettings
     flight: FlightSettings
+    battery: BatterySettings
     auto_arm: bool
     telemetry_hz: float
     status_hz: float
@@ -229,11 +233,18 @@ def bind(values: Mapping[str, float | int], *, rate_hz: float, delay_samples: in
     flight = FlightSettings(detector, land_speed_m_s=float(v["NAV_LAND_SPEED"]),
                             takeoff_speed_m_s=float(v["NAV_TKO_SPEED"]), takeoff_height_m=float(v["NAV_TKO_HGT"]),
                             cut_time_s=float(v["NAV_CUT_TIME"]))
+    battery = BatterySettings(low=float(v["BAT_LOW_THR"]), critical=float(v["BAT_CRIT_THR"]),
+                              action=CRITICAL_ACTIONS[int(v["BAT_CRIT_ACT"])])
+    if battery.critical > battery.low:
+        raise BindError("the battery levels", ("BAT_LOW_THR", "BAT_CRIT_THR"),
+                        f"the critical level {battery.critical:g} is above the low one {battery.low:g}",
+                        "BAT_CRIT_THR <= BAT_LOW_THR")
     return Binding(values=v, controller=controller, estimator=estimator, mixer=mix, loop_gain=loop_gain,
                    k_limit=k_limit, sac=sac, sac_error=sac_error, pid=pid, estimator_options=opts,
                    height_hold=HeightHold(v["HGT_KP"], v["HGT_KD"], loop_gain) if v["HGT_HOLD_EN"] > 0.5 else None,
                    velocity_hold=VelocityHold(v["VEL_KP"], v["VEL_MAX_TILT"]) if v["VEL_HOLD_EN"] > 0.5 else None,
-                   failsafe=fs, flight=flight, auto_arm=v["COM_AUTO_ARM"] > 0.5, telemetry_hz=float(v["TEL_RATE_HZ"]),
+                   failsafe=fs, flight=flight, battery=battery, auto_arm=v["COM_AUTO_ARM"] > 0.5,
+                   telemetry_hz=float(v["TEL_RATE_HZ"]),
                    status_hz=float(v["TEL_STATUS_HZ"]))
 
 

@@ -1,10 +1,10 @@
-"""The autopilot's step: inputs in (a sensor sample, GPS, truth, the simulator's phase), one record out.
+"""The autopilot's step: inputs in (a sensor sample, GPS, truth, battery, the simulator's phase), one record out.
 
 estimate -> outer loops (``control/holds.py``) -> attitude law -> mixer -> failsafe output -> controls. The
 rooms around it: the parameter binding (``binding.py``), the commands (``commands.py``), the commander
-(``commander.py``), the failsafe monitors (``failsafe.py``). Consumers read :attr:`Autopilot.latest` (a
-:class:`~autopilot.record.StepRecord`) and :meth:`Autopilot.status`, never the core's attributes. No
-sockets, no clocks of its own.
+(``commander.py``), the failsafe monitors (``failsafe.py``), the battery (``battery.py``). Consumers read
+:attr:`Autopilot.latest` (a :class:`~autopilot.record.StepRecord`) and :meth:`Autopilot.status`, never the
+core's attributes. No sockets, no clocks of its own.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import time
 
+from autopilot.battery import BatteryMonitor
 from autopilot.binding import BindError, Binding, InForce
 from autopilot.commander import Commander, prearm_checks, when
 from autopilot.commands import CommandBus, CommandError, Pending, validate
@@ -69,6 +70,7 @@ class Autopilot:
         self.bus = CommandBus(self._check, self._apply, self._prepare, say)
         self.commander = Commander(cfg.arm, self.prearm_failure, say)
         self.failsafe = Failsafe()
+        self.battery = BatteryMonitor(self.submit, say)  # its critical action lands through the command path
         self.notices: list[str] = []  # start-up warnings (saved parameters set aside), for the links
         self.truth = None  # (roll, pitch, yaw, p, q, r) NED/FRD, when the simulator sends it
         self.ref_roll = cfg.reference_roll_rad  # the operator's reference, paper's frame
@@ -104,9 +106,10 @@ class Autopilot:
         """A start-up warning for the links to pass on (saved parameters set aside)."""
         self.notices.append(text)
 
-    def state(self) -> tuple[bool, tuple, int]:
-        """``(armed, tripped monitors, phase)`` as they are now: cheap, for links that watch for changes."""
-        return self.commander.armed, tuple(self.failsafe.names()), self.commander.phase
+    def state(self) -> tuple[bool, tuple, int, str]:
+        """``(armed, tripped monitors, phase, battery level)`` as they are now: cheap, for links that watch for
+        changes."""
+        return self.commander.armed, tuple(self.failsafe.names()), self.commander.phase, self.battery.level
 
     def status(self) -> CoreStatus:
         """The slowly changing state, for status messages (any thread)."""
@@ -124,7 +127,7 @@ class Autopilot:
             commands_refused=self.bus.refused, dt_bounded=self.dt_bounded, cmd_limited=self.cmd_limited,
             notices=tuple(self.notices), k_max=b.k_max, k_limit=b.k_limit, trim_rad_s=b.trim_rad_s,
             run_time_s=self.run_time_s(), landed_state=self.flight.landed_state, flight_mode=self.flight.mode,
-            home=self.flight.home)
+            home=self.flight.home, battery=self.battery.record)
 
     # --- the parameter binding (binding.py) -----------------------------------------------------------
     def _set_param(self, name: str, value) -> float | int:
@@ -205,7 +208,7 @@ class Autopilot:
     def prearm_failure(self) -> str | None:
         """The first failing pre-arm check, named; None when all pass."""
         return prearm_checks(self.sensor_count, self.failsafe.active["sensor_timeout"], self.laws.estimator_mode,
-                             self.truth is not None, self.gps_count, self.laws.est)
+                             self.truth is not None, self.gps_count, self.laws.est) or self.battery.arming_refusal()
 
     def _on_armed(self) -> None:
         self.laws.start_from = None
@@ -228,10 +231,9 @@ class Autopilot:
         prev = self.commander.on_phase(phase, self.laws.binding.auto_arm)
         if prev is None:
             return
-        if phase == ch.PHASE_HOLD:
-            self.laws.est.set_held(True)
-        elif phase == ch.PHASE_FLIGHT:
-            self.laws.est.set_held(False)
+        if phase in (ch.PHASE_HOLD, ch.PHASE_FLIGHT):
+            self.laws.est.set_held(phase == ch.PHASE_HOLD)
+        if phase == ch.PHASE_FLIGHT:
             self.release_usec = None  # set by the first flight sample
             self.laws.controller.reset()
 
@@ -245,13 +247,17 @@ class Autopilot:
         pos = self.flight.local_ned(*geodetic) if geodetic is not None else (0.0, 0.0, 0.0)
         self.laws.est.update_truth(t_s, *euler_ned, *rates_frd, vel_ned=vel_ned, pos_ned=pos)
 
+    def on_battery(self, reading) -> None:
+        """A BATTERY_STATUS (``hil.BatteryReading``) judged by ``battery.py``: the warning, the critical action."""
+        self.battery.update(reading, self.laws.binding.battery, self.commander.armed, self.flight.mode,
+                            self.run_time_s())
+
     def new_session(self) -> None:
         """A new simulator session (a new session id in its HEARTBEAT): the next sample starts a new time base."""
         self.last_sensor_usec = None
 
     def sensor_timeout(self, tripped: bool, t_s: float, waited_s: float) -> None:
-        msg = self.failsafe.check_sensors(tripped, t_s, waited_s)
-        if msg:
+        if msg := self.failsafe.check_sensors(tripped, t_s, waited_s):
             self.say(msg)
 
     def sensor_data_arrived(self) -> None:
@@ -263,14 +269,11 @@ class Autopilot:
     def step(self, s: Sample) -> list[float]:
         """One control step on one sensor sample; returns the 16 controls (``after_reply`` does the rest)."""
         t0 = time.perf_counter()
-        nominal = 1.0 / self.rate_hz
-        if self.last_sensor_usec is None or s.time_usec <= self.last_sensor_usec:
-            dt = nominal
-        else:
-            dt = (s.time_usec - self.last_sensor_usec) * 1e-6
-            if not DT_BOUNDS[0] * nominal <= dt <= DT_BOUNDS[1] * nominal:
-                dt = min(max(dt, DT_BOUNDS[0] * nominal), DT_BOUNDS[1] * nominal)
-                self.dt_bounded += 1
+        nominal, last = 1.0 / self.rate_hz, self.last_sensor_usec
+        dt = nominal if last is None or s.time_usec <= last else (s.time_usec - last) * 1e-6
+        if not DT_BOUNDS[0] * nominal <= dt <= DT_BOUNDS[1] * nominal:
+            dt = min(max(dt, DT_BOUNDS[0] * nominal), DT_BOUNDS[1] * nominal)
+            self.dt_bounded += 1
         self.last_sensor_usec = s.time_usec
         self.sensor_count += 1
         commander = self.commander
@@ -307,8 +310,7 @@ class Autopilot:
                 v_roll, v_pitch = controller.update(dt, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch)
                 cmd = laws.mixer.mix(v_roll, v_pitch, v_z)
             except ValueError as err:  # a non-finite estimate: the law refuses it and keeps its state
-                msg = self.failsafe.set("estimator", True, t_s, str(err)[:120])
-                if msg:
+                if msg := self.failsafe.set("estimator", True, t_s, str(err)[:120]):
                     self.say(msg)
                 v_roll = v_pitch = 0.0
                 cmd = self.last_cmd
@@ -363,7 +365,7 @@ class Autopilot:
             y_a_roll=sr.get("y_a"), y_a_pitch=sp.get("y_a"), k_roll=sr.get("k"), k_pitch=sp.get("k"),
             k_bound_active=bool(sr.get("bound_active") or sp.get("bound_active")),
             v_roll=v[0], v_pitch=v[1], v_z=v[2], cmd=cmd, compute_us=compute_s * 1e6,
-            landed_state=self.flight.landed_state, flight_mode=self.flight.mode)
+            landed_state=self.flight.landed_state, flight_mode=self.flight.mode, battery=self.battery.record)
 
     def _flight_step(self, t_s: float, dt: float, z_up: float, vz_up: float, rates, b: Binding):
         """The land detector and the flight mode (``flight.py``) on this step; an automatic disarm."""
@@ -390,11 +392,9 @@ class Autopilot:
     def failsafe_controls(self) -> list[float]:
         """What to send unsolicited while sensor data is missing (real time)."""
         b = self.laws.binding
-        armed = self.commander.armed
         return ch.rotor_controls(Failsafe.output(b.failsafe.action, self.last_cmd, b.trim_rad_s, self.last_cmd)
-                                 if armed else (0.0, 0.0, 0.0))
+                                 if self.commander.armed else (0.0, 0.0, 0.0))
 
     def mode_flags(self) -> tuple[int, int]:
         mode = ch.MODE_FLAG_HIL_ENABLED | (ch.MODE_FLAG_SAFETY_ARMED if self.commander.armed else 0)
-        flags = ch.FLAG_LOCKSTEP if self.lockstep else 0
-        return mode, flags
+        return mode, (ch.FLAG_LOCKSTEP if self.lockstep else 0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from protocols.columnlog import ColumnLog
-from protocols.kinds import ControllerKind, FlightMode
+from protocols.kinds import BatteryLevel, ControllerKind, FlightMode
 
 COLUMNS = [
     "t_s", "time_usec", "phase", "armed", "failsafe", "controller",
@@ -15,14 +15,17 @@ COLUMNS = [
     "ya_roll", "ya_pitch", "k_roll", "k_pitch", "v_roll", "v_pitch", "v_z", "k_bound_active",
     "cmd0_rad_s", "cmd1_rad_s", "cmd2_rad_s", "compute_us",
     "height_m", "ref_height_m", "landed_state", "flight_mode",
+    "battery_v", "battery_a", "battery_remaining", "battery_level",
 ]
 #: The ``flight_mode`` column's codes: the position in protocols.kinds.FlightMode.
 FLIGHT_MODE_CODES = {m: float(i) for i, m in enumerate(FlightMode)}
+#: The ``battery_level`` column's codes: the position in protocols.kinds.BatteryLevel (0 = unknown).
+BATTERY_LEVEL_CODES = {b: float(i) for i, b in enumerate(BatteryLevel)}
 IDX = {c: i for i, c in enumerate(COLUMNS)}
 
 
 def open_flight_log(log_dir: Path) -> ColumnLog:
-    """``autopilot.csv`` in the run folder (raw rows while flying, CSV at the end)."""
+    """``autopilot.parquet/`` in the run folder (``protocols/columnlog.py``)."""
     return ColumnLog(log_dir / "autopilot", COLUMNS)
 
 
@@ -55,3 +58,8 @@ def fill_row(r, rec) -> None:
     r[29] = _NAN if rec.ref_height_m is None else rec.ref_height_m
     r[30] = float(rec.landed_state)
     r[31] = FLIGHT_MODE_CODES[rec.flight_mode]
+    b = rec.battery  # as the last BATTERY_STATUS left it (the pack reports at 10 Hz)
+    r[32] = _NAN if b.battery_v is None else b.battery_v
+    r[33] = _NAN if b.battery_a is None else b.battery_a
+    r[34] = _NAN if b.battery_remaining is None else b.battery_remaining
+    r[35] = BATTERY_LEVEL_CODES[b.battery_level]

@@ -16,7 +16,6 @@ from autopilot.core import Autopilot, Sample
 from protocols import channels as ch
 from protocols import hil
 from protocols.addresses import SIMULATOR_COMPONENT_ID
-from protocols.frames import quat_to_euler
 from protocols.kinds import Kinematics
 
 #: Real time: datagrams read at once when behind (a bound on the work of one catch-up)
@@ -109,13 +108,13 @@ class ControlLoop:
         if now - self._last_hb >= 1.0:
             self._last_hb = now
             mode, _ = self.core.mode_flags()
-            armed = bool(mode & ch.MODE_FLAG_SAFETY_ARMED)
-            self.link.send(hil.heartbeat(15, 0, mode, 0, 4 if armed else 3))
+            self.link.send(hil.autopilot_heartbeat(mode, bool(mode & ch.MODE_FLAG_SAFETY_ARMED)))
 
     def handle(self, msgs) -> None:
-        """One datagram: its session first, then phase, GPS and truth, then the step on its HIL_SENSOR. A
-        resend of the step already taken is answered with the same reply, and nothing in it (a GPS fix, say)
-        is taken in twice; an older datagram is stale: nothing in it is taken in or answered."""
+        """One datagram: its session first, then phase, GPS, truth and battery, then the step on its HIL_SENSOR.
+        A resend of the step already taken is answered with the same reply, and nothing in it (a GPS fix, say)
+        is taken in twice; an older datagram is stale: nothing in it is taken in or answered. What arrives is
+        read into SI units by ``protocols.hil``'s readers."""
         core = self.core
         if not self._current(msgs):
             return
@@ -125,16 +124,14 @@ class ControlLoop:
             if t == "HIL_SENSOR":
                 sensor = m
             elif t == "HIL_GPS":
-                core.on_gps(m.time_usec * 1e-6, m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3,
-                            (m.vn * 0.01, m.ve * 0.01, m.vd * 0.01))
+                core.on_gps(*hil.read_gps(m))
             elif t == "HIL_STATE":
-                core.on_truth(m.time_usec * 1e-6, (m.roll, m.pitch, m.yaw), (m.rollspeed, m.pitchspeed, m.yawspeed),
-                              (m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3), (m.vx * 0.01, m.vy * 0.01, m.vz * 0.01))
+                core.on_truth(*hil.read_state(m))
             elif t == "HIL_STATE_QUATERNION":
                 if not self.paper_kinematics:
-                    core.on_truth(m.time_usec * 1e-6, quat_to_euler(*m.attitude_quaternion),
-                                  (m.rollspeed, m.pitchspeed, m.yawspeed), (m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3),
-                                  (m.vx * 0.01, m.vy * 0.01, m.vz * 0.01))
+                    core.on_truth(*hil.read_state_quaternion(m))
+            elif t == "BATTERY_STATUS":
+                core.on_battery(hil.read_battery(m))
             elif t == "HEARTBEAT" and m.get_srcComponent() == SIMULATOR_COMPONENT_ID:
                 phase = m.custom_mode & ch.PHASE_MASK
                 if phase == ch.PHASE_FINISHED:
@@ -202,10 +199,10 @@ class ControlLoop:
         self.stats.resends_answered += 1
 
     def _step(self, m) -> None:
-        t_us = m.time_usec
         t0 = time.perf_counter()
-        s = Sample(t_us, (m.xgyro, m.ygyro, m.zgyro), (m.xacc, m.yacc, m.zacc), (m.xmag, m.ymag, m.zmag),
-                   m.pressure_alt)
+        r = hil.read_sensor(m)
+        t_us = r.time_usec
+        s = Sample(t_us, r.gyro, r.accel, r.mag, r.pressure_alt_m)
         self._stall_reported = False
         self.core.sensor_data_arrived()
         controls = self.core.step(s)

@@ -12,6 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from autopilot.battery import BatteryRecord
+
 
 @dataclass
 class Sample:
@@ -68,6 +70,7 @@ class StepRecord(NamedTuple):
     compute_us: float
     landed_state: int  # the land detector's, numbered as MAV_LANDED_STATE (land_detector.LandedState)
     flight_mode: str  # protocols.kinds.FlightMode
+    battery: BatteryRecord  # as the last BATTERY_STATUS left it (battery.UNKNOWN before the first)
 
 
 class CoreStatus(NamedTuple):
@@ -104,3 +107,4 @@ class CoreStatus(NamedTuple):
     landed_state: int  # land_detector.LandedState (MAV_LANDED_STATE)
     flight_mode: str  # protocols.kinds.FlightMode
     home: tuple | None  # (lat_deg, lon_deg, alt_m) of the local frame's origin; None before the first fix
+    battery: BatteryRecord  # the pack's last report and its level, now (the record's may be a step older)

@@ -34,6 +34,7 @@ def render(tel: dict | None, status: dict | None) -> list[str]:
         lines.append("(no telemetry yet)")
         return lines
     ref_h = tel.get("ref_height_m")
+    remaining = tel.get("battery_remaining")
     lines += [
         f"seq {tel.get('seq')}  t {_num(tel.get('t_s'), '.2f')} s  (angles in the paper's frame)",
         f"{'':12s}{'roll':>9s} {'pitch':>9s}",
@@ -50,6 +51,8 @@ def render(tel: dict | None, status: dict | None) -> list[str]:
         f"{'rotors':12s} {_num(tel.get('cmd0_rad_s'))}  {_num(tel.get('cmd1_rad_s'))}  "
         f"{_num(tel.get('cmd2_rad_s'))} rad/s",
         f"{'estimator':12s} error {_deg(tel.get('est_err_rad'))}  tilt std {_deg(tel.get('tilt_std_rad'))}",
+        f"{'battery':12s} {_num(tel.get('battery_v'), '.1f')} V  {_num(tel.get('battery_a'), '.1f')} A  "
+        f"{_num(None if remaining is None else remaining * 100, '.0f')} %  {tel.get('battery_level') or '-'}",
         f"{'loop':12s} period {_num((tel.get('loop_period_s') or 0) * 1e3, '.3f')} ms  jitter "
         f"{_num((tel.get('loop_jitter_s') or 0) * 1e3, '.3f')} ms  compute "
         f"{_num(tel.get('loop_compute_us'), '.0f')} us (max {_num(tel.get('loop_compute_max_us'), '.0f')})"

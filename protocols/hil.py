@@ -1,8 +1,11 @@
-"""HIL message construction and reading: units and clamping of small integer fields, declared once.
+"""The messages of the simulator link, built and read in one place: units and clamping of small integer
+fields, the identities in the HEARTBEATs, and the readers that turn what arrives into SI values.
 
 Velocities in HIL_GPS / HIL_STATE(_QUATERNION) are int16 cm/s and overflow at 327.67 m/s; accelerations
 are int16 milli-g. Values beyond range are clamped, and every clamp is counted in ``ClampCounter`` so the
-simulator can report it (the float fields, which carry what the autopilot needs, are never clamped).
+simulator can report it (the float fields, which carry what the autopilot needs, are never clamped). The
+readers (``read_*``) are the inverse of the builders: named tuples in SI units (s, deg, m, m/s, rad, V, A),
+with None where a message says "not provided".
 """
 
 from __future__ import annotations
@@ -10,14 +13,34 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from protocols.channels import N_CONTROLS
+from protocols.frames import quat_to_euler
 
+INT8_MAX = 127
 INT16_MIN, INT16_MAX = -32768, 32767
 UINT16_MAX = 65535
+INT32_MAX = 2**31 - 1
 G0 = 9.80665
+# What one unit of an integer field is, in SI (the readers multiply by these: lat/lon degE7, altitudes mm,
+# velocities cm/s; BATTERY_STATUS: mV, cA, mAh, hJ)
+DEG_PER_DEG_E7 = 1e-7
+M_PER_MM = 1e-3
+M_PER_CM = 0.01
+V_PER_MV = 1e-3
+A_PER_CA = 0.01
+AH_PER_MAH = 1e-3
+J_PER_HJ = 100.0
+
+# --- who is who on the simulator link (HEARTBEAT type, autopilot and state), by name -------------------------
+AUTOPILOT_MAV_TYPE = mavlink.MAV_TYPE_TRICOPTER  # three fans
+AUTOPILOT_MAV_AUTOPILOT = mavlink.MAV_AUTOPILOT_GENERIC
+SIMULATOR_MAV_TYPE = mavlink.MAV_TYPE_GENERIC
+SIMULATOR_MAV_AUTOPILOT = mavlink.MAV_AUTOPILOT_INVALID  # not a flight controller
+MAVLINK_VERSION = 3  # HEARTBEAT.mavlink_version, as every MAVLink 1 and 2 sender sets it
 
 
 @dataclass
@@ -109,7 +132,21 @@ def hil_actuator_controls(t_usec, controls, mode, flags):
 
 
 def heartbeat(mav_type, autopilot, base_mode, custom_mode, system_status):
-    return mavlink.MAVLink_heartbeat_message(mav_type, autopilot, base_mode, custom_mode, system_status, 3)
+    return mavlink.MAVLink_heartbeat_message(mav_type, autopilot, base_mode, custom_mode, system_status,
+                                             MAVLINK_VERSION)
+
+
+def simulator_heartbeat(custom_mode: int):
+    """The simulator's HEARTBEAT: a generic component, not an autopilot, active; ``custom_mode`` carries the
+    phase and the session (``protocols.channels.sim_mode``)."""
+    return heartbeat(SIMULATOR_MAV_TYPE, SIMULATOR_MAV_AUTOPILOT, 0, custom_mode, mavlink.MAV_STATE_ACTIVE)
+
+
+def autopilot_heartbeat(base_mode: int, armed: bool):
+    """The autopilot's HEARTBEAT on the simulator link: a tricopter with a generic autopilot, active when armed
+    and in standby otherwise."""
+    state = mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY
+    return heartbeat(AUTOPILOT_MAV_TYPE, AUTOPILOT_MAV_AUTOPILOT, base_mode, 0, state)
 
 
 def controls_finite(controls) -> bool:
@@ -178,3 +215,136 @@ def hil_state_quaternion_frame(link, t_usec, quat_ned, rates_frd, lat_deg, lon_d
         f = link.pack(mavlink.MAVLink_hil_state_quaternion_message(
             args[0], list(args[1:5]), *args[5:]))
     return f
+
+
+# --- BATTERY_STATUS (simulator -> autopilot, and the autopilot's to its ground station) ---------------------
+def battery_status(voltage_v: float, current_a: float | None, consumed_ah: float | None, energy_j: float | None,
+                   remaining: float | None, clamp: ClampCounter, *, empty: bool = False,
+                   charge_state: int | None = None):
+    """BATTERY_STATUS of one pack (id 0, the vehicle's whole supply, LiPo, temperature unknown).
+
+    The pack's voltage goes in cell 0 and the other cells are UINT16_MAX, as the message asks of a battery
+    whose cells are not measured one by one (a simulated pack is not), spilling into cell 1 above 65.534 V.
+    ``remaining`` is a fraction (0 .. 1) sent as a whole percent; None (and a current, a charge or an energy
+    of None) is sent as the message's -1, "not provided". ``charge_state`` is the judgement of whoever sends it
+    (MAV_BATTERY_CHARGE_STATE); without one, OK, or FAILED with a deep-discharge fault when ``empty``.
+    """
+    before = clamp.fields
+    mv = int(round(voltage_v / V_PER_MV)) if math.isfinite(voltage_v) else 0
+    cells = [UINT16_MAX] * 10
+    cells[0] = max(0, min(mv, UINT16_MAX - 1))  # not a clamp: what is beyond goes on in cell 1
+    if mv > UINT16_MAX - 1:
+        cells[1] = clamp.uint16(mv - (UINT16_MAX - 1))
+    current = -1 if current_a is None else max(0, clamp.int16(current_a / A_PER_CA))  # -1 means "not measured"
+    consumed = -1 if consumed_ah is None else _int32(consumed_ah / AH_PER_MAH, clamp)
+    energy = -1 if energy_j is None else _int32(energy_j / J_PER_HJ, clamp)
+    pct = -1 if remaining is None else min(100, max(0, int(round(remaining * 100.0))))
+    if charge_state is None:
+        charge_state = mavlink.MAV_BATTERY_CHARGE_STATE_FAILED if empty else mavlink.MAV_BATTERY_CHARGE_STATE_OK
+    fault = mavlink.MAV_BATTERY_FAULT_DEEP_DISCHARGE if empty else 0
+    if clamp.fields != before:
+        clamp.messages += 1
+    return mavlink.MAVLink_battery_status_message(
+        0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, INT16_MAX, cells, current, consumed,
+        energy, pct, 0, charge_state, [0, 0, 0, 0], mavlink.MAV_BATTERY_MODE_UNKNOWN, fault)
+
+
+def _int32(v: float, clamp: ClampCounter) -> int:
+    i = int(round(v)) if math.isfinite(v) else 0
+    if i > INT32_MAX - 1:
+        clamp.fields += 1
+        return INT32_MAX - 1
+    return max(i, 0)
+
+
+# --- readers: what arrives, in SI units ----------------------------------------------------------------------
+class SensorReading(NamedTuple):
+    """A HIL_SENSOR: time (us, the simulation clock), body FRD accel (m/s^2), gyro (rad/s), mag (gauss),
+    absolute pressure (hPa), pressure altitude (m), temperature (degC)."""
+
+    time_usec: int
+    accel: tuple
+    gyro: tuple
+    mag: tuple
+    abs_pressure_hpa: float
+    pressure_alt_m: float
+    temperature_c: float
+
+
+class GpsFix(NamedTuple):
+    """A HIL_GPS fix: time (s), latitude and longitude (deg), altitude AMSL (m), NED velocity (m/s)."""
+
+    time_s: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    vel_ned: tuple
+
+
+class TruthState(NamedTuple):
+    """The simulator's truth (HIL_STATE or HIL_STATE_QUATERNION): time (s), attitude (roll, pitch, yaw rad,
+    NED), body rates (rad/s, FRD), position (lat deg, lon deg, alt m AMSL), NED velocity (m/s)."""
+
+    time_s: float
+    euler_ned: tuple
+    rates_frd: tuple
+    geodetic: tuple
+    vel_ned: tuple
+
+
+class BatteryReading(NamedTuple):
+    """A BATTERY_STATUS: the pack's voltage (V, the sum of its cells), current (A), charge drawn (Ah), energy
+    drawn (J), remaining charge (a fraction, 0 .. 1), MAV_BATTERY_CHARGE_STATE; None where not provided."""
+
+    voltage_v: float | None
+    current_a: float | None
+    consumed_ah: float | None
+    energy_j: float | None
+    remaining: float | None
+    charge_state: int
+
+
+def read_sensor(m) -> SensorReading:
+    return SensorReading(m.time_usec, (m.xacc, m.yacc, m.zacc), (m.xgyro, m.ygyro, m.zgyro),
+                         (m.xmag, m.ymag, m.zmag), m.abs_pressure, m.pressure_alt, m.temperature)
+
+
+def read_gps(m) -> GpsFix:
+    return GpsFix(m.time_usec * 1e-6, m.lat * DEG_PER_DEG_E7, m.lon * DEG_PER_DEG_E7, m.alt * M_PER_MM,
+                  (m.vn * M_PER_CM, m.ve * M_PER_CM, m.vd * M_PER_CM))
+
+
+def read_state(m) -> TruthState:
+    """HIL_STATE, whose float Euler angles carry the unwrapped angles under the paper's kinematics."""
+    return TruthState(m.time_usec * 1e-6, (m.roll, m.pitch, m.yaw), (m.rollspeed, m.pitchspeed, m.yawspeed),
+                      (m.lat * DEG_PER_DEG_E7, m.lon * DEG_PER_DEG_E7, m.alt * M_PER_MM),
+                      (m.vx * M_PER_CM, m.vy * M_PER_CM, m.vz * M_PER_CM))
+
+
+def read_state_quaternion(m) -> TruthState:
+    """HIL_STATE_QUATERNION, its attitude as ZYX Euler angles (NED)."""
+    return TruthState(m.time_usec * 1e-6, quat_to_euler(*m.attitude_quaternion),
+                      (m.rollspeed, m.pitchspeed, m.yawspeed),
+                      (m.lat * DEG_PER_DEG_E7, m.lon * DEG_PER_DEG_E7, m.alt * M_PER_MM),
+                      (m.vx * M_PER_CM, m.vy * M_PER_CM, m.vz * M_PER_CM))
+
+
+def read_battery(m) -> BatteryReading:
+    """BATTERY_STATUS: the voltage is the sum of the cells up to the first UINT16_MAX (then of ``voltages_ext``
+    up to the first 0), as the message defines them; None when no cell is given."""
+    mv, n = 0, 0
+    for c in m.voltages:
+        if c == UINT16_MAX:
+            break
+        mv, n = mv + c, n + 1
+    else:
+        for c in getattr(m, "voltages_ext", ()) or ():
+            if c == 0:
+                break
+            mv, n = mv + c, n + 1
+    return BatteryReading(mv * V_PER_MV if n else None,
+                          None if m.current_battery == -1 else m.current_battery * A_PER_CA,
+                          None if m.current_consumed == -1 else m.current_consumed * AH_PER_MAH,
+                          None if m.energy_consumed == -1 else m.energy_consumed * J_PER_HJ,
+                          None if m.battery_remaining == -1 else m.battery_remaining / 100.0,
+                          int(getattr(m, "charge_state", 0)))

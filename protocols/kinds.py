@@ -1,7 +1,7 @@
 """The names the processes, the runners and the ground station share, declared once as enumerations: the
 attitude laws (the order of ``CTL_TYPE``), the attitude sources (the order of ``EST_MODE``), the attitude
-kinematics of a run, and how a process ends (its exit code, the ``reason`` and ``outcome`` of its result
-file).
+kinematics of a run, the flight modes and battery levels, and how a process ends (its exit code, the
+``reason`` and ``outcome`` of its result file).
 
 The members are ``str`` (``int`` for the exit codes) enumerations: they compare equal to, and hash like, their
 values, so JSON files, command lines and zenoh payloads carry the plain values and a plain ``"sac"`` finds
@@ -85,6 +85,17 @@ class FlightMode(Names):
     TAKEOFF = "takeoff"
     LAND = "land"
     IDLE = "idle"
+
+
+class BatteryLevel(Names):
+    """How the autopilot judges its battery (``autopilot/battery.py``): not reported (yet), above
+    ``BAT_LOW_THR``, at or below it, at or below ``BAT_CRIT_THR``, or empty (the pack says it has cut off)."""
+
+    UNKNOWN = "unknown"
+    OK = "ok"
+    LOW = "low"
+    CRITICAL = "critical"
+    EMPTY = "empty"
 
 
 class ExitCode(enum.IntEnum):

@@ -100,16 +100,17 @@ class Simulator:
 
     # --- messages ------------------------------------------------------------------------------------
     def _heartbeat(self, phase: int):
-        return hil.heartbeat(0, 8, 0, ch.sim_mode(phase, self.session), 4)  # MAV_TYPE_GENERIC, the session
+        return hil.simulator_heartbeat(ch.sim_mode(phase, self.session))  # the phase and the session
 
     def _frames(self) -> list[bytes]:
-        """The frames of sensor step k: [HEARTBEAT], HIL_SENSOR, [HIL_GPS], [HIL_STATE_QUATERNION, HIL_STATE].
+        """The frames of sensor step k: [HEARTBEAT], HIL_SENSOR, [HIL_GPS], [HIL_STATE_QUATERNION, HIL_STATE],
+        [BATTERY_STATUS].
         What each frame was built from stays in ``self.last_build`` so that a signed link can sign a resend
         afresh (the same bytes again would be refused as a replay)."""
         w, link = self.world, self.link
         if self._fault_window:
             link.faults_on = self.cfg.link.covers(w.clock_s())
-        t_us, acc, gyro, mag, pressure, pressure_alt, temperature, gps, truth = w.readings()  # (Readings)
+        t_us, acc, gyro, mag, pressure, pressure_alt, temperature, gps, truth, battery = w.readings()  # (Readings)
         if w.phase_epoch != self._announced_epoch:
             self._announced_epoch = w.phase_epoch
             self._announce_usec = t_us
@@ -128,6 +129,10 @@ class Simulator:
             build.append((hil.hil_state_quaternion_frame, (t_us, quat, rates, lat, lon, alt, vel, acc, self.clamp)))
             if euler is not None:
                 build.append((hil.hil_state_frame, (t_us, euler, rates, lat, lon, alt, vel, acc, self.clamp)))
+        if battery is not None:  # (simulator.battery.BatteryState)
+            msg = hil.battery_status(battery.voltage_v, battery.current_a, battery.consumed_ah, battery.energy_j,
+                                     battery.charge, self.clamp, empty=battery.empty)
+            build.append((_pack_msg, (msg,)))
         self.last_build = build
         return [fn(link, *args) for fn, args in build]
 
@@ -333,7 +338,7 @@ class Simulator:
         link = self.link
         return {"outcome": outcome, "reason": reason, "sim_time_s": self.run_time_s(), "steps": self.world.k,
                 "session": self.session, "clamped_fields": self.clamp.fields, "clamped_messages": self.clamp.messages,
-                **self.counters, "link": link.stats.as_dict(),
+                **self.counters, "link": link.stats.as_dict(), "battery": self.world.battery.summary(),
                 "link_faults": link.fault_stats() if isinstance(link, FaultyLink) else None}
 
     def close(self) -> None:
@@ -383,7 +388,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--no-truth", action="store_true", help="send no ground truth, only sensors")
     ap.add_argument("--hold-on-new-session", action="store_true",
                     help="go back into the hold phase when a new autopilot session appears")
-    ap.add_argument("--log-dir", default=None, help="write simulator.csv, simulator.tlog, simulator.json here")
+    ap.add_argument("--log-dir", default=None, help="write simulator.parquet/, simulator.tlog, simulator.json here")
     ap.add_argument("--wait", type=float, default=0.0, help="give up after this long without an autopilot")
     ap.add_argument("--give-up", type=float, default=10.0, help="lockstep: stop after this long without a reply")
     ap.add_argument("--link-loss", type=float, default=None, metavar="P",

@@ -1,5 +1,5 @@
 """The simulator's section of a scenario file (``[simulator]``): parsed, validated, with named errors; and the
-columns of the simulator's log (``simulator.csv``), which the scenario runner reads too."""
+columns of the simulator's log (``simulator.parquet/``), which the scenario runner reads too."""
 
 from __future__ import annotations
 
@@ -18,17 +18,18 @@ from protocols.run_settings import (
 )
 from protocols.run_settings import parse as parse_run_settings
 from protocols.schema import ConfigError, Section, read_section
+from simulator.battery import BatteryConfig
 from simulator.sensors import SensorConfig
 from simulator.vehicle import VehicleParams
 
 OMEGA_TRIM_NOMINAL = math.sqrt(4.5 * 9.81 / 1.5)
 
-#: The columns of ``simulator.csv`` (and of the raw rows of ``simulator.bin`` while it runs), in order.
+#: The columns of ``simulator.parquet/`` (``protocols/columnlog.py``), in order.
 LOG_COLUMNS = (
     ["t_s", "phase", "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "qw", "qx", "qy", "qz",
      "p_rad_s", "q_rad_s", "r_rad_s", "roll_rad", "pitch_rad", "yaw_rad", "rotor0_rad_s", "rotor1_rad_s",
      "rotor2_rad_s", "cmd0_rad_s", "cmd1_rad_s", "cmd2_rad_s", "tilt1_rad", "tilt2_rad", "saturated",
-     "tilt_acos_r33"]
+     "tilt_acos_r33", "battery_v", "battery_a", "battery_charge"]
 )
 
 
@@ -97,6 +98,7 @@ class SimConfig:
     stale_timeout_s: float = 0.2
     stale_action: str = "zero"  # or "hold"
     link: LinkFaultConfig = field(default_factory=LinkFaultConfig)
+    battery: BatteryConfig = field(default_factory=BatteryConfig)
     lockstep_timeout_s: float = 0.05
     max_angle_rad: float = 1e4
     source: str = "<defaults>"
@@ -115,17 +117,22 @@ class SimConfig:
         return RunSettings(rate_hz=self.sensor_rate_hz, kinematics=self.kinematics, home=home, ground=self.ground)
 
 
-def check_rates(physics_rate_hz: float, sensor_rate_hz: float, gps_rate_hz: float, source: str = "") -> None:
-    """The physics rate must be a whole multiple of the sensor rate, and the sensor rate of the GPS rate."""
+def check_rates(physics_rate_hz: float, sensor_rate_hz: float, gps_rate_hz: float, source: str = "",
+                battery_rate_hz: float | None = None) -> None:
+    """The physics rate must be a whole multiple of the sensor rate, and the sensor rate of the GPS rate and of
+    the battery's (BATTERY_STATUS rides in the datagram of a sensor step)."""
     ratio = physics_rate_hz / sensor_rate_hz
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
         raise ConfigError(source, "simulator.physics_rate_hz", physics_rate_hz,
                           f"a whole multiple of sensor_rate_hz = {sensor_rate_hz:g} (for example "
                           f"{sensor_rate_hz:g} or {2 * sensor_rate_hz:g})")
-    gr = sensor_rate_hz / gps_rate_hz
-    if abs(gr - round(gr)) > 1e-9 or round(gr) < 1:
-        raise ConfigError(source, "simulator.sensors.gps_rate_hz", gps_rate_hz,
-                          f"a whole divisor of sensor_rate_hz = {sensor_rate_hz:g} (for example 10)")
+    for key, rate in (("sensors.gps_rate_hz", gps_rate_hz), ("battery.rate_hz", battery_rate_hz)):
+        if rate is None:
+            continue
+        r = sensor_rate_hz / rate
+        if abs(r - round(r)) > 1e-9 or round(r) < 1:
+            raise ConfigError(source, f"simulator.{key}", rate,
+                              f"a whole divisor of sensor_rate_hz = {sensor_rate_hz:g} (for example 10)")
 
 
 def parse(data: dict | None, source: str) -> SimConfig:
@@ -203,10 +210,28 @@ def parse(data: dict | None, source: str) -> SimConfig:
     c.stale_action = rt.choice("stale_action", c.stale_action, ("zero", "hold"))
     rt.finish()
     c.link = parse_link(s.sub("link"))
+    c.battery = parse_battery(s.sub("battery"))
     c.lockstep_timeout_s = s.number("lockstep_timeout_s", c.lockstep_timeout_s, 0.001, 10.0)
     s.finish()
-    check_rates(c.physics_rate_hz, c.sensor_rate_hz, c.sensors.gps_rate_hz, source)
+    check_rates(c.physics_rate_hz, c.sensor_rate_hz, c.sensors.gps_rate_hz, source, c.battery.rate_hz)
     return c
+
+
+def parse_battery(t: Section) -> BatteryConfig:
+    """The ``[simulator.battery]`` table (``simulator/battery.py``); every key optional, a bad one refused with
+    what is accepted."""
+    b = BatteryConfig()
+    b.cells = t.number("cells", b.cells, 1, 30, integer=True)  # 30 x 4.2 V still fits BATTERY_STATUS's two cells
+    b.capacity_ah = t.number("capacity_ah", b.capacity_ah, 0.0, 1e5, lo_open=True)
+    b.resistance_ohm = t.number("resistance_ohm", b.resistance_ohm, 0.0, 100.0)
+    b.initial_charge = t.number("initial_charge", b.initial_charge, 0.0, 1.0, lo_open=True)
+    b.rate_hz = t.number("rate_hz", b.rate_hz, 0.0, 1000.0, lo_open=True)
+    b.rotor_area_m2 = t.number("rotor_area_m2", b.rotor_area_m2, 1e-4, 100.0)  # from a 1 cm^2 disc
+    b.figure_of_merit = t.number("figure_of_merit", b.figure_of_merit, 0.1, 1.0)  # 0.1: a very poor rotor
+    b.drive_efficiency = t.number("drive_efficiency", b.drive_efficiency, 0.1, 1.0)
+    b.avionics_w = t.number("avionics_w", b.avionics_w, 0.0, 1e5)
+    t.finish()
+    return b
 
 
 def parse_link(t: Section) -> LinkFaultConfig:
@@ -259,4 +284,4 @@ def set_sensor_rate(c: SimConfig, rate_hz: float) -> None:
     if c.physics_rate_hz == c.sensor_rate_hz or c.physics_rate_hz < rate_hz:
         c.physics_rate_hz = rate_hz
     c.sensor_rate_hz = rate_hz
-    check_rates(c.physics_rate_hz, c.sensor_rate_hz, c.sensors.gps_rate_hz, c.source)
+    check_rates(c.physics_rate_hz, c.sensor_rate_hz, c.sensors.gps_rate_hz, c.source, c.battery.rate_hz)

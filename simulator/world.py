@@ -1,5 +1,6 @@
-"""The simulator's world, apart from its link and its clocks: one vehicle's state, the sensors that see it, the
-phases of a run (hold, flight), the disturbance, the ground, and the checks that end a run that diverged.
+"""The simulator's world, apart from its link and its clocks: one vehicle's state, the sensors that see it, its
+battery, the phases of a run (hold, flight), the disturbance, the ground, and the checks that end a run that
+diverged.
 
 The process shell (``simulator/app.py``) owns the link and both clocks: it asks the world for the readings of
 step k (:meth:`World.readings`), hands it the command that answers them (:meth:`World.command`), and steps it
@@ -20,10 +21,11 @@ from protocols.columnlog import ColumnLog
 from protocols.frames import euler_paper_to_ned, euler_to_quat, quat_paper_to_ned, vec_paper_to_ned
 from protocols.kinds import ExitCode, Kinematics
 from simulator import config as simconfig
+from simulator.battery import Battery, BatteryState, air_density
 from simulator.config import LOG_COLUMNS
 from simulator.integrate import advance
-from simulator.sensors import SensorSuite, truth_euler_paper
-from simulator.vehicle import EULER, POS, QUAT, RATES, ROTOR, VEL, initial_state
+from simulator.sensors import SensorSuite, isa, truth_euler_paper
+from simulator.vehicle import EULER, POS, QUAT, RATES, ROTOR, VEL, initial_state, rotor_speeds
 
 
 class StopRun(Exception):
@@ -48,7 +50,8 @@ class Truth(NamedTuple):
 
 class Readings(NamedTuple):
     """What the sensors read at step k (body FRD, NED), what the GPS reads every ``gps_div`` steps
-    ((lat, lon, alt, velocity NED) or None), and the truth (None without ``truth``)."""
+    ((lat, lon, alt, velocity NED) or None), the truth (None without ``truth``), and the battery every
+    ``battery_div`` steps (or None)."""
 
     t_us: int
     acc: tuple
@@ -59,6 +62,7 @@ class Readings(NamedTuple):
     temperature_c: float
     gps: tuple | None
     truth: Truth | None
+    battery: BatteryState | None
 
 
 class World:
@@ -74,6 +78,11 @@ class World:
         self.dt_us = int(round(1e6 / cfg.sensor_rate_hz))
         self.sensors = SensorSuite(cfg.sensors, cfg.sensor_rate_hz, seed)
         self.gps_div = int(round(cfg.sensor_rate_hz / cfg.sensors.gps_rate_hz))
+        self.battery_div = int(round(cfg.sensor_rate_hz / cfg.battery.rate_hz))
+        pressure, temperature = isa(cfg.sensors.home_alt_amsl_m + cfg.start_altitude_m)
+        self.battery = Battery(cfg.battery, air_density(pressure, temperature), self.vp.alpha)
+        self._omega = np.zeros(3)  # the rotor speeds the power is drawn at (reused, no allocation per step)
+        self._cut_off = False
         self.log = log
         self.say = say
         self._paper = self.vp.kinematics == Kinematics.PAPER
@@ -101,6 +110,7 @@ class World:
     def _warm_up(self) -> None:
         """Load the compiled kernels now, not on the first step (real time would see a 0.5 s gap)."""
         advance(0.0, self.x.copy(), self.u.copy(), self.p, self.dt, self.cfg.substeps)
+        rotor_speeds(self.x, self.u, self.p, self._omega)  # the battery's, called on its own
         SensorSuite(self.cfg.sensors, self.cfg.sensor_rate_hz, 0).imu(self.x, self.u, self.p, False)
 
     def run_time_s(self) -> float:
@@ -137,7 +147,8 @@ class World:
                 q = quat_paper_to_ned(*xl[QUAT:QUAT + 4])
             eul = euler_paper_to_ned(*xl[EULER:EULER + 3]) if self._paper else None
             truth = Truth(q, rates, lat, lon, alt, vel_ned, eul)
-        return Readings(k * self.dt_us, acc, gyro, mag, s[9], s[10], s[11], gps, truth)
+        battery = self.battery.state() if k % self.battery_div == 0 else None
+        return Readings(k * self.dt_us, acc, gyro, mag, s[9], s[10], s[11], gps, truth, battery)
 
     def command(self, c) -> None:
         """Take the channels of a HIL_ACTUATOR_CONTROLS (already checked finite) as the command in force."""
@@ -147,6 +158,8 @@ class World:
         u[2] = ch.fan_command(c[ch.FAN_CHANNELS[2]])
         u[3] = c[ch.TILT_CHANNELS[0]] * ch.TILT_SCALE_RAD
         u[4] = c[ch.TILT_CHANNELS[1]] * ch.TILT_SCALE_RAD
+        if self.battery.empty:  # the pack has cut off: nothing reaches the rotors
+            u[0:3] = 0.0
 
     def cut_thrust(self) -> None:
         """The stale action 'zero': no thrust until a command comes again."""
@@ -164,9 +177,14 @@ class World:
         if self.phase != ch.PHASE_FLIGHT:
             return
         if not self._disturbed and self.run_time_s() >= self.cfg.disturbance_start_s:
-            self.u[5:8] = self.cfg.disturbance_rad_s
+            self.u[5:8] = 0.0 if self.battery.empty else self.cfg.disturbance_rad_s
             self._disturbed = True
+        self._draw_battery()
         x = advance(self.k * self.dt, self.x, self.u, self.p, self.dt, self.cfg.substeps)
+        if self._cut_off:  # emptied on this step: a command held from now on is held at zero
+            self._cut_off = False
+            self.u[0:3] = 0.0
+            self.u[5:8] = 0.0
         self.resting = self.cfg.ground and x[POS + 2] < 0.0
         if self.resting:
             # resting on the ground: no sinking, no sliding, and (on its legs) no turning
@@ -177,6 +195,20 @@ class World:
         self.x = x
         self.flight_k += 1
         self._check(x)
+
+    def _draw_battery(self) -> None:
+        """The pack delivers the rotors' power over this step (``simulator/battery.py``). The step that empties
+        it still flies with its command; from the next one on the rotors get nothing (zero commands, no
+        disturbance on them either), so that the log's commands are always what the physics used."""
+        b = self.battery
+        if b.empty:
+            return
+        w, om = self._omega, self.vp.omega_max_rad_s
+        rotor_speeds(self.x, self.u, self.p, w)  # what the thrust of this step is made from
+        omega = (min(max(w[0], 0.0), om), min(max(w[1], 0.0), om), min(max(w[2], 0.0), om))
+        if b.draw(b.power_w(omega), self.dt, self.run_time_s()):
+            self.say(f"battery empty at t={self.run_time_s():.3f} s: the pack cuts off, the rotors stop")
+            self._cut_off = True
 
     def _check(self, x) -> None:
         """End a run whose state is no longer finite, or (paper's kinematics) whose angles ran away."""
@@ -217,11 +249,12 @@ class World:
 
     # --- the log --------------------------------------------------------------------------------------------
     def snapshot(self) -> tuple | None:
-        """What the log row of this step needs: (t_s, phase, x_k, u_k); written after the next send."""
+        """What the log row of this step needs: (t_s, phase, x_k, u_k, battery_k); written after the next send."""
         if self.log is None:
             return None
         t_s = -(self._hold_steps_total() - self.hold_k) * self.dt if self.phase == ch.PHASE_HOLD else self.run_time_s()
-        return (t_s, self.phase, self.x, self.u.copy())
+        b = self.battery
+        return (t_s, self.phase, self.x, self.u.copy(), (b.voltage_v, b.current_a, b.charge))
 
     def log_row(self, snap: tuple | None = None) -> None:
         """One row: the state x_k at t_k and the command u_k applied over [t_k, t_k+1]."""
@@ -229,7 +262,7 @@ class World:
             return
         if snap is None:
             snap = self.snapshot()
-        t_s, phase, x, u = snap
+        t_s, phase, x, u, battery = snap
         r = self.log.row
         r[0] = t_s
         r[1] = phase
@@ -249,6 +282,7 @@ class World:
         else:
             qx, qy = x[QUAT + 1], x[QUAT + 2]
             r[27] = math.acos(max(-1.0, min(1.0, 1 - 2 * (qx * qx + qy * qy))))
+        r[28], r[29], r[30] = battery
         self.log.write()
 
     def progress(self) -> str:

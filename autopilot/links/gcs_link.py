@@ -29,12 +29,14 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot.battery import describe
 from autopilot.links import gcs_streams as gs
 from autopilot.links.gcs_commands import Commands
 from autopilot.links.gcs_params import ParamProtocol
 from autopilot.links.gcs_rates import StreamRates
 from autopilot.links.gcs_setpoints import Setpoints
 from protocols.addresses import AUTOPILOT_COMPONENT_ID
+from protocols.kinds import BatteryLevel
 from protocols.mavlink_link import UDP_MAX, MavlinkLink, TlogWriter
 
 M = mavlink
@@ -56,6 +58,9 @@ COMMAND_TIMEOUT_S = 3.0
 TEXT_MIN_GAP_S = 0.5  # the same refusal text at most this often
 
 TIMED_OUT = f"not applied within {COMMAND_TIMEOUT_S:g} s (is the control loop running?)"
+#: STATUSTEXT severity of a change to each battery level (none for unknown)
+BATTERY_SEVERITY = {BatteryLevel.OK: M.MAV_SEVERITY_NOTICE, BatteryLevel.LOW: M.MAV_SEVERITY_WARNING,
+                    BatteryLevel.CRITICAL: M.MAV_SEVERITY_CRITICAL, BatteryLevel.EMPTY: M.MAV_SEVERITY_EMERGENCY}
 
 
 @dataclass
@@ -325,14 +330,14 @@ class GcsLink:
 
     # --- state changes as STATUSTEXT --------------------------------------------------------------
     def _state_now(self) -> tuple:
-        return self.core.state()  # every tick: the three things watched, not the whole status
+        return self.core.state()  # every tick: the four things watched, not the whole status
 
     def _watch_state(self) -> None:
         now = self._state_now()
         if now == self._seen:
             return
-        armed, fs, phase = now
-        was_armed, was_fs, was_phase = self._seen
+        armed, fs, phase, battery = now
+        was_armed, was_fs, was_phase, was_battery = self._seen
         self._seen = now
         if armed != was_armed:
             self.text(M.MAV_SEVERITY_INFO, "armed" if armed else "disarmed")
@@ -346,6 +351,8 @@ class GcsLink:
             from protocols.channels import PHASE_NAMES
 
             self.text(M.MAV_SEVERITY_INFO, f"simulator phase: {PHASE_NAMES.get(phase, phase)}")
+        if battery != was_battery and battery in BATTERY_SEVERITY:  # with the numbers of the report that changed it
+            self.text(BATTERY_SEVERITY[battery], describe(self.core.status().battery))
 
     # --- small protocol courtesies ---------------------------------------------------------------
     def _on_timesync(self, m) -> None:

@@ -25,6 +25,7 @@ M = mavlink
 STREAMS: dict[int, Any] = {
     M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
     M.MAVLINK_MSG_ID_SYS_STATUS: "TEL_STATUS_HZ",
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: "TEL_STATUS_HZ",  # once the pack has reported
     M.MAVLINK_MSG_ID_ATTITUDE: "TEL_RATE_HZ",
     M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: "TEL_RATE_HZ",
     M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 0.1,
@@ -131,6 +132,8 @@ class StreamRates:
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
             return gs.sys_status(self.core.status(), self.loop, self.link.stats)
         rec = self.core.latest
+        if mid == M.MAVLINK_MSG_ID_BATTERY_STATUS:
+            return gs.battery_status(rec.battery)
         if mid == M.MAVLINK_MSG_ID_ATTITUDE:
             return gs.attitude(rec, t_ms)
         if mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:

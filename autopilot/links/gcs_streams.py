@@ -13,15 +13,17 @@ from importlib import metadata
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot.battery import GROUNDING
 from protocols import channels as ch
+from protocols import hil
 from protocols.frames import euler_to_quat
-from protocols.kinds import CONTROLLER_KINDS, ESTIMATOR_MODES, ControllerKind, EstimatorMode
+from protocols.kinds import CONTROLLER_KINDS, ESTIMATOR_MODES, BatteryLevel, ControllerKind, EstimatorMode
 
 M = mavlink
 
 # --- identity ---------------------------------------------------------------------------------------
-MAV_TYPE = M.MAV_TYPE_TRICOPTER  # three fans
-MAV_AUTOPILOT = M.MAV_AUTOPILOT_GENERIC
+MAV_TYPE = hil.AUTOPILOT_MAV_TYPE  # three fans; the same on both links
+MAV_AUTOPILOT = hil.AUTOPILOT_MAV_AUTOPILOT
 #: Every parameter travels as MAV_PARAM_TYPE_REAL32, the integer ones as whole floats (a float32 holds every
 #: integer up to 2**24 exactly): the one encoding every client decodes alike, whatever autopilot it takes
 #: the vehicle for. PARAM_ENCODE_C_CAST stays declared: for a float it is the same bytes as bytewise, and
@@ -146,16 +148,40 @@ _CONTROL = (S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | S.MAV_SYS_STATUS_SENS
 _PRESENT = (_SENSORS | S.MAV_SYS_STATUS_SENSOR_GPS | _CONTROL | S.MAV_SYS_STATUS_AHRS
             | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
             | S.MAV_SYS_STATUS_PREARM_CHECK)
+_BATTERY = S.MAV_SYS_STATUS_SENSOR_BATTERY
+#: BATTERY_STATUS.charge_state of each battery level: the autopilot's judgement (BAT_LOW_THR, BAT_CRIT_THR)
+CHARGE_STATE = {BatteryLevel.UNKNOWN: M.MAV_BATTERY_CHARGE_STATE_UNDEFINED,
+                BatteryLevel.OK: M.MAV_BATTERY_CHARGE_STATE_OK, BatteryLevel.LOW: M.MAV_BATTERY_CHARGE_STATE_LOW,
+                BatteryLevel.CRITICAL: M.MAV_BATTERY_CHARGE_STATE_CRITICAL,
+                BatteryLevel.EMPTY: M.MAV_BATTERY_CHARGE_STATE_FAILED}
+
+
+def battery_fields(bat) -> tuple[int, int, int]:
+    """SYS_STATUS's ``voltage_battery`` (mV), ``current_battery`` (cA) and ``battery_remaining`` (%) of a
+    :class:`~autopilot.battery.BatteryRecord`; "not sent" (65535, -1, -1) where it says nothing."""
+    v, a, r = bat.battery_v, bat.battery_a, bat.battery_remaining
+    mv = 65535 if v is None or not math.isfinite(v) else max(0, min(65534, int(round(v * 1000.0))))
+    ca = -1 if a is None or not math.isfinite(a) else max(0, min(32767, int(round(a * 100.0))))
+    pct = -1 if r is None or not math.isfinite(r) else max(0, min(100, int(round(r * 100.0))))
+    return mv, ca, pct
 
 
 def sys_status(st, loop, link_stats) -> object:
-    """Sensors/controls present-enabled-healthy, loop load, and the counters a GCS shows as link quality.
+    """Sensors/controls present-enabled-healthy, loop load, the battery, and the counters a GCS shows as link
+    quality.
 
-    ``errors_comm``/``drop_rate_comm``: frames refused on this GCS link (bad CRC, malformed, unsigned, ...);
-    ``errors_count1``: late control-loop samples; ``errors_count2``: failsafe trips; ``errors_count3``:
-    frames refused on the simulator link. All saturate at 65535.
+    The battery (voltage mV, current cA, remaining %) is the last BATTERY_STATUS of the pack, "not sent"
+    (65535, -1, -1) before the first; its sensor bit is present and enabled once the pack has reported, and
+    healthy while it is not critical. ``errors_comm``/``drop_rate_comm``: frames refused on this GCS link
+    (bad CRC, malformed, unsigned, ...); ``errors_count1``: late control-loop samples; ``errors_count2``:
+    failsafe trips; ``errors_count3``: frames refused on the simulator link. All saturate at 65535.
     """
+    bat = st.battery
+    reported = bat.battery_v is not None
+    present = _PRESENT | (_BATTERY if reported else 0)
     enabled = _SENSORS | S.MAV_SYS_STATUS_SENSOR_GPS | S.MAV_SYS_STATUS_AHRS | S.MAV_SYS_STATUS_PREARM_CHECK
+    if reported:
+        enabled |= _BATTERY
     if st.armed:
         enabled |= _CONTROL
         if st.height_hold:
@@ -178,6 +204,8 @@ def sys_status(st, loop, link_stats) -> object:
         health |= S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     if st.prearm_failure is None:
         health |= S.MAV_SYS_STATUS_PREARM_CHECK
+    if reported and bat.battery_level not in GROUNDING:
+        health |= _BATTERY
     snap = loop.stats.snapshot() if loop is not None else {}
     period_us = 1e6 / st.rate_hz
     load = u16(min(1000.0, 1000.0 * snap.get("compute_mean_us", 0.0) / period_us))
@@ -185,9 +213,22 @@ def sys_status(st, loop, link_stats) -> object:
     bad = link_stats.dropped + link_stats.extra.get("rate_limited", 0)
     drop = u16(10000.0 * bad / (good + bad)) if good + bad else 0
     sim_dropped = loop.link.stats.dropped if loop is not None and hasattr(loop, "link") else 0
+    mv, ca, pct = battery_fields(bat)
     return M.MAVLink_sys_status_message(
-        _PRESENT, enabled, health, load, 65535, -1, -1, min(drop, 10000), u16(bad),
+        present, enabled, health, load, mv, ca, pct, min(drop, 10000), u16(bad),
         u16(snap.get("late_samples", 0)), u16(st.failsafe_trips), u16(sim_dropped), 0)
+
+
+def battery_status(rec):
+    """BATTERY_STATUS of the pack as the autopilot has it (a :class:`~autopilot.battery.BatteryRecord`): the
+    values of its last report, and the autopilot's own judgement in ``charge_state`` (low, critical under
+    BAT_LOW_THR, BAT_CRIT_THR). None before the pack has reported (nothing to send)."""
+    if rec.battery_v is None:
+        return None
+    wh = rec.battery_used_wh
+    return hil.battery_status(rec.battery_v, rec.battery_a, rec.battery_used_ah, None if wh is None else wh * 3600.0,
+                              rec.battery_remaining, hil.ClampCounter(), empty=rec.battery_level == BatteryLevel.EMPTY,
+                              charge_state=CHARGE_STATE[rec.battery_level])
 
 
 def attitude(rec, t_boot_ms: int):

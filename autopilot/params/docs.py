@@ -73,7 +73,8 @@ while disarmed (the estimator restarts with them).
 **Before arming** these checks must pass, in this order (the first that fails is the refusal's reason,
 also in the status as `prearm_failure`): sensor samples have arrived and have not timed out
 (`FS_SENS_TO`); with the real estimator (`EST_MODE = 0`) a GPS fix has come and the estimator is
-aligned; with the truth estimator the simulator sends ground truth. The scenario's `arm` says when
+aligned; with the truth estimator the simulator sends ground truth; the battery is not at its critical
+level (`BAT_CRIT_THR`) nor empty. The scenario's `arm` says when
 arming is tried: at release (`"release"`), as soon as the checks pass (`"auto"`, `COM_AUTO_ARM = 1`,
 tried every 100 samples), or only on an operator's arm (`"manual"`). An operator's disarm, and an
 automatic one after landing, hold until the next arm command.
@@ -98,6 +99,21 @@ reference descends at `NAV_LAND_SPEED` with the attitude level; when the detecto
 `NAV_TKO_HGT`) needs an armed vehicle on the ground: arming on the ground idles the rotors until the
 takeoff, which climbs at `NAV_TKO_SPEED` to H and then holds. A height setpoint during a takeoff or a
 landing ends it and holds that height; on the ground a height setpoint is refused (take off first).
+
+## The battery
+
+The simulator's pack reports itself in BATTERY_STATUS (10 Hz; `docs/simulator.md`); the autopilot takes
+the remaining charge as the pack gives it (a whole percent) and judges it (`autopilot/battery.py`):
+**low** at or below `BAT_LOW_THR` (a warning: the console, and a STATUSTEXT of severity warning on the
+MAVLink link), **critical** at or below `BAT_CRIT_THR` (severity critical), **empty** when the pack says it
+has cut off (severity emergency; its rotors have stopped). With `BAT_CRIT_ACT = 1` the critical level
+lands the vehicle where it is: the land command above, with source `battery` in the command log, on the
+first report at the critical level that finds the vehicle armed and holding or taking off. Like any
+landing it needs the height hold; without it the landing is refused, with the reason in the command log,
+and the vehicle only warns (as with `BAT_CRIT_ACT = 0`). It is asked for once: an operator may fly on (a
+height setpoint ends the landing), and the vehicle does not land by itself again until the level has been
+left and entered again. Arming is refused at the critical level and empty. `BAT_CRIT_THR` may not be above
+`BAT_LOW_THR` (a set that would make it so is refused); 0 turns a level off.
 """
 
 

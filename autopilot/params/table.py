@@ -21,6 +21,7 @@ GROUPS: dict[str, str] = {
     "COM_": "commander: arming and modes",
     "LND_": "land detector (not in the paper)",
     "NAV_": "takeoff and landing (not in the paper)",
+    "BAT_": "battery: the low-battery warning and failsafe (not in the paper)",
 }
 
 NAME_MAX_LEN = 16
@@ -208,6 +209,14 @@ PARAMS: tuple[ParamDef, ...] = (
              "Height above home of a takeoff that names none (MAV_CMD_NAV_TAKEOFF with a NaN altitude)"),
     ParamDef("NAV_CUT_TIME", "float", 0.5, 0.0, 10.0, "s",
              "Time over which a landing cuts the rotors once ground contact is detected"),
+    # --- battery ---
+    ParamDef("BAT_LOW_THR", "float", 0.15, 0.0, 0.5, "",
+             "Low battery: a warning at or below this fraction of the capacity remaining (0.15 = 15 %; 0 = never)"),
+    ParamDef("BAT_CRIT_THR", "float", 0.07, 0.0, 0.5, "",
+             "Critical battery: the critical action at or below this fraction remaining (<= BAT_LOW_THR; 0 = never)"),
+    ParamDef("BAT_CRIT_ACT", "int", 1, 0, 1, "",
+             "Critical battery action: 0 = warn only, 1 = land where the vehicle is (needs HGT_HOLD_EN = 1); "
+             "arming is refused at the critical level either way"),
 )
 
 #: Hover trim implied by the default belief, sqrt(m g / (3 alpha)); CTL_TRIM* defaults are its printed value.

@@ -2,7 +2,7 @@
 this process) against a real `vtav sitl` in real time: discovery, identity, attitude at the default and at
 a requested rate, every parameter read and compared with `vtav gcs param list --json`, a float and an
 integer parameter set and read back, refusals reported with their PARAM_ERROR code (no resends, no time-out),
-arming and disarming, PING answered, and the traffic recorded in gcs.tlog as MAVSDK saw it.
+arming and disarming, the battery, PING answered, and the traffic recorded in gcs.tlog as MAVSDK saw it.
 
 MAVSDK decodes integer parameters bytewise for any autopilot but ArduPilot; the vehicle sends every
 parameter as REAL32 (docs/protocol.md), so integer parameters are read with ``get_param_float`` and set
@@ -113,6 +113,20 @@ def test_attitude_at_the_default_rate_and_at_a_requested_one(vehicle):
         assert 75 <= len(count(1.0)) <= 125
     finally:
         tel.set_rate_attitude_euler(50.0)
+
+
+def test_battery_telemetry(vehicle):
+    """MAVSDK's battery from BATTERY_STATUS: the voltage the sum of the cells (not SYS_STATUS's 65.5 V of "not
+    sent"), the current of a hover, the remaining charge in percent."""
+    tel = vehicle.plugin("telemetry", "Telemetry")
+    deadline = time.monotonic() + 5.0  # BATTERY_STATUS comes at TEL_STATUS_HZ (2 Hz)
+    while not ((b := tel.battery()).voltage_v > 0.0) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert 40.0 < b.voltage_v <= 50.4, b  # the default pack: 12 cells, 4.2 V each when full
+    assert 0.0 <= b.remaining_percent <= 100.0 and b.remaining_percent > 90.0, b  # minutes into two hours
+    assert 10.0 < b.current_battery_a < 40.0 and b.capacity_consumed_ah >= 0.0, b  # hovering: about 24 A
+    z = vehicle.sitl.telemetry(1)[0]  # the same pack over zenoh
+    assert b.voltage_v == pytest.approx(z["battery_v"], abs=0.5) and z["battery_level"] == "ok"
 
 
 def test_every_parameter_reads_as_the_zenoh_ground_station_lists_it(vehicle):

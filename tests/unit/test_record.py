@@ -7,6 +7,7 @@ import math
 
 import pytest
 
+from autopilot.battery import UNKNOWN, BatteryRecord
 from autopilot.commander import AUTO_ARM_EVERY, Commander
 from autopilot.commands import CommandError
 from autopilot.control.holds import V_Z_MAX, HeightHold, VelocityHold
@@ -14,6 +15,7 @@ from autopilot.failsafe import Failsafe
 from autopilot.flightlog import COLUMNS, fill_row
 from autopilot.record import StepRecord
 from protocols import channels as ch
+from protocols.kinds import BatteryLevel
 
 pytestmark = pytest.mark.unit
 
@@ -25,13 +27,16 @@ COLUMN_OF = {"t_s": "t_s", "time_usec": "time_usec", "phase": "phase", "roll": "
              "y_a_pitch": "ya_pitch", "k_roll": "k_roll", "k_pitch": "k_pitch", "v_roll": "v_roll",
              "v_pitch": "v_pitch", "v_z": "v_z", "compute_us": "compute_us", "height_m": "height_m",
              "ref_height_m": "ref_height_m", "landed_state": "landed_state"}
+# the columns of the battery's fields (the record's ``battery``, a BatteryRecord)
+BATTERY_COLUMN_OF = {"battery_v": "battery_v", "battery_a": "battery_a", "battery_remaining": "battery_remaining"}
 
 
 def record(**over) -> StepRecord:
     base = {f: float(i + 1) for i, f in enumerate(StepRecord._fields)}
     base.update(armed=True, failsafe=False, controller="pid", estimator="imu", aligned=True, k_bound_active=True,
                 attitude_ned=(0.1, 0.2, 0.3), rates_frd=(0.0, 0.0, 0.0), quaternion_ned=(1.0, 0.0, 0.0, 0.0),
-                cmd=(5.0, 6.0, 7.0), ref_height_m=2.5, landed_state=2, flight_mode="land")
+                cmd=(5.0, 6.0, 7.0), ref_height_m=2.5, landed_state=2, flight_mode="land",
+                battery=BatteryRecord(44.1, 25.2, 1.5, 66.0, 0.42, BatteryLevel.LOW))
     base.update(over)
     return StepRecord(**base)
 
@@ -47,17 +52,21 @@ def test_the_log_row_takes_each_field_to_its_column():
     assert row[idx["k_bound_active"]] == 1.0
     assert [row[idx[f"cmd{i}_rad_s"]] for i in range(3)] == [5.0, 6.0, 7.0]
     assert row[idx["flight_mode"]] == 2.0  # FlightMode's order: hold, takeoff, land, idle
+    for field, col in BATTERY_COLUMN_OF.items():
+        assert row[idx[col]] == getattr(rec.battery, field), (field, col)
+    assert row[idx["battery_level"]] == 2.0  # BatteryLevel's order: unknown, ok, low, critical, empty
     assert not any(math.isnan(x) for x in row)  # every column written
 
 
 def test_what_does_not_apply_is_nan_in_the_log():
     row = [0.0] * len(COLUMNS)
     fill_row(row, record(k_roll=None, k_pitch=None, y_a_roll=None, y_a_pitch=None, truth_roll=None,
-                         truth_pitch=None, est_err=None, ref_height_m=None))
+                         truth_pitch=None, est_err=None, ref_height_m=None, battery=UNKNOWN))
     idx = {c: i for i, c in enumerate(COLUMNS)}
     for col in ("k_roll", "k_pitch", "ya_roll", "ya_pitch", "truth_roll_rad", "truth_pitch_rad", "est_err_rad",
-                "ref_height_m"):
+                "ref_height_m", "battery_v", "battery_a", "battery_remaining"):
         assert math.isnan(row[idx[col]]), col
+    assert row[idx["battery_level"]] == 0.0  # unknown: no report yet
 
 
 def test_the_record_is_frozen():
