@@ -33,6 +33,7 @@ bench: $(STAMP)
 	$(PY) -m bench.lockstep
 	$(PY) -m bench.telemetry_jitter
 	$(PY) -m bench.param_binding
+	$(PY) -m bench.zenoh_roundtrip
 	$(PY) -m bench.column_logs
 
 docs: $(STAMP)

@@ -37,7 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--params-file", default=None, help="persist parameters here (JSON, written atomically)")
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="set a parameter")
     ap.add_argument("--log-dir", default=None,
-                    help="write autopilot.csv, autopilot.tlog (simulator link), gcs.tlog (GCS link) and "
+                    help="write autopilot.parquet/, autopilot.tlog (simulator link), gcs.tlog (GCS link) and "
                          "autopilot.json here")
     ap.add_argument("--vehicle-id", default=None, help="zenoh vehicle id (default v<instance>)")
     ap.add_argument("--zenoh", default=None, metavar="ENDPOINT",
@@ -46,6 +46,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help="connect to a zenoh router (or peer); then listen only where --zenoh says")
     ap.add_argument("--zenoh-required", action="store_true",
                     help="exit (code 2) when the zenoh interface cannot start, instead of flying without it")
+    ap.add_argument("--zenoh-secrets", default=None, metavar="DIR",
+                    help="secure zenoh: TLS with client certificates, user/password and access control by role, "
+                         "with the secrets in DIR (made by `vtav sitl --secure`); the listener is then "
+                         "tls/127.0.0.1:7447+instance by default (docs/security.md)")
+    ap.add_argument("--insecure", action="store_true",
+                    help="accept a zenoh endpoint that is not loopback without --zenoh-secrets (anyone who "
+                         "reaches it commands the vehicle)")
     ap.add_argument("--gcs-link", default=None,
                     help="MAVLink GCS link (default udpout:127.0.0.1:14550+instance); 'off' disables")
     ap.add_argument("--signing-key", default=None, help="file with a 32-byte key: sign and require signing")
@@ -205,14 +212,78 @@ def check_rate(core: Autopilot, rate_hz: float):
     return None
 
 
+def zenoh_plan(args, inst) -> tuple[str | None, dict | None, str]:
+    """The zenoh listen endpoint, security sections and session mode the options ask for, or SystemExit 2 with
+    the reason: a secure interface whose secrets cannot be used is refused, never started plain, and a plain
+    one that is not loopback is refused unless --insecure says so. A secure vehicle connected to a router is
+    the router's client (a router does not pass a peer's traffic on to the ground stations' peers) and
+    listens nowhere: the router's rules are then the ones that judge the ground stations."""
+    from protocols import zenoh_session as zs
+
+    def refuse(text: str):
+        print(f"vtav autopilot: {text}", file=sys.stderr)
+        raise SystemExit(2)
+
+    secure = args.zenoh_secrets is not None
+    listen = args.zenoh or (None if args.zenoh_connect else inst.zenoh_listen(tls=secure))
+    try:
+        wide = zs.not_loopback(listen, args.zenoh_connect)
+    except zs.EndpointError as e:
+        refuse(str(e))
+    if not secure:
+        if wide and not args.insecure:
+            refuse(f"zenoh endpoint {', '.join(wide)} is not loopback: anyone who reaches it could arm the vehicle "
+                   "and change its gains. Secure it with --zenoh-secrets DIR (TLS, authentication and access "
+                   "control; `vtav sitl --secure` makes the secrets; docs/security.md), or give --insecure to "
+                   "accept an open interface")
+        return listen, None, "peer"
+    if args.zenoh_connect and args.zenoh:
+        refuse("a secure vehicle either listens for ground stations (--zenoh) or connects to a router "
+               "(--zenoh-connect, whose rules judge them), not both")
+    from protocols.zenoh_security import SecretsError, load_vehicle, vehicle_security
+
+    try:
+        security = vehicle_security(load_vehicle(args.zenoh_secrets))
+        zs.config_dict(listen=listen, connect=args.zenoh_connect, security=security)  # a plain endpoint: refused
+    except (SecretsError, zs.EndpointError) as e:
+        refuse(f"secure zenoh (--zenoh-secrets): {e}")
+    return listen, security, "client" if args.zenoh_connect else "peer"
+
+
+def gcs_link_warning(url: str, signed: bool) -> str | None:
+    """A warning for a MAVLink GCS link that leaves the machine unsigned, or None."""
+    import ipaddress
+
+    from protocols.mavlink_link import parse_connection
+
+    try:
+        kind, host, _port = parse_connection(url)
+    except ValueError:
+        return None  # the link itself says what is wrong with it
+    try:
+        local = host == "localhost" or ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        local = False  # a name: it may resolve to any interface
+    if local or signed:
+        return None
+    where = f"listens on {host}" if kind == "udpin" else f"sends to {host}"
+    return (f"the MAVLink GCS link {where}, beyond this machine, unsigned: anyone on that network can command "
+            "the vehicle; give --signing-key FILE (MAVLink 2 signing, docs/protocol.md)")
+
+
 def start_interfaces(args, inst, core, loop, say, key) -> list:
     """Zenoh node and MAVLink GCS link, each on its own thread; both optional. With --zenoh-required a zenoh
-    interface that cannot start ends the process (SystemExit 2, the reason on stderr) before the loop runs."""
+    interface that cannot start ends the process (SystemExit 2, the reason on stderr) before the loop runs;
+    so does a zenoh interface that is not secured as the options say (:func:`zenoh_plan`)."""
     out = []
     if args.zenoh == "off" and args.zenoh_required:
         print("vtav autopilot: --zenoh-required contradicts --zenoh off; give one of them", file=sys.stderr)
         raise SystemExit(2)
+    if args.zenoh == "off" and args.zenoh_secrets:
+        print("vtav autopilot: --zenoh-secrets contradicts --zenoh off; give one of them", file=sys.stderr)
+        raise SystemExit(2)
     if args.zenoh != "off":
+        listen, security, mode = zenoh_plan(args, inst)
         failure = None
         try:
             from autopilot.links.zenoh_node import ZenohNode
@@ -221,9 +292,9 @@ def start_interfaces(args, inst, core, loop, say, key) -> list:
             failure = f"the zenoh package is not importable ({e})"
         if ZenohNode is not None:
             try:
-                listen = args.zenoh or (None if args.zenoh_connect else inst.zenoh_listen())
                 out.append(ZenohNode(core, loop, vehicle_id=args.vehicle_id or inst.vehicle_id,
-                                     listen=listen, connect=args.zenoh_connect, say=say))
+                                     listen=listen, connect=args.zenoh_connect, say=say, security=security,
+                                     mode=mode))
             except Exception as e:
                 failure = str(e)
                 if not args.zenoh_required:
@@ -240,10 +311,14 @@ def start_interfaces(args, inst, core, loop, say, key) -> list:
         except ImportError:
             GcsLink = None
         if GcsLink is not None:
+            url = args.gcs_link or inst.gcs_mavlink()
+            warning = gcs_link_warning(url, key is not None)
+            if warning:
+                say(f"warning: {warning}")
             # its traffic, both ways, as gcs.tlog beside the simulator link's autopilot.tlog
             tlog = str(Path(args.log_dir) / "gcs.tlog") if args.log_dir else None
             try:
-                out.append(GcsLink(core, loop, url=args.gcs_link or inst.gcs_mavlink(), system_id=inst.system_id,
+                out.append(GcsLink(core, loop, url=url, system_id=inst.system_id,
                                    signing_key=key, say=say, tlog=tlog))
             except Exception as e:
                 say(f"MAVLink GCS link not started: {e}")

@@ -74,10 +74,12 @@ autopilot)
     mkdir -p "$(dirname "$params_file")"
     extra=""
     for p in ${VTAV_PARAMS:-}; do extra="$extra --param $p"; done
+    # --insecure: zenoh listens on the container's interfaces, in plain TCP (compose publishes the port on the
+    # host's 127.0.0.1 only by default); a secure compose stack is docs/security.md's "not yet"
     # shellcheck disable=SC2086
     set -- vtav autopilot --scenario "$scenario" --mode realtime --instance "$inst" \
         --connect "udpout:${VTAV_SIM_HOST:-simulator}:$sim_port" \
-        --zenoh "tcp/0.0.0.0:$zenoh_port" \
+        --zenoh "tcp/0.0.0.0:$zenoh_port" --insecure \
         --gcs-link "${VTAV_GCS_LINK:-udpout:${VTAV_GCS_HOST:-host.docker.internal}:$gcs_port}" \
         --vehicle-id "${VTAV_VEHICLE_ID:-v$inst}" \
         --params-file "$params_file" \

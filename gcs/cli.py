@@ -1,7 +1,11 @@
 """`vtav gcs`: the zenoh ground station on the command line (built on gcs.client).
 
-Exit status: 0 acknowledged, 1 refused (by the vehicle or by the GCS's own check), 2 bad usage,
-3 no vehicle (or several and no --vehicle), 4 timeout, 130 interrupted.
+Exit status: 0 acknowledged, 1 refused (by the vehicle or by the GCS's own check), 2 bad usage (or unusable
+secrets), 3 no vehicle (or several and no --vehicle; with --secrets also: authentication failed), 4 timeout,
+5 no reply to a secure session (not authorised for its role, or the vehicle is gone), 130 interrupted.
+
+A secure stack (`vtav sitl --secure`) is reached with --secrets DIR (or VTAV_ZENOH_SECRETS) and --role
+(or VTAV_ZENOH_ROLE); the default endpoint is then tls/127.0.0.1:7447 (docs/security.md).
 """
 
 from __future__ import annotations
@@ -13,7 +17,11 @@ import os
 import sys
 
 from protocols.kinds import ControllerKind
-from protocols.zenoh_session import DEFAULT_CONNECT, EndpointError
+from protocols.zenoh_security import ROLES, SecretsError
+from protocols.zenoh_session import DEFAULT_CONNECT, DEFAULT_TLS_CONNECT, EndpointError
+
+SECRETS_ENV = "VTAV_ZENOH_SECRETS"  # the secrets directory (or one role's credential) when --secrets is not given
+ROLE_ENV = "VTAV_ZENOH_ROLE"  # the role when --role is not given
 
 S = argparse.SUPPRESS
 
@@ -22,7 +30,14 @@ def _common() -> argparse.ArgumentParser:
     c = argparse.ArgumentParser(add_help=False)
     c.add_argument("--connect", action="append", default=S, metavar="ENDPOINT",
                    help="zenoh endpoint to connect to (repeatable, or comma-separated; default "
-                        f"{DEFAULT_CONNECT}, where a local `vtav sitl` listens)")
+                        f"{DEFAULT_CONNECT}, where a local `vtav sitl` listens, or {DEFAULT_TLS_CONNECT} with "
+                        "--secrets)")
+    c.add_argument("--secrets", default=S, metavar="DIR",
+                   help=f"a secure session with the credentials of `vtav sitl --secure` (default ${SECRETS_ENV}): "
+                        "its secrets directory, or a copy of one role's directory")
+    c.add_argument("--role", choices=ROLES, default=S,
+                   help=f"the credential's role (default ${ROLE_ENV}, else the one the directory holds, else "
+                        "operator)")
     c.add_argument("--vehicle", default=S, metavar="ID",
                    help="vehicle id (optional while one vehicle is alive)")
     c.add_argument("--timeout", type=float, default=S, metavar="S",
@@ -120,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         except OSError:
             pass
         return 0
-    except EndpointError as e:
+    except (EndpointError, SecretsError) as e:
         print(f"vtav gcs: {e}", file=sys.stderr)
         _emit(as_json, {"ok": False, "error": str(e)})
         return 2
@@ -147,8 +162,13 @@ def _run(args, as_json: bool) -> int:
         file_format(args.file)  # refuse a bad suffix before connecting
     from gcs.client import Client
 
-    connect = getattr(args, "connect", None) or [DEFAULT_CONNECT]
-    with Client(connect, vehicle=getattr(args, "vehicle", None), timeout=getattr(args, "timeout", 3.0)) as cl:
+    secrets = getattr(args, "secrets", None) or os.environ.get(SECRETS_ENV) or None
+    role = getattr(args, "role", None) or os.environ.get(ROLE_ENV) or None
+    if role is not None and secrets is None:
+        raise SecretsError(f"--role {role} needs the credentials: give --secrets DIR (or ${SECRETS_ENV})")
+    connect = getattr(args, "connect", None) or [DEFAULT_TLS_CONNECT if secrets else DEFAULT_CONNECT]
+    with Client(connect, vehicle=getattr(args, "vehicle", None), timeout=getattr(args, "timeout", 3.0),
+                secrets=secrets, role=role) as cl:
         return _command(cl, args, as_json)
 
 
@@ -159,7 +179,8 @@ def _command(cl, args, as_json: bool) -> int:
     if cmd == "list":
         alive = cl.vehicles()
         if not alive:
-            raise NoVehicle(f"no vehicle alive via {', '.join(cl.connect)} (is `vtav sitl` running?)")
+            hint = "" if cl.credential else "; a secure stack (--secure) needs --secrets DIR"
+            raise NoVehicle(f"no vehicle alive via {', '.join(cl.connect)} (is `vtav sitl` running?{hint})")
         st = cl.statuses()
         rows = [{"vehicle": v, "status": st.get(v)} for v in alive]
         if as_json:

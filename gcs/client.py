@@ -4,6 +4,7 @@ setpoints, telemetry and status. Every refusal, timeout or missing vehicle raise
 from __future__ import annotations
 
 import math
+import os
 import queue
 import threading
 import time
@@ -12,7 +13,8 @@ from typing import Any
 
 from protocols import zenoh_keys as zk
 from protocols.kinds import CONTROLLER_KINDS
-from protocols.zenoh_session import DEFAULT_CONNECT, open_session
+from protocols.zenoh_security import Credential, SecretsError, describe, gcs_security, load_credential
+from protocols.zenoh_session import DEFAULT_CONNECT, DEFAULT_TLS_CONNECT, open_session
 
 
 class GcsError(RuntimeError):
@@ -33,10 +35,23 @@ class NoVehicle(GcsError):
     exit_code = 3
 
 
+class NotConnected(NoVehicle):
+    """A secure session that reached no peer: the vehicle refused its credential, or no vehicle listens there."""
+
+    exit_code = 3
+
+
 class Timeout(GcsError):
     """The vehicle is alive but did not answer in time."""
 
     exit_code = 4
+
+
+class NotAuthorised(GcsError):
+    """A secure session's request got no reply: access control dropped it (the role may not), or the vehicle
+    went away. Zenoh's access control answers nothing, so the two cannot be told apart."""
+
+    exit_code = 5
 
 
 class Client:
@@ -44,24 +59,66 @@ class Client:
 
     Parameters
     ----------
-    connect : str or list of str
-        Endpoint(s) to connect to (default ``tcp/127.0.0.1:7447``, where a local ``vtav sitl`` listens);
-        comma-separated lists are accepted.
+    connect : str or list of str, optional
+        Endpoint(s) to connect to; comma-separated lists are accepted. Default: where a local ``vtav sitl``
+        listens, ``tcp/127.0.0.1:7447``, or ``tls/127.0.0.1:7447`` with ``secrets``.
     vehicle : str, optional
         Vehicle id; without it, the only vehicle alive is used.
     timeout : float
-        Seconds to wait for a reply.
+        Seconds to wait for a reply (and, for a secure session, for the vehicle to accept the credential).
+    secrets : path or Credential, optional
+        A secure session (docs/security.md): the secrets directory of ``vtav sitl --secure`` or a copy of one of
+        its role directories. The CLI takes it from ``--secrets`` or ``VTAV_ZENOH_SECRETS``; the client reads
+        no environment of its own, so a script says which credential it uses.
+    role : str, optional
+        ``observer`` or ``operator`` (default: the one the directory holds, else operator).
+
+    Raises
+    ------
+    NotConnected
+        A secure session that reaches no vehicle within ``timeout``: a wrong credential, a certificate of
+        another CA, or nobody listening at ``connect``.
+    protocols.zenoh_security.SecretsError
+        A credential that is missing, incomplete or readable by others.
     """
 
-    def __init__(self, connect: str | list[str] | None = DEFAULT_CONNECT, *, vehicle: str | None = None,
-                 timeout: float = 3.0, listen: str | None = None) -> None:
+    def __init__(self, connect: str | list[str] | None = None, *, vehicle: str | None = None,
+                 timeout: float = 3.0, listen: str | None = None, secrets: str | os.PathLike | Credential | None = None,
+                 role: str | None = None) -> None:
         if vehicle is not None:
             zk.check_vehicle_id(vehicle)
+        self.credential: Credential | None = None
+        if role is not None and secrets is None:
+            raise SecretsError(f"role {role!r} needs the credentials: give secrets (a secrets directory)")
+        if secrets is not None:
+            self.credential = secrets if isinstance(secrets, Credential) else load_credential(secrets, role)
+        self.role = self.credential.role if self.credential else None
+        if connect is None:
+            connect = DEFAULT_TLS_CONNECT if self.credential else DEFAULT_CONNECT
         self.connect = connect
         self.timeout = float(timeout)
         self._vehicle = vehicle
         self._meta: dict[str, dict[str, dict]] = {}
-        self.session = open_session(connect=connect, listen=listen)
+        security = gcs_security(self.credential) if self.credential else None
+        deadline = time.monotonic() + self.timeout  # zenoh's own connection attempt counts too
+        self.session = open_session(connect=connect, listen=listen, security=security)
+        if self.credential is not None:
+            self._await_peer(deadline)
+
+    def _await_peer(self, deadline: float) -> None:
+        """Wait (until ``deadline``) for the first peer or router. Zenoh opens a peer session even when every
+        connection was refused (a TLS handshake or the user/password check failed): without one, say so."""
+        info = self.session.info
+        while True:
+            if any(True for _ in info.peers_zid()) or any(True for _ in info.routers_zid()):
+                return
+            if time.monotonic() >= deadline:
+                break
+            time.sleep(0.02)
+        self.close()
+        raise NotConnected(f"authentication failed or no vehicle at {_where(self.connect)} (no peer within "
+                           f"{self.timeout:g} s; {describe(self.credential)}): is a stack running there with --secure, "
+                           "and is this credential from its secrets directory?")
 
     def close(self, wait: float = 1.0) -> None:
         """Close the session; waits at most ``wait`` s (a stopped peer can hold zenoh's close for ~10 s)."""
@@ -102,7 +159,7 @@ class Client:
             alive = self.vehicles()
             if not alive:
                 raise NoVehicle(f"no vehicle alive via {_where(self.connect)} (is `vtav sitl` running? "
-                                "check --connect)")
+                                f"check --connect{'' if self.credential else '; a secure stack needs --secrets DIR'})")
             if len(alive) > 1:
                 raise NoVehicle(f"{len(alive)} vehicles are alive ({', '.join(alive)}); choose one with "
                                 "--vehicle ID")
@@ -125,7 +182,8 @@ class Client:
 
     # --- requests ------------------------------------------------------------------------------------
     def request(self, key: str, payload: bytes) -> dict:
-        """Send one query, return the decoded acknowledgement; Refused / Timeout / NoVehicle otherwise."""
+        """Send one query, return the decoded acknowledgement; Refused / Timeout / NoVehicle (and, for a
+        secure session, NotAuthorised) otherwise."""
         for reply in self.session.get(key, payload=payload, timeout=self.timeout):
             if reply.ok is not None:
                 return _decode_reply(reply.ok.payload, key)
@@ -140,6 +198,8 @@ class Client:
         vid = zk.vehicle_of(key)
         if vid and vid not in self.vehicles(timeout=min(self.timeout, 1.0)):
             raise NoVehicle(f"vehicle {vid!r} is not alive via {_where(self.connect)}")
+        if self.role is not None:  # access control drops what a role may not do, without a word
+            raise NotAuthorised(f"{key}: no reply: not authorised for {self.role}, or the vehicle is gone")
         raise Timeout(f"{key}: no reply within {self.timeout:g} s (the vehicle is alive but did not answer)")
 
     def status(self) -> dict:
@@ -189,7 +249,7 @@ class Client:
         """Set a parameter (checked here, then by the autopilot); returns the new entry and ``old``."""
         if check:
             value = self.check_param(name, value)
-        reply = self.request(zk.param_query_key(self.vehicle), zk.param_request("set", name, value))
+        reply = self.request(zk.param_set_key(self.vehicle), zk.param_request("set", name, value))
         entry = dict(reply["param"])
         self._meta.setdefault(self.vehicle, {})[name] = entry
         entry["old"] = reply.get("old")

@@ -57,5 +57,6 @@ class Instance:
     def gcs_mavlink(self, host: str = "127.0.0.1") -> str:
         return f"udpout:{host}:{self.gcs_mavlink_port}"
 
-    def zenoh_listen(self, host: str = "127.0.0.1") -> str:
-        return f"tcp/{host}:{self.zenoh_port}"
+    def zenoh_listen(self, host: str = "127.0.0.1", tls: bool = False) -> str:
+        """The autopilot's zenoh listener: TCP, or TLS for a secure stack (``vtav sitl --secure``)."""
+        return f"{'tls' if tls else 'tcp'}/{host}:{self.zenoh_port}"

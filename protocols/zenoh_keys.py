@@ -20,6 +20,9 @@ from protocols.kinds import CONTROLLER_KINDS  # the kinds of the controller comm
 from protocols.param_values import ParamValueError, check_param
 
 SCHEMA_VERSION = 1
+#: The key layout (docs/protocol.md, "Versions"). 2: every write has a key of its own (``param/set``), so that
+#: zenoh's access control, which cannot see payloads, can allow the reads and deny the writes.
+PROTOCOL_VERSION = 2
 PREFIX = "vtav"
 MAX_PAYLOAD_BYTES = 65536
 VEHICLE_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
@@ -33,6 +36,13 @@ COMMANDS: dict[str, tuple[str, ...]] = {  # command -> its accepted arguments
     "takeoff": ("height_m",),
 }
 PARAM_OPS = ("list", "get", "set")
+PARAM_READ_OPS = ("list", "get")  # served on vtav/<id>/param; a set has its own key, vtav/<id>/param/set
+
+# The leaves of a vehicle's keys, vtav/<id>/<leaf>: what each is is in docs/protocol.md.
+ALIVE, TELEMETRY, STATUS, PARAM, PARAM_SET, COMMAND, SETPOINT = (
+    "alive", "telemetry", "status", "param", "param/set", "command", "setpoint")
+WRITE_LEAVES = (PARAM_SET, COMMAND, SETPOINT)  # every key that changes the vehicle: an operator's only
+READ_LEAVES = (ALIVE, TELEMETRY, STATUS, PARAM)
 
 #: Telemetry fields in payload (and CSV column) order: name, unit, meaning. Angles in the paper's frame.
 TELEMETRY_FIELDS: tuple[tuple[str, str, str], ...] = (
@@ -80,6 +90,12 @@ TELEMETRY_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("loop_compute_us", "us", "mean compute time of a step"),
     ("loop_compute_max_us", "us", "longest compute time of a step"),
     ("loop_late", "", "steps that came more than 1.5 periods after the previous one"),
+    ("battery_v", "V", "battery voltage under load, as the pack last reported it (null before its first report)"),
+    ("battery_a", "A", "battery current (null when not reported)"),
+    ("battery_used_ah", "Ah", "charge drawn from the battery since the simulator started (null when not reported)"),
+    ("battery_used_wh", "Wh", "energy drawn from the battery since the simulator started (null when not reported)"),
+    ("battery_remaining", "", "charge remaining, a fraction of the capacity, 0 .. 1 (null when not reported)"),
+    ("battery_level", "", "unknown, ok, low (BAT_LOW_THR), critical (BAT_CRIT_THR) or empty (the pack cut off)"),
 )
 TELEMETRY_NAMES: tuple[str, ...] = tuple(f[0] for f in TELEMETRY_FIELDS)
 
@@ -137,36 +153,46 @@ def _key(vehicle_id: str, leaf: str) -> str:
 
 def alive_key(vehicle_id: str) -> str:
     """Liveliness token of a vehicle."""
-    return _key(vehicle_id, "alive")
+    return _key(vehicle_id, ALIVE)
 
 
 def telemetry_key(vehicle_id: str) -> str:
     """Telemetry stream (put) of a vehicle."""
-    return _key(vehicle_id, "telemetry")
+    return _key(vehicle_id, TELEMETRY)
 
 
 def status_key(vehicle_id: str) -> str:
     """Status stream (put) of a vehicle; also a queryable answering with the current status."""
-    return _key(vehicle_id, "status")
+    return _key(vehicle_id, STATUS)
 
 
 def param_query_key(vehicle_id: str) -> str:
-    """Parameter queryable (list, get, set) of a vehicle."""
-    return _key(vehicle_id, "param")
+    """Parameter queryable of a vehicle for the reads: list and get."""
+    return _key(vehicle_id, PARAM)
+
+
+def param_set_key(vehicle_id: str) -> str:
+    """Parameter queryable of a vehicle for the writes: set."""
+    return _key(vehicle_id, PARAM_SET)
 
 
 def command_key(vehicle_id: str) -> str:
-    """Command queryable (arm, disarm, controller, reset_adaptation) of a vehicle."""
-    return _key(vehicle_id, "command")
+    """Command queryable (arm, disarm, controller, reset_adaptation, land, takeoff) of a vehicle."""
+    return _key(vehicle_id, COMMAND)
 
 
 def setpoint_key(vehicle_id: str) -> str:
     """Setpoint queryable (acknowledged) and subscriber (put, unacknowledged) of a vehicle."""
-    return _key(vehicle_id, "setpoint")
+    return _key(vehicle_id, SETPOINT)
 
 
-ALIVE_ANY = f"{PREFIX}/*/alive"
-STATUS_ANY = f"{PREFIX}/*/status"
+def any_vehicle_key(leaf: str) -> str:
+    """``vtav/*/<leaf>``: that key of every vehicle (queries to all, and the access-control rules)."""
+    return f"{PREFIX}/*/{leaf}"
+
+
+ALIVE_ANY = any_vehicle_key(ALIVE)
+STATUS_ANY = any_vehicle_key(STATUS)
 
 
 def vehicle_of(key: object) -> str | None:
@@ -249,7 +275,8 @@ def _number(v: object, name: str, lo: float = -math.inf, hi: float = math.inf, u
 # --- requests (built by the GCS, parsed by the autopilot) ---------------------------------------------
 
 def param_request(op: str, name: str | None = None, value: object = None) -> bytes:
-    """A parameter request: ``list``, ``get`` NAME or ``set`` NAME VALUE."""
+    """A parameter request: ``list``, ``get`` NAME (both to :func:`param_query_key`) or ``set`` NAME VALUE (to
+    :func:`param_set_key`)."""
     msg: dict[str, Any] = {"op": op}
     if name is not None:
         msg["name"] = name
@@ -258,11 +285,20 @@ def param_request(op: str, name: str | None = None, value: object = None) -> byt
     return encode(msg)
 
 
-def parse_param_request(msg: Mapping[str, Any]) -> tuple[str, str | None, object]:
-    """``(op, name, value)`` of a decoded parameter request, or PayloadError. No payload means ``list``."""
-    op = msg.get("op", "list")
-    if op not in PARAM_OPS:
-        raise PayloadError(f"param request: op {op!r} is not accepted; accepted: {', '.join(PARAM_OPS)}")
+def parse_param_request(msg: Mapping[str, Any], leaf: str = PARAM) -> tuple[str, str | None, object]:
+    """``(op, name, value)`` of a decoded parameter request that came on the key ``leaf``, or PayloadError.
+
+    On ``param`` no payload (or no ``op``) means ``list`` and a ``set`` is refused, naming the key it has
+    (protocol 2); on ``param/set`` the op is ``set``, written or not.
+    """
+    accepted = ("set",) if leaf == PARAM_SET else PARAM_READ_OPS
+    op = msg.get("op", accepted[0] if leaf == PARAM_SET else "list")
+    if op == "set" and leaf != PARAM_SET:
+        raise PayloadError(f"param set is not served on {PREFIX}/<id>/{PARAM} (protocol {PROTOCOL_VERSION}); "
+                           f"accepted here: {', '.join(accepted)}; send a set to {PREFIX}/<id>/{PARAM_SET}")
+    if op not in accepted:
+        raise PayloadError(f"param request: op {op!r} is not accepted on {PREFIX}/<id>/{leaf}; accepted: "
+                           f"{', '.join(accepted)}")
     _fields(msg, {"list": ("op",), "get": ("op", "name"), "set": ("op", "name", "value")}[op],
             f"param {op} request")
     if op == "list":

@@ -1,16 +1,20 @@
-"""Zenoh session configuration: peer mode, explicit listen/connect endpoints, multicast scouting off."""
+"""Zenoh session configuration: peer mode, explicit listen/connect endpoints, multicast scouting off; with the
+security sections of protocols.zenoh_security when the session is a secure one."""
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import re
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 from protocols.addresses import Instance
 
 DEFAULT_CONNECT = Instance(0).zenoh_listen()  # where a local `vtav sitl` (instance 0) listens
+DEFAULT_TLS_CONNECT = Instance(0).zenoh_listen(tls=True)  # ... and where it listens under --secure
 ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
+LOCAL_PROTOCOLS = ("unixsock-stream",)  # endpoints that never leave the machine
 
 
 class EndpointError(ValueError):
@@ -37,22 +41,61 @@ def _endpoints(value: str | Iterable[str] | None) -> list[str]:
     return out
 
 
+def endpoint_host(endpoint: str) -> str | None:
+    """The host of ``proto/HOST:PORT`` (``[::1]`` without brackets), or None when it has none (a socket file)."""
+    proto, _, address = check_endpoint(endpoint).partition("/")
+    if proto in LOCAL_PROTOCOLS:
+        return None
+    address = address.split("#", 1)[0].split("?", 1)[0]  # zenoh's endpoint metadata and configuration
+    if address.startswith("["):
+        return address[1:].partition("]")[0]
+    return address.rpartition(":")[0] or address
+
+
+def is_loopback(endpoint: str) -> bool:
+    """Whether ``endpoint`` stays on this machine: 127.0.0.0/8, ::1, ``localhost``, or a socket file."""
+    host = endpoint_host(endpoint)
+    if host is None or host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a DNS name: it may resolve to any interface
+
+
+def not_loopback(*endpoints: str | Iterable[str] | None) -> list[str]:
+    """The endpoints among ``endpoints`` (each one, a comma-separated list or an iterable) that leave the machine."""
+    return [e for group in endpoints for e in _endpoints(group) if not is_loopback(e)]
+
+
 def config_dict(*, listen: str | Iterable[str] | None = None, connect: str | Iterable[str] | None = None,
-                mode: str = "peer", multicast: bool = False) -> dict[str, Any]:
+                mode: str = "peer", multicast: bool = False,
+                security: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The JSON5 configuration of a session (plain data, for tests and for ``config_json``).
 
     ``listen``/``connect`` take one endpoint, a comma-separated list or an iterable. Multicast scouting
     is off unless asked for; gossip scouting stays on, so peers learn of each other through the ones
-    they are connected to.
+    they are connected to. ``security``: the sections of ``protocols.zenoh_security`` (TLS, authentication,
+    access control), merged in; then every endpoint must be a ``tls/`` one.
     """
-    if mode not in ("peer", "client"):
-        raise EndpointError(f"zenoh mode {mode!r} is not accepted; accepted: peer, client")
+    if mode not in ("peer", "client", "router"):
+        raise EndpointError(f"zenoh mode {mode!r} is not accepted; accepted: peer, client, router")
     cfg: dict[str, Any] = {"mode": mode, "scouting": {"multicast": {"enabled": bool(multicast)}}}
     lst, con = _endpoints(listen), _endpoints(connect)
     if lst:
         cfg["listen"] = {"endpoints": lst}
     if con:
         cfg["connect"] = {"endpoints": con}
+    if security:
+        plain = [e for e in lst + con if not e.startswith("tls/")]
+        if plain:
+            raise EndpointError(f"zenoh endpoint(s) {', '.join(plain)} are not TLS; a secure session accepts "
+                                "tls/HOST:PORT only (e.g. tls/127.0.0.1:7447)")
+        from protocols.zenoh_security import merge
+
+        # a peer listens on tcp/[::]:0 unless told otherwise: a secure one listens only where it is told
+        cfg.setdefault("listen", {"endpoints": []})
+        cfg = merge(cfg, security)
     return cfg
 
 

@@ -1,4 +1,4 @@
-"""``vtav``: the one entry point (sim, autopilot, scenario, sitl, gcs, log)."""
+"""``vtav``: the one entry point (sim, autopilot, scenario, sitl, gcs, log, router)."""
 
 from __future__ import annotations
 
@@ -127,9 +127,10 @@ def main(argv: list[str] | None = None) -> int:
     cmds = {"sim": "the physics process", "autopilot": "the autopilot process",
             "scenario": "run the paper's scenarios (list, run, compare)",
             "sitl": "the full stack in real time, hovering", "gcs": "the zenoh ground station",
-            "log": "the logs of a run (export as CSV)"}
+            "log": "the logs of a run (export as CSV)",
+            "router": "a zenoh router with the rules of a secure stack"}
     if not argv or argv[0] in ("-h", "--help") or argv[0] not in cmds:
-        print("usage: vtav {sim,autopilot,scenario,sitl,gcs,log} ...\n")
+        print("usage: vtav {sim,autopilot,scenario,sitl,gcs,log,router} ...\n")
         for k, v in cmds.items():
             print(f"  {k:10s} {v}")
         return 0 if (argv and argv[0] in ("-h", "--help")) else 2
@@ -146,6 +147,10 @@ def main(argv: list[str] | None = None) -> int:
         return _scenario(rest)
     if cmd == "log":
         return _log(rest)
+    if cmd == "router":
+        from vtav.runner.router import main as router_main
+
+        return router_main(rest)
     if cmd == "sitl":
         from vtav.runner.sitl import main as sitl_main
 

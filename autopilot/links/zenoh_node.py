@@ -48,6 +48,7 @@ def telemetry_snapshot(core, loop) -> dict:
         "loop_cycles": ls["cycles"], "loop_period_s": ls["period_mean_s"], "loop_jitter_s": ls["jitter_s"],
         "loop_compute_us": ls["compute_mean_us"], "loop_compute_max_us": ls["compute_max_us"],
         "loop_late": ls["late_samples"],
+        **rec.battery._asdict(),  # battery_v, battery_a, ...: named as the telemetry fields
     }
 
 
@@ -65,10 +66,15 @@ class ZenohNode:
         Zenoh endpoints (``tcp/127.0.0.1:7447``); comma-separated lists are accepted.
     request_timeout_s : float
         How long a request waits for the step boundary that applies it.
+    security : dict, optional
+        The security sections of the session (``protocols.zenoh_security.vehicle_security``: TLS,
+        authentication, access control); None for a plain session.
+    mode : str
+        ``peer``, or ``client`` for a secure vehicle behind a router.
     """
 
     def __init__(self, core, loop, *, vehicle_id: str, listen=None, connect=None, say=print,
-                 request_timeout_s: float = 2.0) -> None:
+                 request_timeout_s: float = 2.0, security: dict | None = None, mode: str = "peer") -> None:
         import zenoh
 
         self.vid = zk.check_vehicle_id(vehicle_id)
@@ -90,9 +96,10 @@ class ZenohNode:
         self._json = zenoh.Encoding.APPLICATION_JSON
         self._set_rate()
         # replies go out on the concrete key (a query may have used a wildcard such as vtav/*/status)
-        self._reply_key = {"param": zk.param_query_key(self.vid), "command": zk.command_key(self.vid),
-                           "setpoint": zk.setpoint_key(self.vid), "status": zk.status_key(self.vid)}
-        self.session = open_session(listen=listen, connect=connect)
+        self._reply_key = {"param": zk.param_query_key(self.vid), "param_set": zk.param_set_key(self.vid),
+                           "command": zk.command_key(self.vid), "setpoint": zk.setpoint_key(self.vid),
+                           "status": zk.status_key(self.vid)}
+        self.session = open_session(listen=listen, connect=connect, security=security, mode=mode)
         self._prev_hook = loop.on_step
         try:
             s = self.session
@@ -105,6 +112,7 @@ class ZenohNode:
             self._status_pub = s.declare_publisher(zk.status_key(self.vid), encoding=self._json)
             self._decls = [
                 s.declare_queryable(zk.param_query_key(self.vid), self._enqueue("param")),
+                s.declare_queryable(zk.param_set_key(self.vid), self._enqueue("param_set")),
                 s.declare_queryable(zk.command_key(self.vid), self._enqueue("command")),
                 s.declare_queryable(zk.setpoint_key(self.vid), self._enqueue("setpoint")),
                 s.declare_queryable(zk.status_key(self.vid), self._enqueue("status")),
@@ -128,6 +136,9 @@ class ZenohNode:
         where = f"listening on {listen}" if listen else ""
         if connect:
             where += f"{', ' if where else ''}connecting to {connect}"
+        if security:
+            where += (" (TLS, the router's access control)" if mode == "client" else
+                      " (TLS with client certificates, user/password, access control by role)")
         say(f"zenoh: vehicle {self.vid} {where}; telemetry every {self._every} steps on vtav/{self.vid}/...")
 
     # --- the loop thread ---------------------------------------------------------------------------
@@ -265,8 +276,8 @@ class ZenohNode:
         msg = zk.decode(data, f"{kind} request")
         if kind == "status":
             return zk.ack(status=self.status())
-        if kind == "param":
-            return self._param(msg)
+        if kind in ("param", "param_set"):  # the reads and the writes come on keys of their own
+            return self._param(msg, zk.PARAM_SET if kind == "param_set" else zk.PARAM)
         if kind == "command":
             cmd, args = zk.parse_command_request(msg)
             result = self._submit(cmd, **args)
@@ -281,8 +292,8 @@ class ZenohNode:
         pending = self.core.submit(command, source="zenoh", **args)
         return pending.wait(self.request_timeout_s)
 
-    def _param(self, msg: dict) -> bytes:
-        op, name, value = zk.parse_param_request(msg)
+    def _param(self, msg: dict, leaf: str) -> bytes:
+        op, name, value = zk.parse_param_request(msg, leaf)
         params = self.params
         if op == "list":
             return zk.ack(params=[zk.param_meta(e.definition, e.value) for e in params.list()])

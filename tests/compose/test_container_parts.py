@@ -103,7 +103,7 @@ def test_entrypoint_autopilot(tmp_path):
                                                 "VTAV_GCS_HOST": "qgc.example"})
     assert p.returncode == 0, p.stderr
     s = " ".join(argv)
-    assert "--connect udpout:simulator:4560" in s and "--zenoh tcp/0.0.0.0:7447" in s
+    assert "--connect udpout:simulator:4560" in s and "--zenoh tcp/0.0.0.0:7447 --insecure" in s
     assert "--gcs-link udpout:qgc.example:14550" in s and "--vehicle-id v0" in s
     assert f"--params-file {tmp_path}/data/params/hover.json" in s
     assert "--param SAC_KP=6 --param SAC_KI=0.4" in s and "--health-file" in s and "--log-dir" not in s

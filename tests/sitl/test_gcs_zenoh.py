@@ -197,16 +197,18 @@ def test_malformed_requests_from_any_peer_are_refused_and_the_vehicle_flies_on(v
     refused0 = gcs_json("status", stack=v1)["requests_refused"]
     seq0 = samples(v1, 1, skip=0)[0]["seq"]
     bad = [
-        (zk.param_query_key, b'{"schema":1,"op":"set","name":"SAC_KP","value":NaN}', "not finite"),
-        (zk.param_query_key, b'{"schema":1,"op":"set","name":"SAC_KP","value":"3"}', "not a number"),
-        (zk.param_query_key, b'{"schema":1,"op":"set","name":"SAC_KP","value":true}', "not a number"),
-        (zk.param_query_key, b'{"schema":1,"op":"set","name":"SAC_KP","value":1e300}', "out of range"),
-        (zk.param_query_key, b'{"schema":1,"op":"set","name":"NOPE","value":1}', "unknown parameter"),
+        (zk.param_set_key, b'{"schema":1,"op":"set","name":"SAC_KP","value":NaN}', "not finite"),
+        (zk.param_set_key, b'{"schema":1,"op":"set","name":"SAC_KP","value":"3"}', "not a number"),
+        (zk.param_set_key, b'{"schema":1,"op":"set","name":"SAC_KP","value":true}', "not a number"),
+        (zk.param_set_key, b'{"schema":1,"op":"set","name":"SAC_KP","value":1e300}', "out of range"),
+        (zk.param_set_key, b'{"schema":1,"op":"set","name":"NOPE","value":1}', "unknown parameter"),
         (zk.param_query_key, b'{"schema":1,"op":"drop"}', "op 'drop'"),
         (zk.param_query_key, b"\xff\xfe\xfd", "not UTF-8"),
-        (zk.param_query_key, b'{"schema":1,"op":"set",', "not JSON"),
+        (zk.param_set_key, b'{"schema":1,"op":"set",', "not JSON"),
         (zk.param_query_key, b"[1,2,3]", "JSON list"),
         (zk.param_query_key, b'{"schema":2,"op":"list"}', "schema 2"),
+        (zk.param_query_key, b'{"schema":1,"op":"set","name":"SAC_KP","value":1}',
+         "send a set to vtav/<id>/param/set"),  # protocol 2: a write is never served on a read key
         (zk.command_key, b'{"schema":1,"command":"selfdestruct"}', "not known"),
         (zk.command_key, b'{"schema":1,"command":"controller","kind":"lqr"}', "kind 'lqr'"),
         (zk.setpoint_key, b'{"schema":1,"roll_rad":NaN}', "finite"),

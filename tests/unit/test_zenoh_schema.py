@@ -28,6 +28,8 @@ def test_keys_are_under_the_vehicle_id():
     assert zk.telemetry_key("v0") == "vtav/v0/telemetry"
     assert zk.status_key("v0") == "vtav/v0/status"
     assert zk.param_query_key("v1") == "vtav/v1/param"
+    assert zk.param_set_key("v1") == "vtav/v1/param/set"
+    assert zk.any_vehicle_key(zk.PARAM_SET) == "vtav/*/param/set" and zk.STATUS_ANY == "vtav/*/status"
     assert zk.command_key("v1") == "vtav/v1/command"
     assert zk.setpoint_key("drone_7-a") == "vtav/drone_7-a/setpoint"
     assert zk.vehicle_of("vtav/v3/telemetry") == "v3"
@@ -90,7 +92,23 @@ def test_param_requests_round_trip():
     assert zk.parse_param_request(zk.decode(zk.param_request("list"))) == ("list", None, None)
     assert zk.parse_param_request(zk.decode(zk.encode({}))) == ("list", None, None)
     assert zk.parse_param_request(zk.decode(zk.param_request("get", "SAC_KP"))) == ("get", "SAC_KP", None)
-    assert zk.parse_param_request(zk.decode(zk.param_request("set", "SAC_KP", 3))) == ("set", "SAC_KP", 3)
+    set_ = zk.decode(zk.param_request("set", "SAC_KP", 3))
+    assert zk.parse_param_request(set_, zk.PARAM_SET) == ("set", "SAC_KP", 3)
+    bare = zk.decode(zk.encode({"name": "SAC_KP", "value": 3}))  # on param/set the op goes without saying
+    assert zk.parse_param_request(bare, zk.PARAM_SET) == ("set", "SAC_KP", 3)
+
+
+def test_every_write_has_a_key_of_its_own():
+    """Protocol 2: access control sees keys, not payloads, so a set on the read key is refused, naming its key,
+    and the read ops are refused on the write key."""
+    with pytest.raises(zk.PayloadError, match=r"param set is not served on vtav/<id>/param \(protocol 2\).*"
+                                              r"vtav/<id>/param/set"):
+        zk.parse_param_request(zk.decode(zk.param_request("set", "SAC_KP", 3)))
+    for op in ("list", "get"):
+        with pytest.raises(zk.PayloadError, match=f"op '{op}' is not accepted on vtav/<id>/param/set"):
+            zk.parse_param_request({"schema": 1, "op": op, "name": "SAC_KP"}, zk.PARAM_SET)
+    assert set(zk.WRITE_LEAVES).isdisjoint(zk.READ_LEAVES)
+    assert zk.PROTOCOL_VERSION == 2
 
 
 @pytest.mark.parametrize("msg, needle", [
@@ -102,8 +120,9 @@ def test_param_requests_round_trip():
     ({"op": "list", "name": "x"}, "'name' are not accepted"),
 ])
 def test_bad_param_requests_are_refused(msg, needle):
+    leaf = zk.PARAM_SET if msg.get("op") == "set" else zk.PARAM
     with pytest.raises(zk.PayloadError, match=needle):
-        zk.parse_param_request({"schema": 1, **msg})
+        zk.parse_param_request({"schema": 1, **msg}, leaf)
 
 
 def test_commands_parse_and_bad_ones_are_refused():
@@ -153,7 +172,7 @@ def test_field_tables_are_unique_and_documented():
     assert "## Zenoh" in doc
     for name in zk.TELEMETRY_NAMES + zk.STATUS_NAMES:
         assert f"`{name}`" in doc, f"docs/protocol.md does not describe the field {name}"
-    for key in ("alive", "telemetry", "status", "param", "command", "setpoint"):
+    for key in (*zk.READ_LEAVES, *zk.WRITE_LEAVES):
         assert f"vtav/<id>/{key}" in doc
 
 
@@ -317,7 +336,7 @@ def test_node_serves_and_refuses_over_real_sessions(node):
         assert c.vehicles() == ["vunit"]
         assert c.set_param("SAC_KP", 2.5)["value"] == 2.5
         assert core.params.get("SAC_KP") == 2.5
-        key = zk.param_query_key("vunit")
+        key = zk.param_set_key("vunit")
         for payload, needle in ((b'{"schema":1,"op":"set","name":"SAC_KP","value":NaN}', "not finite"),
                                 (b'{"schema":1,"op":"set","name":"SAC_KP","value":"7"}', "not a number"),
                                 (b'{"schema":1,"op":"set","name":"SAC_KP","value":1e9}', "out of range"),

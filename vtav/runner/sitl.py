@@ -5,7 +5,12 @@ One stack per instance: before anything starts, the scenario's ``[simulator]`` t
 autopilot is given the rate and the kinematics the simulator will run with) and the ports the stack listens
 on (the simulator's UDP 4560+i, the autopilot's zenoh TCP 7447+i) must be free, else it is refused (exit 2)
 with the reason: the scenario's error, or the port and a free instance. The MAVLink GCS link is udpout and
-binds nothing. When a process dies, the runner stops the other and says which died and how."""
+binds nothing. When a process dies, the runner stops the other and says which died and how.
+
+``--secure``: the zenoh listener is TLS with client certificates, user/password authentication and access
+control by role (docs/security.md), ``tls/127.0.0.1:7447+i`` by default, with the secrets of ``--secrets DIR``
+(made there when it holds none). Without it, a zenoh endpoint that is not loopback is refused unless
+``--insecure`` accepts an open interface."""
 
 from __future__ import annotations
 
@@ -48,10 +53,11 @@ def port_free(kind: str, host: str, port: int) -> bool:
 
 
 def _tcp_endpoints(zenoh: str) -> list[tuple[str, int]]:
-    """The (host, port) of each ``tcp/HOST:PORT`` in a zenoh listen endpoint list; others are not probed."""
+    """The (host, port) of each ``tcp/HOST:PORT`` or ``tls/HOST:PORT`` (TLS runs on TCP) in a zenoh listen
+    endpoint list; others are not probed."""
     out = []
     for ep in zenoh.split(","):
-        m = re.fullmatch(r"tcp/([\w.-]+):(\d+)", ep.strip())
+        m = re.fullmatch(r"(?:tcp|tls)/([\w.-]+):(\d+)", ep.strip())
         if m:
             out.append((m.group(1), int(m.group(2))))
     return out
@@ -125,7 +131,54 @@ def commands(a: argparse.Namespace, out: Path, sim_cfg: simconfig.SimConfig) -> 
         ap_cmd += ["--zenoh", a.zenoh]
     if a.zenoh != "off":  # a listener that cannot open ends the autopilot, and so the run, with the reason
         ap_cmd.append("--zenoh-required")
+    if getattr(a, "secure", False):
+        ap_cmd += ["--zenoh-secrets", str(secrets_dir(a, out))]
+    if getattr(a, "insecure", False):
+        ap_cmd.append("--insecure")
     return sim_cmd, ap_cmd
+
+
+def secrets_dir(a: argparse.Namespace, out: Path) -> Path:
+    """Where a secure stack's secrets are: ``--secrets DIR``, else ``secrets`` in the log directory."""
+    return Path(a.secrets) if getattr(a, "secrets", None) else out / "secrets"
+
+
+def zenoh_refusal(a: argparse.Namespace) -> str | None:
+    """Why the zenoh options cannot be used as given (an open interface not said to be, a secure one that
+    contradicts itself), or None."""
+    from protocols import zenoh_session as zs
+
+    if a.zenoh == "off":
+        return "--secure contradicts --zenoh off; give one of them" if a.secure else None
+    if a.secure and a.insecure:
+        return "--secure contradicts --insecure; give one of them"
+    if not a.secure and (a.secrets or a.secrets_host):
+        return "--secrets and --secrets-host are for a secure stack: add --secure"
+    try:
+        endpoints = zs._endpoints(a.zenoh) if a.zenoh else []
+        wide = zs.not_loopback(endpoints)
+    except zs.EndpointError as e:
+        return str(e)
+    if a.secure:
+        plain = [e for e in endpoints if not e.startswith("tls/")]
+        if plain:
+            return (f"--secure listens on TLS only: {', '.join(plain)} is not a tls/ endpoint (e.g. "
+                    f"--zenoh tls/127.0.0.1:7447)")
+        return None
+    if wide and not a.insecure:
+        return (f"zenoh endpoint {', '.join(wide)} is not loopback: anyone who reaches it could arm the vehicle and "
+                "change its gains. Secure it with --secure (TLS, authentication and access control; "
+                "docs/security.md), or give --insecure to accept an open interface")
+    return None
+
+
+def connect_hint(a: argparse.Namespace, inst: Instance, secrets: Path) -> str:
+    """How a ground station reaches a secure stack, as commands to copy."""
+    endpoint = a.zenoh or inst.zenoh_listen(tls=True)
+    connect = "" if endpoint == Instance(0).zenoh_listen(tls=True) else f" --connect {endpoint}"
+    return (f"    vtav gcs --secrets {secrets}{connect} watch                  (operator: everything)\n"
+            f"    vtav gcs --secrets {secrets} --role observer{connect} watch  (observer: reads only)\n"
+            f"    another machine: copy {secrets / 'operator'} (or observer) and give it as --secrets")
 
 
 def link_args(loss: float | None, delay_ms: float | None) -> list[str]:
@@ -147,7 +200,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--log-dir", default=None, help="default runs/sitl-<instance>")
     ap.add_argument("--gcs-link", default=None, help="MAVLink GCS link target (default udpout:127.0.0.1:14550+i)")
     ap.add_argument("--zenoh", default=None, metavar="ENDPOINT|off",
-                    help="zenoh listen endpoint (default tcp/127.0.0.1:7447+i); off runs without zenoh")
+                    help="zenoh listen endpoint (default tcp/127.0.0.1:7447+i, tls/127.0.0.1:7447+i with "
+                         "--secure); off runs without zenoh")
+    ap.add_argument("--secure", action="store_true",
+                    help="zenoh with TLS, client certificates, user/password and access control by role "
+                         "(docs/security.md)")
+    ap.add_argument("--secrets", default=None, metavar="DIR",
+                    help="the secrets of --secure, made here when it holds none (default LOG_DIR/secrets)")
+    ap.add_argument("--secrets-host", action="append", default=[], metavar="NAME",
+                    help="a name or address ground stations connect to, besides 127.0.0.1 and localhost "
+                         "(repeatable; the vehicle's certificate must name it)")
+    ap.add_argument("--insecure", action="store_true",
+                    help="accept a zenoh endpoint that is not loopback without --secure (an open interface)")
     ap.add_argument("--link-loss", type=float, default=None, metavar="P",
                     help="the simulator link loses this share of the datagrams, each direction")
     ap.add_argument("--link-delay-ms", type=float, default=None, metavar="D",
@@ -163,16 +227,29 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as e:  # a ConfigError names the file, the key and what is accepted
         print(f"vtav sitl: {e}", file=sys.stderr)
         return REFUSED
-    why = refusal(inst, a.zenoh)  # before anything starts or is written: nothing may reach the other stack
+    # before anything starts or is written: nothing may reach the other stack, nothing may listen unsecured
+    why = zenoh_refusal(a) or refusal(inst, a.zenoh)
     if why:
         print(f"vtav sitl: {why}", file=sys.stderr)
         return REFUSED
     out = Path(a.log_dir or f"runs/sitl-{a.instance}")
     out.mkdir(parents=True, exist_ok=True)
+    zenoh_line = "off" if a.zenoh == "off" else (a.zenoh or inst.zenoh_listen()) + "   (vtav gcs watch)"
+    if a.secure:
+        from protocols.zenoh_security import SecretsError, ensure_secrets
+
+        secrets = secrets_dir(a, out)
+        try:
+            ensure_secrets(secrets, a.secrets_host, say=lambda text: print(f"vtav sitl: {text}", flush=True))
+        except SecretsError as e:
+            print(f"vtav sitl: {e}", file=sys.stderr)
+            return REFUSED
+        zenoh_line = (f"{a.zenoh or inst.zenoh_listen(tls=True)}   (TLS, authentication, access control; secrets in "
+                      f"{secrets})\n{connect_hint(a, inst, secrets)}")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     sim_cmd, ap_cmd = commands(a, out, sim_cfg)
     print(f"vtav sitl: scenario {a.scenario}, instance {a.instance}; logs in {out}\n"
-          f"  zenoh: {'off' if a.zenoh == 'off' else (a.zenoh or inst.zenoh_listen()) + '   (vtav gcs watch)'}\n"
+          f"  zenoh: {zenoh_line}\n"
           f"  MAVLink GCS: {a.gcs_link or inst.gcs_mavlink()}   (QGroundControl, MAVProxy)\n"
           f"  Ctrl-C stops", flush=True)
     previous_term = signal.signal(signal.SIGTERM, _interrupt)  # stopped from outside: stop both, as on Ctrl-C
