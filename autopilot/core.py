@@ -213,7 +213,7 @@ class Autopilot:
     def _on_armed(self) -> None:
         self.laws.start_from = None
         self.laws.controller.reset()
-        self.flight.on_armed()
+        self.flight.on_armed(held=self._held())
 
     def _nav_command(self, kind: str, a: dict) -> object:
         """Takeoff and landing (``flight.py``): they move the height reference of the height hold."""

@@ -117,9 +117,11 @@ class Flight:
         return DISARM_REFUSED
 
     # --- commands -------------------------------------------------------------------------------------
-    def on_armed(self) -> None:
-        """Arming on the ground idles the rotors; in the air (a vehicle released at height) it holds."""
-        self.mode = FlightMode.IDLE if self.landed else FlightMode.HOLD
+    def on_armed(self, held: bool = False) -> None:
+        """Arming on the ground idles the rotors; in the air it holds. A vehicle the simulator holds (its
+        hold phase) always holds: held still and low, the detector cannot tell a stand from the ground, and
+        idling a vehicle that is released in the air would drop it."""
+        self.mode = FlightMode.IDLE if self.landed and not held else FlightMode.HOLD
         self._scale = 0.0 if self.mode == FlightMode.IDLE else 1.0
 
     def on_disarmed(self) -> None:

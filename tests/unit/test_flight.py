@@ -165,3 +165,17 @@ def test_without_ground_the_vehicle_is_never_landed():
     for i in range(300):
         step(f, i * DT, armed=i > 100)
     assert f.landed_state == LandedState.IN_AIR and f.disarm_refusal(False) == DISARM_REFUSED
+
+
+def test_a_vehicle_armed_while_the_simulator_holds_it_is_never_idled():
+    """Held still and low looks landed; released, it would fall if its rotors idled."""
+    f, _ = flight()
+    on_ground(f)
+    assert f.landed
+    f.on_armed(held=True)
+    assert f.mode == FlightMode.HOLD
+    assert step(f, 3.0, h=1.5, thrust=1.0).thrust_scale == 1.0
+    g, _ = flight()
+    on_ground(g)
+    g.on_armed(held=False)
+    assert g.mode == FlightMode.IDLE  # released on the ground: idle until a takeoff
