@@ -13,14 +13,11 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from autopilot.commands import CommandError
+from autopilot.record import when
 from protocols import channels as ch
 from protocols.kinds import EstimatorMode
 
 AUTO_ARM_EVERY = 100  # samples between two automatic arming attempts
-
-
-def when(t_s: float) -> str:
-    return "before release:" if t_s < 0 else f"t={t_s:.3f} s"
 
 
 def prearm_checks(sensor_count: int, sensor_timeout: bool, estimator_mode: str, truth_seen: bool, gps_count: int,

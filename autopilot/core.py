@@ -9,19 +9,18 @@ core's attributes. No sockets, no clocks of its own.
 
 from __future__ import annotations
 
-import math
 import time
 
 from autopilot.battery import BatteryMonitor
 from autopilot.binding import BindError, Binding, InForce
-from autopilot.commander import Commander, prearm_checks, when
+from autopilot.commander import Commander, prearm_checks
 from autopilot.commands import CommandBus, CommandError, Pending, validate
 from autopilot.config import AutopilotConfig
 from autopilot.failsafe import Failsafe
-from autopilot.flight import Flight, thrust_ratio
+from autopilot.flight import Flight
 from autopilot.flightlog import fill_row
 from autopilot.params import ParamStore, check_value
-from autopilot.record import CoreStatus, Sample, StepRecord
+from autopilot.record import CoreStatus, Sample, StepRecord, make_record
 from protocols import channels as ch
 from protocols.frames import euler_ned_to_paper, vec_ned_to_paper
 from protocols.kinds import ControllerKind, EstimatorMode, FlightMode, Kinematics
@@ -344,42 +343,22 @@ class Autopilot:
         return rec
 
     def _record(self) -> StepRecord:
-        (t_us, t_s, e, roll, pitch, yaw, p_rate, q_rate, r_rate, ref_roll, ref_pitch, v, cmd,
-         compute_s) = self._ctx
         laws = self.laws
-        st = laws.controller.status()
-        sr, sp = st["roll"], st["pitch"]
-        if self.truth is not None:
-            tr, tp, _ = euler_ned_to_paper(*self.truth[0:3])
-            err = math.hypot(roll - tr, pitch - tp)
-        else:
-            tr = tp = err = None
-        return StepRecord(
-            time_usec=t_us, t_s=t_s, phase=self.commander.phase, armed=self.commander.armed,
-            failsafe=self.failsafe.any, controller=laws.controller_kind, estimator=laws.estimator_mode,
-            roll=roll, pitch=pitch, yaw=yaw, p=p_rate, q=q_rate, r=r_rate,
-            height_m=-e.pos_ned[2] + 0.0, tilt_std=float(e.tilt_std), aligned=bool(e.aligned),
-            attitude_ned=(e.roll, e.pitch, e.yaw), rates_frd=(e.p, e.q, e.r), quaternion_ned=tuple(e.quaternion),
-            truth_roll=tr, truth_pitch=tp, est_err=err, ref_roll=self.ref_roll, ref_pitch=self.ref_pitch,
-            ctl_ref_roll=ref_roll, ctl_ref_pitch=ref_pitch, ref_height_m=self.ref_height_m,
-            y_a_roll=sr.get("y_a"), y_a_pitch=sp.get("y_a"), k_roll=sr.get("k"), k_pitch=sp.get("k"),
-            k_bound_active=bool(sr.get("bound_active") or sp.get("bound_active")),
-            v_roll=v[0], v_pitch=v[1], v_z=v[2], cmd=cmd, compute_us=compute_s * 1e6,
-            landed_state=self.flight.landed_state, flight_mode=self.flight.mode, battery=self.battery.record)
+        return make_record(self._ctx, laws.controller.status(), self.truth, phase=self.commander.phase,
+                           armed=self.commander.armed, failsafe=self.failsafe.any,
+                           controller=laws.controller_kind, estimator=laws.estimator_mode,
+                           ref=(self.ref_roll, self.ref_pitch, self.ref_height_m), flight=self.flight,
+                           battery=self.battery.record)
 
     def _flight_step(self, t_s: float, dt: float, z_up: float, vz_up: float, rates, b: Binding):
         """The land detector and the flight mode (``flight.py``) on this step; an automatic disarm."""
-        fl = self.flight
-        if fl.settings is not b.flight:
-            fl.configure(b.flight)
-        nav = fl.update(t_s, dt, armed=self.commander.armed, height_m=z_up, vz_up_m_s=vz_up, rates=rates,
-                        thrust_ratio=thrust_ratio(self.last_cmd, b.trim_rad_s))
+        nav = self.flight.step(t_s, dt, b.flight, b.trim_rad_s, armed=self.commander.armed, height_m=z_up,
+                               vz_up_m_s=vz_up, rates=rates, last_cmd=self.last_cmd)
         if nav.ref_height_m is not None:
             self.ref_height_m = nav.ref_height_m
         if nav.disarm:
             self.commander.disarm_command()  # automatic arming stays off, as after an operator's disarm
-            fl.on_disarmed()
-            self.say(f"{when(t_s)} disarmed: landed for COM_DISARM_LAND = {b.flight.detector.disarm_delay_s:g} s")
+            self.flight.on_disarmed()
         return nav
 
     # --- what the loop sends ---------------------------------------------------------------------------

@@ -21,6 +21,7 @@ import math
 from typing import NamedTuple
 
 from autopilot.land_detector import DetectorState, LandDetector, LandDetectorSettings, LandedState
+from autopilot.record import when
 from protocols.geo import ne_from_geodetic
 from protocols.kinds import FlightMode
 
@@ -174,6 +175,18 @@ class Flight:
             self._scale = 1.0
 
     # --- each step ------------------------------------------------------------------------------------
+    def step(self, t_s: float, dt: float, settings: FlightSettings, trim: tuple, *, armed: bool, height_m: float,
+             vz_up_m_s: float, rates: tuple[float, float, float], last_cmd: tuple) -> FlightStep:
+        """One step of the core: the settings in force (``trim``: the hover speeds, for the thrust ratio of
+        ``last_cmd``), then :meth:`update`; an automatic disarm is announced here, done by the core."""
+        if settings is not self.settings:
+            self.configure(settings)
+        nav = self.update(t_s, dt, armed=armed, height_m=height_m, vz_up_m_s=vz_up_m_s,
+                          thrust_ratio=thrust_ratio(last_cmd, trim), rates=rates)
+        if nav.disarm:
+            self.say(f"{when(t_s)} disarmed: landed for COM_DISARM_LAND = {settings.detector.disarm_delay_s:g} s")
+        return nav
+
     def update(self, t_s: float, dt: float, *, armed: bool, height_m: float, vz_up_m_s: float,
                thrust_ratio: float, rates: tuple[float, float, float]) -> FlightStep:
         """Run the detector on this step's estimate and the last command, then the flight mode."""

@@ -9,10 +9,17 @@ uORB topic in PX4); nobody reads the core's attributes. :class:`CoreStatus` is w
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
 from autopilot.battery import BatteryRecord
+from protocols.frames import euler_ned_to_paper
+
+
+def when(t_s: float) -> str:
+    """A step's time in messages: since release, or before it."""
+    return "before release:" if t_s < 0 else f"t={t_s:.3f} s"
 
 
 @dataclass
@@ -108,3 +115,27 @@ class CoreStatus(NamedTuple):
     flight_mode: str  # protocols.kinds.FlightMode
     home: tuple | None  # (lat_deg, lon_deg, alt_m) of the local frame's origin; None before the first fix
     battery: BatteryRecord  # the pack's last report and its level, now (the record's may be a step older)
+
+
+def make_record(ctx: tuple, law_status: dict, truth: tuple | None, *, phase: int, armed: bool, failsafe: bool,
+                controller: str, estimator: str, ref: tuple, flight, battery: BatteryRecord) -> StepRecord:
+    """The step's record from what the core's step kept (``ctx``), the law's status, the truth (NED/FRD, or
+    None), the operator's references ``(roll, pitch, height or None)`` and the flight state."""
+    (t_us, t_s, e, roll, pitch, yaw, p_rate, q_rate, r_rate, ref_roll, ref_pitch, v, cmd, compute_s) = ctx
+    sr, sp = law_status["roll"], law_status["pitch"]
+    if truth is not None:
+        tr, tp, _ = euler_ned_to_paper(*truth[0:3])
+        err = math.hypot(roll - tr, pitch - tp)
+    else:
+        tr = tp = err = None
+    return StepRecord(
+        time_usec=t_us, t_s=t_s, phase=phase, armed=armed, failsafe=failsafe, controller=controller,
+        estimator=estimator, roll=roll, pitch=pitch, yaw=yaw, p=p_rate, q=q_rate, r=r_rate,
+        height_m=-e.pos_ned[2] + 0.0, tilt_std=float(e.tilt_std), aligned=bool(e.aligned),
+        attitude_ned=(e.roll, e.pitch, e.yaw), rates_frd=(e.p, e.q, e.r), quaternion_ned=tuple(e.quaternion),
+        truth_roll=tr, truth_pitch=tp, est_err=err, ref_roll=ref[0], ref_pitch=ref[1],
+        ctl_ref_roll=ref_roll, ctl_ref_pitch=ref_pitch, ref_height_m=ref[2],
+        y_a_roll=sr.get("y_a"), y_a_pitch=sp.get("y_a"), k_roll=sr.get("k"), k_pitch=sp.get("k"),
+        k_bound_active=bool(sr.get("bound_active") or sp.get("bound_active")),
+        v_roll=v[0], v_pitch=v[1], v_z=v[2], cmd=cmd, compute_us=compute_s * 1e6,
+        landed_state=flight.landed_state, flight_mode=flight.mode, battery=battery)
