@@ -1,6 +1,7 @@
 """The paper's vehicle model: equilibrium, torque rows, linearisation, kinematics, integrator order, actuators."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -186,3 +187,21 @@ def test_rk4_step_matches_advance_with_one_substep():
     u = u_of([5.0, 6.0, 5.5])
     p = vp.as_array()
     np.testing.assert_array_equal(rk4_step(0.0, x, u, p, 0.001), advance(0.0, x, u, p, 0.001, 1))
+
+
+def test_the_kernel_cache_is_named_by_every_kernel_source(tmp_path, monkeypatch):
+    """An edit of any kernel file compiles afresh (numba alone checks only the file a kernel is in)."""
+    import shutil
+
+    from simulator import jit
+
+    monkeypatch.delenv("VTAV_NUMBA_BASE", raising=False)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
+    src = Path(jit.__file__).parent
+    for name in jit.KERNEL_FILES:
+        shutil.copy(src / name, tmp_path / name)
+    first = jit.cache_dir("0.60", tmp_path)
+    assert first == jit.cache_dir("0.60", tmp_path) and first.parent == tmp_path / "cache"
+    assert jit.cache_dir("0.61", tmp_path) != first
+    (tmp_path / "vehicle.py").write_text((tmp_path / "vehicle.py").read_text() + "\n# an edit\n")
+    assert jit.cache_dir("0.60", tmp_path) != first
