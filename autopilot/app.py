@@ -16,6 +16,7 @@ from autopilot.flightlog import open_flight_log
 from autopilot.loop import ControlLoop
 from autopilot.params import PARAMS, ParamError, ParamStore
 from autopilot.params.saved import ParamSaver, set_aside, start_values
+from protocols import logbudget
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, Instance
 from protocols.kinds import ControllerKind, EstimatorMode, ExitCode, ExitReason, Kinematics, crash_reason
 from protocols.mavlink_link import MavlinkLink, TlogWriter, load_signing_key
@@ -39,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--log-dir", default=None,
                     help="write autopilot.parquet/, autopilot.tlog (simulator link), gcs.tlog (GCS link) and "
                          "autopilot.json here")
+    logbudget.add_arguments(ap)
     ap.add_argument("--vehicle-id", default=None, help="zenoh vehicle id (default v<instance>)")
     ap.add_argument("--zenoh", default=None, metavar="ENDPOINT",
                     help="zenoh listen endpoint (default tcp/127.0.0.1:7447+instance); 'off' disables")
@@ -101,6 +103,7 @@ def main(argv: list[str] | None = None) -> int:
                              lambda v: bind(v, rate_hz=rate, delay_samples=delay, kinematics=kinematics))
         params = ParamStore(PARAMS)
         params.apply_overrides(start.values, source="start")
+        log_settings = logbudget.settings_from(args, lockstep=args.mode == "lockstep")
     except (ConfigError, ParamError, FileNotFoundError, ValueError) as e:
         print(f"vtav autopilot: {e}", file=sys.stderr)
         return ExitCode.REFUSED
@@ -127,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     log_dir = Path(args.log_dir) if args.log_dir else None
     if log_dir:
         log_dir.mkdir(parents=True, exist_ok=True)
+    budget = logbudget.LogBudget(log_dir, log_settings, say) if log_dir else None  # the writers find it
     tlog = TlogWriter(str(log_dir / "autopilot.tlog")) if log_dir else None
     try:
         key = load_signing_key(args.signing_key) if args.signing_key else None
@@ -135,7 +139,8 @@ def main(argv: list[str] | None = None) -> int:
         return ExitCode.REFUSED
     link = MavlinkLink(args.connect or inst.sim_connect(), inst.system_id, AUTOPILOT_COMPONENT_ID,
                        accept_system=inst.system_id, tlog=tlog, signing_key=key)
-    flog = open_flight_log(log_dir) if log_dir else None
+    flog = open_flight_log(log_dir, log_settings, lambda: (len(core.command_log), core.state()[1])) if log_dir \
+        else None
     loop = ControlLoop(core, link, log=flog, say=say)
     extras = start_interfaces(args, inst, core, loop, say, key)
     saver = ParamSaver(saved_path, start, say)
@@ -176,6 +181,9 @@ def main(argv: list[str] | None = None) -> int:
                   "interfaces": {type(x).__name__: x.stats.as_dict() for x in extras
                                  if hasattr(getattr(x, "stats", None), "as_dict")}}
         link.close()
+        if budget is not None:
+            budget.close()
+            result["log"] = budget.snapshot()
         if log_dir:
             (log_dir / "autopilot.json").write_text(json.dumps(result, indent=2, default=str))
     return code

@@ -6,6 +6,7 @@ from pathlib import Path
 
 from protocols.columnlog import ColumnLog
 from protocols.kinds import BatteryLevel, ControllerKind, FlightMode
+from protocols.logbudget import LogSettings
 
 COLUMNS = [
     "t_s", "time_usec", "phase", "armed", "failsafe", "controller",
@@ -24,9 +25,18 @@ BATTERY_LEVEL_CODES = {b: float(i) for i, b in enumerate(BatteryLevel)}
 IDX = {c: i for i, c in enumerate(COLUMNS)}
 
 
-def open_flight_log(log_dir: Path) -> ColumnLog:
-    """``autopilot.parquet/`` in the run folder (``protocols/columnlog.py``)."""
-    return ColumnLog(log_dir / "autopilot", COLUMNS)
+#: The columns whose every change is kept in a thinned (``--log-rate-hz``) log: arming, the phase, failsafes,
+#: the law, the flight mode, the land detector, the battery's level.
+EVENT_COLUMNS = ("phase", "armed", "failsafe", "controller", "landed_state", "flight_mode", "battery_level")
+
+
+def open_flight_log(log_dir: Path, settings: LogSettings | None = None, events=None) -> ColumnLog:
+    """``autopilot.parquet/`` in the run folder (``protocols/columnlog.py``), with its segments of
+    ``settings.segment_mb`` and, at ``settings.rate_hz``, thinned with every event row kept (a change of an
+    :data:`EVENT_COLUMNS` value, or of what ``events()`` returns: the commands and the tripped monitors)."""
+    settings = settings or LogSettings()
+    return ColumnLog(log_dir / "autopilot", COLUMNS, segment_rows=settings.segment_bytes // (8 * len(COLUMNS)),
+                     rate_hz=settings.rate_hz, event_columns=EVENT_COLUMNS, events=events)
 
 
 _NAN = float("nan")

@@ -5,6 +5,7 @@ autopilot's log as the processes write it. Both forms then log the same rows, in
 
 - bytes per simulated second (what a long real-time run puts on the disk);
 - cost per step of ``write`` while flying (the control loop pays it), as a ratio;
+- the same cost of a thinned log (``--log-rate-hz``), which tests every step for events;
 - the work at the end of the process (the earlier form turned the whole log into CSV; this one seals one
   segment at most), as a ratio.
 """
@@ -21,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from autopilot.flightlog import EVENT_COLUMNS
 from protocols.columnlog import ColumnLog, log_dir, read_log
 from vtav.runner.run import RunSpec, run
 
@@ -51,8 +53,8 @@ def _old_form(path: Path, columns: list[str], rows: np.ndarray) -> tuple[float, 
     return (t1 - t0) / len(rows), t2 - t1, (path / "old.csv").stat().st_size
 
 
-def _new_form(path: Path, columns: list[str], rows: np.ndarray) -> tuple[float, float, int]:
-    log = ColumnLog(path / "new", columns)
+def _new_form(path: Path, columns: list[str], rows: np.ndarray, **thin) -> tuple[float, float, int]:
+    log = ColumnLog(path / "new", columns, budget=None, **thin)
     t0 = time.perf_counter()
     for r in rows:
         log.write(r)
@@ -70,7 +72,10 @@ def main(argv: list[str] | None = None) -> int:
     print("bench column_logs: a 12 s nominal run for the rows ...", flush=True)
     columns, rows, seconds = _rows()
     best = {}
-    for name, fn in (("old", _old_form), ("new", _new_form)):
+    def thinned(d, c, r):  # --log-rate-hz 50: each step's test of the events and the clock, few rows written
+        return _new_form(d, c, r, rate_hz=50.0, event_columns=EVENT_COLUMNS)
+
+    for name, fn in (("old", _old_form), ("new", _new_form), ("thinned", thinned)):
         runs = []
         for _ in range(args.repeat):
             d = Path(tempfile.mkdtemp(prefix="vtav-bench-log-"))
@@ -79,11 +84,12 @@ def main(argv: list[str] | None = None) -> int:
             finally:
                 shutil.rmtree(d, ignore_errors=True)
         best[name] = (min(r[0] for r in runs), min(r[1] for r in runs), runs[0][2])
-    (ow, oe, ob), (nw, ne, nb) = best["old"], best["new"]
+    (ow, oe, ob), (nw, ne, nb), tw = best["old"], best["new"], best["thinned"][0]
     print(f"bench column_logs: {len(rows)} rows x {len(columns)} columns, {seconds:g} s simulated")
     print(f"  bytes per simulated second: CSV {ob / seconds / 1e3:.0f} kB/s, Parquet {nb / seconds / 1e3:.0f} kB/s"
           f"  -> ratio {nb / ob:.2f}")
     print(f"  write per step (the loop pays it): ratio new/old {nw / ow:.2f}")
+    print(f"  write per step at --log-rate-hz 50 (events tested every step): ratio thinned/old {tw / ow:.2f}")
     print(f"  work at the end of the process: ratio new/old {ne / oe:.3f} (old: the whole log to CSV; new: one "
           "segment at most)")
     return 0

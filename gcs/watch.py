@@ -19,6 +19,19 @@ def _num(x, fmt: str = "8.2f") -> str:
     return format(x, fmt) if isinstance(x, int | float) and not isinstance(x, bool) else f"{'-':>8s}"
 
 
+def log_line(status: dict) -> str:
+    """The logs' line: their size against the cap, or why logging stopped (the flight goes on)."""
+    size, cap = status.get("log_size_mb"), status.get("log_max_mb")
+    if size is None:
+        return "log off"
+    text = f"log {size:.1f} MB of {'no cap' if cap is None else f'{cap:g} MB cap'}"
+    if status.get("log_removed_segments"):
+        text += f"  ({status['log_removed_segments']} oldest segments removed)"
+    if status.get("log_stopped"):
+        text += f"  LOGGING STOPPED: {status['log_stopped']}"
+    return text
+
+
 def render(tel: dict | None, status: dict | None) -> list[str]:
     """The lines of the live table for the latest telemetry and status (either may be None)."""
     lines = []
@@ -28,6 +41,7 @@ def render(tel: dict | None, status: dict | None) -> list[str]:
                      f"phase {status.get('phase')}  controller {status.get('controller')}  "
                      f"estimator {status.get('estimator')}  failsafe {fs}  "
                      f"link {'ok' if status.get('link_ok') else 'LOST'}")
+        lines.append(log_line(status))
     else:
         lines.append("(no status yet)")
     if not tel:

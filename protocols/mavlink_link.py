@@ -156,25 +156,110 @@ def load_signing_key(path: str) -> bytes:
 
 
 class TlogWriter:
-    """Writes MAVLink frames in the .tlog format (8-byte big-endian microseconds, then the frame)."""
+    """Writes MAVLink frames in the .tlog format (8-byte big-endian microseconds, then the frame), in segments.
 
-    def __init__(self, path: str) -> None:
-        self._f = open(path, "ab", buffering=1 << 16)
+    ``NAME.tlog`` is the open segment; at ``segment_bytes`` it is renamed ``NAME-NNNNNN.tlog`` (sealed,
+    numbered in order) and a new ``NAME.tlog`` begins, so the cap (``protocols/logbudget.py``) can remove
+    the oldest traffic first. Every segment starts on a frame: mavlogdump.py, MAVProxy and MAVExplorer read
+    each one, and the whole traffic is :meth:`segments` in order (``cat NAME-*.tlog NAME.tlog``). A crash
+    loses at most the last second. With ``rate_hz`` (a thinned real-time log) each per-step HIL message
+    type is kept at most that often; every other message (commands, heartbeats, text) is kept. A write
+    that fails, or a budget that stopped logging, stops this log and never its caller.
+    """
+
+    HOT_IDS = frozenset({mavlink.MAVLINK_MSG_ID_HIL_SENSOR, mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS,
+                         mavlink.MAVLINK_MSG_ID_HIL_STATE, mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
+                         mavlink.MAVLINK_MSG_ID_HIL_GPS})
+
+    def __init__(self, path: str, segment_bytes: int | None = None, rate_hz: float | None = None,
+                 budget=None) -> None:
+        from protocols.logbudget import DEFAULT_SEGMENT_MB, MB, budget_for
+
+        self.path = str(path)
+        self.budget = budget if budget is not None else budget_for(self.path)
+        settings = self.budget.settings if self.budget is not None else None
+        self._segment_bytes = segment_bytes or (settings.segment_bytes if settings else int(DEFAULT_SEGMENT_MB * MB))
+        rate_hz = rate_hz if rate_hz is not None else (settings.rate_hz if settings else None)
+        self._every = 1.0 / rate_hz if rate_hz else None
+        self._next: dict[int, float] = {}
+        self.halted = self.budget is not None and self.budget.stopped is not None  # a full disk: nothing written
+        stem = self.path[:-5] if self.path.endswith(".tlog") else self.path
+        self._sealed_pattern = stem + "-{:06d}.tlog"
+        done = self.segments(self.path)[:-1]  # an earlier run's segments: this one continues the numbering
+        self._index = int(done[-1][len(stem) + 1:-5]) + 1 if done else 0
+        self._open()
+
+    @staticmethod
+    def segments(path: str) -> list[str]:
+        """The segments of the tlog ``path`` in order: the sealed ones, then ``path`` (whether or not it exists)."""
+        import glob
+        import re
+
+        stem = path[:-5] if path.endswith(".tlog") else path
+        sealed = [p for p in glob.glob(glob.escape(stem) + "-*.tlog") if re.fullmatch(r"-\d{6}\.tlog", p[len(stem):])]
+        return sorted(sealed) + [path]
+
+    def _open(self) -> None:
+        self._f = open(self.path, "ab", buffering=1 << 16)
+        self._size = self._f.tell()
         self._last_flush = time.monotonic()
+        if self.budget is not None:
+            self.budget.opened(self.path)
 
     def write(self, frame: bytes, t_usec: int | None = None) -> None:
+        if self.halted:
+            return
+        if self._every is not None and len(frame) > 9 and frame[0] == 0xFD:
+            mid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+            if mid in self.HOT_IDS:
+                now = time.monotonic()
+                if now < self._next.get(mid, 0.0):
+                    return
+                self._next[mid] = now + self._every
         if t_usec is None:
             t_usec = int(time.time() * 1e6)
-        self._f.write(struct.pack(">Q", t_usec) + frame)
-        now = time.monotonic()
-        if now - self._last_flush > 1.0:  # a crash loses at most the last second
-            self._f.flush()
-            self._last_flush = now
+        try:
+            self._f.write(struct.pack(">Q", t_usec) + frame)
+            self._size += 8 + len(frame)
+            if self._size >= self._segment_bytes:
+                self._seal()
+            now = time.monotonic()
+            if now - self._last_flush > 1.0:  # a crash loses at most the last second
+                self._f.flush()
+                self._last_flush = now
+                if os.fstat(self._f.fileno()).st_nlink == 0:  # removed by the cap as a dead process's
+                    self._f.close()
+                    self._open()
+                if self.budget is not None and self.budget.stopped:
+                    self._halt(None)
+        except OSError as e:  # the disk is full, or failing: stop this log, not the link
+            self._halt(f"writing {self.path} failed: {e}")
+
+    def _seal(self) -> None:
+        self._f.close()
+        os.replace(self.path, self._sealed_pattern.format(self._index))
+        self._index += 1
+        self._open()
+        if self.budget is not None:
+            self.budget.sealed()
+
+    def _halt(self, reason: str | None) -> None:
+        from protocols.logbudget import stop_writer
+
+        self.halted = True
+        stop_writer(self._f, self.budget, reason, self.path)
 
     def close(self) -> None:
-        self._f.flush()
-        os.fsync(self._f.fileno())
+        if self._f.closed:
+            return
+        try:
+            self._f.flush()
+            os.fsync(self._f.fileno())
+        except OSError:
+            pass
         self._f.close()
+        if self.budget is not None:
+            self.budget.released(self.path)
 
 
 def _check_signature(mav, msgbuf: bytearray, src_system: int, src_component: int) -> bool:

@@ -73,7 +73,8 @@ def test_ctrl_c_stops_both_processes_and_says_so(tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "vtav.cli", "scenario", "run", "parametric", "--controller", "pid",
                           "--out", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
-    while not (tmp_path / "simulator.parquet" / "_open.bin").exists():  # both processes are up and stepping
+    while not all((tmp_path / f"{name}.parquet" / "_open.bin").exists() for name in ("simulator", "autopilot")):
+        # both processes are up and stepping
         assert time.monotonic() < deadline and p.poll() is None
         time.sleep(0.1)
     time.sleep(1.0)
@@ -131,3 +132,113 @@ def test_a_scenario_at_500_hz_runs_the_autopilot_at_500_hz(tmp_path):
     assert ap["rate_hz"] == 500.0 and m["control_rate_hz"] == 500.0 and m["cycles"] == 500 * (2 + 1)
     log = (tmp_path / "out" / "autopilot.log").read_text()
     assert "500 Hz lockstep" in log
+
+
+# --- long real-time runs: bounded, and ended by docker's SIGTERM or a SIGKILL without losing the end -------------
+
+def _stack(tmp_path: Path, *log_args: str):
+    """A real-time hover stack on a free port writing to ``tmp_path`` with ``log_args`` for both processes."""
+    import signal
+
+    from protocols.scenarios import resolve_scenario
+    from simulator import config as simconfig
+    from tests.sitl.peers import free_udp_port, start_autopilot, start_sim
+
+    port = free_udp_port()
+    run_settings = simconfig.load(resolve_scenario("hover")).run_settings.as_args()
+    sim = start_sim(Path("hover"), port, tmp_path, "--mode", "realtime", "--duration", "0", *log_args)
+    ap = start_autopilot("hover", port, tmp_path, "--mode", "realtime", *run_settings, *log_args)
+
+    def stop() -> None:
+        for p in (ap, sim):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in (ap, sim):
+            try:
+                p.communicate(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.communicate()
+    return sim, ap, stop
+
+
+def _wait_rows(stem: Path, ncols: int, rows: int, procs) -> None:
+    import time
+
+    from protocols.columnlog import RowCounter
+
+    counter, deadline = RowCounter(stem, ncols), time.monotonic() + 60
+    while (counter.rows() or 0) < rows:
+        assert time.monotonic() < deadline and all(p.poll() is None for p in procs), "the stack did not log"
+        time.sleep(0.1)
+
+
+def _tlog_hil_controls(path: Path) -> list[int]:
+    """time_usec of every HIL_ACTUATOR_CONTROLS in all segments of the tlog ``path``, in order."""
+    from pymavlink import mavutil
+
+    from protocols.mavlink_link import TlogWriter
+
+    out = []
+    for seg in TlogWriter.segments(str(path)):
+        m = mavutil.mavlink_connection(seg)
+        while (msg := m.recv_match(type="HIL_ACTUATOR_CONTROLS")) is not None:
+            out.append(msg.time_usec)
+    return out
+
+
+def test_a_real_time_run_stays_under_a_small_cap_and_a_sigterm_ends_it_within_the_grace_with_nothing_lost(tmp_path):
+    import signal
+    import time
+
+    cap = 1.5e6
+    sim, ap, stop = _stack(tmp_path, "--log-max-mb", "1.5", "--log-segment-mb", "0.04")
+    try:
+        _wait_rows(tmp_path / "autopilot", len(COLUMNS), 500, (sim, ap))
+        sizes = []
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 8.0:  # some 4 MB of logs through a 1.5 MB cap
+            assert sim.poll() is None and ap.poll() is None
+            sizes.append(sum(p.stat().st_size for p in tmp_path.rglob("*") if p.is_file()))
+            time.sleep(0.1)
+        assert max(sizes) <= cap, f"the logs grew to {max(sizes)} bytes under a cap of {cap:g}"
+        for p in (ap, sim):
+            p.send_signal(signal.SIGTERM)
+        t_term = time.monotonic()
+        for p in (ap, sim):
+            p.communicate(timeout=10)  # docker's stop_grace_period: SIGKILL after 10 s
+        assert ap.returncode == 0 and sim.returncode == 0 and time.monotonic() - t_term < 10.0
+    finally:
+        stop()
+    report = json.loads((tmp_path / "autopilot.json").read_text())["log"]
+    assert report["log_removed_segments"] > 5 and report["log_max_mb"] == 1.5 and report["log_stopped"] is None
+    d = tmp_path / "autopilot.parquet"
+    segs = sorted(int(p.stem[4:]) for p in d.glob("seg-*.parquet"))
+    assert segs[0] > 0 and segs == list(range(segs[0], segs[-1] + 1))  # the newest kept, without a gap
+    assert not (d / "_open.bin").exists()  # sealed at the SIGTERM
+    log = read_log(tmp_path / "autopilot")
+    sent = _tlog_hil_controls(tmp_path / "autopilot.tlog")
+    assert int(log["time_usec"].iloc[-1]) == sent[-1]  # the last step is in both: nothing lost at the end
+    assert len(set(log["time_usec"])) == len(log) and log["time_usec"].is_monotonic_increasing
+
+
+def test_a_sigkill_leaves_a_thinned_log_readable_to_within_a_second_of_the_kill(tmp_path):
+    import os
+    import signal
+    import time
+
+    sim, ap, stop = _stack(tmp_path, "--log-rate-hz", "50")
+    try:
+        _wait_rows(tmp_path / "autopilot", len(COLUMNS), 250, (sim, ap))  # 5 s at 50 rows a second: armed
+        os.kill(ap.pid, signal.SIGKILL)
+        ap.communicate(timeout=10)
+        time.sleep(0.3)  # the simulator notes the silence
+    finally:
+        stop()  # the simulator ends cleanly: its tlog holds what the autopilot last sent
+    received = _tlog_hil_controls(tmp_path / "simulator.tlog")
+    log = read_log(tmp_path / "autopilot")  # the sealed segments and the open rows of the killed process
+    assert (tmp_path / "autopilot.parquet" / "_open.bin").exists()
+    assert received[-1] - int(log["time_usec"].iloc[-1]) <= 1_000_000, "more than a second lost at the kill"
+    steps = log["time_usec"].diff().dropna()
+    assert 15_000 <= steps.median() <= 25_000  # thinned to 50 Hz from the 1 kHz loop
+    assert log["armed"].iloc[0] == 0 and log["armed"].iloc[-1] == 1  # the hover armed itself after its hold
