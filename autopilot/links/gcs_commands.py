@@ -1,7 +1,9 @@
 """The command microservice of the MAVLink ground-station link: COMMAND_LONG and COMMAND_INT, each
 answered by one COMMAND_ACK. Arm and disarm (param2 = 21196 forces a disarm in the air), land and takeoff
 go through the core's one command path and are acknowledged when applied at a step boundary, or refused
-with the reason as STATUSTEXT (a disarm in the air: DENIED); the message-interval and
+with the reason as STATUSTEXT (a disarm in the air: DENIED); MAV_CMD_DO_SET_MODE is answered by the modes
+(autopilot/links/gcs_modes.py), a takeoff or landing asked as a mode going the way of its command; the
+message-interval, home-position and
 request-message commands are answered by the streams (autopilot/links/gcs_rates.py); anything else is
 UNSUPPORTED.
 """
@@ -52,7 +54,11 @@ class Commands:
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
             self._cmd_arm(m, cmd, p)
         elif cmd in (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_TAKEOFF):
-            self._cmd_nav(m, cmd, p)
+            self._cmd_nav(m, cmd, p, "land" if cmd == M.MAV_CMD_NAV_LAND else "takeoff")
+        elif cmd == M.MAV_CMD_DO_SET_MODE:
+            self.link.modes.command(m, p, lambda result: self._ack(m, cmd, result),
+                                    lambda reason: self._deny(m, cmd, reason, key=reason[:24]),
+                                    lambda kind: self._cmd_nav(m, cmd, (math.nan,) * 7, kind))
         elif not self.streams.command(cmd, p, lambda result: self._ack(m, cmd, result)):
             extra["commands_refused"] += 1
             self._ack(m, cmd, M.MAV_RESULT_UNSUPPORTED)
@@ -86,11 +92,10 @@ class Commands:
         if not link.submit(kind, done, **args):
             done(None, f"{kind}: too many requests on this link, try again")
 
-    def _cmd_nav(self, m, cmd: int, p: tuple) -> None:
-        """MAV_CMD_NAV_LAND where the vehicle is (its position parameters are not used), MAV_CMD_NAV_TAKEOFF
-        to param7, an altitude above mean sea level (NaN: NAV_TKO_HGT above home)."""
+    def _cmd_nav(self, m, cmd: int, p: tuple, kind: str) -> None:
+        """``land`` where the vehicle is (MAV_CMD_NAV_LAND: its position parameters are not used), ``takeoff``
+        to param7, an altitude above mean sea level (NaN: NAV_TKO_HGT above home); answered as ``cmd``."""
         link = self.link
-        kind = "land" if cmd == M.MAV_CMD_NAV_LAND else "takeoff"
         args = {}
         if kind == "takeoff" and math.isfinite(p[6]):
             home = link.core.status().home
@@ -114,7 +119,8 @@ class Commands:
         if not link.submit(kind, done, **args):
             done(None, f"{kind}: too many requests on this link, try again")
 
-    def _deny(self, m, cmd: int, reason: str) -> None:
+    def _deny(self, m, cmd: int, reason: str, key: str = "") -> None:
+        """DENIED, and the reason as STATUSTEXT (the same command and ``key`` at most every TEXT_MIN_GAP_S)."""
         self.link.stats.extra["commands_refused"] += 1
         self._ack(m, cmd, M.MAV_RESULT_DENIED)
-        self.link.text(M.MAV_SEVERITY_WARNING, reason, key=f"cmd-{cmd}")
+        self.link.text(M.MAV_SEVERITY_WARNING, reason, key=f"cmd-{cmd}-{key}")

@@ -8,9 +8,10 @@ answers and refuses is in docs/protocol.md (section MAVLink).
 This module is the shell: the thread and its bounded tick, the dispatch of what is received, STATUSTEXT,
 and what may reach the core from the link. Each microservice is its own room with its own state, composed
 by :class:`GcsLink`: heartbeat and streams (autopilot/links/gcs_rates.py), parameters (gcs_params.py),
-commands (gcs_commands.py), attitude setpoints (gcs_setpoints.py); the messages are built by
-gcs_streams.py. With a ``tlog`` path, every frame sent and every frame accepted is recorded there in the
-.tlog format (``gcs.tlog`` in the log dir), readable by ``mavlogdump.py`` and MAVExplorer.
+commands (gcs_commands.py), attitude setpoints (gcs_setpoints.py), modes and offboard (gcs_modes.py); the
+messages are built by gcs_streams.py and gcs_position.py. With a ``tlog`` path, every frame sent and every
+frame accepted is recorded there in the .tlog format (``gcs.tlog`` in the log dir), readable by
+``mavlogdump.py`` and MAVExplorer.
 
 Everything the ground station asks of the vehicle goes through ``core.submit`` (the one validated path,
 applied at a step boundary); the thread never waits on it, it polls the pending commands each tick and
@@ -32,6 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.battery import describe
 from autopilot.links import gcs_streams as gs
 from autopilot.links.gcs_commands import Commands
+from autopilot.links.gcs_modes import Modes
 from autopilot.links.gcs_params import ParamProtocol
 from autopilot.links.gcs_rates import StreamRates
 from autopilot.links.gcs_setpoints import Setpoints
@@ -112,6 +114,7 @@ class GcsLink:
         self.parameters = ParamProtocol(core, self)
         self.commands = Commands(self, self.streams)
         self.setpoints = Setpoints(self)
+        self.modes = Modes(self)
         self._handlers = {**self.parameters.handlers(), **self.commands.handlers(), **self.setpoints.handlers(),
                           "TIMESYNC": self._on_timesync, "PING": self._on_ping,
                           "MISSION_REQUEST_LIST": self._on_mission_request_list, "FILE_TRANSFER_PROTOCOL": self._on_ftp}
@@ -181,6 +184,7 @@ class GcsLink:
         now = time.monotonic()
         self._poll_waiting(now)
         self.setpoints.tick()
+        self.modes.tick(now)
         self.parameters.tick()
         self._watch_state()
         self.streams.tick(now)

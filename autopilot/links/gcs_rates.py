@@ -2,7 +2,9 @@
 (their defaults, SET_MESSAGE_INTERVAL, GET_MESSAGE_INTERVAL), the one-shot requests (REQUEST_MESSAGE and
 the older REQUEST_AUTOPILOT_CAPABILITIES), and the scheduler that sends what is due on each tick.
 
-The messages are built by autopilot/links/gcs_streams.py from the core's status and its latest record.
+The messages are built by autopilot/links/gcs_streams.py (status, attitude, outputs) and gcs_position.py
+(position, home, landed state) from the core's status and its latest record. HOME_POSITION is also sent
+whenever home changes, and answers MAV_CMD_GET_HOME_POSITION.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot.links import gcs_position as gp
 from autopilot.links import gcs_streams as gs
 
 if TYPE_CHECKING:
@@ -31,6 +34,13 @@ STREAMS: dict[int, Any] = {
     M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 0.1,
     M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: None,
     M.MAVLINK_MSG_ID_ATTITUDE_TARGET: None,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.1,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.1,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: "TEL_STATUS_HZ",
+    M.MAVLINK_MSG_ID_HOME_POSITION: None,  # sent when home changes, and on request
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "TEL_STATUS_HZ",
+    M.MAVLINK_MSG_ID_VFR_HUD: 0.25,
+    M.MAVLINK_MSG_ID_ALTITUDE: 0.25,
 }
 MIN_INTERVAL_S = 1.0 / 200.0  # fastest stream rate: 200 Hz
 ONE_SHOT = set(STREAMS) | {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, M.MAVLINK_MSG_ID_MESSAGE_INTERVAL}
@@ -47,6 +57,7 @@ class StreamRates:
         self.link = link
         self._overrides: dict[int, float | None] = {}  # msg id -> interval s (None: disabled)
         self._next_due: dict[int, float] = {}
+        self._home_sent: tuple | None = None  # the home last sent as HOME_POSITION
 
     def next_due(self) -> float | None:
         """When the next stream is due (time.monotonic()), or None before the first tick and when all are off."""
@@ -115,6 +126,15 @@ class StreamRates:
             else:
                 ack(M.MAV_RESULT_ACCEPTED)
                 link.reply(msg)
+        elif cmd == M.MAV_CMD_GET_HOME_POSITION:  # deprecated for REQUEST_MESSAGE, still sent by GCSs
+            msg = self._build(M.MAVLINK_MSG_ID_HOME_POSITION)
+            if msg is None:
+                link.stats.extra["commands_refused"] += 1
+                ack(M.MAV_RESULT_TEMPORARILY_REJECTED)
+                link.text(M.MAV_SEVERITY_INFO, "no home position yet (no position fix)", key="no-home")
+            else:
+                ack(M.MAV_RESULT_ACCEPTED)
+                link.reply(msg)
         elif cmd == MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:  # deprecated, still sent by GCSs
             ack(M.MAV_RESULT_ACCEPTED)
             link.reply(gs.autopilot_version(link.system_id))
@@ -128,7 +148,7 @@ class StreamRates:
         now = time.monotonic()
         t_ms = gs.time_boot_ms(now - t0)
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
-            return gs.heartbeat(self.core.status())
+            return gs.heartbeat(self.core.status(), self.link.modes.offboard)
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
             return gs.sys_status(self.core.status(), self.loop, self.link.stats)
         rec = self.core.latest
@@ -144,6 +164,20 @@ class StreamRates:
             return gs.actuator_output_status(rec, int((now - t0) * 1e6))
         if mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
             return gs.attitude_target(rec, t_ms)
+        if mid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            return gp.global_position_int(rec, t_ms)
+        if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return gp.local_position_ned(rec, t_ms)
+        if mid == M.MAVLINK_MSG_ID_GPS_RAW_INT:
+            return gp.gps_raw_int(rec)
+        if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
+            return gp.home_position(rec.home, rec.time_usec)
+        if mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return gp.extended_sys_state(rec)
+        if mid == M.MAVLINK_MSG_ID_VFR_HUD:
+            return gp.vfr_hud(rec, self.core.status().trim_rad_s)
+        if mid == M.MAVLINK_MSG_ID_ALTITUDE:
+            return gp.altitude(rec, rec.time_usec)
         if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return gs.autopilot_version(self.link.system_id)
         return None
@@ -157,7 +191,14 @@ class StreamRates:
         return self._build(mid)
 
     def tick(self, now: float) -> None:
-        """Send every stream that is due."""
+        """Send every stream that is due, and HOME_POSITION when home has changed."""
+        home = self.core.latest.home
+        if home is not None and home != self._home_sent:
+            self._home_sent = home
+            try:
+                self.link.reply(self._build(M.MAVLINK_MSG_ID_HOME_POSITION))
+            except Exception as e:
+                self.link.count_error("stream_errors", e)
         for mid in STREAMS:
             iv = self.interval(mid)
             if iv is None:

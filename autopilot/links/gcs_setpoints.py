@@ -1,6 +1,8 @@
 """The attitude setpoints of the MAVLink ground-station link: SET_ATTITUDE_TARGET (its attitude; rates
 and thrust are not used by this vehicle) to the core's one command path in the paper's frame. At most one
-setpoint is in flight; a newer one replaces a waiting one, and a repeat is not resent.
+setpoint is in flight; a newer one replaces a waiting one, and a repeat is not resent. Each one with an
+attitude feeds the offboard stream's watch (autopilot/links/gcs_modes.py), which flies level through
+:meth:`Setpoints.level` when the stream is lost.
 """
 
 from __future__ import annotations
@@ -35,6 +37,13 @@ class Setpoints:
         if self._next is not None:
             self._submit()
 
+    def level(self) -> None:
+        """Fly level (roll and pitch 0), sent even if the last setpoint of this link was level: another
+        ground station may have changed the reference since."""
+        self._last = None
+        self._next = (0.0, 0.0)
+        self._submit()
+
     def _on_set_attitude_target(self, m) -> None:
         link = self.link
         if not link.for_us(m):
@@ -50,6 +59,7 @@ class Setpoints:
             return
         roll, pitch_ned, _ = quat_to_euler(*(v / n for v in q))
         link.stats.extra["setpoints"] += 1
+        link.modes.on_setpoint()
         # the paper's frame (pitch changes sign); 1e-7 rad is below the float32 noise of the quaternion
         self._next = (round(roll, 7) + 0.0, round(-pitch_ned, 7) + 0.0)
         self._submit()

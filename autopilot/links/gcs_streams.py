@@ -14,10 +14,11 @@ from importlib import metadata
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.battery import GROUNDING
+from autopilot.links.gcs_modes import custom_mode
 from protocols import channels as ch
 from protocols import hil
 from protocols.frames import euler_to_quat
-from protocols.kinds import CONTROLLER_KINDS, ESTIMATOR_MODES, BatteryLevel, ControllerKind, EstimatorMode
+from protocols.kinds import BatteryLevel, EstimatorMode, FlightMode
 
 M = mavlink
 
@@ -40,9 +41,7 @@ FIRMWARE_VERSION_TYPE_DEV = 0
 # --- PWM display mapping of the rotor outputs ---------------------------------------------------------
 PWM_MIN, PWM_MAX, PWM_MID = 1000, 2000, 1500
 
-# custom_mode of HEARTBEAT: bits 8-15 simulator phase, 16-23 controller, 24-31 estimator; bits 0-7 are 0
-# (so tools that name small custom modes after ArduCopter's table, as MAVProxy does for a tricopter, show
-# a plain number rather than a wrong name)
+# custom_mode of HEARTBEAT: PX4's layout of the vehicle's mode, the phase in bits 8-15 (gcs_modes.py says why)
 
 INT32_MAX = 2**31 - 1
 FLOAT32_MAX = 3.4028234663852886e38
@@ -111,15 +110,13 @@ def tilt_pwm(tilt_rad: float) -> int:
     return int(round(PWM_MID + (PWM_MAX - PWM_MID) * u))
 
 
-def custom_mode(st) -> int:
-    phase = int(st.phase) & 0xFF
-    ctl = ControllerKind(st.controller).code if st.controller in CONTROLLER_KINDS else 0xFF
-    est = EstimatorMode(st.estimator).code if st.estimator in ESTIMATOR_MODES else 0xFF
-    return (phase << 8) | (ctl << 16) | (est << 24)
-
-
-def base_mode(st) -> int:
+def base_mode(st, offboard: bool = False) -> int:
+    """Custom mode and stabilised always; guided in offboard, auto during a takeoff or landing; armed."""
     mode = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+    if st.flight_mode in (FlightMode.TAKEOFF, FlightMode.LAND):
+        mode |= M.MAV_MODE_FLAG_AUTO_ENABLED
+    elif offboard:
+        mode |= M.MAV_MODE_FLAG_GUIDED_ENABLED
     if st.armed:
         mode |= M.MAV_MODE_FLAG_SAFETY_ARMED
     return mode
@@ -135,9 +132,9 @@ def system_status(st) -> int:
 
 
 # --- builders: of the core's status (st, a CoreStatus) or of its latest step (rec, a StepRecord) --------
-def heartbeat(st):
-    return M.MAVLink_heartbeat_message(MAV_TYPE, MAV_AUTOPILOT, base_mode(st), custom_mode(st),
-                                       system_status(st), 3)
+def heartbeat(st, offboard: bool = False):
+    return M.MAVLink_heartbeat_message(MAV_TYPE, MAV_AUTOPILOT, base_mode(st, offboard),
+                                       custom_mode(st, offboard), system_status(st), 3)
 
 
 S = M  # short alias for the sensor bits

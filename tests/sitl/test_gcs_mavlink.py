@@ -420,7 +420,6 @@ def test_disarm_and_arm_are_acknowledged(gcs):
     # a bad param1 is refused; an unknown command is unsupported; both are answered
     assert command(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, 2).result == M.MAV_RESULT_DENIED
     assert command(gcs, 31999, 1).result == M.MAV_RESULT_UNSUPPORTED
-    assert command(gcs, M.MAV_CMD_DO_SET_MODE, 1, 4).result == M.MAV_RESULT_UNSUPPORTED
     assert command(gcs, M.MAV_CMD_REQUEST_MESSAGE, 12345).result == M.MAV_RESULT_DENIED
 
 
@@ -443,7 +442,8 @@ def test_streams_run_at_the_requested_rate(gcs):
         assert 0.7 < n.get("ATTITUDE", 0) / 200.0 < 1.3, n  # 100 Hz
         assert n.get("ATTITUDE_QUATERNION", 0) <= 1, n  # off
         # a message the link does not stream is refused
-        assert command(gcs, M.MAV_CMD_SET_MESSAGE_INTERVAL, 33, 1e5).result == M.MAV_RESULT_DENIED
+        assert command(gcs, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_SCALED_PRESSURE,
+                       1e5).result == M.MAV_RESULT_DENIED
     finally:
         command(gcs, M.MAV_CMD_SET_MESSAGE_INTERVAL, att, 0)
         command(gcs, M.MAV_CMD_SET_MESSAGE_INTERVAL, quat, 0)
@@ -493,6 +493,21 @@ def test_set_attitude_target_moves_the_reference(gcs):
         send(0.0, 0.0)
         assert reference(lambda e: abs(e[0]) < 1e-4 and abs(e[1]) < 1e-4) is not None
         command(gcs, M.MAV_CMD_SET_MESSAGE_INTERVAL, tgt, -1)
+
+
+def test_a_set_mode_the_vehicle_has_not_is_denied_with_the_accepted_ones(gcs):
+    """MAV_CMD_DO_SET_MODE takes PX4's main/sub modes (as MAVSDK sends them; the offboard path is in
+    tests/sitl/test_mavsdk.py); MAVProxy's ArduCopter numbers and a base mode without the custom flag are
+    denied, saying why."""
+    drain(gcs)
+    ack = command(gcs, M.MAV_CMD_DO_SET_MODE, 1, 9, 0)  # MAVProxy's LAND of ArduCopter: not a mode here
+    assert ack.result == M.MAV_RESULT_DENIED
+    assert wait_text(gcs, "set mode refused: main mode 9 ") is not None, texts(gcs)
+    ack = command(gcs, M.MAV_CMD_DO_SET_MODE, 0, 6, 0)
+    assert ack.result == M.MAV_RESULT_DENIED
+    assert wait_text(gcs, "set mode refused: param1 0.0 must") is not None, texts(gcs)
+    hb = wait_for(gcs, "HEARTBEAT")
+    assert (hb.custom_mode >> 16) & 0xFF != 6  # not in offboard
 
 
 def mavlogdump(tlog: Path, types: str) -> list[str]:
@@ -702,7 +717,19 @@ def test_mavproxy_downloads_sets_and_arms(stack, tmp_path):
         sh.expect(r"Got COMMAND_ACK: COMPONENT_ARM_DISARM: ACCEPTED", since=mark)
         mark = sh.send("param set SAC_GAMMA 1000")
         sh.expect(r"> SAC_GAMMA=1000\.0+$", since=mark)
-        assert not [line for line in sh.lines if "fence breach" in line or "Traceback" in line]
+        # the position and the mode: a plain number (PX4's layout), never an ArduCopter mode's name
+        mark = sh.send("status GLOBAL_POSITION_INT")
+        m = sh.expect(r"GLOBAL_POSITION_INT \{.*lat : (-?\d+), lon : (-?\d+), alt : (-?\d+), relative_alt : (-?\d+)",
+                      since=mark)
+        assert int(m.group(1)) != 0 and int(m.group(4)) > 500  # hovering, metres above home (in mm)
+        mark = sh.send("status HEARTBEAT")
+        mode = int(sh.expect(r"HEARTBEAT \{.*custom_mode : (\d+)", since=mark).group(1))
+        assert (mode >> 16) & 0xFF in (2, 3, 4)  # ALTCTL/POSCTL (the operator's attitude), AUTO (a landing)
+        mark = sh.send("mode")
+        sh.expect(r"Available modes:", since=mark)
+        assert not [line for line in sh.lines if re.search(r"^Mode [A-Z]", line)], sh.lines[-40:]
+        assert not [line for line in sh.lines if "fence breach" in line or "Traceback" in line
+                    or "rror" in line]
     finally:
         sh.close()
 

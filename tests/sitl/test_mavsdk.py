@@ -207,6 +207,85 @@ def test_an_unknown_name_read_is_reported_as_such(vehicle):
     assert e.value.result == ParamResult.DOES_NOT_EXIST and time.monotonic() - t0 < 1.0
 
 
+def _rate(subscribe, unsubscribe, seconds: float = 1.0) -> list:
+    got: list = []
+    h = subscribe(lambda x, ud=None: got.append(x))
+    time.sleep(seconds)
+    unsubscribe(h)
+    return got
+
+
+def _until(cond, timeout: float, step: float = 0.1):
+    """Poll ``cond()`` until truthy or ``timeout``; its last value."""
+    deadline = time.monotonic() + timeout
+    while not (v := cond()) and time.monotonic() < deadline:
+        time.sleep(step)
+    return v
+
+
+def test_position_home_landed_state_and_health_while_hovering(vehicle):
+    from mavsdk.plugins.telemetry.telemetry import FlightMode, LandedState
+
+    tel = vehicle.plugin("telemetry", "Telemetry")
+    got = _rate(tel.subscribe_position, tel.unsubscribe_position)
+    assert 7 <= len(got) <= 13, len(got)  # GLOBAL_POSITION_INT at 10 Hz
+    z = vehicle.sitl.telemetry(1)[0]
+    assert got[-1].relative_altitude_m == pytest.approx(z["height_m"], abs=0.5) and got[-1].latitude_deg != 0.0
+    assert 7 <= len(_rate(tel.subscribe_position_velocity_ned, tel.unsubscribe_position_velocity_ned)) <= 13
+    assert _until(lambda: tel.health().is_home_position_ok, 5.0)  # HOME_POSITION answered to its request
+    home = tel.home()
+    assert home.latitude_deg == pytest.approx(got[-1].latitude_deg, abs=1e-3)
+    assert home.absolute_altitude_m == pytest.approx(got[-1].absolute_altitude_m - got[-1].relative_altitude_m,
+                                                     abs=0.05)
+    assert _until(tel.health_all_ok, 5.0) and tel.armed()
+    assert _until(lambda: tel.landed_state() == LandedState.IN_AIR, 3.0) and tel.in_air()
+    assert 1 <= len(_rate(tel.subscribe_landed_state, tel.unsubscribe_landed_state, 1.5)) <= 5  # 2 Hz
+    mode = _until(lambda: tel.flight_mode() if tel.flight_mode() != FlightMode.UNKNOWN else None, 3.0)
+    assert mode in (FlightMode.ALTCTL, FlightMode.POSCTL), mode  # the operator's attitude, the height held
+    tel.set_rate_position(20.0)
+    try:
+        assert 15 <= len(_rate(tel.subscribe_position, tel.unsubscribe_position)) <= 25
+    finally:
+        tel.set_rate_position(10.0)
+
+
+ROLL_DEG = 5.0
+FOLLOW_DEG = 1.5  # the bound on |roll - setpoint| once settled (the attitude laws on the hover vehicle)
+
+
+def test_offboard_attitude_is_followed_then_level_after_stop_and_after_the_stream_is_lost(vehicle):
+    from mavsdk.plugins.offboard.offboard import Attitude
+    from mavsdk.plugins.telemetry.telemetry import FlightMode
+
+    tel = vehicle.plugin("telemetry", "Telemetry")
+
+    def settled_roll(target: float, timeout: float = 8.0) -> float:
+        roll = _until(lambda: (r := tel.attitude_euler().roll_deg, abs(r - target) < FOLLOW_DEG)[1] and r, timeout)
+        time.sleep(1.0)  # and it stays there
+        return tel.attitude_euler().roll_deg if roll is not False else float("nan")
+
+    off = vehicle.plugin("offboard", "Offboard")
+    off.set_attitude(Attitude(ROLL_DEG, 0.0, 0.0, 0.5))
+    off.start()  # MAV_CMD_DO_SET_MODE, PX4's main mode OFFBOARD (6)
+    try:
+        assert abs(settled_roll(ROLL_DEG) - ROLL_DEG) < FOLLOW_DEG
+        time.sleep(3.0)  # past MAVSDK's 3 s grace: it keeps streaming only while the HEARTBEAT says OFFBOARD
+        assert off.is_active() and tel.flight_mode() == FlightMode.OFFBOARD
+        assert abs(tel.attitude_euler().roll_deg - ROLL_DEG) < FOLLOW_DEG
+    finally:
+        off.stop()  # DO_SET_MODE AUTO/LOITER: offboard ends, the vehicle flies level
+    assert abs(settled_roll(0.0)) < FOLLOW_DEG
+    assert _until(lambda: tel.flight_mode() != FlightMode.OFFBOARD, 3.0)
+    # the stream lost: the plugin destroyed while in offboard sends nothing more
+    off.set_attitude(Attitude(ROLL_DEG, 0.0, 0.0, 0.5))
+    off.start()
+    assert abs(settled_roll(ROLL_DEG) - ROLL_DEG) < FOLLOW_DEG
+    off.destroy()
+    vehicle.plugins.pop("Offboard")
+    assert abs(settled_roll(0.0)) < FOLLOW_DEG  # after COM_OF_LOSS_T (1 s)
+    assert _until(lambda: tel.flight_mode() != FlightMode.OFFBOARD, 3.0)
+
+
 def test_disarm_in_flight_is_denied_and_arming_works(vehicle):
     from mavsdk.plugins.action.action import ActionError, ActionResult
 
@@ -268,3 +347,17 @@ def test_the_traffic_is_recorded_in_gcs_tlog_as_mavsdk_saw_it(vehicle):
     for r in requests:
         assert r.replace("target_system : 0, target_component : 0", "target_system : 245, target_component : 190") \
             in answers
+
+
+def test_land_lands_and_disarms(vehicle):
+    """Last: action.land() (MAV_CMD_NAV_LAND) brings the hover vehicle down; on the ground it disarms by itself."""
+    from mavsdk.plugins.telemetry.telemetry import FlightMode, LandedState
+
+    tel = vehicle.plugin("telemetry", "Telemetry")
+    action = vehicle.plugin("action", "Action")
+    height = vehicle.sitl.telemetry(1)[0]["height_m"]
+    action.land()
+    assert _until(lambda: tel.flight_mode() == FlightMode.LAND, 3.0)
+    assert _until(lambda: tel.landed_state() == LandedState.LANDING, 3.0)
+    assert _until(lambda: not tel.armed(), height / 0.7 + 15.0, 0.25), vehicle.sitl.status()
+    assert tel.landed_state() == LandedState.ON_GROUND and not tel.in_air()
