@@ -35,6 +35,7 @@ bench: $(STAMP)
 	$(PY) -m bench.param_binding
 	$(PY) -m bench.zenoh_roundtrip
 	$(PY) -m bench.column_logs
+	$(PY) -m bench.sweep_throughput
 
 docs: $(STAMP)
 	$(PY) -m autopilot.params.docs

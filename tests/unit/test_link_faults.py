@@ -282,7 +282,8 @@ def test_the_runners_hand_the_options_to_the_simulator(tmp_path):
     a = argparse.Namespace(scenario="hover", duration=0.0, instance=3, controller=None, gcs_link=None, zenoh=None,
                            link_loss=0.1, link_delay_ms=2.0)
     sim, ap = sitl.commands(a, tmp_path, simconfig.load(resolve_scenario("hover")))
-    assert sim[-4:] == ["--link-loss", "0.1", "--link-delay-ms", "2.0"] and "--link-loss" not in ap
+    i = sim.index("--link-loss")
+    assert sim[i:i + 4] == ["--link-loss", "0.1", "--link-delay-ms", "2.0"] and "--link-loss" not in ap
     spec = run.RunSpec(str(path), link_loss=0.25)
     sim, ap = run.commands(spec, Path(path), simconfig.load(path), ControllerKind.SAC, EstimatorMode.IMU, 1.0,
                            tmp_path, 4560)

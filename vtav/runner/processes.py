@@ -1,23 +1,58 @@
-"""Stopping the processes a run started: SIGTERM to each (they close their logs), then a bounded wait; and
-saying how one of them ended."""
+"""Starting and stopping the processes a run needs: each in its own process group that dies with the process
+that started it (Linux), SIGTERM to each at the end (they close their logs), then a bounded wait, then SIGKILL
+to whatever is left of the group; and saying how one of them ended."""
 
 from __future__ import annotations
 
+import ctypes
+import os
 import signal
 import subprocess
+import sys
+
+_PR_SET_PDEATHSIG = 1
+_libc = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGKILL when the thread that started it ends (a runner killed, a Dask worker
+    that died): a run never outlives what was running it."""
+    if _libc is not None:
+        _libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+
+
+def start_in_group(cmd: list[str], **popen_kw) -> subprocess.Popen:
+    """``Popen`` in a new session (its own process group, so :func:`stop_all` reaches anything it starts)
+    that is killed when its parent dies."""
+    p = subprocess.Popen(cmd, start_new_session=True, preexec_fn=_die_with_parent, **popen_kw)
+    p.own_group = True
+    return p
+
+
+def _signal(p: subprocess.Popen, sig: int) -> None:
+    try:
+        if getattr(p, "own_group", False):
+            os.killpg(p.pid, sig)
+        elif p.poll() is None:
+            p.send_signal(sig)
+    except ProcessLookupError:  # already gone, and its group with it
+        pass
 
 
 def stop_all(procs, timeout_s: float = 10.0) -> None:
-    """Ask every process still running to stop, wait up to ``timeout_s`` for each, kill what is left."""
+    """Ask every process still running to stop, wait up to ``timeout_s`` for each, kill what is left (for one
+    started by :func:`start_in_group`, everything left in its group)."""
     for p in procs:
         if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
+            _signal(p, signal.SIGTERM)
     for p in procs:
         try:
             p.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
-            p.kill()
+            _signal(p, signal.SIGKILL)
             p.wait()
+        if getattr(p, "own_group", False):
+            _signal(p, signal.SIGKILL)  # anything it started that is still in its group
 
 
 def describe_exit(returncode: int) -> str:

@@ -1,5 +1,9 @@
 """Runs one scenario: validates the file, starts the simulator and the autopilot as two OS processes over
-real UDP in lockstep, shows progress, stops both cleanly, and writes metrics, logs and the figure."""
+real UDP in lockstep, shows progress, stops both cleanly, and writes metrics, logs and the figure.
+
+The simulator binds a free port itself (port 0) and reports it in a file, so runs side by side never race for
+a port; each process is in its own process group, killed with the run (also when the process running it dies),
+and a run can have a wall-clock timeout."""
 
 from __future__ import annotations
 
@@ -22,7 +26,7 @@ from protocols.scenarios import resolve_scenario
 from simulator import config as simconfig
 from simulator.config import LOG_COLUMNS
 from vtav.runner import metrics as metrics_mod
-from vtav.runner.processes import describe_exit, stop_all
+from vtav.runner.processes import describe_exit, start_in_group, stop_all
 
 
 class RunError(RuntimeError):
@@ -45,9 +49,16 @@ class RunSpec:
     extra_sim_args: tuple = ()
     link_loss: float | None = None  # over the scenario's [simulator.link] loss (--link-loss)
     link_delay_ms: float | None = None  # over its delay_ms (--link-delay-ms)
+    timeout_s: float | None = None  # wall-clock limit of the whole run (None: none); a RunError when exceeded
+    figure: bool = True  # draw the run's figure (a sweep does not)
+
+
+PORT_FILE = "simulator.port"  # where the simulator of a run writes the port it bound (port 0: a free one)
+PORT_WAIT_S = 30.0  # how long the simulator may take to bind and report its port
 
 
 def free_udp_port() -> int:
+    """A UDP port free now (it may be taken before it is used: the tests' scripted peers only)."""
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
@@ -82,6 +93,8 @@ def commands(spec: RunSpec, path: Path, sim_cfg: simconfig.SimConfig, controller
     sim_cmd = [py, "-m", "simulator", "--scenario", str(path), "--controller", controller.value,
                "--duration", repr(duration), "--seed", str(spec.seed), "--mode", "lockstep",
                "--listen", f"udpin:127.0.0.1:{port}", "--log-dir", str(out), "--wait", "30", "--give-up", "10"]
+    if port == 0:  # a free port, taken by the simulator itself and reported in a file
+        sim_cmd += ["--port-file", str(out / PORT_FILE)]
     if rate != sim_cfg.sensor_rate_hz:  # each sensor sample is one control step: both follow --rate
         simconfig.set_sensor_rate(sim_cfg, rate)
         sim_cmd += ["--rate", repr(rate)]
@@ -102,6 +115,17 @@ def commands(spec: RunSpec, path: Path, sim_cfg: simconfig.SimConfig, controller
     return sim_cmd, ap_cmd
 
 
+def wait_for_port(sim: subprocess.Popen, path: Path, timeout_s: float = PORT_WAIT_S) -> int | None:
+    """The port the simulator reports having bound, once the file is there; None if it ended or took too long."""
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end and sim.poll() is None:
+        try:
+            return int(path.read_text())
+        except (FileNotFoundError, ValueError):
+            time.sleep(0.005)
+    return None
+
+
 def run(spec: RunSpec) -> dict:
     path, sim_cfg, ap_cfg, _ = load_scenario(spec.scenario)
     simconfig.set_link_faults(sim_cfg, loss=spec.link_loss, delay_ms=spec.link_delay_ms)  # refused before a start
@@ -114,24 +138,31 @@ def run(spec: RunSpec) -> dict:
     out = Path(spec.out or Path("runs") / f"{name}-{controller}-{estimator}")
     out.mkdir(parents=True, exist_ok=True)
     for old in ("simulator.csv", "autopilot.csv", "simulator.bin", "autopilot.bin", "simulator.tlog",
-                "autopilot.tlog", "gcs.tlog", "metrics.json"):
+                "autopilot.tlog", "gcs.tlog", "metrics.json", PORT_FILE):
         (out / old).unlink(missing_ok=True)
     for stem in ("simulator", "autopilot"):  # an earlier run's logs: not to be read as this one's
         shutil.rmtree(log_dir(out / stem), ignore_errors=True)
-    port = free_udp_port()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    sim_cmd, ap_cmd = commands(spec, path, sim_cfg, controller, estimator, duration, out, port)
+    sim_cmd, ap_cmd = commands(spec, path, sim_cfg, controller, estimator, duration, out, 0)
     rate = sim_cfg.sensor_rate_hz
     sim_out = open(out / "simulator.log", "w")
     ap_out = open(out / "autopilot.log", "w")
     t0 = time.monotonic()
-    sim = subprocess.Popen(sim_cmd, stdout=sim_out, stderr=subprocess.STDOUT, env=env)
-    ap = subprocess.Popen(ap_cmd, stdout=ap_out, stderr=subprocess.STDOUT, env=env)
+    sim = start_in_group(sim_cmd, stdout=sim_out, stderr=subprocess.STDOUT, env=env)
+    procs = [sim]
     label = f"{name} {controller}/{estimator}"
     interrupted = False
     paused = spec.pause_autopilot_s <= 0
     failure = None
     try:
+        port = wait_for_port(sim, out / PORT_FILE)
+        if port is None:
+            raise RunError(f"{label}: the simulator " + (f"{describe_exit(sim.returncode)} before it listened"
+                           if sim.returncode is not None else f"reported no port within {PORT_WAIT_S:g} s")
+                           + ":\n" + _tail(out / "simulator.log"))
+        ap_cmd[ap_cmd.index("--connect") + 1] = f"udpout:127.0.0.1:{port}"
+        ap = start_in_group(ap_cmd, stdout=ap_out, stderr=subprocess.STDOUT, env=env)
+        procs.append(ap)
         counter = RowCounter(out / "simulator", len(LOG_COLUMNS))
         hold_rows = int(round(sim_cfg.hold_s * rate))
         last_print = 0.0
@@ -150,6 +181,9 @@ def run(spec: RunSpec) -> dict:
                     _tail(out / "autopilot.log")
                 break
             now = time.monotonic()
+            if spec.timeout_s is not None and now - t0 > spec.timeout_s:
+                failure = f"timed out after {spec.timeout_s:g} s (wall clock)"
+                break
             rows = counter.rows()
             if rows is not None:
                 t_sim = max(rows - hold_rows, 0) / rate
@@ -164,11 +198,14 @@ def run(spec: RunSpec) -> dict:
                     sys.stderr.write(f"\r[{label}] {t_sim:6.1f}/{duration:g} s simulated, "
                                      f"{el:5.1f} s wall, {t_sim / max(el, 1e-9):4.1f}x real time ")
                     sys.stderr.flush()
-            time.sleep(0.05)
+            try:  # back at once when the simulator ends
+                sim.wait(timeout=0.05)
+            except subprocess.TimeoutExpired:
+                pass
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        stop_all((sim, ap))
+        stop_all(procs)
         sim_out.close()
         ap_out.close()
         if spec.progress:
@@ -192,10 +229,12 @@ def run(spec: RunSpec) -> dict:
                             trim=trim)
     reason = m.pop("diverged_reason", None)
     (out / "metrics.json").write_text(json.dumps(m, indent=2))
+    m["_reason"] = reason
+    m["_out"] = str(out)
+    if not spec.figure:
+        return m
     from vtav.runner.figures import plot_runs
 
     plot_runs([(f"{name}: {controller.upper()} ({estimator})", sim_df, ap_df, trim)], out / f"{name}.png",
               f"vtav-sitl scenario {name}")
-    m["_reason"] = reason
-    m["_out"] = str(out)
     return m

@@ -1,0 +1,126 @@
+"""``vtav sweep plot``: the results over one or two axes, one panel per controller. Over two axes a heat map:
+the metric as colour where the run stayed bounded (settled, or not settled by the end: then marked ``n``), a
+letter on a blank cell where it did not (``D`` diverged, ``E`` error). Over one axis: the metric against the
+axis, the outcome as the marker. Several rows in one cell (seeds, other axes) show the worst outcome and the
+median of the metric over the bounded ones."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+BOUNDED = ("settled", "not_settled")  # the runs whose metric is drawn as colour
+RANK = {"settled": 0, "not_settled": 1, "diverged": 2, "error": 3}
+LETTER = {"not_settled": "n", "diverged": "D", "error": "E"}
+MARKER = {"settled": "o", "not_settled": "s", "diverged": "x", "error": "X"}
+
+
+class PlotError(ValueError):
+    """What to plot is not in the results; the message says what is."""
+
+
+def outcomes(df):
+    """Each row's outcome, ``error`` where the run produced no metrics."""
+    return df["outcome"].where(df["error"].isna() & df["outcome"].notna(), "error")
+
+
+def levels(col) -> list:
+    """The distinct values of an axis column, sorted when they are numbers."""
+    vals = list(dict.fromkeys(col.dropna().tolist()))
+    try:
+        return sorted(vals, key=float)
+    except (TypeError, ValueError):
+        return vals
+
+
+def select(df, x: str, y: str | None, map_name: str | None):
+    for k in (x, y):
+        if k is not None and k not in df.columns:
+            axes = [c for c in df.columns if c.split(".")[0] in ("simulator", "autopilot", "run")]
+            raise PlotError(f"no column {k!r} in the results; the axes are: {', '.join(axes) or '(none)'}")
+    if map_name is not None:
+        if map_name not in set(df["map"]):
+            raise PlotError(f"no map {map_name!r} in the results; maps: {', '.join(sorted(set(df['map'])))}")
+        df = df[df["map"] == map_name]
+    df = df[df[x].notna() & (df[y].notna() if y else True)]
+    if df.empty:
+        raise PlotError("no rows have values on " + (f"{x} and {y}" if y else x))
+    return df
+
+
+def plot(df, x: str, y: str | None, metric: str, out: Path, map_name: str | None = None, title: str = "") -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if metric not in df.columns:
+        raise PlotError(f"no metric {metric!r} in the results")
+    df = select(df, x, y, map_name).assign(_outcome=lambda d: outcomes(d))
+    controllers = sorted(set(df["controller"]))
+    fig, axs = plt.subplots(1, len(controllers), figsize=(5.2 * len(controllers), 4.4), squeeze=False)
+    for ax, c in zip(axs[0], controllers, strict=True):
+        part = df[df["controller"] == c]
+        if y is None:
+            _lines(ax, part, x, metric)
+        else:
+            _heat(fig, ax, part, x, y, metric, levels(df[x]), levels(df[y]))
+        ax.set_title(f"{c.upper()}")
+    fig.suptitle(title or f"{metric} over {x}" + (f" x {y}" if y else ""))
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def _cell(rows, metric: str):
+    """(worst outcome, median metric over the bounded rows) of the rows of one cell."""
+    worst = max(rows["_outcome"], key=RANK.__getitem__)
+    ok = rows[rows["_outcome"].isin(BOUNDED)][metric].dropna()
+    return worst, (float(ok.median()) if len(ok) else np.nan)
+
+
+def _heat(fig, ax, part, x, y, metric, xs, ys) -> None:
+    from matplotlib import patheffects
+
+    grid = np.full((len(ys), len(xs)), np.nan)
+    for (xv, yv), rows in part.groupby([x, y]):
+        i, j = ys.index(yv), xs.index(xv)
+        worst, value = _cell(rows, metric)
+        grid[i, j] = value
+        if worst != "settled":
+            ax.text(j, i, LETTER[worst], ha="center", va="center", color="white", fontsize=10, fontweight="bold",
+                    path_effects=[patheffects.withStroke(linewidth=2, foreground="black")])
+    im = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
+    if np.isfinite(grid).any():
+        fig.colorbar(im, ax=ax, label=metric)
+    ax.set_xticks(range(len(xs)), [_label(v) for v in xs], rotation=45, ha="right", fontsize=7)
+    ax.set_yticks(range(len(ys)), [_label(v) for v in ys], fontsize=7)
+    ax.set_xlabel(x)
+    ax.set_ylabel(y)
+
+
+def _lines(ax, part, x, metric) -> None:
+    xs = levels(part[x])
+    numeric = all(isinstance(v, (int, float)) for v in xs)
+    pos = {v: (float(v) if numeric else i) for i, v in enumerate(xs)}
+    pts = [(pos[xv], *_cell(rows, metric)) for xv, rows in part.groupby(x)]
+    pts.sort()
+    ax.plot([p[0] for p in pts], [p[2] for p in pts], "-", color="0.6")
+    for outcome, mk in MARKER.items():
+        sel = [p for p in pts if p[1] == outcome]
+        if sel:
+            vals = [p[2] if np.isfinite(p[2]) else 0.0 for p in sel]
+            ax.plot([p[0] for p in sel], vals, mk, label=outcome, markersize=7)
+    if not numeric:
+        ax.set_xticks(range(len(xs)), [_label(v) for v in xs], rotation=45, ha="right", fontsize=7)
+    ax.set_xlabel(x)
+    ax.set_ylabel(metric)
+    ax.legend(fontsize=7)
+
+
+def _label(v) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
