@@ -218,7 +218,8 @@ def bind(values: Mapping[str, float | int], *, rate_hz: float, delay_samples: in
         raise BindError("the estimator", ("EST_*",), str(e), "noise figures > 0") from None
     fs = FailsafeSettings(sensor_timeout_s=float(v["FS_SENS_TO"]), action=ACTIONS[int(v["FS_ACTION"])],
                           attitude=v["FS_ATT_EN"] > 0.5, attitude_max_rad=float(v["FS_ATT_MAX"]),
-                          estimator=v["FS_EST_EN"] > 0.5, estimator_max=float(v["FS_EST_MAX"]))
+                          estimator=v["FS_EST_EN"] > 0.5, estimator_max=float(v["FS_EST_MAX"]),
+                          descent_scale=math.sqrt(float(v["FS_DESC_THR"])))
     detector = LandDetectorSettings(
         vz_max_m_s=float(v["LND_Z_VEL_MAX"]), rot_max_rad_s=float(v["LND_ROT_MAX"]),
         contact_thrust_ratio=float(v["LND_THR_CONTACT"]), min_thrust_ratio=float(v["LND_THR_MIN"]),

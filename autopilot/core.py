@@ -20,7 +20,7 @@ from autopilot.failsafe import Failsafe
 from autopilot.flight import Flight
 from autopilot.flightlog import fill_row
 from autopilot.params import ParamStore, check_value
-from autopilot.record import CoreStatus, Sample, StepRecord, make_record
+from autopilot.record import CoreStatus, Sample, StepRecord, make_record, when
 from protocols import channels as ch
 from protocols.frames import euler_ned_to_paper, vec_ned_to_paper
 from protocols.kinds import ControllerKind, EstimatorMode, FlightMode, Kinematics
@@ -34,6 +34,11 @@ REALTIME_DELAY_SAMPLES = 2
 #: Rotor commands beyond this (rad/s), or not a number, are limited (and counted) before they go on the
 #: wire: a legal but silly gain may make a law diverge, never the reply (HIL_ACTUATOR_CONTROLS are float32)
 CMD_LIMIT_RAD_S = 1e9
+#: What a change of the estimate's GPS aiding means (docs/estimator.md, "Without GPS")
+GPS_NOTICES = {False: "lost: dead reckoning, the velocity hold waits, height from the barometer",
+               True: "back: position and velocity reset to the fix"}
+#: HIL_SENSOR fields_updated bits of a new IMU sample (a step without them repeats the last reading)
+IMU_FIELDS = ch.SENSOR_ACCEL | ch.SENSOR_GYRO
 
 
 class Autopilot:
@@ -77,7 +82,10 @@ class Autopilot:
         self.ref_height_m: float | None = None
         self.release_usec: int | None = None
         self.last_sensor_usec: int | None = None
+        self.imu_usec: int | None = None  # the last sample with new IMU data (sensor time)
         self.sensor_count = self.gps_count = 0
+        self.gps_ok = True  # whether the estimate is aided by GPS (reported on a change)
+        self.gps_fix: tuple | None = None  # the last HIL_GPS: (lat_deg, lon_deg, alt_m, vel_ned), for the links
         self.last_v = self.last_cmd = (0.0, 0.0, 0.0)
         self.cmd_limited = 0  # steps whose rotor commands were limited to CMD_LIMIT_RAD_S
         self.dt_bounded = 0  # steps whose time step was bounded to DT_BOUNDS x the nominal period
@@ -238,6 +246,7 @@ class Autopilot:
 
     def on_gps(self, t_s: float, lat_deg: float, lon_deg: float, alt_m: float, vel_ned) -> None:
         self.gps_count += 1
+        self.gps_fix = (lat_deg, lon_deg, alt_m, tuple(vel_ned))
         self.laws.est.update_gps(t_s, self.flight.local_ned(lat_deg, lon_deg, alt_m), vel_ned)
 
     def on_truth(self, t_s: float, euler_ned, rates_frd, geodetic=None, vel_ned=(0.0, 0.0, 0.0)) -> None:
@@ -253,16 +262,11 @@ class Autopilot:
 
     def new_session(self) -> None:
         """A new simulator session (a new session id in its HEARTBEAT): the next sample starts a new time base."""
-        self.last_sensor_usec = None
+        self.last_sensor_usec = self.imu_usec = None
 
     def sensor_timeout(self, tripped: bool, t_s: float, waited_s: float) -> None:
         if msg := self.failsafe.check_sensors(tripped, t_s, waited_s):
             self.say(msg)
-
-    def sensor_data_arrived(self) -> None:
-        """A sample came: the sensor-timeout monitor recovers if it had tripped."""
-        if self.failsafe.active["sensor_timeout"]:
-            self.sensor_timeout(False, self.run_time_s(), 0.0)
 
     # --- the step --------------------------------------------------------------------------------------
     def step(self, s: Sample) -> list[float]:
@@ -282,10 +286,19 @@ class Autopilot:
         self.process_commands(t_s)
         laws = self.laws
         b, est, controller = laws.binding, laws.est, laws.controller
-        est.update_imu(s.time_usec * 1e-6, s.gyro, s.accel, s.mag, s.baro_alt_m)
+        f = s.fields
+        if f & IMU_FIELDS == IMU_FIELDS:  # a silent IMU repeats its last reading: not used
+            self.imu_usec = s.time_usec
+            est.update_imu(s.time_usec * 1e-6, s.gyro, s.accel, s.mag if f & ch.SENSOR_MAG else None,
+                           s.baro_alt_m if f & ch.SENSOR_PRESSURE_ALT else None)
+        waited = (s.time_usec - self.imu_usec) * 1e-6 if self.imu_usec is not None else 0.0
+        self.sensor_timeout(waited > b.failsafe.sensor_timeout_s, t_s, waited)  # in sensor time
         if commander.on_sample(t_s, self.sensor_count, b.auto_arm):
             self._on_armed()
         e = est.estimate()
+        if e.gps_ok != self.gps_ok and self.gps_count:
+            self.gps_ok = e.gps_ok
+            self.say(f"{when(t_s)} GPS {GPS_NOTICES[e.gps_ok]}")
         # MAVLink (NED/FRD) -> the paper's frame for the control laws
         roll, pitch, yaw = euler_ned_to_paper(e.roll, e.pitch, e.yaw)
         p_rate, q_rate, r_rate = vec_ned_to_paper(e.p, e.q, e.r)
@@ -295,11 +308,14 @@ class Autopilot:
         if b.height_hold is not None or b.velocity_hold is not None:
             ref_roll, ref_pitch, v_z, self.ref_height_m = self.flight.outer_loops(
                 dt, b, ref_roll, ref_pitch, self.ref_height_m, yaw, z_up, vel,
-                commander.armed and commander.phase == ch.PHASE_FLIGHT)
+                commander.armed and commander.phase == ch.PHASE_FLIGHT, e.gps_ok)
         if commander.phase == ch.PHASE_FLIGHT:
             truth = laws.estimator_mode == EstimatorMode.TRUTH
             for msg in self.failsafe.monitor(t_s, roll, pitch, b.failsafe, None if truth else est.innovation_check):
                 self.say(msg)
+            if self.failsafe.any and b.failsafe.action == "land" and commander.armed:
+                self.flight.failsafe_land(height_hold=b.height_hold is not None, height_now=z_up,
+                                          ref_height_m=self.ref_height_m, descent_scale=b.failsafe.descent_scale)
         if commander.armed and nav.thrust_scale > 0.0:
             try:
                 if laws.start_from is not None:  # a switch of law: bumpless where the mathematics allows
@@ -314,12 +330,12 @@ class Autopilot:
                 v_roll = v_pitch = 0.0
                 cmd = self.last_cmd
             if self.failsafe.any:
-                cmd = Failsafe.output(b.failsafe.action, cmd, b.trim_rad_s, self.last_cmd)
+                cmd = self.failsafe.output(b.failsafe, cmd, b.trim_rad_s, self.last_cmd)
             if not (-CMD_LIMIT_RAD_S < cmd[0] < CMD_LIMIT_RAD_S and -CMD_LIMIT_RAD_S < cmd[1] < CMD_LIMIT_RAD_S
                     and -CMD_LIMIT_RAD_S < cmd[2] < CMD_LIMIT_RAD_S):  # also false for NaN
                 cmd = tuple(min(max(c, -CMD_LIMIT_RAD_S), CMD_LIMIT_RAD_S) if c == c else 0.0 for c in cmd)
                 self.cmd_limited += 1
-            if nav.thrust_scale < 1.0:  # a landing cutting the rotors at touchdown
+            if nav.thrust_scale < 1.0 and not self.failsafe.active["sensor_timeout"]:  # a landing's cut
                 cmd = tuple(c * nav.thrust_scale for c in cmd)
         else:  # disarmed, or idle on the ground (the laws wait for a takeoff)
             v_roll = v_pitch = v_z = 0.0
@@ -348,7 +364,7 @@ class Autopilot:
                            armed=self.commander.armed, failsafe=self.failsafe.any,
                            controller=laws.controller_kind, estimator=laws.estimator_mode,
                            ref=(self.ref_roll, self.ref_pitch, self.ref_height_m), flight=self.flight,
-                           battery=self.battery.record)
+                           battery=self.battery.record, gps=self.gps_fix, gps_count=self.gps_count)
 
     def _flight_step(self, t_s: float, dt: float, z_up: float, vz_up: float, rates, b: Binding):
         """The land detector and the flight mode (``flight.py``) on this step; an automatic disarm."""
@@ -371,7 +387,7 @@ class Autopilot:
     def failsafe_controls(self) -> list[float]:
         """What to send unsolicited while sensor data is missing (real time)."""
         b = self.laws.binding
-        return ch.rotor_controls(Failsafe.output(b.failsafe.action, self.last_cmd, b.trim_rad_s, self.last_cmd)
+        return ch.rotor_controls(self.failsafe.output(b.failsafe, self.last_cmd, b.trim_rad_s, self.last_cmd)
                                  if self.commander.armed else (0.0, 0.0, 0.0))
 
     def mode_flags(self) -> tuple[int, int]:

@@ -5,7 +5,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-ACTIONS = {0: "zero", 1: "trim", 2: "hold"}
+#: FS_ACTION: what a tripped monitor does (docs/parameters.md, "Failsafe actions"). ``land`` keeps the law
+#: flying, level, and lands (flight.py); while the IMU is silent no law can fly, so it descends blind at
+#: FS_DESC_THR of the hover thrust. The others are for experiments: zero thrust, the trim speeds, or the
+#: last command held.
+ACTIONS = {0: "zero", 1: "trim", 2: "hold", 3: "land"}
+#: The attitude and estimator monitors clear after their condition has been clear this long (s, run time);
+#: the sensor timeout clears with the first new IMU sample.
+CLEAR_AFTER_S = 1.0
+NOTHING: tuple = ()  # what the monitors say on a step where nothing changed (no list made at 1 kHz)
 
 
 class FailsafeSettings(NamedTuple):
@@ -17,6 +25,7 @@ class FailsafeSettings(NamedTuple):
     attitude_max_rad: float
     estimator: bool
     estimator_max: float
+    descent_scale: float = 0.95  # rotor speeds over trim of a blind descent: sqrt(FS_DESC_THR)
 
 
 @dataclass
@@ -27,8 +36,17 @@ class Failsafe:
     events: list = field(default_factory=list)  # (t_s, name, entered?) for the log and telemetry
     trips: int = 0
 
-    def set(self, name: str, tripped: bool, t_s: float, detail: str = "") -> str | None:
-        """Update one monitor; returns a message on a change."""
+    _ok_since: dict = field(default_factory=dict)  # monitor -> run time its condition was last seen clear
+
+    def set(self, name: str, tripped: bool, t_s: float, detail: str = "", clear_after_s: float = 0.0) -> str | None:
+        """Update one monitor; returns a message on a change. A tripped monitor clears once its condition has
+        been clear for ``clear_after_s`` (a judgement at the edge of its limit must not chatter)."""
+        if tripped:
+            self._ok_since.pop(name, None)
+        elif self.active[name] and clear_after_s > 0.0:
+            since = self._ok_since.setdefault(name, t_s)
+            if t_s - since < clear_after_s:
+                return None
         if self.active[name] == tripped:
             return None
         self.active[name] = tripped
@@ -47,29 +65,33 @@ class Failsafe:
 
     # --- the monitors, evaluated by the core in flight ------------------------------------------------
     def check_attitude(self, t_s: float, roll: float, pitch: float, limit: float) -> str | None:
-        return self.set("attitude", max(abs(roll), abs(pitch)) > limit, t_s, f"tilt beyond {limit:g} rad")
+        return self.set("attitude", max(abs(roll), abs(pitch)) > limit, t_s, f"tilt beyond {limit:g} rad",
+                        CLEAR_AFTER_S)
 
     def check_estimator(self, t_s: float, innovation: float, limit: float) -> str | None:
-        return self.set("estimator", innovation > limit, t_s, f"normalised innovation {innovation:.3g} > {limit:g}")
+        return self.set("estimator", innovation > limit, t_s, f"normalised innovation {innovation:.3g} > {limit:g}",
+                        CLEAR_AFTER_S)
 
     def check_sensors(self, tripped: bool, t_s: float, waited_s: float) -> str | None:
-        return self.set("sensor_timeout", tripped, t_s, f"no HIL_SENSOR for {waited_s:.3f} s")
+        return self.set("sensor_timeout", tripped, t_s, f"no new IMU data for {waited_s:.3f} s")
 
-    def monitor(self, t_s: float, roll: float, pitch: float, fs: FailsafeSettings, innovation) -> list[str]:
+    def monitor(self, t_s: float, roll: float, pitch: float, fs: FailsafeSettings, innovation):
         """The in-flight monitors the settings turn on (``innovation``: a callable giving the estimator's
         largest normalised innovation, or None for an estimator without one); the messages of changes."""
-        out = []
-        if fs.attitude:
-            out.append(self.check_attitude(t_s, roll, pitch, fs.attitude_max_rad))
-        if fs.estimator and innovation is not None:
-            out.append(self.check_estimator(t_s, innovation(), fs.estimator_max))
-        return [m for m in out if m]
+        a = self.check_attitude(t_s, roll, pitch, fs.attitude_max_rad) if fs.attitude else None
+        e = self.check_estimator(t_s, innovation(), fs.estimator_max) if fs.estimator and innovation else None
+        return NOTHING if a is None and e is None else [m for m in (a, e) if m]
 
-    @staticmethod
-    def output(action: str, cmd: tuple, trim: tuple, last: tuple) -> tuple:
-        """The rotor commands while a monitor is tripped: zero thrust, trim thrust, or the last command."""
+    def output(self, fs: FailsafeSettings, cmd: tuple, trim: tuple, last: tuple) -> tuple:
+        """The rotor commands while a monitor is tripped (``cmd``: the law's): zero thrust, trim thrust, the
+        last command, or (land) the law's own, except while the IMU is silent: trim at the blind descent."""
+        action = fs.action
         if action == "zero":
             return (0.0, 0.0, 0.0)
         if action == "trim":
             return trim
+        if action == "land":
+            if self.active["sensor_timeout"]:
+                return tuple(w * fs.descent_scale for w in trim)
+            return cmd
         return last

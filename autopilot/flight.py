@@ -81,6 +81,7 @@ class Flight:
         self._ref: float | None = None  # the moving height reference of a takeoff or landing
         self._target: float | None = None
         self._scale = 1.0
+        self._ceiling = 1.0  # the largest rotor scale of a landing (below 1: a failsafe's blind descent)
 
     def configure(self, settings: FlightSettings) -> None:
         """New parameter values; the detector keeps its stage when its thresholds are unchanged."""
@@ -128,7 +129,7 @@ class Flight:
     def on_disarmed(self) -> None:
         self.mode = FlightMode.HOLD
         self._ref = self._target = None
-        self._scale = 1.0
+        self._scale = self._ceiling = 1.0
 
     def takeoff(self, height_m: float | None, *, armed: bool, height_hold: bool, height_now: float) -> str | None:
         """Start a takeoff to ``height_m`` above home (None: ``NAV_TKO_HGT``); the refusal, or None."""
@@ -142,7 +143,7 @@ class Flight:
         if self.mode != FlightMode.IDLE:
             return "takeoff refused: already in the air (change the height with vtav gcs setpoint --height-m)"
         self.mode = FlightMode.TAKEOFF
-        self._ref, self._target, self._scale = height_now, target, 1.0
+        self._ref, self._target, self._scale, self._ceiling = height_now, target, 1.0, 1.0
         self.say(f"takeoff to {target:g} m")
         return None
 
@@ -156,9 +157,24 @@ class Flight:
             return None  # on the ground already, or landing
         self.mode = FlightMode.LAND
         self._ref = min(height_now, ref_height_m if ref_height_m is not None else height_now)
-        self._target = None
+        self._target, self._ceiling = None, 1.0
         self.say(f"landing from {height_now:.2f} m")
         return None
+
+    def failsafe_land(self, *, height_hold: bool, height_now: float, ref_height_m: float | None,
+                      descent_scale: float) -> None:
+        """A failsafe's landing (``FS_ACTION`` = land): level, and down. With the height hold, the ordinary
+        landing; without it (nothing measures the descent), the rotors at ``descent_scale`` of the law's
+        speeds until ground contact, then cut as in a landing. Nothing changes on the ground or landing."""
+        if self.mode in (FlightMode.IDLE, FlightMode.LAND):
+            return
+        if height_hold:
+            self.land(armed=True, height_hold=True, height_now=height_now, ref_height_m=ref_height_m)
+            return
+        self.mode, self._ref, self._target = FlightMode.LAND, height_now, None
+        self._scale = self._ceiling = descent_scale
+        self.say(f"failsafe landing from {height_now:.2f} m without the height hold: rotors at "
+                 f"{descent_scale:.3f} of the law's speeds until ground contact")
 
     def command(self, kind: str, height_m: float | None, *, armed: bool, height_hold: bool, height_now: float,
                 ref_height_m: float | None) -> str | None:
@@ -172,7 +188,7 @@ class Flight:
         if self.mode in (FlightMode.TAKEOFF, FlightMode.LAND):
             self.mode = FlightMode.HOLD
             self._ref = self._target = None
-            self._scale = 1.0
+            self._scale = self._ceiling = 1.0
 
     # --- each step ------------------------------------------------------------------------------------
     def step(self, t_s: float, dt: float, settings: FlightSettings, trim: tuple, *, armed: bool, height_m: float,
@@ -209,7 +225,7 @@ class Flight:
             self._ref -= s.land_speed_m_s * dt
             touching = state is not None and state >= DetectorState.GROUND_CONTACT
             rate = dt / s.cut_time_s if s.cut_time_s > 0 else 1.0
-            self._scale = max(0.0, self._scale - rate) if touching else min(1.0, self._scale + rate)
+            self._scale = max(0.0, self._scale - rate) if touching else min(self._ceiling, self._scale + rate)
             if self.landed and self._scale == 0.0:
                 self.mode = FlightMode.IDLE
                 self.say("landed: rotors at idle")
@@ -220,18 +236,20 @@ class Flight:
 
     @staticmethod
     def outer_loops(dt: float, b, ref_roll: float, ref_pitch: float, ref_height_m: float | None, yaw: float,
-                    z_up: float, vel: tuple, engage: bool) -> tuple[float, float, float, float | None]:
+                    z_up: float, vel: tuple, engage: bool,
+                    aided: bool = True) -> tuple[float, float, float, float | None]:
         """Height hold (through ``v_z``) and horizontal velocity hold (through the attitude references), in
         the paper's frame, with the holds of binding ``b``: ``(ref_roll, ref_pitch, v_z, ref_height_m)``.
         Without a height reference given, the first step that ``engage``s (armed, in flight) takes the
         height there. The velocity hold acts while no attitude setpoint is given (an attitude setpoint flies
-        that attitude; setting roll and pitch back to 0 resumes it)."""
+        that attitude; setting roll and pitch back to 0 resumes it), and only while the horizontal velocity is
+        ``aided`` (GPS: dead reckoning would steer the vehicle after its own drift)."""
         v_z = 0.0
         if b.height_hold is not None and (ref_height_m is not None or engage):
             if ref_height_m is None:
                 ref_height_m = z_up
             v_z = b.height_hold.update(dt, ref_height_m, z_up, vel[2])
-        if b.velocity_hold is not None and ref_roll == 0.0 and ref_pitch == 0.0:
+        if b.velocity_hold is not None and aided and ref_roll == 0.0 and ref_pitch == 0.0:
             ref_roll, ref_pitch = b.velocity_hold.update(dt, ref_roll, ref_pitch, yaw, vel[0], vel[1])
         return ref_roll, ref_pitch, v_z, ref_height_m
 

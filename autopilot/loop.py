@@ -202,9 +202,8 @@ class ControlLoop:
         t0 = time.perf_counter()
         r = hil.read_sensor(m)
         t_us = r.time_usec
-        s = Sample(t_us, r.gyro, r.accel, r.mag, r.pressure_alt_m)
+        s = Sample(t_us, r.gyro, r.accel, r.mag, r.pressure_alt_m, r.fields_updated)
         self._stall_reported = False
-        self.core.sensor_data_arrived()
         controls = self.core.step(s)
         mode, flags = self.core.mode_flags()
         self.last_msg = (t_us, controls, mode, flags)

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from autopilot.battery import BatteryRecord
+from protocols.channels import SENSOR_ALL
 from protocols.frames import euler_ned_to_paper
 
 
@@ -24,13 +25,15 @@ def when(t_s: float) -> str:
 
 @dataclass
 class Sample:
-    """One HIL_SENSOR step as the core takes it in (MAVLink frames: body FRD, NED)."""
+    """One HIL_SENSOR step as the core takes it in (MAVLink frames: body FRD, NED); ``fields``: its
+    ``fields_updated`` (``channels.SENSOR_*``: the IMU, magnetometer and barometer are used only when new)."""
 
     time_usec: int
     gyro: tuple
     accel: tuple
     mag: tuple
     baro_alt_m: float
+    fields: int = SENSOR_ALL
 
 
 class StepRecord(NamedTuple):
@@ -78,6 +81,11 @@ class StepRecord(NamedTuple):
     landed_state: int  # the land detector's, numbered as MAV_LANDED_STATE (land_detector.LandedState)
     flight_mode: str  # protocols.kinds.FlightMode
     battery: BatteryRecord  # as the last BATTERY_STATUS left it (battery.UNKNOWN before the first)
+    pos_ned: tuple = (0.0, 0.0, 0.0)  # of the estimate, m from home (north, east, down)
+    vel_ned: tuple = (0.0, 0.0, 0.0)  # of the estimate, m/s
+    home: tuple | None = None  # (lat_deg, lon_deg, alt_m) of the local frame's origin; None before the first fix
+    gps: tuple | None = None  # the last HIL_GPS received: (lat_deg, lon_deg, alt_m, vel_ned m/s); None before one
+    gps_count: int = 0  # HIL_GPS fixes received
 
 
 class CoreStatus(NamedTuple):
@@ -118,9 +126,11 @@ class CoreStatus(NamedTuple):
 
 
 def make_record(ctx: tuple, law_status: dict, truth: tuple | None, *, phase: int, armed: bool, failsafe: bool,
-                controller: str, estimator: str, ref: tuple, flight, battery: BatteryRecord) -> StepRecord:
+                controller: str, estimator: str, ref: tuple, flight, battery: BatteryRecord,
+                gps: tuple | None = None, gps_count: int = 0) -> StepRecord:
     """The step's record from what the core's step kept (``ctx``), the law's status, the truth (NED/FRD, or
-    None), the operator's references ``(roll, pitch, height or None)`` and the flight state."""
+    None), the operator's references ``(roll, pitch, height or None)``, the flight state and the last GPS
+    fix received (``(lat_deg, lon_deg, alt_m, vel_ned)`` or None) with the count of fixes."""
     (t_us, t_s, e, roll, pitch, yaw, p_rate, q_rate, r_rate, ref_roll, ref_pitch, v, cmd, compute_s) = ctx
     sr, sp = law_status["roll"], law_status["pitch"]
     if truth is not None:
@@ -138,4 +148,6 @@ def make_record(ctx: tuple, law_status: dict, truth: tuple | None, *, phase: int
         y_a_roll=sr.get("y_a"), y_a_pitch=sp.get("y_a"), k_roll=sr.get("k"), k_pitch=sp.get("k"),
         k_bound_active=bool(sr.get("bound_active") or sp.get("bound_active")),
         v_roll=v[0], v_pitch=v[1], v_z=v[2], cmd=cmd, compute_us=compute_s * 1e6,
-        landed_state=flight.landed_state, flight_mode=flight.mode, battery=battery)
+        landed_state=flight.landed_state, flight_mode=flight.mode, battery=battery,
+        pos_ned=tuple(float(x) + 0.0 for x in e.pos_ned), vel_ned=tuple(float(x) + 0.0 for x in e.vel_ned),
+        home=flight.home, gps=gps, gps_count=gps_count)

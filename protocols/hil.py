@@ -260,7 +260,9 @@ def _int32(v: float, clamp: ClampCounter) -> int:
 # --- readers: what arrives, in SI units ----------------------------------------------------------------------
 class SensorReading(NamedTuple):
     """A HIL_SENSOR: time (us, the simulation clock), body FRD accel (m/s^2), gyro (rad/s), mag (gauss),
-    absolute pressure (hPa), pressure altitude (m), temperature (degC)."""
+    absolute pressure (hPa), pressure altitude (m), temperature (degC), and which of them are new
+    (``fields_updated``, the ``channels.SENSOR_*`` bits: a sensor that dropped out repeats its last reading
+    with its bits cleared)."""
 
     time_usec: int
     accel: tuple
@@ -269,6 +271,7 @@ class SensorReading(NamedTuple):
     abs_pressure_hpa: float
     pressure_alt_m: float
     temperature_c: float
+    fields_updated: int = 0
 
 
 class GpsFix(NamedTuple):
@@ -306,7 +309,7 @@ class BatteryReading(NamedTuple):
 
 def read_sensor(m) -> SensorReading:
     return SensorReading(m.time_usec, (m.xacc, m.yacc, m.zacc), (m.xgyro, m.ygyro, m.zgyro),
-                         (m.xmag, m.ymag, m.zmag), m.abs_pressure, m.pressure_alt, m.temperature)
+                         (m.xmag, m.ymag, m.zmag), m.abs_pressure, m.pressure_alt, m.temperature, m.fields_updated)
 
 
 def read_gps(m) -> GpsFix:

@@ -48,6 +48,7 @@ class Estimate:
     yaw_std: float = 0.0  # rad, 1-sigma
     pos_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m, relative to the first GPS fix
     t_s: float = 0.0
+    gps_ok: bool = True  # horizontal velocity and position are aided (a fix within gps_timeout_s)
 
 
 def quat_to_dcm(w: float, x: float, y: float, z: float) -> np.ndarray:
@@ -135,6 +136,9 @@ class AttitudeEkf:
     gps_vel_limit_m_s : float
         A GPS velocity with a component at or beyond this (m/s) is taken as clamped (HIL_GPS carries int16
         cm/s, 327.67 m/s at most) and only the position of that fix is used.
+    gps_timeout_s : float
+        With no fix for this long (IMU clock) the estimate's ``gps_ok`` is False: velocity and position are
+        dead reckoning. The next fix resets them (counted in ``gps_regained``) rather than being compared.
     align_min_s, align_tilt_std, align_yaw_std, align_bias_std : float
         :attr:`aligned` needs this much data (s) and 1-sigma tilt (rad), heading (rad) and largest gyro
         bias (rad/s) at or below these.
@@ -161,6 +165,7 @@ class AttitudeEkf:
         gps_reset_s: float = 2.0,
         mag_reset_s: float = 5.0,
         gps_vel_limit_m_s: float = 327.0,
+        gps_timeout_s: float = 1.0,
         align_min_s: float = 1.0,
         align_tilt_std: float = 0.005,
         align_yaw_std: float = 0.05,
@@ -188,6 +193,8 @@ class AttitudeEkf:
         self._gps_reset_s = float(gps_reset_s)
         self._mag_reset_s = float(mag_reset_s)
         self._gps_vel_limit = float(gps_vel_limit_m_s)
+        self._gps_timeout_s = float(gps_timeout_s)
+        self.gps_regained = 0  # fixes that came back after gps_timeout_s without one (each a reset)
         if mag_ref_ned is not None:
             self._mag_heading_ref = math.atan2(float(mag_ref_ned[1]), float(mag_ref_ned[0]))
         else:
@@ -237,6 +244,7 @@ class AttitudeEkf:
         self._yaw_init = False
         self._baro_offset: float | None = None
         self._gps_init = False
+        self._gps_t = 0.0  # IMU clock of the last fix
         self._gps_vel_ok_t = 0.0
         self._gps_pos_ok_t = 0.0
         self._mag_ok_t = 0.0
@@ -306,6 +314,7 @@ class AttitudeEkf:
         return Estimate(
             roll, pitch, yaw, quat, p, q, r, (s[4], s[5], s[6]), (s[10], s[11], s[12]),
             self._tilt_std, self._aligned, self._yaw_std, (s[7], s[8], s[9]), self._t,
+            self._gps_init and self._t - self._gps_t <= self._gps_timeout_s,
         )
 
     def covariance(self) -> np.ndarray:
@@ -480,6 +489,11 @@ class AttitudeEkf:
             return
         if z_v is not None and not (np.all(np.isfinite(z_v)) and np.all(np.abs(z_v) < self._gps_vel_limit)):
             z_v = None  # not finite, or at the HIL_GPS int16 cm/s limit (clamped): position only
+        lost = self._gps_init and self._t - self._gps_t > self._gps_timeout_s
+        self._gps_t = self._t
+        if lost:  # back after an outage: the dead-reckoned position and velocity are not compared, but reset
+            self.gps_regained += 1
+            self._gps_init = False
         if not self._gps_init:
             self._gps_init = True
             self._reset_block(7, z_p, self._gps_pos_var)

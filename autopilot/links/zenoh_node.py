@@ -9,14 +9,14 @@ the queries (zenoh's own threads only enqueue them). See docs/protocol.md.
 from __future__ import annotations
 
 import itertools
-import queue
 import threading
 import time
 
 from autopilot.land_detector import LandedState
 from protocols import channels as ch
+from protocols import logbudget
 from protocols import zenoh_keys as zk
-from protocols.zenoh_session import open_session
+from protocols.zenoh_session import RequestQueue, open_session
 
 REQUEST_QUEUE = 64  # requests waiting beyond this are refused as busy
 LOG_REFUSALS = 50  # refusals logged one by one, then every 100th
@@ -92,7 +92,7 @@ class ZenohNode:
         self._every = 1
         self._slot: dict | None = None
         self._wake = threading.Event()
-        self._requests: queue.Queue = queue.Queue(maxsize=REQUEST_QUEUE)
+        self._requests = RequestQueue(REQUEST_QUEUE, zk.refusal("busy: too many requests waiting; try again"))
         self._json = zenoh.Encoding.APPLICATION_JSON
         self._set_rate()
         # replies go out on the concrete key (a query may have used a wildcard such as vtav/*/status)
@@ -111,11 +111,11 @@ class ZenohNode:
                                                 congestion_control=zenoh.CongestionControl.DROP, express=True)
             self._status_pub = s.declare_publisher(zk.status_key(self.vid), encoding=self._json)
             self._decls = [
-                s.declare_queryable(zk.param_query_key(self.vid), self._enqueue("param")),
-                s.declare_queryable(zk.param_set_key(self.vid), self._enqueue("param_set")),
-                s.declare_queryable(zk.command_key(self.vid), self._enqueue("command")),
-                s.declare_queryable(zk.setpoint_key(self.vid), self._enqueue("setpoint")),
-                s.declare_queryable(zk.status_key(self.vid), self._enqueue("status")),
+                s.declare_queryable(zk.param_query_key(self.vid), self._requests.callback("param")),
+                s.declare_queryable(zk.param_set_key(self.vid), self._requests.callback("param_set")),
+                s.declare_queryable(zk.command_key(self.vid), self._requests.callback("command")),
+                s.declare_queryable(zk.setpoint_key(self.vid), self._requests.callback("setpoint")),
+                s.declare_queryable(zk.status_key(self.vid), self._requests.callback("status")),
                 s.declare_subscriber(zk.setpoint_key(self.vid), self._on_setpoint_put),
             ]
             self._unsubscribe = self.params.subscribe(self._on_param)
@@ -213,33 +213,16 @@ class ZenohNode:
             "commands_refused": st.commands_refused, "dt_bounded": st.dt_bounded,
             "param_notices": list(st.notices), "landed_state": LandedState(st.landed_state).name.lower(),
             "flight_mode": str(st.flight_mode), "home": list(st.home) if st.home is not None else None,
+            **logbudget.status_fields(getattr(loop.log, "budget", None)),  # size and cap of the logs
         }
 
     # --- requests ------------------------------------------------------------------------------------
-    def _enqueue(self, kind: str):
-        def callback(query) -> None:  # on a zenoh thread: hand over, nothing else
-            try:
-                self._requests.put_nowait((kind, query, None))
-            except queue.Full:
-                query.reply_err(zk.refusal("busy: too many requests waiting; try again"), encoding=self._json)
-                query.drop()
-        return callback
-
     def _on_setpoint_put(self, sample) -> None:
-        try:
-            self._requests.put_nowait(("setpoint", None, sample.payload.to_bytes()))
-        except queue.Full:
+        if not self._requests.put(("setpoint", None, sample.payload.to_bytes())):
             self._refuse("setpoint (put)", "busy: too many requests waiting")
 
     def _serve(self) -> None:
-        while not self._closing:
-            try:
-                item = self._requests.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            if item is None:
-                return
-            kind, query, data = item
+        for kind, query, data in self._requests.serve(lambda: self._closing):
             try:
                 if query is not None:
                     data = query.payload.to_bytes() if query.payload is not None else None

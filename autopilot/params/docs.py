@@ -40,6 +40,30 @@ that writes both with different values is refused, naming both.
 
 {scenario_keys}
 
+## Failsafe actions
+
+Each monitor trips within its documented time, says why in the log, the zenoh status and telemetry
+(`failsafe`) and the MAVLink STATUSTEXT, and says so again when it recovers: the attitude and estimator
+monitors once their condition has been clear for 1 s (no chatter at the edge of a limit), the sensor timeout
+with the first new IMU sample. What the vehicle does while one
+is tripped is `FS_ACTION`; the default, 3 (land), is what a vehicle in flight should do:
+
+- **sensor timeout** (`sensor_timeout`): no new IMU data (a HIL_SENSOR without the IMU's bits in
+  `fields_updated`; in real time also none at all) for `FS_SENS_TO`, in sensor time (and wall time in real
+  time). No law can fly without the IMU: the trim speeds at `FS_DESC_THR` of the hover thrust, a blind
+  descent. When the IMU returns, the law flies again and lands.
+- **attitude limit** (`attitude`, `FS_ATT_EN`): roll or pitch beyond `FS_ATT_MAX`, at the first step beyond.
+  The law flies level and lands (`flight_mode` land); without the height hold, nothing measures the
+  descent: the rotors at `FS_DESC_THR` of hover thrust until ground contact, then cut as in a landing.
+- **estimator** (`estimator`, `FS_EST_EN`): the EKF's largest normalised innovation beyond `FS_EST_MAX` at
+  an update, or a non-finite estimate: as the attitude limit.
+
+A landing a failsafe started goes on after the monitor recovers (the operator takes over with
+`vtav gcs takeoff` once landed, or `vtav gcs setpoint --height-m` in the air); on the ground the vehicle
+disarms after `COM_DISARM_LAND` as after any landing. The other actions are for experiments: 0 zero thrust
+(the vehicle falls), 1 the trim speeds, 2 the last command held. The GPS is not a failsafe: without it the
+estimator carries on (docs/estimator.md, "Without GPS").
+
 ## Saved parameters
 
 Only what an operator changed is saved, not the whole table:

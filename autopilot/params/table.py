@@ -164,9 +164,14 @@ PARAMS: tuple[ParamDef, ...] = (
              "Assumed gyro bias random walk"),
     # --- failsafes ---
     ParamDef("FS_SENS_TO", "float", 0.1, 0.001, 10.0, "s",
-             "Sensor timeout: the failsafe triggers when no sensor data arrive for this long"),
-    ParamDef("FS_ACTION", "int", 0, 0, 2, "",
-             "Failsafe action: 0 = zero thrust, 1 = trim thrust, 2 = hold the last command"),
+             "Sensor timeout: the failsafe triggers when no new IMU data arrive for this long (sensor time; "
+             "in real time also when no HIL_SENSOR arrives at all, wall time)"),
+    ParamDef("FS_ACTION", "int", 3, 0, 3, "",
+             "Failsafe action: 3 = land (level, then down; blind descent while the IMU is silent), "
+             "0 = zero thrust, 1 = trim thrust, 2 = hold the last command"),
+    ParamDef("FS_DESC_THR", "float", 0.9, 0.0, 1.0, "",
+             "Collective thrust, as a fraction of hover, of a blind failsafe descent (no IMU, or no "
+             "height hold to measure the descent)"),
     ParamDef("FS_ATT_EN", "int", 1, 0, 1, "",
              "1 = trigger the failsafe when |roll| or |pitch| exceeds FS_ATT_MAX"),
     ParamDef("FS_ATT_MAX", "float", 1.0, 0.01, 1000.0, "rad",
@@ -187,6 +192,9 @@ PARAMS: tuple[ParamDef, ...] = (
              "holds until the next arm); 0 = arm at release or by command"),
     ParamDef("COM_DISARM_LAND", "float", 2.0, 0.0, 600.0, "s",
              "Disarm this long after landing (landed, after having been in the air since arming); 0 = never"),
+    ParamDef("COM_OF_LOSS_T", "float", 1.0, 0.1, 60.0, "s",
+             "Offboard loss timeout: with no SET_ATTITUDE_TARGET for this long in offboard mode, the vehicle "
+             "leaves offboard and flies level (as PX4's)"),
     # --- land detector ---
     ParamDef("LND_Z_VEL_MAX", "float", 0.25, 0.01, 10.0, "m/s",
              "Largest vertical speed, either way, for ground contact (widened 2.5x once maybe landed)"),

@@ -1,6 +1,9 @@
 """The estimator through the real processes, on sensors alone (no ground truth reaches the autopilot):
-60 s holding a 0.2 rad roll reference, and 10 minutes of hover with gyro bias random walk. The error is
-measured here against the simulator's own state."""
+60 s holding a 0.2 rad roll reference, and a long hover with gyro bias random walk (4 minutes in `make
+test`; ``VTAV_LONG_HOVER_S=600`` is the ten minutes of the longer profile). The error is measured here
+against the simulator's own state."""
+
+import os
 
 import numpy as np
 import pandas as pd
@@ -35,11 +38,14 @@ def test_holding_a_tilt_for_60s_on_sensors_alone(tmp_path):
     assert late["vy_m_s"].abs().iloc[-1] > 50.0  # ... and accelerating sideways
 
 
-def test_ten_minutes_of_hover_with_gyro_bias_random_walk(tmp_path):
-    res = run(RunSpec("hover", "sac", "imu", None, 600.0, 4, tmp_path, progress=False))
+LONG_HOVER_S = float(os.environ.get("VTAV_LONG_HOVER_S", "240"))
+
+
+def test_a_long_hover_with_gyro_bias_random_walk(tmp_path):
+    res = run(RunSpec("hover", "sac", "imu", None, LONG_HOVER_S, 4, tmp_path, progress=False))
     err, m = max_attitude_error(tmp_path)
     assert err < 0.01
-    assert res["sim_time_s"] == pytest.approx(600.0)
+    assert res["sim_time_s"] == pytest.approx(LONG_HOVER_S)
     # hovering in place: height and horizontal velocity held
     assert abs(m["z_m"].iloc[-1] - 10.0) < 1.0
     assert np.hypot(m["vx_m_s"].iloc[-1], m["vy_m_s"].iloc[-1]) < 0.5

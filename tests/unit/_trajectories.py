@@ -173,10 +173,12 @@ class Run:
     tilt_std: np.ndarray  # (K,)
     aligned: np.ndarray  # (K,) bool
     innovation: np.ndarray  # (K,)
+    gps_ok: np.ndarray  # (K,) bool
 
 
-def run_filter(ekf, flight: Flight, *, every: int = 10, gps_vel_offset=None) -> Run:
-    """Feed the flight to the estimator; ``gps_vel_offset`` (M, 3) is added to the GPS velocities."""
+def run_filter(ekf, flight: Flight, *, every: int = 10, gps_vel_offset=None, gps_lost=None) -> Run:
+    """Feed the flight to the estimator; ``gps_vel_offset`` (M, 3) is added to the GPS velocities, and the
+    fixes where ``gps_lost`` (M,) is true are not given."""
     gyro = flight.gyro.tolist()
     accel = flight.accel.tolist()
     mag = flight.mag.tolist()
@@ -184,8 +186,9 @@ def run_filter(ekf, flight: Flight, *, every: int = 10, gps_vel_offset=None) -> 
     t = flight.t_s.tolist()
     held = flight.held.tolist()
     gps_vel = flight.gps_vel if gps_vel_offset is None else flight.gps_vel + gps_vel_offset
-    gps = {int(i): (p, v) for i, p, v in zip(flight.gps_idx, flight.gps_pos.tolist(), gps_vel.tolist(),
-                                            strict=True)}
+    lost = np.zeros(flight.gps_idx.size, bool) if gps_lost is None else gps_lost
+    gps = {int(i): (p, v) for i, p, v, gone in zip(flight.gps_idx, flight.gps_pos.tolist(), gps_vel.tolist(),
+                                                  lost, strict=True) if not gone}
     rec = []
     last_held = None
     for k in range(len(t)):
@@ -199,6 +202,7 @@ def run_filter(ekf, flight: Flight, *, every: int = 10, gps_vel_offset=None) -> 
         if k % every == 0:
             est = ekf.estimate()
             rec.append((k, est.roll, est.pitch, est.yaw, *est.quaternion, *est.gyro_bias, est.tilt_std,
-                        est.aligned, ekf.innovation_check()))
+                        est.aligned, ekf.innovation_check(), est.gps_ok))
     a = np.array(rec, dtype=float)
-    return Run(a[:, 0].astype(int), a[:, 1:4], a[:, 4:8], a[:, 8:11], a[:, 11], a[:, 12] > 0.5, a[:, 13])
+    return Run(a[:, 0].astype(int), a[:, 1:4], a[:, 4:8], a[:, 8:11], a[:, 11], a[:, 12] > 0.5, a[:, 13],
+               a[:, 14] > 0.5)

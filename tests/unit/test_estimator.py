@@ -203,6 +203,28 @@ def test_innovation_check_rises_on_inconsistent_gps_velocity():
     assert worst < 0.01, f"attitude error {worst:.5f} rad: the glitch was absorbed instead of gated out"
 
 
+def test_without_gps_the_attitude_holds_and_the_fix_that_returns_resets_the_position():
+    """docs/estimator.md, "Without GPS": 20 s without a fix while tilted and accelerating sideways. The
+    attitude is the gyro's, with the bias it had; velocity and position are dead reckoning, flagged
+    (``gps_ok``); the first fix back resets them instead of being compared, so nothing trips."""
+    flight = _tilted_flight(seed=17, fly_s=45.0)
+    t_gps = flight.gps_idx / RATE_HZ
+    ekf = AttitudeEkf()
+    run = run_filter(ekf, flight, gps_lost=(t_gps >= 15.0) & (t_gps < 35.0))
+    t_rec = run.idx / RATE_HZ
+    assert run.gps_ok[(t_rec > 10.0) & (t_rec < 15.0)].all()
+    assert not run.gps_ok[(t_rec > 16.1) & (t_rec < 35.0)].any()  # flagged within gps_timeout_s (1 s)
+    assert run.gps_ok[t_rec > 35.2].all() and ekf.gps_regained == 1
+    rot, _ = _errors(flight, run)
+    assert rot[(t_rec > 15.0) & (t_rec < 35.0)].max() < 0.02, "the attitude drifted without GPS"
+    assert np.percentile(run.innovation[t_rec > 35.0], 99) < 5.0, "the returning fix was gated, not reset"
+    est = ekf.estimate()
+    k = flight.gps_idx[-1]
+    assert np.abs(np.array(est.pos_ned) - flight.pos[-1]).max() < 2.0  # back on the fix, within its noise
+    assert np.abs(np.array(est.vel_ned) - flight.vel[k]).max() < 0.5
+    assert rot[t_rec > 40.0].max() < 0.01
+
+
 def test_truth_estimator_and_factory():
     truth = make_estimator("truth")
     assert isinstance(truth, TruthEstimator)

@@ -24,7 +24,7 @@ PID_KP PID_KI PID_KD CTL_TYPE CTL_DECOUPLE CTL_CLAMP CTL_TRIM0 CTL_TRIM1 CTL_TRI
 VEH_MASS VEH_IXX VEH_IYY VEH_IZZ VEH_ARM_A VEH_ARM_B VEH_ARM_L0 VEH_ALPHA0 VEH_ALPHA1 VEH_ALPHA2 VEH_OMEGA_MAX
 HGT_HOLD_EN HGT_KP HGT_KD VEL_HOLD_EN VEL_KP VEL_MAX_TILT
 EST_MODE EST_GPS_VEL_STD EST_GPS_POS_STD EST_MAG_STD EST_GYR_NOISE EST_ACC_NOISE EST_GBIAS_RW
-FS_SENS_TO FS_ACTION FS_ATT_EN FS_ATT_MAX FS_EST_EN FS_EST_MAX TEL_RATE_HZ TEL_STATUS_HZ COM_AUTO_ARM
+FS_SENS_TO FS_ACTION FS_DESC_THR FS_ATT_EN FS_ATT_MAX FS_EST_EN FS_EST_MAX TEL_RATE_HZ TEL_STATUS_HZ COM_AUTO_ARM
 """.split()
 
 
@@ -96,7 +96,8 @@ def test_defaults_are_the_papers_and_the_briefs() -> None:
     assert (d["SAC_K_MAX"].default, d["SAC_KMAX_MRG"].default, d["SAC_DEADZONE"].default) == (0.0, 0.7, 0.0)
     assert (d["TEL_RATE_HZ"].default, d["TEL_RATE_HZ"].min, d["TEL_RATE_HZ"].max) == (50.0, 1.0, 1000.0)
     assert (d["FS_SENS_TO"].default, d["FS_ATT_MAX"].default, d["FS_ATT_EN"].default) == (0.1, 1.0, 1)
-    assert (d["CTL_TYPE"].max, d["FS_ACTION"].max, d["HGT_HOLD_EN"].default) == (1, 2, 0)
+    assert (d["CTL_TYPE"].max, d["FS_ACTION"].max, d["HGT_HOLD_EN"].default) == (1, 3, 0)
+    assert d["FS_ACTION"].default == 3  # a tripped monitor lands the vehicle; zero thrust is an experiment's
     symbols = {p.name: p.symbol for p in PARAMS}
     assert symbols["SAC_GAMMA"] == "gamma" and symbols["VEH_OMEGA_MAX"] == "Omega"
     assert symbols["CTL_TRIM1"] == "omega_1t" and symbols["SAC_K0"] == "K(0)"
@@ -125,7 +126,7 @@ def test_get_set_and_type_conversion() -> None:
         ("CTL_TYPE", True, r"^CTL_TYPE: True is not a number; accepted: 0 \.\. 1 \(int\)$"),
         ("CTL_TYPE", 0.5, r"^CTL_TYPE: 0\.5 is not a whole number; accepted: 0 \.\. 1 \(int\)$"),
         ("CTL_TYPE", 2, r"^CTL_TYPE: 2 is out of range; accepted: 0 \.\. 1 \(int\)$"),
-        ("FS_ACTION", -1, r"^FS_ACTION: -1 is out of range; accepted: 0 \.\. 2 \(int\)$"),
+        ("FS_ACTION", -1, r"^FS_ACTION: -1 is out of range; accepted: 0 \.\. 3 \(int\)$"),
     ],
 )
 def test_refused_values_keep_the_old_value(name: str, value: object, pattern: str) -> None:

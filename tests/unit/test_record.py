@@ -11,7 +11,7 @@ from autopilot.battery import UNKNOWN, BatteryRecord
 from autopilot.commander import AUTO_ARM_EVERY, Commander
 from autopilot.commands import CommandError
 from autopilot.control.holds import V_Z_MAX, HeightHold, VelocityHold
-from autopilot.failsafe import Failsafe
+from autopilot.failsafe import CLEAR_AFTER_S, Failsafe, FailsafeSettings
 from autopilot.flightlog import COLUMNS, fill_row
 from autopilot.record import StepRecord
 from protocols import channels as ch
@@ -144,11 +144,19 @@ def test_velocity_hold_tilts_against_the_velocity_in_the_heading_frame():
 
 
 def test_failsafe_actions():
-    trim, last = (5.4, 5.4, 5.4), (6.0, 5.0, 4.0)
-    assert Failsafe.output("zero", (7.0, 7.0, 7.0), trim, last) == (0.0, 0.0, 0.0)
-    assert Failsafe.output("trim", (7.0, 7.0, 7.0), trim, last) == trim
-    assert Failsafe.output("hold", (7.0, 7.0, 7.0), trim, last) == last
+    trim, last, law = (5.4, 5.4, 5.4), (6.0, 5.0, 4.0), (7.0, 7.0, 7.0)
+    settings = FailsafeSettings(0.1, "zero", True, 1.0, True, 8.0, descent_scale=0.9)
     fs = Failsafe()
+    assert fs.output(settings, law, trim, last) == (0.0, 0.0, 0.0)
+    assert fs.output(settings._replace(action="trim"), law, trim, last) == trim
+    assert fs.output(settings._replace(action="hold"), law, trim, last) == last
+    assert fs.output(settings._replace(action="land"), law, trim, last) == law  # the law lands the vehicle
+    fs.check_sensors(True, 0.0, 0.2)  # ... but nothing flies without the IMU: a blind descent
+    assert fs.output(settings._replace(action="land"), law, trim, last) == pytest.approx((4.86,) * 3)
+    fs.check_sensors(False, 0.0, 0.0)
     assert "entered" in fs.check_attitude(1.0, 1.2, 0.0, 1.0) and fs.active["attitude"]
-    assert fs.check_attitude(1.1, 1.3, 0.0, 1.0) is None and fs.trips == 1
-    assert "cleared" in fs.check_attitude(1.2, 0.1, 0.0, 1.0)
+    assert fs.check_attitude(1.1, 1.3, 0.0, 1.0) is None and fs.trips == 2  # the sensor timeout, then this
+    assert fs.check_attitude(1.2, 0.1, 0.0, 1.0) is None  # clear, but not for CLEAR_AFTER_S yet
+    assert fs.check_attitude(1.9, 1.3, 0.0, 1.0) is None and fs.trips == 2  # beyond again: still the one trip
+    assert fs.check_attitude(2.0, 0.1, 0.0, 1.0) is None and fs.active["attitude"]
+    assert "cleared at t=3.000" in fs.check_attitude(2.0 + CLEAR_AFTER_S, 0.1, 0.0, 1.0)

@@ -1,0 +1,129 @@
+"""The vehicle's answers to faults, through the real processes in lockstep on the real estimator with its
+monitors on (docs/parameters.md, "Failsafe actions"; docs/estimator.md, "Without GPS"):
+
+- the `gps-loss` scenario flies through 20 s without GPS: the autopilot says when the GPS went and came
+  back, no monitor trips, the attitude and the height hold;
+- a GPS jump trips the estimator monitor and the vehicle lands (level, down) instead of falling; an IMU
+  that drops out trips the sensor timeout after FS_SENS_TO of sensor time, the rotors go to the blind
+  descent, and the monitor recovers when the IMU returns;
+- the `sensor-faults` scenario's gyro bias step trips the estimator monitor without chatter, and the vehicle
+  lands upright."""
+
+from __future__ import annotations
+
+import json
+import re
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from autopilot.flightlog import FLIGHT_MODE_CODES
+from autopilot.params import BY_NAME
+from protocols.columnlog import read_log
+from protocols.kinds import FlightMode
+from vtav.runner.run import RunSpec, run
+
+pytestmark = [pytest.mark.sitl]
+
+ENTERED = re.compile(r"failsafe (\w+) entered at t=([-\d.]+) s")
+CLEARED = re.compile(r"failsafe (\w+) cleared at t=([-\d.]+) s")
+LAND = FLIGHT_MODE_CODES[FlightMode.LAND]
+
+
+def _run(scenario: str, out: Path) -> tuple[str, dict]:
+    run(RunSpec(scenario, "sac", None, None, None, 1, out, progress=False, figure=False, timeout_s=300))
+    return (out / "autopilot.log").read_text(errors="replace"), json.loads((out / "autopilot.json").read_text())
+
+
+def _times(pattern: re.Pattern, log: str, monitor: str) -> list[float]:
+    return [float(t) for name, t in pattern.findall(log) if name == monitor]
+
+
+def test_gps_loss_is_flown_through_on_the_barometer_and_the_gyro():
+    out = Path(tempfile.mkdtemp(prefix="vtav-gps-loss-"))
+    log, res = _run("gps-loss", out)
+    lost = re.search(r"t=([\d.]+) s GPS lost", log)
+    back = re.search(r"t=([\d.]+) s GPS back", log)
+    assert lost and back, log[-2000:]
+    assert 5.0 < float(lost.group(1)) <= 6.2  # the outage from 5 s, flagged after gps_timeout_s (1 s)
+    assert 25.0 <= float(back.group(1)) < 25.3  # the first fix after 25 s
+    assert res["failsafe_trips"] == 0, log[-2000:]
+    sim = read_log(out / "simulator")
+    flying = sim[sim["phase"] == 2]
+    assert np.abs(flying[["roll_rad", "pitch_rad"]].to_numpy()).max() < 0.1
+    height = flying["z_m"] - flying["z_m"].iloc[0]  # the simulator's frame: z up
+    assert np.abs(height).max() < 0.5, "the height hold did not hold on the barometer"
+
+
+def _faulty(d: Path) -> Path:
+    path = d / "jump-and-dropout.toml"
+    path.write_text("""description = "a GPS jump, then an IMU dropout"
+[simulator]
+kinematics = "quaternion"
+sensor_rate_hz = 1000
+physics_rate_hz = 1000
+start_altitude_m = 1000.0
+ground = false
+hold_s = 3.0
+duration_s = { sac = 6.0, pid = 6.0 }
+[simulator.initial]
+rotor_rad_s = [5.4249, 5.4249, 5.4249]
+[[simulator.events]]
+at_s = 1.0
+until_s = 1.5
+fault = "gps_jump"
+north_m = 30.0
+[[simulator.events]]
+at_s = 4.0
+until_s = 4.3
+fault = "imu_dropout"
+[autopilot]
+controller = "sac"
+estimator = "imu"
+arm = "release"
+failsafe = { attitude = true, estimator = true }
+[autopilot.params]
+CTL_TRIM0 = 5.4249
+CTL_TRIM1 = 5.4249
+CTL_TRIM2 = 5.4249
+""")
+    return path
+
+
+def test_a_gps_jump_lands_the_vehicle_and_a_silent_imu_descends_blind_until_it_returns():
+    d = Path(tempfile.mkdtemp(prefix="vtav-reactions-"))
+    log, res = _run(str(_faulty(d)), d / "run")
+    est = _times(ENTERED, log, "estimator")
+    assert est and 1.0 < est[0] < 1.2, log[-3000:]  # the first fix after the jump
+    assert "failsafe landing from" in log
+    ap = read_log(d / "run" / "autopilot")
+    after = ap[ap["t_s"] > est[0] + 0.01]
+    assert (after["flight_mode"] == LAND).all() and after["armed"].all()  # landing, never cut
+    timeout_s = BY_NAME["FS_SENS_TO"].default
+    entered, cleared = _times(ENTERED, log, "sensor_timeout"), _times(CLEARED, log, "sensor_timeout")
+    assert entered and entered[0] == pytest.approx(4.0 + timeout_s, abs=0.003), log[-3000:]  # sensor time
+    assert cleared and cleared[0] == pytest.approx(4.3, abs=0.003)
+    blind = ap[(ap["t_s"] > entered[0] + 0.002) & (ap["t_s"] < 4.29)]
+    speeds = blind[["cmd0_rad_s", "cmd1_rad_s", "cmd2_rad_s"]].to_numpy()
+    scale = np.sqrt(BY_NAME["FS_DESC_THR"].default)
+    assert len(blind) > 100 and np.allclose(speeds, 5.4249 * scale, rtol=1e-3)  # the trim, at the descent
+    sim = read_log(d / "run" / "simulator")
+    flying = sim[sim["phase"] == 2]
+    assert np.abs(flying[["roll_rad", "pitch_rad"]].to_numpy()).max() < 0.3  # level enough, throughout
+    assert flying["vz_m_s"].iloc[-1] < -0.2  # z up: going down
+    assert res["failsafe_trips"] >= 2
+
+
+def test_a_gyro_bias_step_trips_the_estimator_monitor_once_and_the_vehicle_lands_upright():
+    out = Path(tempfile.mkdtemp(prefix="vtav-sensor-faults-"))
+    log, res = _run("sensor-faults", out)
+    est = _times(ENTERED, log, "estimator")
+    assert est and 3.0 < est[0] < 6.0, log[-3000:]  # within the bias window (3 s .. 6 s)
+    assert len(est) <= 3, f"the monitor chattered: {est}"
+    ap = read_log(out / "autopilot")
+    assert (ap[ap["t_s"] > est[0] + 0.01]["flight_mode"] == LAND).all()
+    sim = read_log(out / "simulator")
+    flying = sim[sim["phase"] == 2]
+    assert np.abs(flying[["roll_rad", "pitch_rad"]].to_numpy()).max() < 0.4
