@@ -81,6 +81,15 @@ def build_parser() -> argparse.ArgumentParser:
     c = add("controller", "select the attitude law")
     c.add_argument("kind", choices=ControllerKind.names())
     add("reset-adaptation", "reset the adaptive controller's state (K back to K(0))")
+    fl = add("fault", "the simulator's faults: list, inject, clear (docs/simulator.md)")
+    fsub = fl.add_subparsers(dest="op", required=True, metavar="OP")
+    fsub.add_parser("list", parents=[common], help="the faults, their arguments and ranges, and the active ones")
+    fi = fsub.add_parser("inject", parents=[common], help="inject a fault, e.g. fan_thrust fan=1 scale=0.7")
+    fi.add_argument("name")
+    fi.add_argument("args", nargs="*", metavar="KEY=VALUE")
+    fi.add_argument("--duration", type=float, default=None, metavar="S", help="seconds (default: until cleared)")
+    fc = fsub.add_parser("clear", parents=[common], help="end an active fault (default: every one)")
+    fc.add_argument("name", nargs="?", default=None)
     r = add("record", "record telemetry to FILE (.csv or .jsonl)")
     r.add_argument("file")
     r.add_argument("--duration", type=float, default=None, metavar="S",
@@ -90,6 +99,39 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("file")
     pt.add_argument("-o", "--output", required=True, metavar="PNG")
     return ap
+
+
+def _fault(cl, args, as_json: bool) -> int:
+    """``vtav gcs fault list|inject|clear``: acknowledged (0) or refused with the simulator's reason (1)."""
+    from gcs.client import Refused
+    from protocols import zenoh_keys as zk
+
+    if args.op == "list":
+        res = cl.faults()
+        def arg(a: dict) -> str:
+            default = "" if a["default"] is None else f"({a['default']:g})"
+            return f"{a['name']}=[{a['min']:g}..{a['max']:g}]{a['unit']}{default}"
+
+        lines = [f"{f['name']:20s} {f['group']:9s} " + (" ".join(arg(a) for a in f["args"]) or "-")
+                 for f in res["faults"]]
+        lines += [f"active: {e['fault']} {e['args']} since t={e['start_s']:.3f} s (step {e['start_step']})"
+                  for e in res["active"]] or ["active: none"]
+        _emit(as_json, res, "\n".join(lines))
+        return 0
+    if args.op == "inject":
+        try:
+            fargs = zk.parse_fault_args(args.args)
+        except zk.PayloadError as e:
+            raise Refused(f"{e} (checked by the GCS; nothing was sent)") from None
+        res = cl.inject_fault(args.name, fargs, args.duration)
+        until = "until cleared" if res.get("until_s") is None else f"until t={res['until_s']:.3f} s"
+        _emit(as_json, res, f"{cl.vehicle}: fault {res['fault']} injected at t={res['t_s']:.3f} s (step "
+                            f"{res['step']}), {until}")
+        return 0
+    res = cl.clear_fault(args.name)
+    _emit(as_json, res, f"{cl.vehicle}: cleared {', '.join(res['cleared']) or 'nothing (no such fault active)'} at "
+                        f"t={res['t_s']:.3f} s (step {res['step']})")
+    return 0
 
 
 def parse_value(text: str) -> object:
@@ -248,6 +290,8 @@ def _command(cl, args, as_json: bool) -> int:
             text = f"{cl.vehicle}: {({'arm': 'armed', 'disarm': 'disarmed'}).get(cmd, 'adaptation reset')}"
         _emit(as_json, {"ok": True, "vehicle": cl.vehicle, "command": cmd, "result": res}, text)
         return 0
+    if cmd == "fault":
+        return _fault(cl, args, as_json)
     if cmd == "record":
         from gcs.record import record
 

@@ -295,6 +295,20 @@ class Client:
             raise Refused(f"{e} (checked by the GCS; nothing was sent)") from None
         return self.request(zk.setpoint_key(self.vehicle), zk.setpoint_request(**msg)).get("result")
 
+    # --- the simulator's faults (served by the simulator's own zenoh session) -------------------------
+    def faults(self) -> dict:
+        """The simulator's fault catalogue, the active faults and its mode (``vtav gcs fault list``)."""
+        return self.request(zk.sim_faults_key(self.vehicle), zk.encode({}))
+
+    def inject_fault(self, fault: str, args: dict | None = None, duration_s: float | None = None) -> dict:
+        """Inject ``fault`` with its arguments (for ``duration_s``, or until cleared); returns the step and
+        the run time it took effect at. Refused, with what is accepted, when the simulator's check fails."""
+        return self.request(zk.sim_fault_key(self.vehicle), zk.fault_request("inject", fault, args, duration_s))
+
+    def clear_fault(self, fault: str | None = None) -> dict:
+        """End the active faults called ``fault`` (None: every one); returns which ended, and the step."""
+        return self.request(zk.sim_fault_key(self.vehicle), zk.fault_request("clear", fault))
+
     # --- streams -------------------------------------------------------------------------------------
     def telemetry(self, count: int | None = None, duration: float | None = None,
                   first_timeout: float | None = None) -> Iterator[dict]:

@@ -43,6 +43,13 @@ ALIVE, TELEMETRY, STATUS, PARAM, PARAM_SET, COMMAND, SETPOINT = (
     "alive", "telemetry", "status", "param", "param/set", "command", "setpoint")
 WRITE_LEAVES = (PARAM_SET, COMMAND, SETPOINT)  # every key that changes the vehicle: an operator's only
 READ_LEAVES = (ALIVE, TELEMETRY, STATUS, PARAM)
+# The simulator's keys, vtav/<id>/sim/...: served by the simulator's own zenoh session (simulator/fault_node.py),
+# never by the autopilot. ``sim/faults`` lists the fault catalogue and the active faults (a read),
+# ``sim/fault`` injects or clears one (a write), ``sim/events`` streams each fault's start and end.
+SIM_FAULTS, SIM_FAULT, SIM_EVENTS = "sim/faults", "sim/fault", "sim/events"
+SIM_WRITE_LEAVES = (SIM_FAULT,)
+SIM_READ_LEAVES = (SIM_FAULTS, SIM_EVENTS)
+FAULT_OPS = ("inject", "clear")
 
 #: Telemetry fields in payload (and CSV column) order: name, unit, meaning. Angles in the paper's frame.
 TELEMETRY_FIELDS: tuple[tuple[str, str, str], ...] = (
@@ -129,6 +136,10 @@ STATUS_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("landed_state", "", "land detector: undefined, on_ground, in_air, takeoff or landing (MAV_LANDED_STATE)"),
     ("flight_mode", "", "hold (the operator's setpoints), takeoff, land, or idle (armed on the ground)"),
     ("home", "", "[lat_deg, lon_deg, alt_m] of home, the origin of the local frame (null before the first fix)"),
+    ("log_size_mb", "MB", "size of the log directory the cap covers (null when the autopilot logs nothing)"),
+    ("log_max_mb", "MB", "the cap on it, --log-max-mb (null: none); the oldest sealed segments go first"),
+    ("log_stopped", "", "why logging stopped (the disk nearly full, a write failed); null while it logs"),
+    ("log_removed_segments", "", "sealed log segments the cap has removed so far"),
 )
 STATUS_NAMES: tuple[str, ...] = tuple(f[0] for f in STATUS_FIELDS)
 
@@ -184,6 +195,21 @@ def command_key(vehicle_id: str) -> str:
 def setpoint_key(vehicle_id: str) -> str:
     """Setpoint queryable (acknowledged) and subscriber (put, unacknowledged) of a vehicle."""
     return _key(vehicle_id, SETPOINT)
+
+
+def sim_faults_key(vehicle_id: str) -> str:
+    """The simulator's fault list queryable (the catalogue and the active faults) of a vehicle."""
+    return _key(vehicle_id, SIM_FAULTS)
+
+
+def sim_fault_key(vehicle_id: str) -> str:
+    """The simulator's fault queryable (inject, clear) of a vehicle."""
+    return _key(vehicle_id, SIM_FAULT)
+
+
+def sim_events_key(vehicle_id: str) -> str:
+    """The simulator's stream (put) of faults starting and ending."""
+    return _key(vehicle_id, SIM_EVENTS)
 
 
 def any_vehicle_key(leaf: str) -> str:
@@ -336,6 +362,66 @@ def parse_command_request(msg: Mapping[str, Any]) -> tuple[str, dict[str, Any]]:
         if args["height_m"] <= 0.0:
             raise PayloadError("command takeoff: height_m must be above home, > 0 m")
     return cmd, args
+
+
+def fault_request(op: str, fault: str | None = None, args: Mapping[str, Any] | None = None,
+                  duration_s: float | None = None) -> bytes:
+    """A fault request to :func:`sim_fault_key`: ``inject`` FAULT with its arguments (and a duration in s, or
+    none: until cleared), or ``clear`` [FAULT] (none: every active fault)."""
+    msg: dict[str, Any] = {"op": op}
+    if fault is not None:
+        msg["fault"] = fault
+    if op == "inject":
+        msg["args"] = dict(args or {})
+        if duration_s is not None:
+            msg["duration_s"] = duration_s
+    return encode(msg)
+
+
+def parse_fault_args(words: list[str]) -> dict[str, float | int]:
+    """The ``KEY=VALUE`` words of ``vtav gcs fault inject`` as numbers (integers when written as such), or
+    PayloadError; the simulator checks them against its catalogue."""
+    out: dict[str, float | int] = {}
+    for w in words:
+        k, sep, v = w.partition("=")
+        k, v = k.strip(), v.strip()
+        if not sep or not k:
+            raise PayloadError(f"fault argument {w!r} is not accepted; accepted: KEY=VALUE, such as fan=1 or "
+                               "scale=0.7")
+        if k in out:
+            raise PayloadError(f"fault argument {k!r} is given twice; accepted: each argument once")
+        try:
+            out[k] = int(v)
+            continue
+        except ValueError:
+            pass
+        try:
+            x = float(v)
+        except ValueError:
+            raise PayloadError(f"fault argument {k} = {v!r} is not a number; accepted: a number") from None
+        if not math.isfinite(x):
+            raise PayloadError(f"fault argument {k} = {v!r} is not accepted; accepted: a finite number")
+        out[k] = x
+    return out
+
+
+def parse_fault_request(msg: Mapping[str, Any]) -> tuple[str, str | None, dict[str, Any], Any]:
+    """``(op, fault, args, duration_s)`` of a decoded fault request, or PayloadError; the fault and its
+    arguments are checked by the simulator against its catalogue (``simulator/faults.py``)."""
+    op = msg.get("op")
+    if op not in FAULT_OPS:
+        raise PayloadError(f"fault request: op {op!r} is not accepted; accepted: {', '.join(FAULT_OPS)}")
+    _fields(msg, {"inject": ("op", "fault", "args", "duration_s"), "clear": ("op", "fault")}[op],
+            f"fault {op} request")
+    fault = msg.get("fault")
+    if fault is not None and not isinstance(fault, str) or op == "inject" and fault is None:
+        raise PayloadError(f"fault {op} request: fault {fault!r} is not accepted; accepted: a fault name "
+                           "(`vtav gcs fault list`)" + (" or none (every active fault)" if op == "clear" else ""))
+    args = msg.get("args", {})
+    if not isinstance(args, dict) or not all(isinstance(k, str) for k in args):
+        raise PayloadError(f"fault {op} request: args {args!r} is not accepted; accepted: an object of "
+                           "argument names and numbers")
+    return op, fault, dict(args), msg.get("duration_s")
 
 
 def setpoint_request(roll_rad: float | None = None, pitch_rad: float | None = None,

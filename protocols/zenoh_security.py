@@ -5,7 +5,9 @@ Everything is zenoh's own mechanism (``transport/link/tls``, ``transport/auth/us
 this module only makes the files and writes the configuration. The roles (docs/security.md):
 
 * **observer**: liveliness, telemetry, status, parameter list and get;
-* **operator**: also parameter set, setpoints and commands.
+* **operator**: also parameter set, setpoints and commands, and the simulator's faults (inject, clear);
+* **simulator**: not a ground station: the simulator's session, which serves its keys (``vtav/<id>/sim/...``)
+  and may do nothing else.
 
 A ground station is one role: it proves it with a certificate whose common name is the role's, signed by the
 vehicle's local CA, *and* with the role's user name and password. The vehicle's access control matches the
@@ -28,6 +30,7 @@ The secrets directory (every private file readable by its owner only, 0600, in d
     DIR/users.txt         zenoh's user/password dictionary (``user:password`` per line)
     DIR/<role>/           one ground-station credential per role, self-contained (copy it to another machine):
         ca.pem, cert.pem, key.pem, credential.json (role, user, password)
+    DIR/simulator/        the simulator's credential, in the same form (made for older directories on start)
 """
 
 from __future__ import annotations
@@ -46,7 +49,10 @@ from typing import Any
 from protocols import zenoh_keys as zk
 
 ROLES = ("observer", "operator")
-ROLE_COMMON_NAMES = {"observer": "vtav-observer", "operator": "vtav-operator"}  # certificate CN = the role
+SIMULATOR = "simulator"  # the simulator's own credential: it serves the vtav/<id>/sim/... keys, nothing more
+CREDENTIALS = (*ROLES, SIMULATOR)  # every credential directory DIR/<name>/
+ROLE_COMMON_NAMES = {"observer": "vtav-observer", "operator": "vtav-operator",
+                     SIMULATOR: "vtav-simulator"}  # certificate CN = the role
 VEHICLE_COMMON_NAME = "vtav-vehicle"
 VEHICLE_USER = "vehicle"  # the vehicle's user name at a router
 ROUTER_COMMON_NAME = "vtav-router"
@@ -283,19 +289,38 @@ def make_secrets(directory: str | os.PathLike, hosts: Iterable[str] = ()) -> Veh
     vehicle_password = pysecrets.token_urlsafe(24)
     _write_private(d / "vehicle.json", json.dumps({"user": VEHICLE_USER, "password": vehicle_password}).encode())
     lines = [f"{VEHICLE_USER}:{vehicle_password}"]
-    for role in ROLES:
-        rd = d / role
-        _private_dir(rd)
-        cert, key = issue(ca_cert, ca_key, ROLE_COMMON_NAMES[role])
-        password = pysecrets.token_urlsafe(24)  # 192 bits; no ':' (the dictionary's separator)
-        _write_private(rd / "key.pem", _pem_key(key))
-        _write_private(rd / "cert.pem", _pem_cert(cert))
-        _write_private(rd / "ca.pem", _pem_cert(ca_cert))
-        _write_private(rd / CREDENTIAL_FILE,
-                       json.dumps({"role": role, "user": role, "password": password}, indent=2).encode())
-        lines.append(f"{role}:{password}")
+    lines += [_make_credential(d, role, ca_cert, ca_key) for role in CREDENTIALS]
     _write_private(d / USERS_FILE, ("\n".join(lines) + "\n").encode())  # last: its presence means complete
     return load_vehicle(d)
+
+
+def _make_credential(d: Path, role: str, ca_cert, ca_key) -> str:
+    """The credential directory ``d/role``; returns its line of the user/password dictionary."""
+    rd = d / role
+    _private_dir(rd)
+    cert, key = issue(ca_cert, ca_key, ROLE_COMMON_NAMES[role])
+    password = pysecrets.token_urlsafe(24)  # 192 bits; no ':' (the dictionary's separator)
+    _write_private(rd / "key.pem", _pem_key(key))
+    _write_private(rd / "cert.pem", _pem_cert(cert))
+    _write_private(rd / "ca.pem", _pem_cert(ca_cert))
+    _write_private(rd / CREDENTIAL_FILE,
+                   json.dumps({"role": role, "user": role, "password": password}, indent=2).encode())
+    return f"{role}:{password}"
+
+
+def _add_simulator(d: Path, say) -> None:
+    """A secrets directory made before the simulator had a credential: make it, with its dictionary line."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+
+    _check_private(d / "ca-key.pem")
+    ca_cert = x509.load_pem_x509_certificate((d / "ca.pem").read_bytes())
+    ca_key = serialization.load_pem_private_key((d / "ca-key.pem").read_bytes(), password=None)
+    line = _make_credential(d, SIMULATOR, ca_cert, ca_key)
+    users = (d / USERS_FILE).read_text(encoding="utf-8")
+    users = "".join(f"{u}\n" for u in users.splitlines() if u and not u.startswith(f"{SIMULATOR}:"))
+    _write_private(d / USERS_FILE, (users + line + "\n").encode())
+    say(f"zenoh secrets in {d}: the simulator's credential was added")
 
 
 def _issue_servers(d: Path, ca_cert, ca_key, names: list[str]) -> None:
@@ -318,6 +343,8 @@ def ensure_secrets(directory: str | os.PathLike, hosts: Iterable[str] = (), say=
             f"credentials {', '.join(ROLES)})")
         return made
     vs = load_vehicle(d)
+    if not (d / SIMULATOR / CREDENTIAL_FILE).exists():
+        _add_simulator(d, say)
     names = _hosts(hosts)
     have = certificate_names(vs.certificate)["hosts"]
     missing = [h for h in names if h not in have and str(_ip_or(h)) not in have]
@@ -384,8 +411,8 @@ def load_credential(directory: str | os.PathLike, role: str | None = None) -> Cr
     """A ground station's credential: ``directory`` is either one credential (a copied ``DIR/<role>``) or a
     whole secrets directory, whose ``role`` (default operator) is taken."""
     d = Path(directory).absolute()
-    if role is not None and role not in ROLES:
-        raise SecretsError(f"role {role!r} is not known; accepted: {', '.join(ROLES)}")
+    if role is not None and role not in CREDENTIALS:
+        raise SecretsError(f"role {role!r} is not known; accepted: {', '.join(CREDENTIALS)}")
     if not (d / CREDENTIAL_FILE).exists():
         if not d.is_dir():
             raise SecretsError(f"zenoh secrets directory {d} does not exist")
@@ -406,7 +433,8 @@ def load_credential(directory: str | os.PathLike, role: str | None = None) -> Cr
     except (ValueError, KeyError, TypeError):
         raise SecretsError(f"{d / CREDENTIAL_FILE} is not a credential (a JSON object with role, user and "
                            "password)") from None
-    if held not in ROLES or not isinstance(user, str) or not isinstance(password, str) or not user or not password:
+    if held not in CREDENTIALS or not isinstance(user, str) or not isinstance(password, str) \
+            or not user or not password:
         raise SecretsError(f"{d / CREDENTIAL_FILE}: role, user or password is not accepted")
     if role is not None and role != held:
         raise SecretsError(f"the credential in {d} is for the {held} role, not {role}")
@@ -427,9 +455,10 @@ def access_control(router: bool = False) -> dict[str, Any]:
     there), and the router gives the vehicle what only a vehicle does: queryables, its token, telemetry.
     """
     any_v = zk.any_vehicle_key
-    reads_sub = [any_v(zk.TELEMETRY), any_v(zk.STATUS)]
-    reads_query = [any_v(zk.STATUS), any_v(zk.PARAM)]
-    writes = [any_v(leaf) for leaf in zk.WRITE_LEAVES]
+    reads_sub = [any_v(zk.TELEMETRY), any_v(zk.STATUS), any_v(zk.SIM_EVENTS)]
+    reads_query = [any_v(zk.STATUS), any_v(zk.PARAM), any_v(zk.SIM_FAULTS)]
+    writes = [any_v(leaf) for leaf in (*zk.WRITE_LEAVES, *zk.SIM_WRITE_LEAVES)]
+    sim_keys = [any_v(leaf) for leaf in (*zk.SIM_READ_LEAVES, *zk.SIM_WRITE_LEAVES)]
     everything = [f"{zk.PREFIX}/**"]
 
     def rule(rid, flow, permission, messages, keys):
@@ -453,6 +482,8 @@ def access_control(router: bool = False) -> dict[str, Any]:
         rule("observer-no-write-routes", "egress", "deny", ["declare_queryable", "declare_subscriber"], writes),
     ]
     rules.append(rule("relayed", "ingress", "allow", ALL_MESSAGES, everything))  # the router's, or the vehicle's
+    # the simulator serves its own keys (the queryables, their replies, its event stream) and nothing else
+    rules.append(rule("simulator-serves", "ingress", "allow", ["declare_queryable", "reply", "put"], sim_keys))
     subjects = [{"id": role, "cert_common_names": [ROLE_COMMON_NAMES[role]], "usernames": [role]}
                 for role in ROLES]
     # on the vehicle, the router's certificate alone (a router opens no user/password towards the vehicle that
@@ -466,6 +497,10 @@ def access_control(router: bool = False) -> dict[str, Any]:
         {"id": "operator", "subjects": ["operator"], "rules": reads + ["write-query", "write-put"]},
         {"id": subjects[-1]["id"], "subjects": [subjects[-1]["id"]], "rules": ["vehicle-says", "relayed"]},
     ]
+    if not router:  # the simulator connects to the vehicle's listener (docs/security.md)
+        subjects.append({"id": SIMULATOR, "cert_common_names": [ROLE_COMMON_NAMES[SIMULATOR]],
+                         "usernames": [SIMULATOR]})
+        policies.append({"id": SIMULATOR, "subjects": [SIMULATOR], "rules": ["vehicle-says", "simulator-serves"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
 

@@ -1,12 +1,14 @@
 """Zenoh session configuration: peer mode, explicit listen/connect endpoints, multicast scouting off; with the
-security sections of protocols.zenoh_security when the session is a secure one."""
+security sections of protocols.zenoh_security when the session is a secure one. And :class:`RequestQueue`, how a
+node that serves queries (the autopilot's, the simulator's) hands them from zenoh's threads to its own."""
 
 from __future__ import annotations
 
 import ipaddress
 import json
+import queue
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from typing import Any
 
 from protocols.addresses import Instance
@@ -120,3 +122,45 @@ def open_session(**kw: Any):
         hint = " (another vehicle with the same --instance? choose --instance or --zenoh)" \
             if "in use" in why else ""
         raise EndpointError(f"could not open a zenoh session ({where}): {why}{hint}") from None
+
+
+class RequestQueue:
+    """Queries handed over from zenoh's callback threads to one serving thread of the node's own.
+
+    Zenoh's threads only enqueue (a full queue is answered at once with ``busy``, a refusal payload, so a flood
+    of requests never blocks zenoh nor waits in line unbounded); the serving thread takes ``(kind, query, data)``
+    items in order from :meth:`serve` until the node closes.
+    """
+
+    def __init__(self, maxsize: int, busy: bytes) -> None:
+        import zenoh
+
+        self._q: queue.Queue = queue.Queue(maxsize=maxsize)
+        self._busy, self._json = busy, zenoh.Encoding.APPLICATION_JSON
+
+    def callback(self, kind: str) -> Callable:
+        """The queryable's callback for requests of ``kind``: hand the query over, nothing else."""
+        def on_query(query) -> None:
+            if not self.put((kind, query, None)):
+                query.reply_err(self._busy, encoding=self._json)
+                query.drop()
+        return on_query
+
+    def put(self, item: tuple | None) -> bool:
+        """Enqueue ``item`` (None: wake the serving thread to stop); False when the queue is full."""
+        try:
+            self._q.put_nowait(item)
+            return True
+        except queue.Full:
+            return False
+
+    def serve(self, closing: Callable[[], bool]) -> Iterator[tuple]:
+        """The items in order, until ``closing()`` (looked at least every 0.2 s) or a None item."""
+        while not closing():
+            try:
+                item = self._q.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            if item is None:
+                return
+            yield item

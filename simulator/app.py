@@ -14,17 +14,23 @@ import time
 from pathlib import Path
 
 from protocols import channels as ch
-from protocols import hil
+from protocols import hil, logbudget
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, SIM_PORT_BASE, SIMULATOR_COMPONENT_ID, Instance
 from protocols.columnlog import ColumnLog
 from protocols.kinds import ControllerKind, ExitCode, ExitReason, Kinematics, SimOutcome
 from protocols.mavlink_link import MavlinkLink, PortInUse, TlogWriter, load_signing_key
 from simulator import config as simconfig
+from simulator import fault_node
 from simulator.config import LOG_COLUMNS, LinkFaultConfig
+from simulator.events import check_mode
 from simulator.link_faults import REORDER_HOLD_S, FaultyLink
 from simulator.world import StopRun, World
 
-__all__ = ["LOG_COLUMNS", "Simulator", "StopRun", "main"]
+__all__ = ["EVENT_COLUMNS", "LOG_COLUMNS", "Simulator", "StopRun", "main"]
+
+#: the columns whose every change a thinned log keeps (real time, --log-rate-hz): the phase, and each fault's
+#: start and end (the ``faults`` bits)
+EVENT_COLUMNS = ("phase", "faults")
 
 # real time: behind the wall clock by more than this, the simulator was held up by the host and slips its clock
 REALTIME_MAX_LAG_S = 0.02
@@ -56,24 +62,34 @@ class Simulator:
 
     def __init__(self, cfg: simconfig.SimConfig, *, controller: str, duration_s: float | None, seed: int,
                  listen: str, system_id: int, log_dir: Path | None, quiet: bool = False,
-                 progress: bool = False, signing_key: bytes | None = None) -> None:
+                 progress: bool = False, signing_key: bytes | None = None, port_file: str | None = None,
+                 log_settings: logbudget.LogSettings | None = None) -> None:
         self.cfg = cfg
         self.system_id = system_id
         self.quiet, self.progress = quiet, progress
         self.session = new_session_id()
         tlog = TlogWriter(str(log_dir / "simulator.tlog")) if log_dir else None
         kw = {"accept_system": system_id, "tlog": tlog, "signing_key": signing_key}
-        if cfg.link.active:
+        # a link fault may come (a scenario event, a ground station): the link that can have faults
+        if cfg.link.active or cfg.faults_at_run_time or any(e.fault == "link" for e in cfg.events):
             self.link = FaultyLink(listen, system_id, SIMULATOR_COMPONENT_ID, faults=cfg.link, seed=seed, **kw)
         else:  # a clean link: nothing in the way of the datagrams
             self.link = MavlinkLink(listen, system_id, SIMULATOR_COMPONENT_ID, **kw)
+        if port_file:  # bound: say where, before the kernels load, so the autopilot can start meanwhile
+            write_port_file(port_file, self.link.local_address[1])
         self._fault_window = cfg.link.active and (cfg.link.start_s is not None or cfg.link.end_s is not None)
         self.link.on_peer_change = self._on_peer_change
         # flushed often: the scenario runner reads the run's progress from it
-        log = ColumnLog(log_dir / "simulator", LOG_COLUMNS, flush_s=0.25) if log_dir else None
+        ls = log_settings or logbudget.LogSettings()  # thinned in real time by --log-rate-hz, EVENT_COLUMNS kept
+        log = ColumnLog(log_dir / "simulator", LOG_COLUMNS, flush_s=0.25, rate_hz=ls.rate_hz,
+                        event_columns=EVENT_COLUMNS,
+                        segment_rows=ls.segment_bytes // (8 * len(LOG_COLUMNS))) if log_dir else None
         self.world = World(cfg, duration_s=cfg.duration_for(controller) if duration_s is None else duration_s,
                            seed=seed, log=log, say=self.say)
         self.duration_s = self.world.duration_s
+        self.world.timeline.on_change = self._fault_changed
+        self.fault_node = None  # simulator/fault_node.py, when the simulator is on zenoh
+        self._link_fault: LinkFaultConfig | None = None
         self.clamp = hil.ClampCounter()
         self.counters = {"resends": 0, "late_replies": 0, "nonfinite_controls": 0, "stale_events": 0,
                          "steps": 0, "new_sessions": 0, "realtime_slips": 0, "slipped_s": 0.0}
@@ -108,9 +124,12 @@ class Simulator:
         What each frame was built from stays in ``self.last_build`` so that a signed link can sign a resend
         afresh (the same bytes again would be refused as a replay)."""
         w, link = self.world, self.link
-        if self._fault_window:
+        w.fault_boundary()  # the faults' starts and ends at this step (simulator/events.py)
+        if self._link_fault is not None:
+            link.faults_on = True
+        elif self._fault_window:
             link.faults_on = self.cfg.link.covers(w.clock_s())
-        t_us, acc, gyro, mag, pressure, pressure_alt, temperature, gps, truth, battery = w.readings()  # (Readings)
+        t_us, acc, gyro, mag, pressure, pressure_alt, temperature, gps, truth, battery, fields = w.readings()
         if w.phase_epoch != self._announced_epoch:
             self._announced_epoch = w.phase_epoch
             self._announce_usec = t_us
@@ -119,8 +138,7 @@ class Simulator:
         if self._announce_usec is not None or now - self._last_hb >= 1.0:
             build.append((_pack_msg, (self._heartbeat(w.phase),)))
             self._last_hb = now
-        build.append((hil.hil_sensor_frame, (t_us, acc, gyro, mag, pressure, pressure_alt, temperature,
-                                             ch.SENSOR_ALL)))
+        build.append((hil.hil_sensor_frame, (t_us, acc, gyro, mag, pressure, pressure_alt, temperature, fields)))
         if gps is not None:
             lat, lon, alt, vel = gps
             build.append((_pack_msg, (hil.hil_gps(t_us, lat, lon, alt, vel, self.clamp),)))
@@ -135,6 +153,25 @@ class Simulator:
             build.append((_pack_msg, (msg,)))
         self.last_build = build
         return [fn(link, *args) for fn, args in build]
+
+    def _fault_changed(self, what: str, e) -> None:
+        """A fault started or ended (simulator/events.py): said and logged by the world; here what the shell
+        owns: the link's faults, a pause of the process, the zenoh event."""
+        self.world._fault_changed(what, e)
+        if e.fault == "link":
+            link_cfg = self.cfg.link
+            if what == "start":
+                link_cfg = LinkFaultConfig(**e.args)
+                self._link_fault = link_cfg
+            else:
+                self._link_fault = None
+                self.link.faults_on = link_cfg.covers(self.world.clock_s())
+            self.link.out.cfg = self.link.into.cfg = link_cfg
+        elif e.fault == "pause" and what == "start":
+            time.sleep(e.args["ms"] * 1e-3)  # a stalled host: the next deadline finds the clock behind and slips
+            e.until_s = e.start_s  # over: it ends at the next step boundary
+        if self.fault_node is not None:
+            self.fault_node.publish(what, e)
 
     def _answered(self, t_us: int) -> None:
         """A reply to step ``t_us``: the autopilot took a datagram from the announcing one on (each carries the
@@ -182,6 +219,7 @@ class Simulator:
     def run_lockstep(self, wait_s: float = 0.0, give_up_s: float = 10.0) -> None:
         self._wait_for_autopilot(wait_s)
         w = self.world
+        w.timeline.lockstep = True
         w.start()
         resend_after = self.cfg.lockstep_timeout_s
         t_print = time.monotonic()
@@ -257,6 +295,7 @@ class Simulator:
         its own pause for a silent autopilot."""
         self._wait_for_autopilot(wait_s)
         w = self.world
+        w.timeline.lockstep = False
         w.start()
         link = self.link
         link.send_bytes(b"".join(self._frames()))
@@ -339,9 +378,12 @@ class Simulator:
         return {"outcome": outcome, "reason": reason, "sim_time_s": self.run_time_s(), "steps": self.world.k,
                 "session": self.session, "clamped_fields": self.clamp.fields, "clamped_messages": self.clamp.messages,
                 **self.counters, "link": link.stats.as_dict(), "battery": self.world.battery.summary(),
-                "link_faults": link.fault_stats() if isinstance(link, FaultyLink) else None}
+                "link_faults": link.fault_stats() if isinstance(link, FaultyLink) else None,
+                "faults": self.world.timeline.records()}
 
     def close(self) -> None:
+        if self.fault_node is not None:
+            self.fault_node.close()
         if self.world.log is not None:
             self.world.log.close()
         self.link.close()
@@ -358,6 +400,14 @@ def faults_text(faults: dict | None) -> str:
                                                   "corrupted") if st[k])
         parts.append(f"{verb} {st['datagrams']}" + (f" ({done})" if done else ""))
     return "; link faults: " + ", ".join(parts)
+
+
+def write_port_file(path: str, port: int) -> None:
+    """The UDP port listened on (``--listen ...:0`` takes a free one), written whole and then renamed, so a
+    reader never sees half a number."""
+    tmp = Path(path + ".tmp")
+    tmp.write_text(f"{port}\n")
+    tmp.replace(path)
 
 
 def port_in_use_hint(port: int) -> str:
@@ -378,7 +428,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=1, help="sensor noise seed")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     ap.add_argument("--instance", type=int, default=0, help="instance index (ports and system id offset)")
-    ap.add_argument("--listen", default=None, help="connection string (default udpin:127.0.0.1:4560+instance)")
+    ap.add_argument("--listen", default=None, help="connection string (default udpin:127.0.0.1:4560+instance; "
+                    "port 0: a free port, see --port-file)")
+    ap.add_argument("--port-file", default=None, help="write the UDP port listened on here once bound (for port 0)")
     ap.add_argument("--rate", type=float, default=None,
                     help="sensor rate in Hz (the control rate); the physics rate follows when it equalled it")
     ap.add_argument("--kinematics", choices=Kinematics.names(), default=None,
@@ -389,6 +441,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--hold-on-new-session", action="store_true",
                     help="go back into the hold phase when a new autopilot session appears")
     ap.add_argument("--log-dir", default=None, help="write simulator.parquet/, simulator.tlog, simulator.json here")
+    logbudget.add_arguments(ap)
     ap.add_argument("--wait", type=float, default=0.0, help="give up after this long without an autopilot")
     ap.add_argument("--give-up", type=float, default=10.0, help="lockstep: stop after this long without a reply")
     ap.add_argument("--link-loss", type=float, default=None, metavar="P",
@@ -397,6 +450,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="delay every datagram this long, each direction (over the scenario's [simulator.link])")
     ap.add_argument("--signing-key", default=None,
                     help="file with the MAVLink 2 signing key (32 bytes, 64 hex digits or a passphrase)")
+    fault_node.add_arguments(ap)  # --zenoh, --vehicle-id, --zenoh-secrets: faults at run time
     ap.add_argument("--progress", action="store_true")
     ap.add_argument("--quiet", action="store_true")
     return ap
@@ -414,6 +468,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.kinematics is not None:
             cfg.kinematics = cfg.vehicle.kinematics = Kinematics(args.kinematics)
         simconfig.set_link_faults(cfg, loss=args.link_loss, delay_ms=args.link_delay_ms)
+        check_mode(cfg.events, args.mode == "lockstep", cfg.source)  # pause is real time only
+        zenoh_plan = fault_node.plan(args, Instance(args.instance))
+        cfg.faults_at_run_time = zenoh_plan is not None
+        log_settings = logbudget.settings_from(args, lockstep=args.mode == "lockstep")
     except (ValueError, FileNotFoundError) as e:
         print(f"vtav sim: {e}", file=sys.stderr)
         return ExitCode.REFUSED
@@ -433,17 +491,23 @@ def main(argv: list[str] | None = None) -> int:
     log_dir = Path(args.log_dir) if args.log_dir else None
     if log_dir:
         log_dir.mkdir(parents=True, exist_ok=True)
+    budget = logbudget.LogBudget(log_dir, log_settings, lambda text: None if args.quiet else print(
+        f"[sim] {text}", flush=True)) if log_dir else None
     listen = args.listen or inst.sim_listen()
     try:
         sim = Simulator(cfg, controller=args.controller, duration_s=args.duration, seed=args.seed,
                         listen=listen, system_id=inst.system_id, log_dir=log_dir,
-                        quiet=args.quiet, progress=args.progress, signing_key=key)
+                        quiet=args.quiet, progress=args.progress, signing_key=key, port_file=args.port_file,
+                        log_settings=log_settings)
     except PortInUse as e:  # the port is another simulator's: sharing it would steal that one's autopilot
         print(f"vtav sim: {port_in_use_hint(e.port)}", file=sys.stderr)
         return ExitCode.REFUSED
     except OSError as e:
         print(f"vtav sim: {e}", file=sys.stderr)
         return ExitCode.REFUSED
+
+    if zenoh_plan is not None:
+        fault_node.start(sim, zenoh_plan, args.zenoh_wait)
 
     def _stop(signum, frame):
         sim._stop = True
@@ -465,6 +529,9 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         res = sim.result(outcome, reason)
         sim.close()
+        if budget is not None:
+            budget.close()
+            res["log"] = budget.snapshot()
         if log_dir:
             (log_dir / "simulator.json").write_text(json.dumps(res, indent=2))
     sim.say(f"{outcome}: {reason}; steps {res['steps']}, resends {res['resends']}, "

@@ -29,8 +29,8 @@ LOG_COLUMNS = (
     ["t_s", "phase", "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "qw", "qx", "qy", "qz",
      "p_rad_s", "q_rad_s", "r_rad_s", "roll_rad", "pitch_rad", "yaw_rad", "rotor0_rad_s", "rotor1_rad_s",
      "rotor2_rad_s", "cmd0_rad_s", "cmd1_rad_s", "cmd2_rad_s", "tilt1_rad", "tilt2_rad", "saturated",
-     "tilt_acos_r33", "battery_v", "battery_a", "battery_charge"]
-)
+     "tilt_acos_r33", "battery_v", "battery_a", "battery_charge", "faults"]
+)  # faults: the active faults, bit i for simulator.faults.NAMES[i]
 
 
 @dataclass
@@ -101,6 +101,9 @@ class SimConfig:
     battery: BatteryConfig = field(default_factory=BatteryConfig)
     lockstep_timeout_s: float = 0.05
     max_angle_rad: float = 1e4
+    events: tuple = ()  # [[simulator.events]]: simulator.events.Event, checked against simulator/faults.py
+    faults_at_run_time: bool = False  # a ground station may inject faults (the simulator is on zenoh)
+    delay_steps: int = 0  # [simulator.actuators]: each command applied this many sensor steps late
     source: str = "<defaults>"
 
     @property
@@ -169,6 +172,7 @@ def parse(data: dict | None, source: str) -> SimConfig:
     a = s.sub("actuators")
     vp.lag_rad_s = a.number("lag_rad_s", 0.0, 0.0, 1e4)
     vp.clip_command = a.boolean("clip_command", False)
+    c.delay_steps = a.number("delay_steps", 0, 0, 1000, integer=True)
     a.finish()
     vp.kinematics = c.kinematics
     c.vehicle = vp
@@ -212,6 +216,10 @@ def parse(data: dict | None, source: str) -> SimConfig:
     c.link = parse_link(s.sub("link"))
     c.battery = parse_battery(s.sub("battery"))
     c.lockstep_timeout_s = s.number("lockstep_timeout_s", c.lockstep_timeout_s, 0.001, 10.0)
+    from simulator.events import parse_events  # the events' module checks against the fault catalogue
+
+    s.used.add("events")
+    c.events = parse_events(s.data.get("events"), source)
     s.finish()
     check_rates(c.physics_rate_hz, c.sensor_rate_hz, c.sensors.gps_rate_hz, source, c.battery.rate_hz)
     return c

@@ -9,6 +9,8 @@ State ``x`` (float64[19]): position (0:3), velocity (3:6), quaternion body->worl
 body rates p,q,r (10:13), Euler angles roll,pitch,yaw (13:16, only under the paper's kinematics,
 unwrapped), rotor speeds (16:19, the lag states). Input ``u`` (float64[8]): commanded rotor speeds
 (0:3, rad/s, unclamped), tilt of fans 1 and 2 (3:5, rad), additive rotor-speed disturbance (5:8).
+Parameters ``p`` (``VehicleParams.as_array``) are the plant's truth; the last three, ``P_TAU``, are an external
+body torque (N m, paper's body frame), zero unless a fault (``simulator/faults.py``) puts one there.
 """
 
 from __future__ import annotations
@@ -31,7 +33,8 @@ N_INPUT = 8
 P_MASS, P_IX, P_IY, P_IZ, P_A, P_B, P_L0 = 0, 1, 2, 3, 4, 5, 6
 P_ALPHA = 7  # 7, 8, 9
 P_OMEGA_MAX, P_JD, P_G, P_LAG, P_DRAG, P_KIN, P_CLIP = 10, 11, 12, 13, 14, 15, 16
-N_PARAMS = 17
+P_TAU = 17  # 17, 18, 19: an external body torque (the torque_disturbance fault)
+N_PARAMS = 20
 
 KIN_QUATERNION = 0.0
 KIN_PAPER = 1.0
@@ -159,9 +162,9 @@ def derivative(t, x, u, p):
     dx[VEL + 2] -= p[P_G]
     pr, qr, rr = x[RATES], x[RATES + 1], x[RATES + 2]
     ix, iy, iz, jd = p[P_IX], p[P_IY], p[P_IZ], p[P_JD]
-    dx[RATES] = (qr * rr * (iy - iz) + wr[3] - jd * wsum * qr) / ix
-    dx[RATES + 1] = (pr * rr * (iz - ix) + wr[4] + jd * wsum * pr) / iy
-    dx[RATES + 2] = (pr * qr * (ix - iy) + wr[5]) / iz
+    dx[RATES] = (qr * rr * (iy - iz) + wr[3] + p[P_TAU] - jd * wsum * qr) / ix
+    dx[RATES + 1] = (pr * rr * (iz - ix) + wr[4] + p[P_TAU + 1] + jd * wsum * pr) / iy
+    dx[RATES + 2] = (pr * qr * (ix - iy) + wr[5] + p[P_TAU + 2]) / iz
     if p[P_KIN] > 0.5:
         dx[EULER] = pr
         dx[EULER + 1] = qr

@@ -11,6 +11,7 @@ happens to the vehicle is one place, whatever the link does.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -23,9 +24,11 @@ from protocols.kinds import ExitCode, Kinematics
 from simulator import config as simconfig
 from simulator.battery import Battery, BatteryState, air_density
 from simulator.config import LOG_COLUMNS
+from simulator.events import Event, Timeline
+from simulator.fault_effects import FaultEffects
 from simulator.integrate import advance
 from simulator.sensors import SensorSuite, isa, truth_euler_paper
-from simulator.vehicle import EULER, POS, QUAT, RATES, ROTOR, VEL, initial_state, rotor_speeds
+from simulator.vehicle import EULER, P_LAG, POS, QUAT, RATES, ROTOR, VEL, initial_state, rotor_speeds
 
 
 class StopRun(Exception):
@@ -63,6 +66,7 @@ class Readings(NamedTuple):
     gps: tuple | None
     truth: Truth | None
     battery: BatteryState | None
+    fields: int = ch.SENSOR_ALL  # HIL_SENSOR's fields_updated (the IMU's bits cleared while it drops out)
 
 
 class World:
@@ -88,8 +92,13 @@ class World:
         self._paper = self.vp.kinematics == Kinematics.PAPER
         self._disturbed = False
         self._reset_vehicle(full=True)
+        self.timeline = Timeline(cfg.events)
+        self.timeline.on_change = self._fault_changed
+        self.effects = FaultEffects(self.p, cfg.sensors.gyro_noise_density * math.sqrt(cfg.sensor_rate_hz), seed)
         self.u = np.zeros(8)
         self.u[0:3] = cfg.initial.rotor_rad_s
+        # [simulator.actuators] delay_steps: the commands not yet applied, oldest first (the initial one before)
+        self._delayed = deque([tuple(self.u[0:5])] * cfg.delay_steps) if cfg.delay_steps else None
         self._warm_up()
         self.phase = ch.PHASE_WAITING
         self.phase_epoch = 0  # counts the starts of a phase (a new session's hold too): each is announced
@@ -135,6 +144,12 @@ class World:
         gyro = vec_paper_to_ned(s[3], s[4], s[5])
         mag = vec_paper_to_ned(s[6], s[7], s[8])
         gps = self.sensors.gps(x) if k % self.gps_div == 0 else None
+        fields = ch.SENSOR_ALL
+        if self.effects.any:
+            acc, gyro, mag, s[9], s[10], gps, fields = self.effects.sensors(acc, gyro, mag, s[9], s[10], gps,
+                                                                            self.clock_s() or 0.0)
+        else:
+            self.effects.keep_imu(acc, gyro, mag)
         truth = None
         if self.cfg.truth:
             xl = x.tolist()
@@ -148,18 +163,40 @@ class World:
             eul = euler_paper_to_ned(*xl[EULER:EULER + 3]) if self._paper else None
             truth = Truth(q, rates, lat, lon, alt, vel_ned, eul)
         battery = self.battery.state() if k % self.battery_div == 0 else None
-        return Readings(k * self.dt_us, acc, gyro, mag, s[9], s[10], s[11], gps, truth, battery)
+        return Readings(k * self.dt_us, acc, gyro, mag, s[9], s[10], s[11], gps, truth, battery, fields)
 
     def command(self, c) -> None:
         """Take the channels of a HIL_ACTUATOR_CONTROLS (already checked finite) as the command in force."""
         u = self.u
-        u[0] = ch.fan_command(c[ch.FAN_CHANNELS[0]])
-        u[1] = ch.fan_command(c[ch.FAN_CHANNELS[1]])
-        u[2] = ch.fan_command(c[ch.FAN_CHANNELS[2]])
-        u[3] = c[ch.TILT_CHANNELS[0]] * ch.TILT_SCALE_RAD
-        u[4] = c[ch.TILT_CHANNELS[1]] * ch.TILT_SCALE_RAD
+        cmd = (ch.fan_command(c[ch.FAN_CHANNELS[0]]), ch.fan_command(c[ch.FAN_CHANNELS[1]]),
+               ch.fan_command(c[ch.FAN_CHANNELS[2]]), c[ch.TILT_CHANNELS[0]] * ch.TILT_SCALE_RAD,
+               c[ch.TILT_CHANNELS[1]] * ch.TILT_SCALE_RAD)
+        if self._delayed is not None:  # a command delay: the one taken delay_steps commands ago is applied
+            self._delayed.append(cmd)
+            cmd = self._delayed.popleft()
+        u[0:5] = cmd
+        if self.effects.any:  # a stuck fan, a tilt servo's zero
+            self.effects.command(u)
         if self.battery.empty:  # the pack has cut off: nothing reaches the rotors
             u[0:3] = 0.0
+
+    # --- faults ------------------------------------------------------------------------------------------
+    def fault_boundary(self) -> None:
+        """The step boundary of the faults (before the readings of step k): the timeline's starts and ends,
+        then what the active faults do to the plant over this step."""
+        tl, fx = self.timeline, self.effects
+        tl.boundary(self.clock_s(), self.k)
+        if tl.changed:
+            tl.changed = False
+            fx.refresh(tl.active, self.p, self.x, self.u)
+        if fx.torque:
+            fx.plant(self.p, self.run_time_s())
+
+    def _fault_changed(self, what: str, e: Event) -> None:
+        t = e.start_s if what == "start" else e.end_s
+        why = f", {e.ended_by}" if what == "end" else ""
+        self.say(f"fault {e.text()} {'started' if what == 'start' else 'ended'} at t={t:.3f} s "
+                 f"(step {self.k}{why})")
 
     def cut_thrust(self) -> None:
         """The stale action 'zero': no thrust until a command comes again."""
@@ -244,6 +281,7 @@ class World:
         self.phase_epoch += 1
 
     def finish(self) -> None:
+        self.timeline.finish(self.run_time_s(), self.k)
         self.log_row()  # the final state, at t = duration
         self.phase = ch.PHASE_FINISHED
 
@@ -254,7 +292,7 @@ class World:
             return None
         t_s = -(self._hold_steps_total() - self.hold_k) * self.dt if self.phase == ch.PHASE_HOLD else self.run_time_s()
         b = self.battery
-        return (t_s, self.phase, self.x, self.u.copy(), (b.voltage_v, b.current_a, b.charge))
+        return (t_s, self.phase, self.x, self.u.copy(), (b.voltage_v, b.current_a, b.charge), self.effects.mask)
 
     def log_row(self, snap: tuple | None = None) -> None:
         """One row: the state x_k at t_k and the command u_k applied over [t_k, t_k+1]."""
@@ -262,14 +300,14 @@ class World:
             return
         if snap is None:
             snap = self.snapshot()
-        t_s, phase, x, u, battery = snap
+        t_s, phase, x, u, battery, faults = snap
         r = self.log.row
         r[0] = t_s
         r[1] = phase
         r[2:15] = x[0:13]
         roll, pitch, yaw = truth_euler_paper(x, self.p)
         r[15], r[16], r[17] = roll, pitch, yaw
-        if self.vp.lag_rad_s > 0:
+        if self.p[P_LAG] > 0:
             r[18:21] = x[ROTOR:ROTOR + 3]
         else:
             r[18:21] = u[0:3] + u[5:8]
@@ -283,6 +321,7 @@ class World:
             qx, qy = x[QUAT + 1], x[QUAT + 2]
             r[27] = math.acos(max(-1.0, min(1.0, 1 - 2 * (qx * qx + qy * qy))))
         r[28], r[29], r[30] = battery
+        r[31] = faults
         self.log.write()
 
     def progress(self) -> str:

@@ -5,10 +5,6 @@ vehicle down and it disarms by itself; from `ground-start`, arm, take off, land,
 from __future__ import annotations
 
 import math
-import os
-import signal
-import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -16,7 +12,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from protocols.addresses import Instance
+from tests.sitl.stack import Sitl
 from tests.sitl.test_gcs_mavlink import connect, wait_for, wait_text
 
 pytestmark = pytest.mark.sitl
@@ -24,73 +20,6 @@ pytestmark = pytest.mark.sitl
 REPO = Path(__file__).resolve().parents[2]
 PY = sys.executable
 M = mavutil.mavlink
-
-
-def _free(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Sitl:
-    """`vtav sitl` on ``instance`` with its zenoh listener and GCS link on free ports."""
-
-    def __init__(self, log_dir: Path, instance: int, *args: str) -> None:
-        self.instance, self.log_dir = instance, log_dir
-        self.system = Instance(instance).system_id
-        self.endpoint = f"tcp/127.0.0.1:{_free(socket.SOCK_STREAM)}"
-        self.gcs_port = _free(socket.SOCK_DGRAM)
-        self.out_path = log_dir / "sitl.out"
-        self._out = open(self.out_path, "w")
-        self.proc = subprocess.Popen(
-            [PY, "-m", "vtav.cli", "sitl", "--instance", str(instance), "--log-dir", str(log_dir),
-             "--zenoh", self.endpoint, "--gcs-link", f"udpout:127.0.0.1:{self.gcs_port}", *args],
-            stdout=self._out, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"), cwd=REPO)
-
-    def output(self) -> str:
-        return self.out_path.read_text(errors="replace")[-5000:]
-
-    def gcs(self, *args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
-        return subprocess.run([PY, "-m", "vtav.cli", "gcs", "--connect", self.endpoint, "--vehicle",
-                               f"v{self.instance}", *args], capture_output=True, text=True, timeout=timeout,
-                              cwd=REPO)
-
-    def status(self) -> dict:
-        from gcs.client import Client
-
-        with Client(self.endpoint, vehicle=f"v{self.instance}", timeout=3.0) as c:
-            return c.status()
-
-    def telemetry(self, n: int) -> list[dict]:
-        from gcs.client import Client
-
-        with Client(self.endpoint, vehicle=f"v{self.instance}", timeout=3.0) as c:
-            return list(c.telemetry(count=n))
-
-    def wait(self, what: str, cond, timeout: float) -> dict:
-        """Poll the status until ``cond(status)``; fail with the last status and the output."""
-        deadline = time.monotonic() + timeout
-        st = None
-        while time.monotonic() < deadline:
-            assert self.proc.poll() is None, f"vtav sitl exited:\n{self.output()}"
-            try:
-                st = self.status()
-                if cond(st):
-                    return st
-            except Exception:  # not up yet
-                pass
-            time.sleep(0.25)
-        raise AssertionError(f"{what}: not within {timeout:g} s; last status {st}\n{self.output()}")
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=5)
-        self._out.close()
 
 
 def command(c, system: int, cmd: int, *params: float, timeout: float = 2.0, tries: int = 3):

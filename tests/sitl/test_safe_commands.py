@@ -6,8 +6,6 @@ cannot be used are set aside with the reason, and said so on every interface."""
 from __future__ import annotations
 
 import json
-import os
-import signal
 import socket
 import subprocess
 import sys
@@ -21,6 +19,7 @@ from autopilot.links.gcs_link import SUBMIT_RATE_HZ
 from autopilot.params import PARAMS
 from autopilot.params.saved import FORMAT
 from protocols.addresses import Instance
+from tests.sitl import stack
 from tests.sitl.test_gcs_mavlink import connect, wait_for, wait_text
 
 pytestmark = pytest.mark.sitl
@@ -37,63 +36,11 @@ def param_set(c, name: str, value: float, ptype: int, timeout: float):
     return wait_for(c, "PARAM_VALUE", lambda m: m.param_id == name, timeout)
 
 
-def _free(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Sitl:
-    """`vtav sitl` with its zenoh listener and GCS link on free ports, logs in ``log_dir``."""
+class Sitl(stack.Sitl):
+    """This module's `vtav sitl`: on INSTANCE."""
 
     def __init__(self, log_dir: Path, *args: str) -> None:
-        self.log_dir = log_dir
-        self.endpoint = f"tcp/127.0.0.1:{_free(socket.SOCK_STREAM)}"
-        self.gcs_port = _free(socket.SOCK_DGRAM)
-        self.out_path = log_dir / f"sitl-{time.monotonic_ns()}.out"
-        self._out = open(self.out_path, "w")
-        self.proc = subprocess.Popen(
-            [PY, "-m", "vtav.cli", "sitl", "--instance", str(INSTANCE), "--log-dir", str(log_dir),
-             "--zenoh", self.endpoint, "--gcs-link", f"udpout:127.0.0.1:{self.gcs_port}", *args],
-            stdout=self._out, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"), cwd=REPO)
-
-    def output(self) -> str:
-        return self.out_path.read_text(errors="replace")[-4000:]
-
-    def client(self, timeout: float = 5.0):
-        from gcs.client import Client
-
-        return Client(self.endpoint, vehicle=f"v{INSTANCE}", timeout=timeout)
-
-    def wait_armed(self, timeout: float = 40.0) -> None:
-        from gcs.client import GcsError
-
-        deadline = time.monotonic() + timeout
-        with self.client(1.0) as c:
-            while time.monotonic() < deadline:
-                assert self.proc.poll() is None, f"vtav sitl exited:\n{self.output()}"
-                try:
-                    if c.status()["armed"]:
-                        return
-                except GcsError:
-                    pass
-                time.sleep(0.2)
-        raise AssertionError(f"the vehicle did not arm within {timeout:g} s:\n{self.output()}")
-
-    def gcs(self, *args: str) -> subprocess.CompletedProcess:
-        return subprocess.run([PY, "-m", "vtav.cli", "gcs", "--connect", self.endpoint, "--timeout", "5", *args],
-                              capture_output=True, text=True, timeout=60, cwd=REPO)
-
-    def stop(self) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-        try:
-            self.proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(timeout=10)
-        self._out.close()
-        return self.proc.returncode
+        super().__init__(log_dir, INSTANCE, *args)
 
 
 @pytest.fixture(scope="module")
@@ -216,7 +163,7 @@ def test_session_parameters_apply_to_the_session_only(tmp_path):
 
     saved = tmp_path / "params.json"
     saved.write_text(json.dumps({"format": FORMAT, "changes": {"SAC_DEADZONE": 0.05}}))
-    port, zport = _free(socket.SOCK_DGRAM), _free(socket.SOCK_STREAM)
+    port, zport = stack.free_port(socket.SOCK_DGRAM), stack.free_port(socket.SOCK_STREAM)
     sim = ScriptedSimulator(port, steps=3000, lockstep=False)
     sim.start()
     ap = subprocess.Popen([PY, "-m", "autopilot", "--scenario", "hover", "--estimator", "truth", "--mode",

@@ -38,7 +38,7 @@ def _mode(p: Path) -> int:
 def test_every_secret_is_readable_by_its_owner_only(secrets_dir):
     files = [p for p in secrets_dir.rglob("*") if p.is_file()]
     assert {p.relative_to(secrets_dir).as_posix() for p in files} == {
-        *sec.VEHICLE_FILES, *(f"{role}/{f}" for role in sec.ROLES for f in sec.ROLE_FILES)}
+        *sec.VEHICLE_FILES, *(f"{role}/{f}" for role in sec.CREDENTIALS for f in sec.ROLE_FILES)}
     assert all(_mode(p) == 0o600 for p in files), {str(p): oct(_mode(p)) for p in files}
     dirs = [secrets_dir, *(p for p in secrets_dir.rglob("*") if p.is_dir())]
     assert all(_mode(p) == 0o700 for p in dirs)
@@ -73,7 +73,7 @@ def test_certificates_are_signed_by_the_ca_and_fit_their_use(secrets_dir):
 
 def test_the_dictionary_holds_each_role_and_its_password(secrets_dir):
     lines = (secrets_dir / sec.USERS_FILE).read_text().split()
-    creds = {role: sec.load_credential(secrets_dir, role) for role in sec.ROLES}
+    creds = {role: sec.load_credential(secrets_dir, role) for role in sec.CREDENTIALS}
     vs = sec.load_vehicle(secrets_dir)
     assert sorted(lines) == sorted([f"{c.user}:{c.password}" for c in creds.values()] + [f"vehicle:{vs.password}"])
     assert len({creds["observer"].password, creds["operator"].password, vs.password}) == 3
@@ -146,7 +146,8 @@ def test_the_vehicle_configuration_is_tls_with_client_certificates_passwords_and
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
     assert {s["id"]: (s["cert_common_names"], s.get("usernames")) for s in acl["subjects"]} == {
         "observer": (["vtav-observer"], ["observer"]), "operator": (["vtav-operator"], ["operator"]),
-        "router": (["vtav-router"], None)}  # a router it connects to presents its certificate, no user
+        "router": (["vtav-router"], None),  # a router it connects to presents its certificate, no user
+        "simulator": (["vtav-simulator"], ["simulator"])}
     router = sec.access_control(router=True)
     assert {s["id"]: (s["cert_common_names"], s.get("usernames")) for s in router["subjects"]}["vehicle"] == (
         ["vtav-vehicle"], ["vehicle"])
