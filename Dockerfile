@@ -43,11 +43,13 @@ ENV PATH=/opt/venv/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/
     MPLCONFIGDIR=/tmp/matplotlib \
     LANG=C.UTF-8 \
     VTAV_DATA=/data
-# an unprivileged user (uid 1000, like a desktop's first user, so a bind-mounted folder just works)
+# an unprivileged user (uid 1000, like a desktop's first user, so a bind-mounted folder just works); /secrets
+# is where a volume takes the zenoh secrets (its owner only: a new volume copies the folder's owner and mode)
 RUN groupadd --gid 1000 vtav \
  && useradd --uid 1000 --gid vtav --create-home --shell /bin/sh vtav \
- && mkdir -p /data /opt/numba-cache \
- && chown vtav:vtav /data /opt/numba-cache
+ && mkdir -p /data /secrets /opt/numba-cache \
+ && chown vtav:vtav /data /secrets /opt/numba-cache \
+ && chmod 0700 /secrets
 COPY --from=build /opt/venv /opt/venv
 COPY docker/entrypoint.sh /usr/local/bin/vtav-entrypoint
 # compile the physics kernels now (numba's cache), not at every container start (about 6 s)

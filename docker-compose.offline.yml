@@ -14,6 +14,7 @@ x-offline: &offline
       PIP_ARGS: --no-index --find-links /wheelhouse
 
 services:
+  secrets: *offline
   simulator: *offline
   autopilot: *offline
   gcs: *offline

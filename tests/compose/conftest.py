@@ -102,8 +102,10 @@ def free_port(kind: int) -> int:
 class Stack:
     """One compose project (`-p PROJECT`) with the test's environment; helpers to drive it."""
 
-    def __init__(self, config) -> None:
+    def __init__(self, config, tmp: Path) -> None:
         self.config = config
+        self.tmp = tmp
+        self.operator: Path | None = None  # the operator credential, copied from the stack (copy_credential)
         self.zenoh_port = int(os.environ.get("VTAV_TEST_ZENOH_PORT") or free_port(socket.SOCK_STREAM))
         self.zenoh_port_1 = free_port(socket.SOCK_STREAM)
         self.mavlink_port = free_port(socket.SOCK_DGRAM)
@@ -153,13 +155,24 @@ class Stack:
         raise AssertionError(f"{service} not healthy within {timeout:g} s; state {info.get('State')}\n"
                              f"health {health}\nlogs:\n{logs.stdout[-6000:]}")
 
+    def copy_credential(self, role: str = "operator") -> Path:
+        """One role's credential copied out of the stack as docs/docker.md says (`docker cp` from the autopilot's
+        container, modes kept), into a new folder of the test's; the operator's becomes the host's default."""
+        dest = self.tmp / f"{role}-{len(list(self.tmp.iterdir()))}"
+        run(["docker", "cp", f"{self.container('autopilot')}:/secrets/{role}", str(dest)], timeout=30)
+        if role == "operator":
+            self.operator = dest
+        return dest
+
     def gcs_host(self, *args, port: int | None = None, connect: str | None = None, timeout: float = 60,
-                 check: bool = True):
-        """`vtav gcs ...` of the host's environment, connected to the published zenoh port (or ``connect``)."""
+                 check: bool = True, secrets: Path | None = None):
+        """`vtav gcs ...` of the host's environment with the operator credential (or ``secrets``), connected over
+        TLS to the published zenoh port (or ``connect``)."""
         exe = Path(sys.executable).with_name("vtav")
         cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "vtav.cli"]
-        ep = connect or f"tcp/127.0.0.1:{port or self.zenoh_port}"
-        return run([*cmd, "gcs", *args, "--connect", ep], timeout=timeout, check=check)
+        ep = connect or f"tls/127.0.0.1:{port or self.zenoh_port}"
+        cred = secrets or self.operator or self.copy_credential()
+        return run([*cmd, "gcs", "--secrets", str(cred), *args, "--connect", ep], timeout=timeout, check=check)
 
     def gcs_container(self, *args, files=None, extra=(), timeout: float = 120, check: bool = True):
         """`docker compose run --rm -T gcs ...`: the gcs CLI in a container of the stack's network."""
@@ -176,9 +189,10 @@ class Stack:
 
 
 @pytest.fixture(scope="module")
-def stack(image, request):
-    """The stack up (simulator + autopilot, offline image), healthy; everything removed at the end."""
-    s = Stack(request.config)
+def stack(image, request, tmp_path_factory):
+    """The stack up (its secrets made, simulator + autopilot, offline image), healthy; everything removed at
+    the end."""
+    s = Stack(request.config, tmp_path_factory.mktemp("compose-credentials"))
     s.down(volumes=True)  # what an aborted earlier run may have left
     t0 = time.monotonic()
     s.compose("up", "-d", timeout=180)

@@ -1,5 +1,7 @@
-"""`docker compose up` for real: the image built offline, the stack up, a GCS in a container and on the host,
-a gain change, a crashed autopilot restarted with its parameters, a second vehicle, `down` leaving nothing.
+"""`docker compose up` for real: the image built offline, the stack up and secure (its zenoh secrets made by
+the one-shot `secrets` service), a GCS in a container and on the host (with the operator credential copied
+out of the stack), nothing for a plain-TCP or credential-less session, a gain change, the credentials
+rotated, a crashed autopilot restarted with its parameters, a second vehicle, `down` leaving nothing.
 
 The tests share one compose project (module fixture ``stack``) and run in this order; each checks one thing
 and the last one checks the volume for what the earlier ones did (when they ran).
@@ -103,6 +105,46 @@ def test_host_gcs_watch(stack):
     check_flying(samples)
 
 
+def test_faults_are_injected_at_run_time_from_the_host(stack):
+    """The simulator's own zenoh session (the "simulator" credential, a client of the autopilot's listener):
+    the host's `vtav gcs fault` lists the catalogue, and an injected fault is acknowledged once applied."""
+    deadline = time.monotonic() + 60
+    while True:  # the simulator's session opens in the background, once the autopilot listens
+        p = stack.gcs_host("fault", "list", check=False)
+        if p.returncode == 0 or time.monotonic() > deadline:
+            break
+        time.sleep(2)
+    assert p.returncode == 0 and "fan_thrust" in p.stdout, p.stdout + p.stderr
+    p = stack.gcs_host("fault", "inject", "fan_thrust", "fan=1", "scale=0.95", "--duration", "1", check=False)
+    assert p.returncode == 0, p.stdout + p.stderr
+    p = stack.gcs_host("fault", "inject", "fan_thrust", "fan=7", check=False)
+    assert p.returncode == 1 and "accepted" in p.stdout + p.stderr
+
+
+def test_plain_tcp_and_no_credential_see_nothing_and_set_nothing(stack):
+    """The published port is TLS with client certificates and passwords: a raw zenoh session on plain TCP, or on
+    TLS without a credential, sees no vehicle and its valid parameter set reaches nothing; an observer's set is
+    dropped by access control (exit 5); the operator's credential still reads the old value."""
+    from protocols import zenoh_keys as zk
+    from protocols.zenoh_session import open_session
+
+    ca_only = {"transport": {"link": {"tls": {"root_ca_certificate": str(stack.copy_credential() / "ca.pem")}}}}
+    attempts = {"plain TCP": {"connect": f"tcp/127.0.0.1:{stack.zenoh_port}"},
+                "TLS, no credential": {"connect": f"tls/127.0.0.1:{stack.zenoh_port}", "security": ca_only}}
+    for what, kw in attempts.items():
+        with open_session(**kw) as s:
+            time.sleep(0.3)
+            assert list(s.info.peers_zid()) == [], what
+            assert [r for r in s.liveliness().get(zk.ALIVE_ANY, timeout=1.0) if r.ok is not None] == [], what
+            assert list(s.get(zk.param_set_key("v0"), payload=zk.param_request("set", "SAC_KP", 7.75),
+                              timeout=1.0)) == [], what
+    p = stack.gcs_host("--timeout", "2", "param", "set", "SAC_KP", "7.75", secrets=stack.copy_credential("observer"),
+                       check=False)
+    assert p.returncode == 5 and "not authorised for observer" in p.stderr, (p.stdout, p.stderr)
+    got = json.loads(stack.gcs_host("param", "get", "SAC_KP", "--json").stdout)
+    assert got["value"] != 7.75, got
+
+
 def test_mavlink_gcs_link_reaches_host(stack):
     """The MAVLink GCS link's target is configurable: HEARTBEATs of system 1 reach a port on the host
     (where QGroundControl would listen) through host.docker.internal."""
@@ -137,6 +179,29 @@ def test_param_set_acknowledged_and_in_effect(stack):
     check_flying(json_lines(stack.gcs_host("watch", "--count", "3", "--json").stdout))
 
 
+def test_rotated_credentials_take_effect_when_the_autopilot_restarts(stack):
+    """`docker compose run --rm secrets rotate` makes new secrets (a new CA) in the volume and `docker compose
+    restart autopilot` opens its session with them (docs/docker.md): the old operator credential is refused
+    from then on, a new copy is accepted, the parameters stay."""
+    old = stack.operator or stack.copy_credential()
+    p = stack.compose("run", "--rm", "-T", "secrets", "rotate", timeout=120)
+    assert "rotating: removed" in p.stdout and "zenoh secrets made in /secrets" in p.stdout, p.stdout
+    stack.compose("restart", "autopilot", timeout=60)
+    new = stack.copy_credential()
+    deadline = time.monotonic() + 60
+    while True:  # the autopilot's new session: its zenoh interface answers within seconds of the start
+        got = stack.gcs_host("--timeout", "3", "param", "get", "SAC_KP", "--json", timeout=30, check=False)
+        if got.returncode == 0 or time.monotonic() > deadline:
+            break
+        time.sleep(1)
+    assert got.returncode == 0, got.stderr
+    if stack.kp_set:
+        assert math.isclose(json.loads(got.stdout)["value"], KP_NEW), got.stdout
+    p = stack.gcs_host("--timeout", "2", "status", secrets=old, check=False)
+    assert p.returncode == 3 and "authentication failed or no vehicle at" in p.stderr, (p.stdout, p.stderr)
+    assert stack.operator == new
+
+
 def test_crashed_autopilot_restarts_with_its_params(stack):
     """SIGKILL the autopilot process (a crash): the restart policy brings the container back, the
     parameters come back from the volume, the simulator holds for the new session and it flies again.
@@ -168,13 +233,13 @@ def test_second_vehicle(stack):
     stack.wait_healthy("autopilot-1", timeout=150, files=MULTI)
     st = wait_status(stack, "flight", timeout=90, port=stack.zenoh_port_1, vehicle="v1")
     assert st["vehicle"] == "v1"
-    both = f"tcp/127.0.0.1:{stack.zenoh_port},tcp/127.0.0.1:{stack.zenoh_port_1}"
+    both = f"tls/127.0.0.1:{stack.zenoh_port},tls/127.0.0.1:{stack.zenoh_port_1}"  # one credential for both
     p = stack.gcs_host("list", "--json", connect=both)
     assert sorted(r["vehicle"] for r in json.loads(p.stdout)) == ["v0", "v1"], p.stdout
     # its own parameters (its own volume): SAC_KP still the default; the gcs container reaches it by name.
-    # (--vehicle: zenoh's gossip links the two vehicles once a GCS has connected to both, as `list` just did)
+    # (its certificate names the service autopilot-1: the secrets service added it when the multi file came up)
     p = stack.gcs_container("param", "get", "SAC_KP", "--vehicle", "v1", "--json", files=MULTI,
-                            extra=("-e", "VTAV_GCS_CONNECT=tcp/autopilot-1:7448"))
+                            extra=("-e", "VTAV_GCS_CONNECT=tls/autopilot-1:7448"))
     assert math.isclose(json_lines(p.stdout)[-1]["value"], 5.0), p.stdout
     # the first vehicle flies on
     assert stack.wait_healthy("autopilot", timeout=30)
@@ -195,13 +260,15 @@ def test_down_stops_everything(stack):
     assert nets == []
     vol = f"{PROJECT}_vtav-data"
     script = ("import json, pathlib; d = pathlib.Path('/data'); "
+              "print(json.dumps({'secrets': sorted(p.name for p in pathlib.Path('/secrets/operator').iterdir()), "
               "print(json.dumps({'kp': json.loads((d / 'params/hover.json').read_text())['changes'].get('SAC_KP'), "
               "'ap': sorted(p.name for p in (d / 'logs/autopilot').iterdir() if (p / 'autopilot.parquet').is_dir()), "
               "'ap_all': sorted(p.name for p in (d / 'logs/autopilot').iterdir()), "
               "'sim': sorted(p.name for p in (d / 'logs/simulator').iterdir() if (p / 'simulator.json').exists())}))")
-    out = run(["docker", "run", "--rm", "-v", f"{vol}:/data", "--entrypoint", "python", stack.env["VTAV_IMAGE"],
-               "-c", script], timeout=60).stdout
+    out = run(["docker", "run", "--rm", "-v", f"{vol}:/data", "-v", f"{PROJECT}_vtav-secrets:/secrets:ro",
+               "--entrypoint", "python", stack.env["VTAV_IMAGE"], "-c", script], timeout=60).stdout
     kept = json.loads(out)
+    assert kept["secrets"] == ["ca.pem", "cert.pem", "credential.json", "key.pem"], kept  # the volume keeps them
     assert kept["ap"] and kept["sim"], kept  # closed by SIGTERM: CSV and result written
     if stack.kp_set:
         assert math.isclose(kept["kp"], KP_NEW), kept

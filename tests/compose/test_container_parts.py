@@ -81,6 +81,9 @@ def entry(tmp_path, *args, env=None, real_sim=False):
                     f'case " $* " in " sim "*" --print-run-settings "*) {settings};; esac\n'
                     'for a in "$@"; do echo "$a"; done\n')
     fake.chmod(0o755)
+    py = bin_dir / "python"  # the image's python: this interpreter, with the project on PYTHONPATH
+    py.write_text(f'#!/bin/sh\nexec "{sys.executable}" "$@"\n')
+    py.chmod(0o755)
     e = {"PATH": f"{bin_dir}:/usr/bin:/bin", "VTAV_DATA": str(tmp_path / "data"), "PYTHONPATH": str(ROOT),
          **(env or {})}
     p = subprocess.run(["sh", str(ENTRY), *args], capture_output=True, text=True, env=e, timeout=30)
@@ -103,7 +106,8 @@ def test_entrypoint_autopilot(tmp_path):
                                                 "VTAV_GCS_HOST": "qgc.example"})
     assert p.returncode == 0, p.stderr
     s = " ".join(argv)
-    assert "--connect udpout:simulator:4560" in s and "--zenoh tcp/0.0.0.0:7447 --insecure" in s
+    assert "--connect udpout:simulator:4560" in s and "--zenoh tls/0.0.0.0:7447 --zenoh-secrets /secrets" in s
+    assert "--insecure" not in s  # secure by default: never a plain listener
     assert "--gcs-link udpout:qgc.example:14550" in s and "--vehicle-id v0" in s
     assert f"--params-file {tmp_path}/data/params/hover.json" in s
     assert "--param SAC_KP=6 --param SAC_KI=0.4" in s and "--health-file" in s and "--log-dir" not in s
@@ -111,7 +115,7 @@ def test_entrypoint_autopilot(tmp_path):
     p, argv = entry(tmp_path, "autopilot", env={"VTAV_GCS_LINK": "off", "VTAV_INSTANCE": "2",
                                                 "VTAV_SCENARIO": "/data/my.toml"})
     s = " ".join(argv)
-    assert "--gcs-link off" in s and "--zenoh tcp/0.0.0.0:7449" in s and "--vehicle-id v2" in s
+    assert "--gcs-link off" in s and "--zenoh tls/0.0.0.0:7449" in s and "--vehicle-id v2" in s
     assert f"{tmp_path}/data/params/my.json" in s
 
 
@@ -137,17 +141,58 @@ def test_entrypoint_autopilot_gets_the_rate_and_kinematics_the_simulator_runs_wi
 
 def test_entrypoint_gcs_and_others(tmp_path):
     _, argv = entry(tmp_path, "gcs", "watch", "--count", "5")
-    assert argv == ["gcs", "--connect", "tcp/autopilot:7447", "watch", "--count", "5"]
+    assert argv == ["gcs", "--connect", "tls/autopilot:7447", "watch", "--count", "5"]
     _, argv = entry(tmp_path, "gcs", "list", "--connect", "tcp/x:1")
     assert argv == ["gcs", "list", "--connect", "tcp/x:1"]
-    _, argv = entry(tmp_path, "gcs", "list", env={"VTAV_GCS_CONNECT": "tcp/autopilot-1:7448"})
-    assert argv[:3] == ["gcs", "--connect", "tcp/autopilot-1:7448"]
+    _, argv = entry(tmp_path, "gcs", "list", env={"VTAV_GCS_CONNECT": "tls/autopilot-1:7448"})
+    assert argv[:3] == ["gcs", "--connect", "tls/autopilot-1:7448"]
     _, argv = entry(tmp_path, "vtav", "scenario", "list")
     assert argv == ["scenario", "list"]
     p, _ = entry(tmp_path, "autopilot", env={"VTAV_INSTANCE": "x"})
     assert p.returncode == 2
     p, _ = entry(tmp_path)
     assert p.returncode == 2
+
+
+def test_entrypoint_gcs_uses_the_secrets_of_the_stack(tmp_path):
+    """`vtav gcs` in the container finds the operator credential of the stack's secrets (VTAV_ZENOH_SECRETS,
+    which the fake vtav prints here); a credential given by the caller wins."""
+    bin_dir = tmp_path / "bin"
+    entry(tmp_path, "vtav")  # makes the fakes
+    (bin_dir / "vtav").write_text('#!/bin/sh\necho "$VTAV_ZENOH_SECRETS"\n')
+    p = subprocess.run(["sh", str(ENTRY), "gcs", "list"], capture_output=True, text=True, timeout=30,
+                       env={"PATH": f"{bin_dir}:/usr/bin:/bin"})
+    assert p.stdout.strip() == "/secrets", p.stdout
+    p = subprocess.run(["sh", str(ENTRY), "gcs", "list"], capture_output=True, text=True, timeout=30,
+                       env={"PATH": f"{bin_dir}:/usr/bin:/bin", "VTAV_ZENOH_SECRETS": "/data/observer"})
+    assert p.stdout.strip() == "/data/observer", p.stdout
+
+
+def test_entrypoint_secrets_made_kept_and_rotated(tmp_path):
+    """The one-shot `secrets` role makes the secrets for the compose service names, keeps them on the next start
+    (a new name re-issues the vehicle's certificate by the same CA), and `rotate` replaces them all."""
+    from protocols import zenoh_security as sec
+
+    d = tmp_path / "secrets"
+    env = {"VTAV_SECRETS_DIR": str(d), "VTAV_SECRETS_HOSTS": "autopilot"}
+    p, _ = entry(tmp_path, "secrets", env=env)
+    assert p.returncode == 0, p.stderr
+    assert f"the operator credential is {d / 'operator'}" in p.stdout
+    assert "autopilot" in sec.certificate_names(d / "vehicle.pem")["hosts"]
+    ca = (d / "ca.pem").read_bytes()
+    p, _ = entry(tmp_path, "secrets", env={**env, "VTAV_SECRETS_HOSTS": "autopilot autopilot-1"})
+    assert p.returncode == 0 and "issued again to add autopilot-1" in p.stdout, p.stdout + p.stderr
+    assert (d / "ca.pem").read_bytes() == ca  # kept: the copied credentials stay valid
+    assert sec.load_credential(d).role == "operator"
+    p, _ = entry(tmp_path, "secrets", "rotate", env=env)
+    assert p.returncode == 0 and "rotating: removed" in p.stdout, p.stdout + p.stderr
+    assert (d / "ca.pem").read_bytes() != ca and sec.load_credential(d, "observer").role == "observer"
+    assert "autopilot-1" in sec.certificate_names(d / "vehicle.pem")["hosts"]  # the names stay
+    for name in sec.CREDENTIALS:  # every credential is of the new CA
+        assert (d / name / "ca.pem").read_bytes() == (d / "ca.pem").read_bytes(), name
+    assert sorted(x.name for x in d.iterdir() if x.name.startswith(".")) == []  # nothing left aside
+    p, _ = entry(tmp_path, "secrets", "again", env=env)
+    assert p.returncode == 2 and "secrets [rotate]" in p.stderr
 
 
 @pytest.mark.skipif(not os.path.exists("/proc/net/udp"), reason="needs /proc/net/udp")

@@ -2,7 +2,8 @@
 zenoh sessions on loopback. Without credentials, or on plain TCP, nothing is seen and nothing is set; an
 observer reads everything and zenoh's access control drops each of its writes before the vehicle sees it; an
 operator sets, arms and flies through `vtav gcs`; a certificate of another CA and a wrong password are said
-as such within the timeout."""
+as such within the timeout. Behind `vtav router` (which makes its secrets) a `vtav sitl --secure --router`
+stack (instance 29) is reached through the router, whose access control drops an observer's writes."""
 
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ pytestmark = pytest.mark.sitl
 REPO = Path(__file__).resolve().parents[2]
 PY = sys.executable
 INSTANCE = 28
+ROUTED_INSTANCE = 29  # the stack behind a router
 VID = f"v{INSTANCE}"
 SET_KP = zk.param_request("set", "SAC_KP", 7.75)  # a valid set: only access control can keep it out
 
@@ -244,31 +246,27 @@ def test_another_ca_and_a_wrong_password_are_said_within_the_timeout(stack, tmp_
 # --- behind a zenoh router: the router's rules ---------------------------------------------------------
 
 class Routed:
-    """`vtav router` with the stack's secrets, and a simulator/autopilot pair connected to it as its client."""
+    """`vtav router` on a new secrets directory (it makes the secrets, being the first to start), and `vtav sitl
+    --secure --router` on ROUTED_INSTANCE with them: its vehicle the router's client, listening nowhere."""
 
-    VID = "vrouted"
+    VID = f"v{ROUTED_INSTANCE}"
 
-    def __init__(self, secrets: Path, log_dir: Path) -> None:
-        self.secrets, self.log_dir = secrets, log_dir
+    def __init__(self, log_dir: Path) -> None:
+        self.secrets, self.log_dir = log_dir / "secrets", log_dir
         self.endpoint = f"tls/127.0.0.1:{_free(socket.SOCK_STREAM)}"
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        self.logs = {name: open(log_dir / f"{name}.log", "w") for name in ("router", "simulator", "autopilot")}
-        self.router = subprocess.Popen([PY, "-m", "vtav.cli", "router", "--secrets", str(secrets), "--listen",
+        self.logs = {name: open(log_dir / f"{name}.log", "w") for name in ("router", "sitl")}
+        self.router = subprocess.Popen([PY, "-m", "vtav.cli", "router", "--secrets", str(self.secrets), "--listen",
                                         self.endpoint], stdout=self.logs["router"], stderr=subprocess.STDOUT,
                                        env=env, cwd=REPO)
         deadline = time.monotonic() + 20  # the vehicle, a client of the router, needs it up when it starts
         while "listening on" not in (log_dir / "router.log").read_text():
             assert self.router.poll() is None and time.monotonic() < deadline, self.log("router")
             time.sleep(0.05)
-        udp = _free(socket.SOCK_DGRAM)
-        common = ["--scenario", "hover", "--mode", "realtime", "--instance", str(INSTANCE)]
-        self.sim = subprocess.Popen([PY, "-m", "simulator", *common, "--duration", "0", "--listen",
-                                     f"udpin:127.0.0.1:{udp}", "--wait", "60"], stdout=self.logs["simulator"],
-                                    stderr=subprocess.STDOUT, env=env, cwd=REPO)
-        self.ap = subprocess.Popen([PY, "-m", "autopilot", *common, "--connect", f"udpout:127.0.0.1:{udp}",
-                                    "--zenoh-secrets", str(secrets), "--zenoh-connect", self.endpoint,
-                                    "--zenoh-required", "--gcs-link", "off", "--vehicle-id", self.VID],
-                                   stdout=self.logs["autopilot"], stderr=subprocess.STDOUT, env=env, cwd=REPO)
+        self.ap = subprocess.Popen([PY, "-m", "vtav.cli", "sitl", "--secure", "--secrets", str(self.secrets),
+                                    "--router", self.endpoint, "--instance", str(ROUTED_INSTANCE), "--log-dir",
+                                    str(log_dir / "run"), "--gcs-link", f"udpout:127.0.0.1:{_free(socket.SOCK_DGRAM)}"],
+                                   stdout=self.logs["sitl"], stderr=subprocess.STDOUT, env=env, cwd=REPO)
 
     def log(self, name: str) -> str:
         return (self.log_dir / f"{name}.log").read_text(errors="replace")[-3000:]
@@ -283,7 +281,7 @@ class Routed:
 
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            assert self.ap.poll() is None, f"the autopilot exited:\n{self.log('autopilot')}"
+            assert self.ap.poll() is None, f"vtav sitl exited:\n{self.log('sitl')}"
             try:
                 with self.client(timeout=1.0) as c:
                     if c.status()["armed"]:
@@ -291,13 +289,13 @@ class Routed:
             except GcsError:
                 pass
             time.sleep(0.25)
-        raise AssertionError(f"not armed within {timeout:g} s:\n{self.log('autopilot')}\n{self.log('router')}")
+        raise AssertionError(f"not armed within {timeout:g} s:\n{self.log('sitl')}\n{self.log('router')}")
 
     def stop(self) -> None:
-        for p in (self.ap, self.sim, self.router):
+        for p in (self.ap, self.router):  # the stack first: SIGTERM stops it as Ctrl-C does
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
-        for p in (self.ap, self.sim, self.router):
+        for p in (self.ap, self.router):
             try:
                 p.wait(timeout=10)
             except subprocess.TimeoutExpired:
@@ -308,8 +306,8 @@ class Routed:
 
 
 @pytest.fixture(scope="module")
-def routed(stack, tmp_path_factory):
-    r = Routed(stack.secrets, tmp_path_factory.mktemp("zenoh-router"))
+def routed(tmp_path_factory):
+    r = Routed(tmp_path_factory.mktemp("zenoh-router"))
     try:
         r.wait_armed()
         yield r
@@ -320,7 +318,9 @@ def routed(stack, tmp_path_factory):
 def test_behind_a_router_an_observer_reads_and_its_writes_are_dropped_there(routed):
     import zenoh
 
-    assert "(TLS, the router's access control)" in routed.log("autopilot")
+    out = (routed.log_dir / "sitl.log").read_text(errors="replace")  # its first lines
+    assert "(TLS, the router's access control)" in out and f"zenoh: the router {routed.endpoint}   (TLS" in out
+    assert f"zenoh secrets made in {routed.secrets}" in routed.log("router")
     with routed.client("observer") as c:
         assert c.vehicles() == [routed.VID]
         assert [s["vehicle"] for s in c.telemetry(count=2)] == [routed.VID] * 2

@@ -9,8 +9,9 @@ binds nothing. When a process dies, the runner stops the other and says which di
 
 ``--secure``: the zenoh listener is TLS with client certificates, user/password authentication and access
 control by role (docs/security.md), ``tls/127.0.0.1:7447+i`` by default, with the secrets of ``--secrets DIR``
-(made there when it holds none). Without it, a zenoh endpoint that is not loopback is refused unless
-``--insecure`` accepts an open interface."""
+(made there when it holds none); with ``--router ENDPOINT`` the vehicle listens nowhere and connects to that
+zenoh router (``vtav router``) as its client, whose rules judge the ground stations. Without ``--secure``, a
+zenoh endpoint that is not loopback is refused unless ``--insecure`` accepts an open interface."""
 
 from __future__ import annotations
 
@@ -123,19 +124,39 @@ def commands(a: argparse.Namespace, out: Path, sim_cfg: simconfig.SimConfig) -> 
               str(a.instance), "--log-dir", str(out), "--params-file", str(out / "params.json"),
               *sim_cfg.run_settings.as_args()]
     sim_cmd += link_args(getattr(a, "link_loss", None), getattr(a, "link_delay_ms", None))  # (both optional)
+    for flag in ("log_max_mb", "log_segment_mb", "log_rate_hz"):  # the same bound and rate for both processes
+        if getattr(a, flag, None) is not None:
+            opt = ["--" + flag.replace("_", "-"), repr(getattr(a, flag))]
+            sim_cmd += opt
+            ap_cmd += opt
     if a.controller:
         ap_cmd += ["--controller", a.controller]
     if a.gcs_link:
         ap_cmd += ["--gcs-link", a.gcs_link]
     if a.zenoh:
         ap_cmd += ["--zenoh", a.zenoh]
+    if getattr(a, "router", None):  # the router's client, listening nowhere (docs/security.md)
+        ap_cmd += ["--zenoh-connect", a.router]
     if a.zenoh != "off":  # a listener that cannot open ends the autopilot, and so the run, with the reason
         ap_cmd.append("--zenoh-required")
     if getattr(a, "secure", False):
         ap_cmd += ["--zenoh-secrets", str(secrets_dir(a, out))]
     if getattr(a, "insecure", False):
         ap_cmd.append("--insecure")
+    sim_cmd += sim_zenoh_args(a, out)
     return sim_cmd, ap_cmd
+
+
+def sim_zenoh_args(a: argparse.Namespace, out: Path) -> list[str]:
+    """The simulator's zenoh (the ground station's faults, ``vtav gcs fault``): a client of the autopilot's
+    listener, with the simulator's credential under --secure; none with --zenoh off."""
+    if a.zenoh == "off":
+        return []
+    endpoint = "auto" if a.zenoh is None else a.zenoh.split(",")[0].replace("0.0.0.0", "127.0.0.1")
+    args = ["--zenoh", endpoint]
+    if getattr(a, "secure", False):
+        args += ["--zenoh-secrets", str(secrets_dir(a, out))]
+    return args
 
 
 def secrets_dir(a: argparse.Namespace, out: Path) -> Path:
@@ -148,6 +169,12 @@ def zenoh_refusal(a: argparse.Namespace) -> str | None:
     contradicts itself), or None."""
     from protocols import zenoh_session as zs
 
+    if a.router:
+        if not a.secure or a.zenoh:
+            return ("--router is for a secure stack whose vehicle listens nowhere: give it with --secure, "
+                    "without --zenoh")
+        if not a.router.startswith("tls/") or "," in a.router:
+            return f"--router takes one tls/HOST:PORT endpoint (vtav router --listen), got {a.router!r}"
     if a.zenoh == "off":
         return "--secure contradicts --zenoh off; give one of them" if a.secure else None
     if a.secure and a.insecure:
@@ -174,7 +201,7 @@ def zenoh_refusal(a: argparse.Namespace) -> str | None:
 
 def connect_hint(a: argparse.Namespace, inst: Instance, secrets: Path) -> str:
     """How a ground station reaches a secure stack, as commands to copy."""
-    endpoint = a.zenoh or inst.zenoh_listen(tls=True)
+    endpoint = getattr(a, "router", None) or a.zenoh or inst.zenoh_listen(tls=True)
     connect = "" if endpoint == Instance(0).zenoh_listen(tls=True) else f" --connect {endpoint}"
     return (f"    vtav gcs --secrets {secrets}{connect} watch                  (operator: everything)\n"
             f"    vtav gcs --secrets {secrets} --role observer{connect} watch  (observer: reads only)\n"
@@ -212,10 +239,19 @@ def main(argv: list[str] | None = None) -> int:
                          "(repeatable; the vehicle's certificate must name it)")
     ap.add_argument("--insecure", action="store_true",
                     help="accept a zenoh endpoint that is not loopback without --secure (an open interface)")
+    ap.add_argument("--router", default=None, metavar="ENDPOINT",
+                    help="with --secure: listen nowhere, connect the vehicle to this zenoh router (vtav router, "
+                         "tls/HOST:PORT), whose access control judges the ground stations")
     ap.add_argument("--link-loss", type=float, default=None, metavar="P",
                     help="the simulator link loses this share of the datagrams, each direction")
     ap.add_argument("--link-delay-ms", type=float, default=None, metavar="D",
                     help="the simulator link delays every datagram this long, each direction")
+    ap.add_argument("--log-max-mb", type=float, default=None, metavar="MB",
+                    help="cap on the log directory, the oldest segments removed first (default 1024; 0: none)")
+    ap.add_argument("--log-segment-mb", type=float, default=None, metavar="MB",
+                    help="seal each log's open part at this size (default 16, at most a sixteenth of the cap)")
+    ap.add_argument("--log-rate-hz", type=float, default=None, metavar="HZ",
+                    help="log the steps at most this often, every event kept (default: every step)")
     a = ap.parse_args(argv)
     try:
         inst = Instance(a.instance)
@@ -228,7 +264,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"vtav sitl: {e}", file=sys.stderr)
         return REFUSED
     # before anything starts or is written: nothing may reach the other stack, nothing may listen unsecured
-    why = zenoh_refusal(a) or refusal(inst, a.zenoh)
+    why = zenoh_refusal(a) or refusal(inst, "off" if a.router else a.zenoh)
     if why:
         print(f"vtav sitl: {why}", file=sys.stderr)
         return REFUSED
@@ -244,7 +280,8 @@ def main(argv: list[str] | None = None) -> int:
         except SecretsError as e:
             print(f"vtav sitl: {e}", file=sys.stderr)
             return REFUSED
-        zenoh_line = (f"{a.zenoh or inst.zenoh_listen(tls=True)}   (TLS, authentication, access control; secrets in "
+        where = f"the router {a.router}" if a.router else a.zenoh or inst.zenoh_listen(tls=True)
+        zenoh_line = (f"{where}   (TLS, authentication, access control; secrets in "
                       f"{secrets})\n{connect_hint(a, inst, secrets)}")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     sim_cmd, ap_cmd = commands(a, out, sim_cfg)
