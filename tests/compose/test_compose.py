@@ -261,7 +261,7 @@ def test_down_stops_everything(stack):
     vol = f"{PROJECT}_vtav-data"
     script = ("import json, pathlib; d = pathlib.Path('/data'); "
               "print(json.dumps({'secrets': sorted(p.name for p in pathlib.Path('/secrets/operator').iterdir()), "
-              "print(json.dumps({'kp': json.loads((d / 'params/hover.json').read_text())['changes'].get('SAC_KP'), "
+              "'kp': json.loads((d / 'params/hover.json').read_text())['changes'].get('SAC_KP'), "
               "'ap': sorted(p.name for p in (d / 'logs/autopilot').iterdir() if (p / 'autopilot.parquet').is_dir()), "
               "'ap_all': sorted(p.name for p in (d / 'logs/autopilot').iterdir()), "
               "'sim': sorted(p.name for p in (d / 'logs/simulator').iterdir() if (p / 'simulator.json').exists())}))")
@@ -269,7 +269,7 @@ def test_down_stops_everything(stack):
                "--entrypoint", "python", stack.env["VTAV_IMAGE"], "-c", script], timeout=60).stdout
     kept = json.loads(out)
     assert kept["secrets"] == ["ca.pem", "cert.pem", "credential.json", "key.pem"], kept  # the volume keeps them
-    assert kept["ap"] and kept["sim"], kept  # closed by SIGTERM: CSV and result written
+    assert kept["ap"] and kept["sim"], kept  # closed by SIGTERM: the logs sealed and the results written
     if stack.kp_set:
         assert math.isclose(kept["kp"], KP_NEW), kept
     if stack.crashed:
