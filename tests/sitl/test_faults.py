@@ -116,3 +116,13 @@ def test_fan_failure_the_adaptive_controller_holds_the_attitude_the_pid_does_not
         res = json.loads((Path(fan_failure[c]["_out"]) / "simulator.json").read_text())
         (r,) = res["faults"]
         assert (r["fault"], r["args"], r["start_step"]) == ("fan_thrust", {"fan": 1, "scale": 0.7}, 7001)
+
+
+def test_through_every_fault_the_adaptive_controller_keeps_the_vehicle_upright(every_fault):
+    """docs/simulator.md, "The vehicle's answers": the actuator, world and link faults are the attitude law's
+    to answer (the sensor faults do not reach it here: the laws fly on the truth), and the run never needed
+    a failsafe."""
+    log = read_log(every_fault / "a" / "simulator")
+    flying = log[log["phase"] == 2]
+    assert np.abs(flying[["roll_rad", "pitch_rad"]].to_numpy()).max() < 0.1
+    assert json.loads((every_fault / "a" / "autopilot.json").read_text())["failsafe_trips"] == 0
