@@ -127,3 +127,23 @@ def test_a_gyro_bias_step_trips_the_estimator_monitor_once_and_the_vehicle_lands
     sim = read_log(out / "simulator")
     flying = sim[sim["phase"] == 2]
     assert np.abs(flying[["roll_rad", "pitch_rad"]].to_numpy()).max() < 0.4
+
+
+def test_small_sensor_faults_are_absorbed_by_the_estimator_without_a_failsafe():
+    """docs/simulator.md, "The vehicle's answers": gyro noise, an accelerometer bias, a magnetic disturbance
+    and a barometer drift within the estimator's gates are absorbed: no monitor trips, the vehicle stays
+    level, on the real estimator."""
+    d = Path(tempfile.mkdtemp(prefix="vtav-absorbed-"))
+    events = [("gyro_noise", 1.0, 2.0, "scale = 3.0"), ("accel_bias", 2.0, 3.0, "x_m_s2 = 0.05"),
+              ("mag_disturbance", 3.0, 4.0, "y_gauss = 0.02"), ("baro_drift", 4.0, 5.0, "rate_m_s = 0.2")]
+    text = _faulty(d).read_text().split("[[simulator.events]]")[0]
+    text += "".join(f'[[simulator.events]]\nat_s = {a}\nuntil_s = {u}\nfault = "{n}"\n{args}\n'
+                    for n, a, u, args in events)
+    tail = _faulty(d).read_text().split("[autopilot]", 1)[1]
+    path = d / "absorbed.toml"
+    path.write_text(text + "[autopilot]" + tail)
+    log, res = _run(str(path), d / "run")
+    assert res["failsafe_trips"] == 0, log[-3000:]
+    sim = read_log(d / "run" / "simulator")
+    flying = sim[sim["phase"] == 2]
+    assert np.abs(flying[["roll_rad", "pitch_rad"]].to_numpy()).max() < 0.05
