@@ -38,7 +38,7 @@ class Failsafe:
 
     _ok_since: dict = field(default_factory=dict)  # monitor -> run time its condition was last seen clear
 
-    def set(self, name: str, tripped: bool, t_s: float, detail: str = "", clear_after_s: float = 0.0) -> str | None:
+    def set(self, name: str, tripped: bool, t_s: float, detail="", clear_after_s: float = 0.0) -> str | None:
         """Update one monitor; returns a message on a change. A tripped monitor clears once its condition has
         been clear for ``clear_after_s`` (a judgement at the edge of its limit must not chatter)."""
         if tripped:
@@ -53,6 +53,7 @@ class Failsafe:
         self.events.append((t_s, name, tripped))
         if tripped:
             self.trips += 1
+            detail = detail() if callable(detail) else detail  # the monitors' run every step: said only here
             return f"failsafe {name} entered at t={t_s:.3f} s{': ' + detail if detail else ''}"
         return f"failsafe {name} cleared at t={t_s:.3f} s"
 
@@ -65,15 +66,15 @@ class Failsafe:
 
     # --- the monitors, evaluated by the core in flight ------------------------------------------------
     def check_attitude(self, t_s: float, roll: float, pitch: float, limit: float) -> str | None:
-        return self.set("attitude", max(abs(roll), abs(pitch)) > limit, t_s, f"tilt beyond {limit:g} rad",
-                        CLEAR_AFTER_S)
+        return self.set("attitude", max(abs(roll), abs(pitch)) > limit, t_s,
+                        lambda: f"tilt beyond {limit:g} rad", CLEAR_AFTER_S)
 
     def check_estimator(self, t_s: float, innovation: float, limit: float) -> str | None:
-        return self.set("estimator", innovation > limit, t_s, f"normalised innovation {innovation:.3g} > {limit:g}",
-                        CLEAR_AFTER_S)
+        return self.set("estimator", innovation > limit, t_s,
+                        lambda: f"normalised innovation {innovation:.3g} > {limit:g}", CLEAR_AFTER_S)
 
     def check_sensors(self, tripped: bool, t_s: float, waited_s: float) -> str | None:
-        return self.set("sensor_timeout", tripped, t_s, f"no new IMU data for {waited_s:.3f} s")
+        return self.set("sensor_timeout", tripped, t_s, lambda: f"no new IMU data for {waited_s:.3f} s")
 
     def monitor(self, t_s: float, roll: float, pitch: float, fs: FailsafeSettings, innovation):
         """The in-flight monitors the settings turn on (``innovation``: a callable giving the estimator's
