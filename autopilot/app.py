@@ -16,7 +16,7 @@ from autopilot.flightlog import open_flight_log
 from autopilot.loop import ControlLoop
 from autopilot.params import PARAMS, ParamError, ParamStore
 from autopilot.params.saved import ParamSaver, set_aside, start_values
-from protocols import logbudget
+from protocols import logbudget, scheduling
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, Instance
 from protocols.kinds import ControllerKind, EstimatorMode, ExitCode, ExitReason, Kinematics, crash_reason
 from protocols.mavlink_link import MavlinkLink, TlogWriter, load_signing_key
@@ -25,6 +25,10 @@ from protocols.run_settings import resolve as resolve_run_settings
 from protocols.scenarios import resolve_scenario
 from protocols.schema import ConfigError
 
+#: Lockstep: seconds without sensor data before the autopilot takes its simulator for gone (as the simulator's
+#: own --give-up for a silent autopilot).
+GIVE_UP_S = 10.0
+
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="vtav autopilot", description="The autopilot process (MAVLink over UDP).")
@@ -32,6 +36,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--controller", choices=ControllerKind.names(), default=None, help="override the scenario's")
     ap.add_argument("--estimator", choices=EstimatorMode.names(), default=None, help="override the scenario's")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    ap.add_argument("--give-up", type=float, default=GIVE_UP_S, metavar="S",
+                    help=f"lockstep: exit (code {int(ExitCode.SIMULATOR_LOST)}) after S seconds without sensor data "
+                         f"once they came, as a simulator killed before its end (default {GIVE_UP_S:g}; 0: never)")
+    scheduling.add_argument(ap)
     ap.add_argument("--rate", type=float, default=None, help="control rate in Hz (default: the scenario's sensor rate)")
     ap.add_argument("--instance", type=int, default=0)
     ap.add_argument("--connect", default=None, help="simulator link (default udpout:127.0.0.1:4560+instance)")
@@ -141,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
                        accept_system=inst.system_id, tlog=tlog, signing_key=key)
     flog = open_flight_log(log_dir, log_settings, lambda: (len(core.command_log), core.state()[1])) if log_dir \
         else None
-    loop = ControlLoop(core, link, log=flog, say=say)
+    loop = ControlLoop(core, link, log=flog, say=say, give_up_s=args.give_up)
     extras = start_interfaces(args, inst, core, loop, say, key)
     saver = ParamSaver(saved_path, start, say)
     saver.attach(params)
@@ -159,9 +167,15 @@ def main(argv: list[str] | None = None) -> int:
         f"K bound {_k_bound_text(core)}; simulator link {link.url}")
     code = ExitCode.OK
     reason = ExitReason.STOPPED
+    sched = "lockstep: normal"
+    if args.mode == "realtime":
+        sched = scheduling.request(args.rt_priority)  # the loop's thread: the links' threads stay normal
+        say(f"real time: the loop runs under {sched}")
     try:
         loop.run()
         reason = ExitReason.SIMULATOR_FINISHED if loop.sim_finished else ExitReason.STOPPED_BY_SIGNAL
+        if loop.sim_lost:
+            reason, code = ExitReason.SIMULATOR_SILENT, ExitCode.SIMULATOR_LOST
     except Exception as e:  # report, flush the log, and exit non-zero
         reason = crash_reason(e)
         say(reason)
@@ -176,8 +190,8 @@ def main(argv: list[str] | None = None) -> int:
                 pass
         if flog is not None:
             flog.close()
-        result = {"reason": reason, **summary(core), "rate_hz": rate, "loop": loop.stats.snapshot(),
-                  "link": link.stats.as_dict(),
+        result = {"reason": reason, **summary(core), "rate_hz": rate, "scheduling": sched,
+                  "loop": loop.stats.snapshot(), "link": link.stats.as_dict(),
                   "interfaces": {type(x).__name__: x.stats.as_dict() for x in extras
                                  if hasattr(getattr(x, "stats", None), "as_dict")}}
         link.close()

@@ -73,7 +73,7 @@ class LoopStats:
 class ControlLoop:
     """Reads the simulator link, drives the core, answers with HIL_ACTUATOR_CONTROLS."""
 
-    def __init__(self, core: Autopilot, link, log=None, say=print) -> None:
+    def __init__(self, core: Autopilot, link, log=None, say=print, give_up_s: float = 0.0) -> None:
         self.core = core
         self.link = link
         self.log = log
@@ -92,6 +92,8 @@ class ControlLoop:
         self._ended_sessions: set[int] = set()
         self.stop = False
         self.sim_finished = False
+        self.give_up_s = give_up_s  # lockstep: end after this long without sensor data once it came (0: never)
+        self.sim_lost = False
         self.on_step = None  # telemetry hook: called after each step with the core
         self._answer = True  # False while stepping through a real-time backlog: only the newest is answered
         self._last_sensor_wall = None
@@ -277,10 +279,14 @@ class ControlLoop:
         waited = now - self._last_sensor_wall
         to = core.params.get("FS_SENS_TO")
         if waited > to:
-            if self.lockstep:  # the simulator owns time: a wall-clock stall is reported, never acted on
+            if self.lockstep:  # the simulator owns time: a wall-clock stall is reported, never flown on
                 if not self._stall_reported:
                     self.say(f"no sensor data for {waited:.2f} s (lockstep: reported only)")
                     self._stall_reported = True
+                if 0 < self.give_up_s < waited:  # a simulator killed without its FINISHED heartbeat
+                    self.say(f"no sensor data for {waited:.1f} s: the simulator is gone (--give-up "
+                             f"{self.give_up_s:g} s); stopping")
+                    self.sim_lost = self.stop = True
             else:
                 core.sensor_timeout(True, core.run_time_s(), waited)
                 mode, flags = core.mode_flags()

@@ -107,6 +107,7 @@ class ExitCode(enum.IntEnum):
     DIVERGED = 3  # simulator: the state is not finite, or an angle went beyond max_angle_rad
     NO_AUTOPILOT = 4  # simulator: no autopilot appeared within --wait
     AUTOPILOT_LOST = 5  # simulator, lockstep: no reply for --give-up seconds
+    SIMULATOR_LOST = 6  # autopilot, lockstep: no sensor data for --give-up seconds after it had come
 
 
 class SimOutcome(Names):
@@ -124,6 +125,7 @@ class ExitReason(Names):
     STOPPED = "stopped"  # the loop ended without saying why (the value before it runs)
     SIMULATOR_FINISHED = "simulator finished"  # the autopilot saw the simulator's FINISHED heartbeat
     STOPPED_BY_SIGNAL = "stopped by signal"  # SIGTERM or SIGINT
+    SIMULATOR_SILENT = "simulator silent"  # lockstep: no sensor data for --give-up seconds (ExitCode.SIMULATOR_LOST)
     CRASHED = "crashed"  # the prefix of crash_reason()
 
 

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from protocols import channels as ch
-from protocols import hil, logbudget
+from protocols import hil, logbudget, scheduling
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, SIM_PORT_BASE, SIMULATOR_COMPONENT_ID, Instance
 from protocols.columnlog import ColumnLog
 from protocols.kinds import ControllerKind, ExitCode, ExitReason, Kinematics, SimOutcome
@@ -444,6 +444,7 @@ def build_parser() -> argparse.ArgumentParser:
     logbudget.add_arguments(ap)
     ap.add_argument("--wait", type=float, default=0.0, help="give up after this long without an autopilot")
     ap.add_argument("--give-up", type=float, default=10.0, help="lockstep: stop after this long without a reply")
+    scheduling.add_argument(ap)
     ap.add_argument("--link-loss", type=float, default=None, metavar="P",
                     help="lose this share of the datagrams, each direction (over the scenario's [simulator.link])")
     ap.add_argument("--link-delay-ms", type=float, default=None, metavar="D",
@@ -515,10 +516,13 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     outcome, reason, code = SimOutcome.COMPLETED, f"ran {sim.duration_s:g} s", ExitCode.OK
+    sched = "lockstep: normal"
     try:
         if args.mode == "lockstep":
             sim.run_lockstep(args.wait, args.give_up)
         else:
+            sched = scheduling.request(args.rt_priority)  # this thread only: the zenoh node's stays normal
+            sim.say(f"real time: the loop runs under {sched}")
             sim.run_realtime(args.wait)
         if sim._stop:
             outcome, reason = SimOutcome.STOPPED, ExitReason.STOPPED_BY_SIGNAL
@@ -527,7 +531,7 @@ def main(argv: list[str] | None = None) -> int:
         reason, code = e.reason, e.code
         sim.say(f"run ended: {e.reason}")
     finally:
-        res = sim.result(outcome, reason)
+        res = dict(sim.result(outcome, reason), scheduling=sched)
         sim.close()
         if budget is not None:
             budget.close()

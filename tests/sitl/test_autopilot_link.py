@@ -155,3 +155,37 @@ def test_attitude_beyond_its_limit_trips_the_failsafe_and_its_action(tmp_path):
     sim, text, res, log = run_pair(tmp_path, "noatt", {"steps": 400, "roll_rad": 1.3}, "--estimator", "truth")
     armed = log[log["armed"] == 1]
     assert res["failsafe_trips"] == 0 and (armed["cmd1_rad_s"] != 0.0).any()
+
+
+def test_a_lockstep_autopilot_gives_up_by_itself_when_its_simulator_is_killed(tmp_path):
+    """A simulator SIGKILLed mid-run sends no FINISHED heartbeat: after --give-up seconds of silence the
+    autopilot ends by itself (code 6, "simulator silent"), its log closed; before that it only reports the stall."""
+    import signal
+    import time
+
+    from protocols.kinds import ExitCode, ExitReason
+    from tests.sitl.peers import start_sim, write_scenario
+
+    scenario = write_scenario(tmp_path / "long.toml", duration=600.0)
+    port = free_udp_port()
+    out = tmp_path / "run"
+    sim = start_sim(scenario, port, out)
+    ap = start_autopilot(str(scenario), port, out, "--estimator", "truth", "--give-up", "2")
+    try:
+        deadline = time.monotonic() + 60
+        while not list(out.glob("autopilot.parquet/*")) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(1.0)  # flying in lockstep
+        assert sim.poll() is None and ap.poll() is None
+        sim.send_signal(signal.SIGKILL)
+        text, _ = ap.communicate(timeout=30)
+    finally:
+        for p in (sim, ap):
+            if p.poll() is None:
+                p.kill()
+            p.wait(timeout=10)
+    assert ap.returncode == ExitCode.SIMULATOR_LOST, text
+    assert "(lockstep: reported only)" in text and "the simulator is gone (--give-up 2 s)" in text, text
+    res = json.loads((out / "autopilot.json").read_text())
+    assert res["reason"] == ExitReason.SIMULATOR_SILENT and res["loop"]["cycles"] > 100
+    assert len(read_log(out / "autopilot")) == res["loop"]["cycles"]  # every step it made is in the log

@@ -37,6 +37,18 @@ def heights(sitl: Sitl, n: int = 10) -> list[float]:
     return [t["height_m"] for t in sitl.telemetry(n)]
 
 
+def settles(sitl: Sitl, lo: float, hi: float, timeout: float = 10.0) -> list[float]:
+    """The heights once ``n`` telemetry samples in a row are all within (lo, hi): a take-off overshoots a
+    little before it holds; fail with the last ones seen when it does not settle within ``timeout``."""
+    deadline = time.monotonic() + timeout
+    while True:
+        h = heights(sitl)
+        if all(lo < x < hi for x in h):
+            return h
+        assert time.monotonic() < deadline, f"the height did not settle in ({lo}, {hi}) within {timeout} s: {h}"
+        time.sleep(0.5)
+
+
 @pytest.fixture(scope="module")
 def hover(tmp_path_factory):
     s = Sitl(tmp_path_factory.mktemp("flight-hover"), 25)
@@ -108,9 +120,7 @@ def test_ground_start_takeoff_then_land_over_zenoh(ground):
     assert r.returncode == 0 and "flight mode takeoff" in r.stdout, (r.stdout, r.stderr)
     st = ground.wait("took off", lambda st: st["flight_mode"] == "hold", 20)
     assert st["landed_state"] == "in_air"
-    time.sleep(2.0)
-    h = heights(ground)
-    assert all(2.5 < x < 3.5 for x in h), h
+    settles(ground, 2.5, 3.5)
     assert ground.gcs("takeoff").returncode == 1  # already in the air
     assert ground.gcs("land").returncode == 0
     st = ground.wait("landed and disarmed", lambda st: not st["armed"], 30)
@@ -125,8 +135,7 @@ def test_ground_start_over_mavlink_takeoff_land_and_a_forced_disarm(ground):
         ack = command(c, ground.system, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, math.nan)
         assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
         ground.wait("took off", lambda st: st["flight_mode"] == "hold", 20)
-        time.sleep(1.0)
-        assert all(2.0 < x < 3.0 for x in heights(ground))
+        settles(ground, 2.0, 3.0)
         assert command(c, ground.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == M.MAV_RESULT_DENIED
         assert command(c, ground.system, M.MAV_CMD_NAV_LAND).result == M.MAV_RESULT_ACCEPTED
         ground.wait("landed and disarmed", lambda st: not st["armed"], 30)

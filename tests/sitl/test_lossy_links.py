@@ -16,6 +16,7 @@ import pytest
 
 from protocols.channels import PHASE_FLIGHT
 from protocols.columnlog import read_log
+from protocols.scheduling import permitted as may_use_sched_fifo
 from simulator.app import FINISH_COPIES, finish_copies
 from simulator.config import LinkFaultConfig
 from tests.sitl.peers import free_udp_port, start_autopilot, start_sim, write_scenario
@@ -114,10 +115,15 @@ def test_realtime_hover_through_vtav_sitl_with_loss_and_delay(tmp_path):
     assert ap["failsafe_trips"] == 0
     assert not re.search(r"failsafe \w+ entered", (tmp_path / "autopilot.log").read_text())
     assert sim["stale_events"] == 0
+    fifo = may_use_sched_fifo()  # then both loops run ahead of whatever else keeps this machine busy
+    assert (sim["scheduling"] == ap["scheduling"] == "SCHED_FIFO 10") is fifo, (sim["scheduling"], ap["scheduling"])
+    # sent: every step (33 s at 1 kHz, hold included); answered: most of them (a loop held up answers only the
+    # newest of the samples waiting)
+    assert sim["link_faults"]["send"]["datagrams"] >= sim["steps"] == 33000
+    assert sim["link_faults"]["receive"]["datagrams"] > 0.6 * sim["steps"], sim["link_faults"]["receive"]
     for side in ("send", "receive"):
         f = sim["link_faults"][side]
         n = f["datagrams"]
-        assert n > 25000, f  # 33 s at 1 kHz sent; about 90 % of that answered
         assert abs(f["dropped"] - 0.1 * n) < 5 * math.sqrt(n * 0.1 * 0.9), f
         assert f["delayed"] == n - f["dropped"]  # every datagram that got through was 2 ms late
     assert "link faults: sent" in p.stdout

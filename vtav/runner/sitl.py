@@ -26,6 +26,7 @@ import threading
 import time
 from pathlib import Path
 
+from protocols import scheduling
 from protocols.addresses import Instance
 from protocols.kinds import ControllerKind, ExitCode
 from protocols.scenarios import resolve_scenario
@@ -124,7 +125,7 @@ def commands(a: argparse.Namespace, out: Path, sim_cfg: simconfig.SimConfig) -> 
               str(a.instance), "--log-dir", str(out), "--params-file", str(out / "params.json"),
               *sim_cfg.run_settings.as_args()]
     sim_cmd += link_args(getattr(a, "link_loss", None), getattr(a, "link_delay_ms", None))  # (both optional)
-    for flag in ("log_max_mb", "log_segment_mb", "log_rate_hz"):  # the same bound and rate for both processes
+    for flag in ("log_max_mb", "log_segment_mb", "log_rate_hz", "rt_priority"):  # the same for both processes
         if getattr(a, flag, None) is not None:
             opt = ["--" + flag.replace("_", "-"), repr(getattr(a, flag))]
             sim_cmd += opt
@@ -246,6 +247,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="the simulator link loses this share of the datagrams, each direction")
     ap.add_argument("--link-delay-ms", type=float, default=None, metavar="D",
                     help="the simulator link delays every datagram this long, each direction")
+    ap.add_argument("--rt-priority", type=scheduling.priority_arg, default=None, metavar="P",
+                    help=f"the loops' SCHED_FIFO priority, where permitted (default {scheduling.DEFAULT_PRIORITY}; "
+                         "0: the normal scheduler)")
     ap.add_argument("--log-max-mb", type=float, default=None, metavar="MB",
                     help="cap on the log directory, the oldest segments removed first (default 1024; 0: none)")
     ap.add_argument("--log-segment-mb", type=float, default=None, metavar="MB",

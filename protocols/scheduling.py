@@ -1,0 +1,79 @@
+"""Real-time scheduling of the loops that run against the wall clock.
+
+In real time the simulator must send each sample on its deadline and the autopilot must answer it within the
+period: a loop that waits behind other programs' work for a few milliseconds flies the vehicle on old data.
+On Linux the loop's thread asks for ``SCHED_FIFO`` (as PX4 does for its tasks on Linux): a thread woken by
+its sample then runs at once, ahead of every thread of the normal scheduler. Only the thread that calls
+:func:`request` (the loop) and threads it starts later get the policy; the links' and zenoh's threads,
+started before, stay normal. The kernel's real-time throttling (``kernel.sched_rt_runtime_us``, 95 % by
+default) keeps the rest of the machine responsive even if a loop were to spin.
+
+Without the permission (not root, no ``CAP_SYS_NICE``, no ``RLIMIT_RTPRIO``, a container without
+``--cap-add SYS_NICE``) the loop runs on the normal scheduler and says so once; nothing else changes.
+Lockstep needs none of this: the simulator waits for every reply.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import threading
+
+#: The SCHED_FIFO priority of the loops when none is given (1..99; the kernel's own threads run at 50).
+DEFAULT_PRIORITY = 10
+MAX_PRIORITY = 99
+
+
+def priority_arg(text: str) -> int:
+    """``--rt-priority``'s value: a whole number 0..99 (0: the normal scheduler)."""
+    try:
+        p = int(text)
+    except ValueError:
+        p = -1
+    if not 0 <= p <= MAX_PRIORITY:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a priority; accepted: a whole number 1..{MAX_PRIORITY} (SCHED_FIFO), 0 for the normal "
+            "scheduler")
+    return p
+
+
+def add_argument(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--rt-priority", type=priority_arg, default=DEFAULT_PRIORITY, metavar="P",
+                    help=f"real time: run the loop under SCHED_FIFO at priority P (1..{MAX_PRIORITY}) when the "
+                         f"system permits it, else on the normal scheduler (default {DEFAULT_PRIORITY}; 0: normal)")
+
+
+def request(priority: int) -> str:
+    """Put the calling thread under SCHED_FIFO at ``priority`` (0: leave it normal). Returns what the loop
+    runs under, for its log and status: ``"SCHED_FIFO 10"``, or ``"normal"`` with the reason."""
+    if priority <= 0:
+        return "normal (--rt-priority 0)"
+    if not hasattr(os, "sched_setscheduler"):
+        return "normal (SCHED_FIFO: not on this system)"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        return "normal (SCHED_FIFO not permitted: it needs root, CAP_SYS_NICE or an RLIMIT_RTPRIO)"
+    except OSError as e:
+        return f"normal (SCHED_FIFO {priority}: {e.strerror or e})"
+    return f"SCHED_FIFO {priority}"
+
+
+
+def permitted() -> bool:
+    """Whether this process may put a thread under SCHED_FIFO; tried on a thread of its own and undone."""
+    out: list[bool] = []
+
+    def probe() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        except (AttributeError, OSError):
+            out.append(False)
+            return
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        out.append(True)
+
+    t = threading.Thread(target=probe, name="sched-probe")
+    t.start()
+    t.join(10)
+    return out == [True]

@@ -1,0 +1,62 @@
+"""The real-time loops' scheduling: the --rt-priority value, SCHED_FIFO where permitted, and the normal
+scheduler with the reason where it is not."""
+
+import argparse
+import os
+import threading
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from protocols import scheduling
+
+pytestmark = pytest.mark.unit
+EXAMPLES = int(os.environ.get("VTAV_HYPOTHESIS_EXAMPLES", "40"))
+
+
+@settings(max_examples=EXAMPLES)
+@given(st.integers(0, scheduling.MAX_PRIORITY))
+def test_every_priority_0_to_99_is_accepted(p):
+    assert scheduling.priority_arg(str(p)) == p
+
+
+@settings(max_examples=EXAMPLES)
+@given(st.one_of(st.integers(max_value=-1), st.integers(min_value=scheduling.MAX_PRIORITY + 1),
+                 st.text().filter(lambda t: not t.strip().lstrip("+-").isdigit())))
+def test_anything_else_is_refused_with_what_is_accepted(value):
+    with pytest.raises(argparse.ArgumentTypeError, match=r"accepted: a whole number 1\.\.99 \(SCHED_FIFO\), 0 for"):
+        scheduling.priority_arg(str(value))
+
+
+def test_priority_zero_leaves_the_normal_scheduler():
+    assert scheduling.request(0) == "normal (--rt-priority 0)"
+
+
+def test_not_permitted_runs_normal_and_says_why(monkeypatch):
+    def refuse(*a):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    assert scheduling.request(10).startswith("normal (SCHED_FIFO not permitted: it needs root, CAP_SYS_NICE")
+
+
+def test_where_permitted_only_the_calling_thread_gets_sched_fifo():
+    """Run on a thread of its own, so the test process itself stays normal; another thread is untouched."""
+    permitted = scheduling.permitted()
+    seen = {}
+
+    def loop():
+        seen["text"] = scheduling.request(7)
+        seen["policy"] = os.sched_getscheduler(0)
+        seen["priority"] = os.sched_getparam(0).sched_priority
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+    t = threading.Thread(target=loop)
+    t.start()
+    t.join(10)
+    if permitted:
+        assert seen == {"text": "SCHED_FIFO 7", "policy": os.SCHED_FIFO, "priority": 7}
+    else:
+        assert seen["text"].startswith("normal (SCHED_FIFO not permitted") and seen["policy"] == os.SCHED_OTHER
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # this thread (the process's main one) never changed
