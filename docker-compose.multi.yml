@@ -19,6 +19,7 @@ x-vtav-1: &vtav-1
   stop_grace_period: 10s
   restart: unless-stopped
   cpu_shares: 4096  # the vehicle first (as in docker-compose.yml)
+  cap_add: [SYS_NICE]
   volumes:
     - vtav-data-1:/data
 

@@ -63,6 +63,7 @@ services:
         condition: service_completed_successfully
     restart: unless-stopped
     cpu_shares: 4096           # the vehicle first: a busy host or a GCS container must not starve the 1 kHz loop
+    cap_add: [SYS_NICE]        # and its loop under SCHED_FIFO (--rt-priority; without it, the normal scheduler)
     healthcheck:
       test: ["CMD", "vtav-entrypoint", "healthcheck", "simulator"]
       interval: 5s
@@ -98,6 +99,7 @@ services:
         condition: service_completed_successfully
     restart: unless-stopped
     cpu_shares: 4096           # the vehicle first: a busy host or a GCS container must not starve the 1 kHz loop
+    cap_add: [SYS_NICE]        # and its loop under SCHED_FIFO (--rt-priority; without it, the normal scheduler)
     healthcheck:
       # healthy = the health file is fresh, sensor data arrived in the last 3 s and the loop advanced
       test: ["CMD", "vtav-entrypoint", "healthcheck", "autopilot"]
