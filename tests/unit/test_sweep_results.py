@@ -118,6 +118,17 @@ def test_the_progress_line_counts_errors_and_says_what_is_left():
     assert buf.getvalue().endswith("\n")
 
 
+def test_off_a_terminal_the_progress_is_a_line_every_tenth_of_the_runs():
+    buf = io.StringIO()
+    p = Progress(30, buf, live=False)
+    for _ in range(30):
+        p.update(error=False)
+    p.close()
+    lines = buf.getvalue().splitlines()
+    assert [ln.split(" done")[0] for ln in lines] == [f"[sweep] {k}/30" for k in (3, 6, 9, 12, 15, 18, 21, 24, 27, 30)]
+    assert "\r" not in buf.getvalue()
+
+
 def test_a_dead_workers_run_folders_are_cleaned_and_a_live_ones_kept(tmp_path):
     import subprocess
     import sys

@@ -38,14 +38,17 @@ class Summary:
 
 
 class Progress:
-    """done/total, errors, runs per minute and the ETA, on one line of a terminal (redrawn in place)."""
+    """done/total, errors, runs per minute and the ETA: on a terminal one line redrawn in place; elsewhere (a
+    log file, CI) a line of its own every tenth of the runs or every ``LOG_EVERY_S``, whichever comes first."""
+
+    LOG_EVERY_S = 60.0
 
     def __init__(self, total: int, stream=None, live: bool | None = None) -> None:
         self.total, self.done, self.errors = total, 0, 0
         self.stream = stream or sys.stderr
         self.live = self.stream.isatty() if live is None else live
         self.t0 = time.monotonic()
-        self._last = 0.0
+        self._last = self.t0
 
     def line(self) -> str:
         el = time.monotonic() - self.t0
@@ -62,6 +65,11 @@ class Progress:
         if self.live and (now - self._last > 0.5 or self.done == self.total):
             self._last = now
             self.stream.write("\r" + self.line() + " ")
+            self.stream.flush()
+        elif not self.live and self.done < self.total and (
+                now - self._last > self.LOG_EVERY_S or self.done % max(1, self.total // 10) == 0):
+            self._last = now
+            self.stream.write(self.line() + "\n")
             self.stream.flush()
 
     def close(self) -> None:
