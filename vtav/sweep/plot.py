@@ -68,7 +68,12 @@ def plot(df, x: str, y: str | None, metric: str, out: Path, map_name: str | None
             _heat(fig, ax, part, x, y, metric, levels(df[x]), levels(df[y]))
         ax.set_title(f"{c.upper()}")
     fig.suptitle(title or f"{metric} over {x}" + (f" x {y}" if y else ""))
-    fig.tight_layout()
+    if y is not None:  # what the letters mean, under the panels
+        fig.text(0.5, 0.01, "colour: " + metric + " (blank: none)   " + "   ".join(
+            f"{v}: {k.replace('_', ' ')}" for k, v in LETTER.items()), ha="center", fontsize=8)
+        fig.tight_layout(rect=(0, 0.04, 1, 1))
+    else:
+        fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
