@@ -89,9 +89,10 @@ def test_the_attitude_controller_takes_a_kind_by_name_or_member():
 
 
 def test_exit_codes_and_reasons():
-    assert [int(c) for c in ExitCode] == [0, 1, 2, 3, 4, 5]
+    assert [int(c) for c in ExitCode] == [0, 1, 2, 3, 4, 5, 6]
     assert (ExitCode.OK, ExitCode.CRASHED, ExitCode.REFUSED, ExitCode.DIVERGED) == (0, 1, 2, 3)
     assert ExitReason.SIMULATOR_FINISHED == "simulator finished" and ExitReason.STOPPED_BY_SIGNAL == "stopped by signal"
+    assert ExitReason.SIMULATOR_SILENT == "simulator silent" and ExitCode.SIMULATOR_LOST == 6
     assert SimOutcome.names() == ("completed", "stopped", "aborted")
     assert crash_reason(ZeroDivisionError("division by zero")) == "crashed: ZeroDivisionError: division by zero"
 
