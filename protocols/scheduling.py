@@ -8,8 +8,9 @@ its sample then runs at once, ahead of every thread of the normal scheduler. Onl
 started before, stay normal. The kernel's real-time throttling (``kernel.sched_rt_runtime_us``, 95 % by
 default) keeps the rest of the machine responsive even if a loop were to spin.
 
-Without the permission (not root, no ``CAP_SYS_NICE``, no ``RLIMIT_RTPRIO``, a container without
-``--cap-add SYS_NICE``) the loop runs on the normal scheduler and says so once; nothing else changes.
+Without the permission (no ``CAP_SYS_NICE`` and no ``RLIMIT_RTPRIO``; or, under Docker, a container whose
+control group has no real-time time, which is Docker's default) the loop runs on the normal scheduler and
+says so once; nothing else changes.
 Lockstep needs none of this: the simulator waits for every reply.
 """
 
@@ -53,7 +54,8 @@ def request(priority: int) -> str:
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except PermissionError:
-        return "normal (SCHED_FIFO not permitted: it needs root, CAP_SYS_NICE or an RLIMIT_RTPRIO)"
+        return ("normal (SCHED_FIFO not permitted: it needs CAP_SYS_NICE or an RLIMIT_RTPRIO, and real-time time "
+                "in the process's control group)")
     except OSError as e:
         return f"normal (SCHED_FIFO {priority}: {e.strerror or e})"
     return f"SCHED_FIFO {priority}"

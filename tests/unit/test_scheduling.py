@@ -38,7 +38,7 @@ def test_not_permitted_runs_normal_and_says_why(monkeypatch):
         raise PermissionError(1, "Operation not permitted")
 
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
-    assert scheduling.request(10).startswith("normal (SCHED_FIFO not permitted: it needs root, CAP_SYS_NICE")
+    assert scheduling.request(10).startswith("normal (SCHED_FIFO not permitted: it needs CAP_SYS_NICE or an")
 
 
 def test_where_permitted_only_the_calling_thread_gets_sched_fifo():
