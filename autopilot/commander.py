@@ -18,6 +18,8 @@ from protocols import channels as ch
 from protocols.kinds import EstimatorMode
 
 AUTO_ARM_EVERY = 100  # samples between two automatic arming attempts
+#: The one pre-arm check that no waiting passes: the run is configured so (a CommandError.VALUE refusal).
+NO_TRUTH = "estimator: truth mode but the simulator sends no ground truth (started with --no-truth?)"
 
 
 def prearm_checks(sensor_count: int, sensor_timeout: bool, estimator_mode: str, truth_seen: bool, gps_count: int,
@@ -29,7 +31,7 @@ def prearm_checks(sensor_count: int, sensor_timeout: bool, estimator_mode: str, 
         return "sensors: sensor data timed out"
     if estimator_mode == EstimatorMode.TRUTH:
         if not truth_seen:
-            return "estimator: truth mode but the simulator sends no ground truth (started with --no-truth?)"
+            return NO_TRUTH
     else:
         if gps_count == 0:
             return "estimator: no GPS fix yet"
@@ -65,7 +67,8 @@ class Commander:
         """Arm now; :class:`CommandError` with the failing check. Returns True when it newly armed."""
         reason = self.prearm()
         if reason:
-            raise CommandError(f"arming refused: {reason}")
+            raise CommandError(f"arming refused: {reason}",
+                               CommandError.VALUE if reason == NO_TRUTH else CommandError.NOT_YET)
         self.operator_disarmed = False
         return self._arm()
 

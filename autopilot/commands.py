@@ -31,7 +31,17 @@ KINDS: dict[str, str] = {
 
 
 class CommandError(ValueError):
-    """A refused command; the message says why."""
+    """A refused command; the message says why, and ``kind`` what a ground station can do about it (the
+    MAVLink link answers by it, ``docs/protocol.md``): ``VALUE``, the request is not accepted as it stands
+    (a value out of range, one that does not bind); ``STATE``, not in the vehicle's present state (armed,
+    in flight, on the ground): the same request may pass once the state changes; ``NOT_YET``, a check that
+    passes by itself in time (the estimator's alignment, a GPS fix)."""
+
+    VALUE, STATE, NOT_YET = "value", "state", "not_yet"
+
+    def __init__(self, message: str, kind: str = VALUE) -> None:
+        super().__init__(message)
+        self.kind = kind
 
 
 @dataclass
@@ -44,12 +54,13 @@ class Pending:
     done: threading.Event = field(default_factory=threading.Event)
     result: object = None
     error: str | None = None
+    refusal: str | None = None  # with an error: its CommandError kind
 
     def wait(self, timeout: float) -> object:
         if not self.done.wait(timeout):
             raise TimeoutError(f"command {self.kind} was not applied within {timeout:g} s (is the loop running?)")
         if self.error is not None:
-            raise CommandError(self.error)
+            raise CommandError(self.error, self.refusal or CommandError.VALUE)
         return self.result
 
 
@@ -119,7 +130,7 @@ class CommandBus:
         try:
             self._check(kind, args)
         except (CommandError, ParamError) as e:
-            p.error = str(e)
+            p.error, p.refusal = str(e), getattr(e, "kind", CommandError.VALUE)
             p.done.set()
             return p
         if self._prepare is not None:
@@ -148,9 +159,10 @@ class CommandBus:
                 self._check(p.kind, p.args)  # again: the state may have changed since it was queued
                 p.result = self._apply(p.kind, p.args)
             except (CommandError, ParamError, BindError) as e:
-                p.error = str(e)
+                p.error, p.refusal = str(e), getattr(e, "kind", CommandError.VALUE)
             except Exception as e:  # a defect, not the operator's fault: refused all the same, the loop goes on
                 p.error = f"internal error while applying {p.kind}: {type(e).__name__}: {e}"
+                p.refusal = CommandError.VALUE
             if p.error is not None:
                 self.refused += 1
             self.log.append((t_s, p.source, p.kind, dict(p.args), p.error or "ok"))

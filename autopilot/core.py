@@ -142,7 +142,7 @@ class Autopilot:
         value = check_value(self.params.definition(name), value)
         laws = self.laws
         if name.startswith("EST_") and value != laws.binding.values[name] and self.commander.armed:
-            raise CommandError(f"{name} can change only while disarmed (the estimator restarts)")
+            raise CommandError(f"{name} can change only while disarmed (the estimator restarts)", CommandError.STATE)
         try:
             laws.set_param(name, value, armed=self.commander.armed, last_v=self.last_v, held=self._held())
         except BindError as e:
@@ -186,7 +186,7 @@ class Autopilot:
         if kind == "disarm":
             refusal = self.flight.disarm_refusal(bool(a.get("force"))) if self.commander.armed else None
             if refusal:
-                raise CommandError(refusal)
+                raise CommandError(refusal, CommandError.STATE)
             self.commander.disarm_command()
             self.flight.on_disarmed()
             return True
@@ -205,7 +205,8 @@ class Autopilot:
                 self.ref_pitch = float(a["pitch_rad"])
             if a.get("height_m") is not None:
                 if self.flight.mode == FlightMode.IDLE:
-                    raise CommandError("setpoint height_m refused: on the ground (vtav gcs takeoff first)")
+                    raise CommandError("setpoint height_m refused: on the ground (vtav gcs takeoff first)",
+                                       CommandError.STATE)
                 self.ref_height_m = float(a["height_m"])
                 self.flight.hold()
             return {"roll_rad": self.ref_roll, "pitch_rad": self.ref_pitch, "height_m": self.ref_height_m}
@@ -228,7 +229,7 @@ class Autopilot:
                                       height_hold=self.laws.binding.height_hold is not None,
                                       height_now=self.latest.height_m, ref_height_m=self.ref_height_m)
         if refusal:
-            raise CommandError(refusal)
+            raise CommandError(refusal, CommandError.STATE)
         if kind == "takeoff":
             self.laws.controller.reset()
         return self.flight.mode.value

@@ -15,7 +15,8 @@ from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.flight import DISARM_REFUSED, FORCE_DISARM_MAGIC
+from autopilot.commands import CommandError
+from autopilot.flight import FORCE_DISARM_MAGIC
 
 if TYPE_CHECKING:
     from autopilot.links.gcs_link import GcsLink
@@ -74,14 +75,14 @@ class Commands:
         kind = "arm" if p[0] == 1.0 else "disarm"
         args = {"force": True} if kind == "disarm" and p[1] == FORCE_DISARM_MAGIC else {}
 
-        def done(result, error):
+        def done(result, error, refusal=None):
             if error is None:
                 self._ack(m, cmd, M.MAV_RESULT_ACCEPTED)
                 return
             link.stats.extra["commands_refused"] += 1
             if error == link.TIMED_OUT:
                 result = M.MAV_RESULT_FAILED
-            elif "no ground truth" in error or error == DISARM_REFUSED:  # not now, nor by retrying
+            elif refusal in (CommandError.VALUE, CommandError.STATE):  # not as asked, or not in flight
                 result = M.MAV_RESULT_DENIED
             else:  # a pre-arm check that will pass (sensors, GPS, alignment), or too many requests
                 result = M.MAV_RESULT_TEMPORARILY_REJECTED
@@ -107,7 +108,7 @@ class Commands:
                 self._deny(m, cmd, f"takeoff refused: altitude {p[6]:.2f} m is not above home ({home[2]:.2f} m)")
                 return
 
-        def done(result, error):
+        def done(result, error, refusal=None):
             if error is None:
                 self._ack(m, cmd, M.MAV_RESULT_ACCEPTED)
             elif error == link.TIMED_OUT:

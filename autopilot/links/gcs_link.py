@@ -306,8 +306,9 @@ class GcsLink:
         return True
 
     def submit(self, kind: str, done, /, **args) -> bool:
-        """Queue a command in the core; ``done(result, error)`` is called from this thread when applied, or
-        with TIMED_OUT when it was not within COMMAND_TIMEOUT_S. False (nothing queued) when the link has
+        """Queue a command in the core; ``done(result, error, refusal)`` is called from this thread when applied
+        (``refusal``: the CommandError kind of an error), or with TIMED_OUT when it was not within
+        COMMAND_TIMEOUT_S. False (nothing queued) when the link has
         submitted too much or too many are outstanding."""
         if not self._take_token():
             return False
@@ -323,9 +324,9 @@ class GcsLink:
             p = w.pending
             try:
                 if p.done.is_set():
-                    w.done(p.result, p.error)
+                    w.done(p.result, p.error, p.refusal)
                 elif now > w.deadline:
-                    w.done(None, TIMED_OUT)
+                    w.done(None, TIMED_OUT, None)
                 else:
                     still.append(w)
             except Exception as e:

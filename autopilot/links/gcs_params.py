@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot.commands import CommandError
 from autopilot.links import gcs_streams as gs
 from autopilot.params import ParamError, check_value
 
@@ -227,24 +228,18 @@ class ParamProtocol:
             refuse(M.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, str(e))
             return
 
-        def done(result, error, name=name):
+        def done(result, error, refusal=None, name=name):
             if error is None:
                 self._echo(name)  # the new value
             elif error == link.TIMED_OUT:
                 refuse(None, f"{name}: {error}")  # still queued: it may apply yet (module docstring)
-            else:
-                refuse(self._boundary_code(name), error)
+            elif refusal == CommandError.STATE:  # not while the vehicle is as it is (an EST_* value when armed)
+                refuse(M.MAV_PARAM_ERROR_PERMISSION_DENIED, error)
+            else:  # a value that passed its declaration's check but does not bind with the rest
+                refuse(M.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, error)
 
         if not link.submit("param_set", done, name=name, value=value):
             refuse(M.MAV_PARAM_ERROR_PERMISSION_DENIED, f"{name}: too many requests on this link, try again")
-
-    def _boundary_code(self, name: str) -> int:
-        """The code of a refusal at the step boundary of a value that passed its declaration's check: the
-        vehicle's state (an estimator parameter while armed), or a value that does not bind with the rest."""
-        armed = self.core.state()[0]
-        if armed and name.startswith("EST_"):
-            return M.MAV_PARAM_ERROR_PERMISSION_DENIED
-        return M.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE
 
     def _echo(self, name: str) -> None:
         """The value in force, once (a pending broadcast of the same change is dropped)."""

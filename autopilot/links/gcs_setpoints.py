@@ -75,7 +75,7 @@ class Setpoints:
             return
         link = self.link
 
-        def done(result, error):
+        def done(result, error, refusal=None):
             self._busy = False
             if error is not None:
                 link.stats.extra["setpoints_refused"] += 1

@@ -166,7 +166,7 @@ class _Link:
         """A step boundary, then the answers of what it applied."""
         self.core.process_commands(0.0)
         for p, done in self.waiting:
-            done(p.result, p.error) if p.done.is_set() else done(None, self.TIMED_OUT)
+            done(p.result, p.error, p.refusal) if p.done.is_set() else done(None, self.TIMED_OUT, None)
         self.waiting = []
 
 
