@@ -62,27 +62,31 @@ class Sitl:
         return Client(self.endpoint, vehicle=self.vehicle, timeout=timeout, **cred)
 
     def status(self) -> dict:
-        with self.client(3.0) as c:
+        with self.client(timeout=3.0) as c:
             return c.status()
 
     def telemetry(self, n: int) -> list[dict]:
-        with self.client(3.0) as c:
+        with self.client(timeout=3.0) as c:
             return list(c.telemetry(count=n))
 
     def wait(self, what: str, cond, timeout: float) -> dict:
         """Poll the status until ``cond(status)``; fail with the last status and the output."""
         deadline = time.monotonic() + timeout
-        st = None
-        with self.client(1.0) as c:
+        st = c = None
+        try:
             while time.monotonic() < deadline:
                 assert self.proc.poll() is None, f"vtav sitl exited:\n{self.output()}"
                 try:
+                    c = c or self.client(timeout=1.0)  # (a secure stack makes its secrets as it starts)
                     st = c.status()
                     if cond(st):
                         return st
-                except Exception:  # not up yet
-                    pass
+                except Exception as e:  # not up yet
+                    st = st or e
                 time.sleep(0.2)
+        finally:
+            if c is not None:
+                c.close()
         raise AssertionError(f"{what}: not within {timeout:g} s; last status {st}\n{self.output()}")
 
     def wait_armed(self, timeout: float = 60.0) -> dict:

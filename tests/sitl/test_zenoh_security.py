@@ -24,6 +24,7 @@ import pytest
 from protocols import zenoh_keys as zk
 from protocols import zenoh_security as sec
 from protocols.zenoh_session import open_session
+from tests.sitl.stack import Sitl, free_port
 
 pytestmark = pytest.mark.sitl
 
@@ -35,33 +36,16 @@ VID = f"v{INSTANCE}"
 SET_KP = zk.param_request("set", "SAC_KP", 7.75)  # a valid set: only access control can keep it out
 
 
-def _free(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class SecureSitl:
-    """`vtav sitl --secure` on INSTANCE, its TLS listener and GCS link on free ports, secrets made in its logs."""
+class SecureSitl(Sitl):
+    """`vtav sitl --secure` on INSTANCE (tests/sitl/stack.py), its ground station timed and given any
+    credential or environment."""
 
     def __init__(self, log_dir: Path) -> None:
-        self.log_dir, self.secrets = log_dir, log_dir / "secrets"
-        self.port = _free(socket.SOCK_STREAM)
-        self.endpoint = f"tls/127.0.0.1:{self.port}"
-        self.out_path = log_dir / "sitl.out"
-        self._out = open(self.out_path, "w")
-        self.proc = subprocess.Popen(
-            [PY, "-m", "vtav.cli", "sitl", "--secure", "--instance", str(INSTANCE), "--log-dir", str(log_dir),
-             "--zenoh", self.endpoint, "--gcs-link", f"udpout:127.0.0.1:{_free(socket.SOCK_DGRAM)}"],
-            stdout=self._out, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"), cwd=REPO)
-
-    def output(self) -> str:
-        return self.out_path.read_text(errors="replace")[-5000:]
+        super().__init__(log_dir, INSTANCE, secure=True)
+        self.port = int(self.endpoint.rsplit(":", 1)[1])
 
     def client(self, role: str = "operator", timeout: float = 3.0):
-        from gcs.client import Client
-
-        return Client(self.endpoint, vehicle=VID, timeout=timeout, secrets=self.secrets, role=role)
+        return super().client(timeout=timeout, role=role)
 
     def gcs(self, *args: str, env: dict | None = None,
             secrets: Path | None = None) -> tuple[subprocess.CompletedProcess, float]:
@@ -72,43 +56,12 @@ class SecureSitl:
                            capture_output=True, text=True, timeout=60, cwd=REPO, env=dict(os.environ, **(env or {})))
         return r, time.monotonic() - t0
 
-    def status(self) -> dict:
-        with self.client() as c:
-            return c.status()
-
-    def wait_armed(self, timeout: float = 60.0) -> None:
-        from gcs.client import GcsError
-
-        deadline = time.monotonic() + timeout
-        last = None
-        while time.monotonic() < deadline:
-            assert self.proc.poll() is None, f"vtav sitl exited:\n{self.output()}"
-            try:
-                st = self.status()
-                if st["armed"] and st["phase"] == "flight":
-                    return
-                last = st
-            except (GcsError, OSError, sec.SecretsError) as e:  # the secrets or the listener are not there yet
-                last = e
-            time.sleep(0.25)
-        raise AssertionError(f"not armed and flying within {timeout:g} s: {last}\n{self.output()}")
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=5)
-        self._out.close()
-
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
     s = SecureSitl(tmp_path_factory.mktemp("zenoh-secure"))
     try:
-        s.wait_armed()
+        s.wait("armed and flying", lambda st: st["armed"] and st["phase"] == "flight", 60)
         yield s
     finally:
         s.stop()
@@ -253,7 +206,7 @@ class Routed:
 
     def __init__(self, log_dir: Path) -> None:
         self.secrets, self.log_dir = log_dir / "secrets", log_dir
-        self.endpoint = f"tls/127.0.0.1:{_free(socket.SOCK_STREAM)}"
+        self.endpoint = f"tls/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.logs = {name: open(log_dir / f"{name}.log", "w") for name in ("router", "sitl")}
         self.router = subprocess.Popen([PY, "-m", "vtav.cli", "router", "--secrets", str(self.secrets), "--listen",
@@ -265,7 +218,8 @@ class Routed:
             time.sleep(0.05)
         self.ap = subprocess.Popen([PY, "-m", "vtav.cli", "sitl", "--secure", "--secrets", str(self.secrets),
                                     "--router", self.endpoint, "--instance", str(ROUTED_INSTANCE), "--log-dir",
-                                    str(log_dir / "run"), "--gcs-link", f"udpout:127.0.0.1:{_free(socket.SOCK_DGRAM)}"],
+                                    str(log_dir / "run"), "--gcs-link",
+                                    f"udpout:127.0.0.1:{free_port(socket.SOCK_DGRAM)}"],
                                    stdout=self.logs["sitl"], stderr=subprocess.STDOUT, env=env, cwd=REPO)
 
     def log(self, name: str) -> str:
