@@ -172,11 +172,12 @@ def test_a_lockstep_autopilot_gives_up_by_itself_when_its_simulator_is_killed(tm
     sim = start_sim(scenario, port, out)
     ap = start_autopilot(str(scenario), port, out, "--estimator", "truth", "--give-up", "2")
     try:
-        deadline = time.monotonic() + 60
-        while not list(out.glob("autopilot.parquet/*")) and time.monotonic() < deadline:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:  # until the autopilot has stepped (its log is flushed every second)
+            if (out / "autopilot.parquet").is_dir() and len(read_log(out / "autopilot")) > 100:
+                break
             time.sleep(0.2)
-        time.sleep(1.0)  # flying in lockstep
-        assert sim.poll() is None and ap.poll() is None
+        assert sim.poll() is None and ap.poll() is None and len(read_log(out / "autopilot")) > 100
         sim.send_signal(signal.SIGKILL)
         text, _ = ap.communicate(timeout=30)
     finally:

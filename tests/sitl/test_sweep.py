@@ -237,6 +237,11 @@ def test_failing_points_are_error_rows_and_nothing_is_left_behind(cluster, tmp_p
     key = df[df["run.duration_s"] == 32.0]["key"].iloc[0]
     assert [d.name[len(RUN_PREFIX):].split("-")[0] for d in left] == [key]
     assert clean_stale(cluster[1]) == left and not any(d.exists() for d in left)
+    # a resume runs none of them again, --retry-errors all three
+    for extra, todo in (([], "0 to run"), (["--retry-errors"], "3 to run")):
+        r = subprocess.run([sys.executable, "-m", "vtav.cli", "sweep", "run", str(f), "--out", str(tmp_path / "o"),
+                            "--dry-run", *extra], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0 and todo in r.stdout, r.stdout + r.stderr
 
 
 def _parent(pid: int) -> int:

@@ -142,3 +142,14 @@ def test_a_dead_workers_run_folders_are_cleaned_and_a_live_ones_kept(tmp_path):
         d.mkdir()
     assert clean_stale(tmp_path) == [dead]
     assert not dead.exists() and live.exists() and other.exists()
+
+
+def test_retrying_errors_runs_only_the_failed_points_and_their_newest_row_is_read(tmp_path):
+    results.write_batch(tmp_path, [ok_row("k1", 2.0, "settled"), error_row(task("k2", 20.0), "timed out")], SCHEMA)
+    assert results.done_keys(tmp_path) == {"k1", "k2"}  # a plain resume runs nothing
+    assert results.done_keys(tmp_path, errors=False) == {"k1"}  # --retry-errors runs k2 again
+    results.write_batch(tmp_path, [ok_row("k2", 20.0, "diverged")], SCHEMA)
+    df = results.read(tmp_path).set_index("key")
+    assert len(df) == 2 and df.loc["k2", "outcome"] == "diverged" and pd.isna(df.loc["k2", "error"])
+    assert results.done_keys(tmp_path, errors=False) == {"k1", "k2"}
+    assert len(pd.read_parquet(results.results_dir(tmp_path))) == 3  # nothing rewritten: the old row stays

@@ -19,6 +19,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a running Dask scheduler (tcp://HOST:8786) instead of a local cluster")
     r.add_argument("--keep-logs", action="store_true", help="keep each run's logs in DIR/logs/KEY/")
     r.add_argument("--dry-run", action="store_true", help="resolve and check every point, run nothing")
+    r.add_argument("--retry-errors", action="store_true",
+                   help="run again the points whose row is an error (the new row replaces it in plot and table)")
     p = sub.add_parser("plot", help="heat maps over two axes (line plots over one), a panel per controller")
     p.add_argument("dir", help="the campaign's folder")
     p.add_argument("--x", required=True, help="the axis across (a dotted key of the sweep file)")
@@ -78,7 +80,7 @@ def _run(a) -> int:
     from vtav.sweep.engine import local_workers, run_campaign
 
     out = Path(a.out)
-    done = results.done_keys(out)
+    done = results.done_keys(out, errors=not a.retry_errors)
     n_todo = len({p.key for p in runs} - done)
     where = a.scheduler or f"a local cluster of {a.workers or local_workers()} workers"
     print(f"{a.file}: {len(runs)} runs ({len(sweep.points())} points x {len(sweep.controllers)} controllers x "
@@ -88,7 +90,8 @@ def _run(a) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "sweep.toml").write_text(spec.find(a.file).read_text())  # what the results were made from
     try:
-        s = run_campaign(runs, out, workers=a.workers, scheduler=a.scheduler, keep_logs=a.keep_logs)
+        s = run_campaign(runs, out, workers=a.workers, scheduler=a.scheduler, keep_logs=a.keep_logs,
+                         retry_errors=a.retry_errors)
     except OSError as e:  # a scheduler that cannot be reached
         print(f"vtav sweep: cannot reach the scheduler {a.scheduler}: {e}", file=sys.stderr)
         return 2

@@ -90,13 +90,15 @@ def client_for(workers: int | None, scheduler: str | None):
 
 
 def run_campaign(points: list[Point], out: Path, *, workers: int | None = None, scheduler: str | None = None,
-                 keep_logs: bool = False, live: bool | None = None, stream=None) -> Summary:
-    """Run every point not yet in ``out``'s results; rows are written as they come. Returns the summary."""
+                 keep_logs: bool = False, live: bool | None = None, stream=None,
+                 retry_errors: bool = False) -> Summary:
+    """Run every point not yet in ``out``'s results (with ``retry_errors``, also those whose row is an error);
+    rows are written as they come. Returns the summary."""
     from distributed import as_completed
 
     out = Path(out).resolve()
     unique = list({p.key: p for p in points}.values())  # the same run reached twice (two maps) runs once
-    done = results.done_keys(out)
+    done = results.done_keys(out, errors=not retry_errors)
     todo = [p for p in unique if p.key not in done]
     sch = results.schema(results.axis_types(_axis_values(unique)))
     progress = Progress(len(todo), stream, live)

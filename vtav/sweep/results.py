@@ -83,7 +83,8 @@ def write_batch(out: Path, rows: list[dict], sch: pa.Schema) -> Path | None:
 
 
 def read(out: Path):
-    """The whole dataset as a DataFrame (empty when there is none yet)."""
+    """The whole dataset as a DataFrame (empty when there is none yet), one row per run: a point run again
+    (``--retry-errors``) is its newest row, the files being named in the order they were written."""
     import pandas as pd
 
     d = results_dir(out)
@@ -92,13 +93,17 @@ def read(out: Path):
         return pd.DataFrame(columns=list(COLUMNS))
     # the union of the files' columns: a file written by an earlier version may lack a newer column
     sch = pa.unify_schemas([pq.read_schema(f) for f in files], promote_options="permissive")
-    return pq.read_table(d, schema=sch).to_pandas()
+    df = pa.concat_tables([pq.read_table(f, schema=sch) for f in files]).to_pandas()
+    return df.drop_duplicates("key", keep="last").reset_index(drop=True)
 
 
-def done_keys(out: Path) -> set[str]:
-    """The keys of the runs already in the dataset (error rows included): a resumed campaign skips them."""
+def done_keys(out: Path, errors: bool = True) -> set[str]:
+    """The keys of the runs already in the dataset, which a resumed campaign skips: every row's, or with
+    ``errors`` False only those whose newest row is not an error (``--retry-errors`` runs the others again)."""
     d = results_dir(out)
-    keys: set[str] = set()
+    newest: dict[str, bool] = {}  # key -> its newest row is an error
     for f in sorted(d.glob("part-*.parquet")) if d.is_dir() else ():
-        keys.update(pq.read_table(f, columns=["key"]).column("key").to_pylist())
-    return keys
+        t = pq.read_table(f, columns=["key", "error"])
+        newest.update(zip(t.column("key").to_pylist(), (e is not None for e in t.column("error").to_pylist()),
+                          strict=True))
+    return {k for k, failed in newest.items() if errors or not failed}
