@@ -17,12 +17,16 @@ Lockstep needs none of this: the simulator waits for every reply.
 from __future__ import annotations
 
 import argparse
+import gc
 import os
+import sys
 import threading
 
 #: The SCHED_FIFO priority of the loops when none is given (1..99; the kernel's own threads run at 50).
 DEFAULT_PRIORITY = 10
 MAX_PRIORITY = 99
+#: The interpreter's switch interval in a real-time process (Python's default is 5 ms).
+SWITCH_INTERVAL_S = 0.0005
 
 
 def priority_arg(text: str) -> int:
@@ -45,8 +49,16 @@ def add_argument(ap: argparse.ArgumentParser) -> None:
 
 
 def request(priority: int) -> str:
-    """Put the calling thread under SCHED_FIFO at ``priority`` (0: leave it normal). Returns what the loop
-    runs under, for its log and status: ``"SCHED_FIFO 10"``, or ``"normal"`` with the reason."""
+    """Put the calling thread under SCHED_FIFO at ``priority`` (0: leave it normal), shorten the
+    interpreter's switch interval to ``SWITCH_INTERVAL_S`` and freeze what start-up made out of the garbage
+    collector's way (``gc.freeze``). Returns what the loop runs under, for its log and
+    status: ``"SCHED_FIFO 10"``, or ``"normal"`` with the reason."""
+    # Another thread of the process that takes the GIL while the loop sends or waits keeps it until it
+    # blocks or for the switch interval (5 ms by default): five samples at 1 kHz. A short one bounds that.
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    # Everything made at start-up (modules, tables, compiled kernels) moves out of the collector's reach, so
+    # a full collection in flight walks only what the run itself allocates: a shorter pause of the loop.
+    gc.freeze()
     if priority <= 0:
         return "normal (--rt-priority 0)"
     if not hasattr(os, "sched_setscheduler"):
