@@ -127,7 +127,15 @@ def test_ground_start_takeoff_then_land_over_zenoh(ground):
     assert st["landed_state"] == "on_ground"
 
 
+def healthy_on_the_ground(sitl: Sitl) -> None:
+    """What an operator waits for before arming: disarmed on the ground with no failsafe active (after a
+    touchdown the estimator's height innovation can stay above its limit for a moment)."""
+    sitl.wait("disarmed on the ground, no failsafe", lambda st: not st["armed"] and st["landed_state"] == "on_ground"
+              and not st["failsafe"], 30)
+
+
 def test_ground_start_over_mavlink_takeoff_land_and_a_forced_disarm(ground):
+    healthy_on_the_ground(ground)
     c = connect(f"udpin:127.0.0.1:{ground.gcs_port}", wait_s=10)
     try:
         assert command(c, ground.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
@@ -139,6 +147,7 @@ def test_ground_start_over_mavlink_takeoff_land_and_a_forced_disarm(ground):
         assert command(c, ground.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == M.MAV_RESULT_DENIED
         assert command(c, ground.system, M.MAV_CMD_NAV_LAND).result == M.MAV_RESULT_ACCEPTED
         ground.wait("landed and disarmed", lambda st: not st["armed"], 30)
+        healthy_on_the_ground(ground)
         # again, to 4 m above mean sea level + home, then forced down
         assert command(c, ground.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
         home_alt = ground.status()["home"][2]
