@@ -41,6 +41,15 @@ def prearm_checks(sensor_count: int, sensor_timeout: bool, estimator_mode: str, 
     return None
 
 
+def failsafe_refusal(failsafe) -> str | None:
+    """The pre-arm check of the failsafe monitors: a vehicle is not armed while one is tripped (an estimator
+    that disagrees with itself after a touchdown, say), as PX4's commander refuses; it says which."""
+    names = failsafe.names()
+    if not names:
+        return None
+    return f"failsafe: {', '.join(names)} active (wait until it clears; vtav gcs status shows it)"
+
+
 class Commander:
     """Armed or not, and why.
 

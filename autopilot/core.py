@@ -13,7 +13,7 @@ import time
 
 from autopilot.battery import BatteryMonitor
 from autopilot.binding import BindError, Binding, InForce
-from autopilot.commander import Commander, prearm_checks
+from autopilot.commander import Commander, failsafe_refusal, prearm_checks
 from autopilot.commands import CommandBus, CommandError, Pending, validate
 from autopilot.config import AutopilotConfig
 from autopilot.failsafe import Failsafe
@@ -150,8 +150,8 @@ class Autopilot:
                                f"{e}") from None
         return value
 
-    def _held(self) -> bool:
-        return self.commander.phase == ch.PHASE_HOLD
+    def _held(self) -> bool:  # still, as the estimator takes it: held by the simulator, or at rest on the ground
+        return self.commander.phase == ch.PHASE_HOLD or self.flight.resting
 
     # --- commands (commands.py): validated on arrival, applied at a step boundary ----------------------
     def submit(self, kind: str, /, source: str = "local", **args) -> Pending:
@@ -215,13 +215,14 @@ class Autopilot:
     # --- arming (commander.py) -------------------------------------------------------------------------
     def prearm_failure(self) -> str | None:
         """The first failing pre-arm check, named; None when all pass."""
-        return prearm_checks(self.sensor_count, self.failsafe.active["sensor_timeout"], self.laws.estimator_mode,
-                             self.truth is not None, self.gps_count, self.laws.est) or self.battery.arming_refusal()
+        return (prearm_checks(self.sensor_count, self.failsafe.active["sensor_timeout"], self.laws.estimator_mode,
+                              self.truth is not None, self.gps_count, self.laws.est)
+                or failsafe_refusal(self.failsafe) or self.battery.arming_refusal())
 
     def _on_armed(self) -> None:
         self.laws.start_from = None
         self.laws.controller.reset()
-        self.flight.on_armed(held=self._held())
+        self.flight.on_armed(held=self.commander.phase == ch.PHASE_HOLD)
 
     def _nav_command(self, kind: str, a: dict) -> object:
         """Takeoff and landing (``flight.py``): they move the height reference of the height hold."""
@@ -241,6 +242,7 @@ class Autopilot:
             return
         if phase in (ch.PHASE_HOLD, ch.PHASE_FLIGHT):
             self.laws.est.set_held(phase == ch.PHASE_HOLD)
+            self.flight.resting = False  # (flight: until the land detector and the rotors say so)
         if phase == ch.PHASE_FLIGHT:
             self.release_usec = None  # set by the first flight sample
             self.laws.controller.reset()
@@ -343,6 +345,8 @@ class Autopilot:
             cmd = (0.0, 0.0, 0.0)
         self.last_v = (v_roll, v_pitch, v_z)
         self.last_cmd = cmd
+        if commander.phase == ch.PHASE_FLIGHT and (rest := self.flight.track_rest(cmd)) is not None:
+            est.set_held(rest)  # standing on the ground: a still vehicle the estimator may take as such
         controls = ch.rotor_controls(cmd)
         self._ctx = (s.time_usec, t_s, e, roll, pitch, yaw, p_rate, q_rate, r_rate, ref_roll, ref_pitch,
                      (v_roll, v_pitch, v_z), cmd, time.perf_counter() - t0)

@@ -82,6 +82,7 @@ class Flight:
         self._target: float | None = None
         self._scale = 1.0
         self._ceiling = 1.0  # the largest rotor scale of a landing (below 1: a failsafe's blind descent)
+        self.resting = False  # landed with the rotors stopped after the last step (:meth:`track_rest`)
 
     def configure(self, settings: FlightSettings) -> None:
         """New parameter values; the detector keeps its stage when its thresholds are unchanged."""
@@ -107,6 +108,19 @@ class Flight:
     @property
     def landed(self) -> bool:
         return self.detector.state == DetectorState.LANDED
+
+    def at_rest(self, cmd: tuple[float, float, float]) -> bool:
+        """Landed with the rotors stopped (disarmed, or idle on the ground): the vehicle stands still, and the
+        estimator may take that as a measurement (zero velocity and rate, gravity), as PX4's EKF2 does at rest."""
+        return self.landed and cmd[0] == 0.0 and cmd[1] == 0.0 and cmd[2] == 0.0
+
+    def track_rest(self, cmd: tuple[float, float, float]) -> bool | None:
+        """:meth:`at_rest` after this step's command, kept as :attr:`resting`; returned when it changed."""
+        rest = self.at_rest(cmd)
+        if rest == self.resting:
+            return None
+        self.resting = rest
+        return rest
 
     def disarm_refusal(self, force: bool) -> str | None:
         """Why a disarm of an armed vehicle is refused now (None: it may go ahead; a forced one in the air

@@ -11,7 +11,9 @@ default) keeps the rest of the machine responsive even if a loop were to spin.
 Without the permission (no ``CAP_SYS_NICE`` and no ``RLIMIT_RTPRIO``; or, under Docker, a container whose
 control group has no real-time time, which is Docker's default) the loop runs on the normal scheduler and
 says so once; nothing else changes.
-Lockstep needs none of this: the simulator waits for every reply.
+Lockstep needs none of this: the simulator waits for every reply. Paced at ``--speed F`` (:func:`speed_arg`),
+a lockstep run is seen by a ground station at F times real time, and a host that holds a process up only
+slows it down.
 """
 
 from __future__ import annotations
@@ -40,6 +42,18 @@ def priority_arg(text: str) -> int:
             f"{text!r} is not a priority; accepted: a whole number 1..{MAX_PRIORITY} (SCHED_FIFO), 0 for the normal "
             "scheduler")
     return p
+
+
+def speed_arg(text: str) -> float:
+    """``--speed F`` of a lockstep run: a finite F >= 0 (1: real time; 0: no pace, as fast as it goes)."""
+    try:
+        f = float(text)
+    except ValueError:
+        f = float("nan")
+    if not 0.0 <= f <= 1e6:
+        raise argparse.ArgumentTypeError(f"{text!r}: a speed factor from 0 to 1e6 is accepted "
+                                         "(1: real time, 0: as fast as it goes)")
+    return f
 
 
 def add_argument(ap: argparse.ArgumentParser) -> None:

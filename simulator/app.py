@@ -216,13 +216,20 @@ class Simulator:
                 raise StopRun(f"no autopilot appeared within {timeout_s:g} s", ExitCode.NO_AUTOPILOT)
         raise StopRun("stopped while waiting for an autopilot", ExitCode.OK)
 
-    def run_lockstep(self, wait_s: float = 0.0, give_up_s: float = 10.0) -> None:
+    def run_lockstep(self, wait_s: float = 0.0, give_up_s: float = 10.0, speed: float = 0.0) -> None:
+        """Each step waits for the autopilot's reply to it (deterministic). ``speed`` > 0 paces the steps to
+        at most that many times the wall clock (PX4's ``PX4_SIM_SPEED_FACTOR``): a ground station sees a
+        vehicle in real time, while a host that holds a process up only slows the run down, never changes it.
+        Behind its pace by more than ``REALTIME_MAX_LAG_S`` it does not hurry: the pace starts again from
+        there (counted as ``realtime_slips`` and ``slipped_s``, as in real time)."""
         self._wait_for_autopilot(wait_s)
         w = self.world
         w.timeline.lockstep = True
         w.start()
         resend_after = self.cfg.lockstep_timeout_s
         t_print = time.monotonic()
+        step_s = w.dt / speed if speed > 0.0 else 0.0
+        pace_t0, pace_k0 = t_print, w.k
         link = self.link
         pending = None
         while not self._stop:
@@ -275,6 +282,14 @@ class Simulator:
             if not self._advance_phase():
                 break
             w.k += 1
+            if step_s:
+                ahead = pace_t0 + (w.k - pace_k0) * step_s - time.monotonic()
+                if ahead > 0.0:
+                    time.sleep(ahead)
+                elif ahead < -REALTIME_MAX_LAG_S:
+                    pace_t0, pace_k0 = time.monotonic(), w.k
+                    self.counters["realtime_slips"] += 1
+                    self.counters["slipped_s"] -= ahead
             if self.progress and (w.k & 1023) == 0:
                 now = time.monotonic()
                 if now - t_print > 1.0:
@@ -444,6 +459,9 @@ def build_parser() -> argparse.ArgumentParser:
     logbudget.add_arguments(ap)
     ap.add_argument("--wait", type=float, default=0.0, help="give up after this long without an autopilot")
     ap.add_argument("--give-up", type=float, default=10.0, help="lockstep: stop after this long without a reply")
+    ap.add_argument("--speed", type=scheduling.speed_arg, default=0.0, metavar="F",
+                    help="lockstep: at most F times real time (1: a ground station sees real time; "
+                         "default 0: as fast as the autopilot answers)")
     scheduling.add_argument(ap)
     ap.add_argument("--link-loss", type=float, default=None, metavar="P",
                     help="lose this share of the datagrams, each direction (over the scenario's [simulator.link])")
@@ -470,6 +488,8 @@ def main(argv: list[str] | None = None) -> int:
             cfg.kinematics = cfg.vehicle.kinematics = Kinematics(args.kinematics)
         simconfig.set_link_faults(cfg, loss=args.link_loss, delay_ms=args.link_delay_ms)
         check_mode(cfg.events, args.mode == "lockstep", cfg.source)  # pause is real time only
+        if args.speed and args.mode != "lockstep":
+            raise ValueError(f"--speed {args.speed:g}: a pace is for --mode lockstep (real time runs at 1)")
         zenoh_plan = fault_node.plan(args, Instance(args.instance))
         cfg.faults_at_run_time = zenoh_plan is not None
         log_settings = logbudget.settings_from(args, lockstep=args.mode == "lockstep")
@@ -519,7 +539,7 @@ def main(argv: list[str] | None = None) -> int:
     sched = "lockstep: normal"
     try:
         if args.mode == "lockstep":
-            sim.run_lockstep(args.wait, args.give_up)
+            sim.run_lockstep(args.wait, args.give_up, args.speed)
         else:
             sched = scheduling.request(args.rt_priority)  # this thread only: the zenoh node's stays normal
             sim.say(f"real time: the loop runs under {sched}")

@@ -27,9 +27,12 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
 
 class Sitl:
     """`vtav sitl --instance INSTANCE ARGS...` with logs in ``log_dir``; stop it with :meth:`stop`. With
-    ``secure``: `--secure` on a TLS listener, reached with the credentials it makes in ``log_dir/secrets``."""
+    ``secure``: `--secure` on a TLS listener, reached with the credentials it makes in ``log_dir/secrets``.
+    With ``lockstep``: `--lockstep`, paced at real time, for the tests of what a ground station sees and
+    commands, whose flight must not depend on how busy the host is (the real-time tests fly without it)."""
 
-    def __init__(self, log_dir: Path, instance: int, *args: str, secure: bool = False) -> None:
+    def __init__(self, log_dir: Path, instance: int, *args: str, secure: bool = False,
+                 lockstep: bool = False) -> None:
         self.instance, self.log_dir = instance, log_dir
         self.secrets = log_dir / "secrets" if secure else None
         self.vehicle = f"v{instance}"
@@ -39,7 +42,8 @@ class Sitl:
         self.out_path = log_dir / f"sitl-{time.monotonic_ns()}.out"
         self._out = open(self.out_path, "w")
         self.proc = subprocess.Popen(
-            [PY, "-m", "vtav.cli", "sitl", *(["--secure"] if secure else []), "--instance", str(instance),
+            [PY, "-m", "vtav.cli", "sitl", *(["--secure"] if secure else []), *(["--lockstep"] if lockstep else []),
+             "--instance", str(instance),
              "--log-dir", str(log_dir), "--zenoh", self.endpoint, "--gcs-link", f"udpout:127.0.0.1:{self.gcs_port}",
              *args],
             stdout=self._out, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"), cwd=REPO)

@@ -1,10 +1,10 @@
-"""A small battery through the real processes (`vtav sitl` in real time): the pack the scenario file gives drains
-at hover; the autopilot reports it over zenoh and MAVLink, warns at BAT_LOW_THR, and at BAT_CRIT_THR lands by
-itself, disarms once down, and refuses to arm again. The pack is sized so that all of it takes seconds: from
-50 % to the low level (45 %) in under two seconds of flight, to the critical one (40 %) in about three, with
-some thirteen seconds of hover left for a landing from 3 m (about six, touchdown and detection included). The
-attitude and the height come from the simulator's truth: this is about the battery, and the estimator's height
-would take longer to settle than the whole run."""
+"""A small battery through the real processes (`vtav sitl --lockstep` at real-time pace): the pack the scenario
+file gives drains at hover; the autopilot reports it over zenoh and MAVLink, warns at BAT_LOW_THR, and at
+BAT_CRIT_THR lands by itself, disarms once down, and refuses to arm again. The pack is sized so that all of it
+takes seconds: from 50 % to the low level (45 %) in under two seconds of flight, to the critical one (40 %) in
+about three, with some thirteen seconds of hover left for a landing from 3 m (about six, touchdown and detection
+included). The attitude and the height come from the simulator's truth: this is about the battery, and the
+estimator's height would take longer to settle than the whole run."""
 
 from __future__ import annotations
 
@@ -57,7 +57,7 @@ def grounded(tmp_path_factory):
     d = tmp_path_factory.mktemp("battery")
     scenario = d / "small-battery.toml"
     scenario.write_text(SCENARIO)
-    s = Sitl(d, INSTANCE, "--scenario", str(scenario))
+    s = Sitl(d, INSTANCE, "--scenario", str(scenario), lockstep=True)
     try:
         s.wait("armed and flying", lambda st: st["armed"] and st["phase"] == "flight", 60)
         deadline = time.monotonic() + 5.0

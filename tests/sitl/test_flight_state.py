@@ -1,6 +1,7 @@
-"""Flight state through the real processes (`vtav sitl` in real time, zenoh and the MAVLink GCS link): a plain
-disarm in the air is refused and the vehicle keeps its height, a forced one disarms; `land` brings the hover
-vehicle down and it disarms by itself; from `ground-start`, arm, take off, land, over zenoh and MAVLink."""
+"""Flight state through the real processes (`vtav sitl --lockstep` at real-time pace, zenoh and the MAVLink GCS
+link): a plain disarm in the air is refused and the vehicle keeps its height, a forced one disarms; `land`
+brings the hover vehicle down and it disarms by itself; from `ground-start`, arm, take off, land, over zenoh and
+MAVLink."""
 
 from __future__ import annotations
 
@@ -51,7 +52,7 @@ def settles(sitl: Sitl, lo: float, hi: float, timeout: float = 10.0) -> list[flo
 
 @pytest.fixture(scope="module")
 def hover(tmp_path_factory):
-    s = Sitl(tmp_path_factory.mktemp("flight-hover"), 25)
+    s = Sitl(tmp_path_factory.mktemp("flight-hover"), 25, lockstep=True)
     try:
         s.wait("armed and flying", lambda st: st["armed"] and st["phase"] == "flight", 60)
         yield s
@@ -99,7 +100,7 @@ def test_land_brings_the_hover_vehicle_down_and_it_disarms_by_itself(hover):
 
 @pytest.fixture(scope="module")
 def ground(tmp_path_factory):
-    s = Sitl(tmp_path_factory.mktemp("flight-ground"), 26, "--scenario", "ground-start")
+    s = Sitl(tmp_path_factory.mktemp("flight-ground"), 26, "--scenario", "ground-start", lockstep=True)
     try:
         s.wait("released on the ground", lambda st: st["phase"] == "flight" and st["aligned"], 60)
         yield s

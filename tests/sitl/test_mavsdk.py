@@ -1,13 +1,13 @@
-"""The MAVLink ground-station link driven by MAVSDK (the native C++ library through its Python binding, in
-this process) against a real `vtav sitl` in real time: discovery, identity, attitude at the default and at
-a requested rate, every parameter read and compared with `vtav gcs param list --json`, a float and an
+"""The MAVLink ground-station link driven by MAVSDK (the native C++ library through its Python binding, in this
+process) against a real `vtav sitl --lockstep` at real-time pace: discovery, identity, attitude at the default
+and at a requested rate, every parameter read and compared with `vtav gcs param list --json`, a float and an
 integer parameter set and read back, refusals reported with their PARAM_ERROR code (no resends, no time-out),
 arming and disarming, the battery, PING answered, and the traffic recorded in gcs.tlog as MAVSDK saw it.
 
-MAVSDK decodes integer parameters bytewise for any autopilot but ArduPilot; the vehicle sends every
-parameter as REAL32 (docs/protocol.md), so integer parameters are read with ``get_param_float`` and set
-with ``set_param_float``. Every wait is bounded (MAVSDK's own time-outs, or a deadline here), and the
-MAVSDK instance is destroyed at the end of the module."""
+MAVSDK decodes integer parameters bytewise for any autopilot but ArduPilot; the vehicle sends every parameter as
+REAL32 (docs/protocol.md), so integer parameters are read with ``get_param_float`` and set with
+``set_param_float``. Every wait is bounded (MAVSDK's own time-outs, or a deadline here), and the MAVSDK instance
+is destroyed at the end of the module."""
 
 from __future__ import annotations
 
@@ -63,7 +63,7 @@ def vehicle(tmp_path_factory):
         return True
 
     mavsdk.log_subscribe(on_log)
-    s = Sitl(tmp_path_factory.mktemp("mavsdk"), INSTANCE)
+    s = Sitl(tmp_path_factory.mktemp("mavsdk"), INSTANCE, lockstep=True)
     m = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION))
     try:
         assert m.add_any_connection(f"udpin://127.0.0.1:{s.gcs_port}") == mavsdk.ConnectionResult.SUCCESS
@@ -259,10 +259,22 @@ def test_offboard_attitude_is_followed_then_level_after_stop_and_after_the_strea
 
     tel = vehicle.plugin("telemetry", "Telemetry")
 
-    def settled_roll(target: float, timeout: float = 8.0) -> float:
-        roll = _until(lambda: (r := tel.attitude_euler().roll_deg, abs(r - target) < FOLLOW_DEG)[1] and r, timeout)
-        time.sleep(1.0)  # and it stays there
-        return tel.attitude_euler().roll_deg if roll is not False else float("nan")
+    def settled_roll(target: float, timeout: float = 10.0, hold_s: float = 1.0) -> float:
+        """The roll once it has stayed within FOLLOW_DEG of ``target`` for ``hold_s`` (a roll that passes
+        through the band on its way, as when the velocity hold brakes the drift of a tilted flight, has
+        not settled); the last one read when it does not settle within ``timeout``."""
+        deadline = time.monotonic() + timeout
+        since = None
+        while time.monotonic() < deadline:
+            r = tel.attitude_euler().roll_deg
+            if abs(r - target) >= FOLLOW_DEG:
+                since = None
+            elif since is None:
+                since = time.monotonic()
+            elif time.monotonic() - since >= hold_s:
+                return r
+            time.sleep(0.05)
+        return r
 
     off = vehicle.plugin("offboard", "Offboard")
     off.set_attitude(Attitude(ROLL_DEG, 0.0, 0.0, 0.5))

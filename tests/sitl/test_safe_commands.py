@@ -40,7 +40,7 @@ class Sitl(stack.Sitl):
     """This module's `vtav sitl`: on INSTANCE."""
 
     def __init__(self, log_dir: Path, *args: str) -> None:
-        super().__init__(log_dir, INSTANCE, *args)
+        super().__init__(log_dir, INSTANCE, *args, lockstep=True)
 
 
 @pytest.fixture(scope="module")

@@ -41,7 +41,7 @@ class SecureSitl(Sitl):
     credential or environment."""
 
     def __init__(self, log_dir: Path) -> None:
-        super().__init__(log_dir, INSTANCE, secure=True)
+        super().__init__(log_dir, INSTANCE, secure=True, lockstep=True)
         self.port = int(self.endpoint.rsplit(":", 1)[1])
 
     def client(self, role: str = "operator", timeout: float = 3.0):

@@ -179,3 +179,14 @@ def test_a_vehicle_armed_while_the_simulator_holds_it_is_never_idled():
     on_ground(g)
     g.on_armed(held=False)
     assert g.mode == FlightMode.IDLE  # released on the ground: idle until a takeoff
+
+
+def test_at_rest_only_when_landed_with_the_rotors_stopped():
+    """What the core tells the estimator: standing still on the ground (zero velocity and rate, gravity)."""
+    f, _ = flight()
+    step(f, 0.0, armed=True, h=10.0, thrust=1.0)
+    assert not f.at_rest((0.0, 0.0, 0.0))  # in the air, even with the rotors stopped (a forced disarm)
+    g, _ = flight()
+    on_ground(g)
+    assert g.at_rest((0.0, 0.0, 0.0))
+    assert not g.at_rest((0.0, 1e-3, 0.0))  # a rotor turning: no longer still

@@ -60,3 +60,25 @@ def test_where_permitted_only_the_calling_thread_gets_sched_fifo():
     else:
         assert seen["text"].startswith("normal (SCHED_FIFO not permitted") and seen["policy"] == os.SCHED_OTHER
     assert os.sched_getscheduler(0) == os.SCHED_OTHER  # this thread (the process's main one) never changed
+
+
+@settings(max_examples=EXAMPLES)
+@given(st.floats(0.0, 1e6, allow_nan=False))
+def test_a_lockstep_speed_from_0_to_1e6_is_accepted(f):
+    assert scheduling.speed_arg(repr(f)) == f
+
+
+@settings(max_examples=EXAMPLES)
+@given(st.one_of(st.floats(max_value=-1e-9), st.floats(min_value=1.0000001e6), st.just(float("nan")),
+                 st.text().filter(lambda t: not _is_number(t))))
+def test_any_other_speed_is_refused_with_what_is_accepted(value):
+    with pytest.raises(argparse.ArgumentTypeError, match=r"a speed factor from 0 to 1e6 is accepted"):
+        scheduling.speed_arg(str(value))
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True

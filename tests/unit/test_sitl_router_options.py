@@ -57,3 +57,23 @@ def test_vtav_router_makes_the_secrets_when_there_are_none(tmp_path, monkeypatch
     assert "router.lan" in sec.certificate_names(d / "router.pem")["hosts"]
     assert sec.load_credential(d).role == "operator"
     assert code == 2 and "vtav router:" in out.err, out  # the taken port: refused with the reason
+
+
+def test_vtav_sitl_lockstep_runs_both_processes_in_lockstep_paced_at_its_speed(tmp_path, capsys):
+    from protocols.scenarios import resolve_scenario
+    from simulator import config as simconfig
+    from vtav.runner.sitl import commands, main
+
+    base = dict(scenario="hover", duration=0.0, instance=3, controller=None, gcs_link=None, zenoh=None)
+    cfg = simconfig.load(resolve_scenario("hover"))
+    for speed, pace in ((None, "1.0"), (0.0, "0.0"), (4.0, "4.0")):
+        sim, ap = commands(SimpleNamespace(**base, lockstep=True, speed=speed), tmp_path, cfg)
+        assert sim[sim.index("--mode") + 1] == "lockstep" and ap[ap.index("--mode") + 1] == "lockstep"
+        assert sim[sim.index("--speed") + 1] == pace
+    sim, ap = commands(SimpleNamespace(**base), tmp_path, cfg)  # the default: real time, no pace
+    assert sim[sim.index("--mode") + 1] == "realtime" and ap[ap.index("--mode") + 1] == "realtime"
+    assert "--speed" not in sim
+    with pytest.raises(SystemExit):  # a pace without lockstep is refused, with the reason
+        main(["--instance", "28", "--log-dir", str(tmp_path / "logs"), "--speed", "2"])
+    assert "a pace is for --lockstep" in capsys.readouterr().err
+    assert not (tmp_path / "logs").exists()

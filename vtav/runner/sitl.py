@@ -7,6 +7,11 @@ on (the simulator's UDP 4560+i, the autopilot's zenoh TCP 7447+i) must be free, 
 with the reason: the scenario's error, or the port and a free instance. The MAVLink GCS link is udpout and
 binds nothing. When a process dies, the runner stops the other and says which died and how.
 
+``--lockstep``: the same stack in lockstep, each step waiting for the autopilot's reply, paced at ``--speed``
+times real time (default 1): ground stations see a vehicle in real time, and a busy host slows the run down
+instead of flying the vehicle on late commands (PX4's lockstep SITL). The SITL tests of the ground stations'
+interfaces run so; real time stays the default, and what the real-time tests fly.
+
 ``--secure``: the zenoh listener is TLS with client certificates, user/password authentication and access
 control by role (docs/security.md), ``tls/127.0.0.1:7447+i`` by default, with the secrets of ``--secrets DIR``
 (made there when it holds none); with ``--router ENDPOINT`` the vehicle listens nowhere and connects to that
@@ -119,9 +124,12 @@ def commands(a: argparse.Namespace, out: Path, sim_cfg: simconfig.SimConfig) -> 
     """The command lines of the simulator and the autopilot of the stack; the autopilot is given the rate and
     the kinematics the simulator runs with (``sim_cfg``, the scenario's table as the simulator reads it)."""
     py = sys.executable
-    sim_cmd = [py, "-m", "simulator", "--scenario", a.scenario, "--mode", "realtime", "--duration",
+    mode = "lockstep" if getattr(a, "lockstep", False) else "realtime"
+    sim_cmd = [py, "-m", "simulator", "--scenario", a.scenario, "--mode", mode, "--duration",
                repr(a.duration), "--instance", str(a.instance), "--log-dir", str(out), "--progress"]
-    ap_cmd = [py, "-m", "autopilot", "--scenario", a.scenario, "--mode", "realtime", "--instance",
+    if mode == "lockstep":  # paced: a ground station sees the vehicle at --speed times real time
+        sim_cmd += ["--speed", repr(1.0 if a.speed is None else a.speed)]
+    ap_cmd = [py, "-m", "autopilot", "--scenario", a.scenario, "--mode", mode, "--instance",
               str(a.instance), "--log-dir", str(out), "--params-file", str(out / "params.json"),
               *sim_cfg.run_settings.as_args()]
     sim_cmd += link_args(getattr(a, "link_loss", None), getattr(a, "link_delay_ms", None))  # (both optional)
@@ -247,6 +255,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="the simulator link loses this share of the datagrams, each direction")
     ap.add_argument("--link-delay-ms", type=float, default=None, metavar="D",
                     help="the simulator link delays every datagram this long, each direction")
+    ap.add_argument("--lockstep", action="store_true",
+                    help="run in lockstep (each step waits for the autopilot's reply: deterministic flight, "
+                         "whatever the host does), paced at --speed times real time")
+    ap.add_argument("--speed", type=scheduling.speed_arg, default=None, metavar="F",
+                    help="with --lockstep: at most F times real time (default 1; 0: as fast as it goes)")
     ap.add_argument("--rt-priority", type=scheduling.priority_arg, default=None, metavar="P",
                     help=f"the loops' SCHED_FIFO priority, where permitted (default {scheduling.DEFAULT_PRIORITY}; "
                          "0: the normal scheduler)")
@@ -257,6 +270,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--log-rate-hz", type=float, default=None, metavar="HZ",
                     help="log the steps at most this often, every event kept (default: every step)")
     a = ap.parse_args(argv)
+    if a.speed is not None and not a.lockstep:
+        ap.error(f"--speed {a.speed:g}: a pace is for --lockstep (real time runs at 1)")
     try:
         inst = Instance(a.instance)
     except ValueError as e:
