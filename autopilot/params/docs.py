@@ -97,11 +97,12 @@ while disarmed (the estimator restarts with them).
 **Before arming** these checks must pass, in this order (the first that fails is the refusal's reason,
 also in the status as `prearm_failure`): sensor samples have arrived and have not timed out
 (`FS_SENS_TO`); with the real estimator (`EST_MODE = 0`) a GPS fix has come and the estimator is
-aligned; with the truth estimator the simulator sends ground truth; the battery is not at its critical
-level (`BAT_CRIT_THR`) nor empty. The scenario's `arm` says when
-arming is tried: at release (`"release"`), as soon as the checks pass (`"auto"`, `COM_AUTO_ARM = 1`,
-tried every 100 samples), or only on an operator's arm (`"manual"`). An operator's disarm, and an
-automatic one after landing, hold until the next arm command.
+aligned; with the truth estimator the simulator sends ground truth; no failsafe monitor is tripped (an
+estimator that disagrees with itself after a hard touchdown, say: `failsafe: estimator active`, until it
+clears, as PX4's commander refuses); the battery is not at its critical level (`BAT_CRIT_THR`) nor
+empty. The scenario's `arm` says when arming is tried: at release (`"release"`), as soon as the checks
+pass (`"auto"`, `COM_AUTO_ARM = 1`, tried every 100 samples), or only on an operator's arm (`"manual"`).
+An operator's disarm, and an automatic one after landing, hold until the next arm command.
 
 **Where the vehicle is.** Heights are above home, the origin of the autopilot's local frame: the ground
 under the simulator's start point, which the runners give the autopilot (`--home`, from the scenario),
