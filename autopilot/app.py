@@ -167,9 +167,8 @@ def main(argv: list[str] | None = None) -> int:
         f"K bound {_k_bound_text(core)}; simulator link {link.url}")
     code = ExitCode.OK
     reason = ExitReason.STOPPED
-    sched = "lockstep: normal"
+    sched = scheduling.for_mode(args.mode, args.rt_priority)  # the loop's thread: the links' threads stay normal
     if args.mode == "realtime":
-        sched = scheduling.request(args.rt_priority)  # the loop's thread: the links' threads stay normal
         say(f"real time: the loop runs under {sched}")
     try:
         loop.run()

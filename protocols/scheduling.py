@@ -4,7 +4,7 @@ In real time the simulator must send each sample on its deadline and the autopil
 period: a loop that waits behind other programs' work for a few milliseconds flies the vehicle on old data.
 On Linux the loop's thread asks for ``SCHED_FIFO`` (as PX4 does for its tasks on Linux): a thread woken by
 its sample then runs at once, ahead of every thread of the normal scheduler. Only the thread that calls
-:func:`request` (the loop) and threads it starts later get the policy; the links' and zenoh's threads,
+:func:`request_fifo` (the loop) and threads it starts later get the policy; the links' and zenoh's threads,
 started before, stay normal. The kernel's real-time throttling (``kernel.sched_rt_runtime_us``, 95 % by
 default) keeps the rest of the machine responsive even if a loop were to spin.
 
@@ -62,17 +62,30 @@ def add_argument(ap: argparse.ArgumentParser) -> None:
                          f"system permits it, else on the normal scheduler (default {DEFAULT_PRIORITY}; 0: normal)")
 
 
-def request(priority: int) -> str:
-    """Put the calling thread under SCHED_FIFO at ``priority`` (0: leave it normal), shorten the
-    interpreter's switch interval to ``SWITCH_INTERVAL_S`` and freeze what start-up made out of the garbage
-    collector's way (``gc.freeze``). Returns what the loop runs under, for its log and
-    status: ``"SCHED_FIFO 10"``, or ``"normal"`` with the reason."""
+def for_mode(mode: str, priority: int) -> str:
+    """What the calling thread (the loop) runs under in ``mode``, for its log and result file: lockstep needs
+    nothing (``"lockstep: normal"``); real time prepares the process (:func:`prepare_realtime`) and asks for
+    SCHED_FIFO at ``priority`` (:func:`request_fifo`)."""
+    if mode == "lockstep":
+        return "lockstep: normal"
+    prepare_realtime()
+    return request_fifo(priority)
+
+
+def prepare_realtime() -> None:
+    """Shorten the interpreter's switch interval to ``SWITCH_INTERVAL_S`` and freeze what start-up made out of
+    the garbage collector's way (``gc.freeze``): for the whole process, once, before its loop starts."""
     # Another thread of the process that takes the GIL while the loop sends or waits keeps it until it
     # blocks or for the switch interval (5 ms by default): five samples at 1 kHz. A short one bounds that.
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     # Everything made at start-up (modules, tables, compiled kernels) moves out of the collector's reach, so
     # a full collection in flight walks only what the run itself allocates: a shorter pause of the loop.
     gc.freeze()
+
+
+def request_fifo(priority: int) -> str:
+    """Put the calling thread under SCHED_FIFO at ``priority`` (0: leave it normal). Returns what it runs
+    under: ``"SCHED_FIFO 10"``, or ``"normal"`` with the reason."""
     if priority <= 0:
         return "normal (--rt-priority 0)"
     if not hasattr(os, "sched_setscheduler"):
@@ -85,7 +98,6 @@ def request(priority: int) -> str:
     except OSError as e:
         return f"normal (SCHED_FIFO {priority}: {e.strerror or e})"
     return f"SCHED_FIFO {priority}"
-
 
 
 def permitted() -> bool:

@@ -536,12 +536,11 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     outcome, reason, code = SimOutcome.COMPLETED, f"ran {sim.duration_s:g} s", ExitCode.OK
-    sched = "lockstep: normal"
+    sched = scheduling.for_mode(args.mode, args.rt_priority)  # this thread only: the zenoh node's stays normal
     try:
         if args.mode == "lockstep":
             sim.run_lockstep(args.wait, args.give_up, args.speed)
         else:
-            sched = scheduling.request(args.rt_priority)  # this thread only: the zenoh node's stays normal
             sim.say(f"real time: the loop runs under {sched}")
             sim.run_realtime(args.wait)
         if sim._stop:

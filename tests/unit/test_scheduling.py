@@ -30,7 +30,20 @@ def test_anything_else_is_refused_with_what_is_accepted(value):
 
 
 def test_priority_zero_leaves_the_normal_scheduler():
-    assert scheduling.request(0) == "normal (--rt-priority 0)"
+    assert scheduling.request_fifo(0) == "normal (--rt-priority 0)"
+
+
+def test_lockstep_asks_for_nothing(monkeypatch):
+    monkeypatch.setattr(scheduling, "prepare_realtime", lambda: pytest.fail("lockstep prepared for real time"))
+    monkeypatch.setattr(scheduling, "request_fifo", lambda p: pytest.fail("lockstep asked for SCHED_FIFO"))
+    assert scheduling.for_mode("lockstep", 10) == "lockstep: normal"
+
+
+def test_real_time_prepares_the_process_then_asks_for_the_policy(monkeypatch):
+    done = []
+    monkeypatch.setattr(scheduling, "prepare_realtime", lambda: done.append("prepared"))
+    monkeypatch.setattr(scheduling, "request_fifo", lambda p: done.append(p) or f"SCHED_FIFO {p}")
+    assert scheduling.for_mode("realtime", 12) == "SCHED_FIFO 12" and done == ["prepared", 12]
 
 
 def test_not_permitted_runs_normal_and_says_why(monkeypatch):
@@ -38,7 +51,7 @@ def test_not_permitted_runs_normal_and_says_why(monkeypatch):
         raise PermissionError(1, "Operation not permitted")
 
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
-    assert scheduling.request(10).startswith("normal (SCHED_FIFO not permitted: it needs CAP_SYS_NICE or an")
+    assert scheduling.request_fifo(10).startswith("normal (SCHED_FIFO not permitted: it needs CAP_SYS_NICE or an")
 
 
 def test_where_permitted_only_the_calling_thread_gets_sched_fifo():
@@ -47,7 +60,7 @@ def test_where_permitted_only_the_calling_thread_gets_sched_fifo():
     seen = {}
 
     def loop():
-        seen["text"] = scheduling.request(7)
+        seen["text"] = scheduling.request_fifo(7)
         seen["policy"] = os.sched_getscheduler(0)
         seen["priority"] = os.sched_getparam(0).sched_priority
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
