@@ -72,6 +72,10 @@ class FaultEffects:
                 p[P_LAG] = a["lag_rad_s"]
             elif e.fault == "fan_stuck" and id(e) not in self._held:
                 self._held[id(e)] = float(u[a["fan"]])
+            elif e.fault == "command_loss" and id(e) not in self._held:
+                self._held[id(e)] = u[0:5].copy()  # the command in force (its faults' effects included)
+                if a["zero"]:
+                    u[0:3] = 0.0
         if lag_before <= 0.0 < p[P_LAG]:
             x[ROTOR:ROTOR + 3] = u[0:3] + u[5:8]  # a lag begins from the speeds the rotors have
         self.torque = any(e.fault == "torque_disturbance" for e in self.active)
@@ -93,7 +97,14 @@ class FaultEffects:
         p[P_TAU:P_TAU + 3] = tau
 
     def command(self, u: np.ndarray) -> None:
-        """The command as the actuators take it: a stuck fan keeps its speed, a tilt servo's zero is off."""
+        """The command as the actuators take it: a stuck fan keeps its speed, a tilt servo's zero is off; a
+        lost command is not taken at all (the one in force at the loss is held, or the thrust is cut)."""
+        for e in self.active:
+            if e.fault == "command_loss":
+                u[0:5] = self._held[id(e)]
+                if e.args["zero"]:
+                    u[0:3] = 0.0
+                return
         for e in self.active:
             if e.fault == "fan_stuck":
                 u[e.args["fan"]] = self._held[id(e)]

@@ -104,6 +104,11 @@ CATALOGUE: tuple[Fault, ...] = (
                 for k in ("loss", "duplicate", "reorder", "late", "corrupt"))
           + tuple(Arg(k, 0.0, LINK_MAX_MS, 0.0, "ms", doc="milliseconds") for k in ("delay_ms", "jitter_ms",
                                                                                      "late_ms"))),
+    Fault("command_loss", "link", "the autopilot's commands do not reach the actuators (a host that holds the "
+          "autopilot up, a radio link that is down): with `zero` 1 the thrust is cut, as the stale action 'zero' "
+          "does, with 0 the command in force when the window began is held. In lockstep each step is still "
+          "answered, and the answer dropped: the run stays deterministic",
+          (Arg("zero", 0, 1, 1, integer=True, doc="1: cut the thrust; 0: hold the last command"),)),
     Fault("pause", "process", "the simulator stops for `ms` of wall time, as a stalled host would; it does not "
           "catch up: beyond 20 ms its clock slips by the pause (counted as `realtime_slips`). Real time only",
           (Arg("ms", 1.0, 10000.0, None, "ms", doc="wall time stopped"),), realtime_only=True),

@@ -28,7 +28,7 @@ EVENTS = [("fan_thrust", 0.2, 0.4, {"fan": 1, "scale": 0.9}), ("fan_stuck", 0.4,
           ("baro_drift", 2.0, 2.2, {"rate_m_s": 1.0}), ("gps_loss", 2.2, 2.6, {}),
           ("gps_jump", 2.6, 2.8, {"north_m": 3.0}),
           ("torque_disturbance", 2.8, 3.2, {"roll_nm": 0.05, "rise_s": 0.1, "fall_s": 0.1}),
-          ("link", 3.2, 3.4, {"delay_ms": 1.0, "duplicate": 0.1})]
+          ("link", 3.2, 3.4, {"delay_ms": 1.0, "duplicate": 0.1}), ("command_loss", 3.4, 3.5, {"zero": 0})]
 DURATION_S = 3.6
 
 
@@ -78,6 +78,10 @@ def test_the_log_column_carries_each_fault_over_its_window(every_fault):
         on = t[(faults & BITS[name]) != 0]
         assert on.min() == pytest.approx(at, abs=1.5 / RATE) and on.max() == pytest.approx(until, abs=1.5 / RATE), name
     assert not faults[t < EVENTS[0][1]].any()
+    lost = (faults & BITS["command_loss"]) != 0  # the command in force when it began, held over the window
+    cmd = np.asarray(log["cmd1_rad_s"])[lost]
+    assert cmd.size > 90 and np.all(cmd == cmd[0])
+    assert np.asarray(log["cmd1_rad_s"])[(t > 3.5 + 2.0 / RATE) & (t < 3.6)].std() > 0.0  # taken again after
 
 
 def test_the_same_seed_and_events_are_the_same_run(every_fault):

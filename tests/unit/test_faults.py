@@ -25,7 +25,7 @@ EVERY_FAULT = {"fan_thrust": {"fan": 1, "scale": 0.7}, "fan_stuck": {"fan": 0}, 
 def test_every_fault_of_the_issue_is_in_the_catalogue_and_in_the_docs():
     assert set(NAMES) == {"fan_thrust", "fan_stuck", "tilt_offset", "lag", "gyro_bias", "gyro_stuck", "gyro_noise",
                           "accel_bias", "imu_dropout", "mag_disturbance", "baro_drift", "gps_loss", "gps_jump",
-                          "torque_disturbance", "link", "pause"}
+                          "torque_disturbance", "link", "command_loss", "pause"}
     from pathlib import Path
 
     doc = (Path(__file__).parents[2] / "docs" / "simulator.md").read_text()
@@ -163,6 +163,27 @@ def test_what_the_faults_do_to_the_plant_the_commands_and_the_sensors():
     tl.finish(3.0, 100)
     fx.refresh(tl.active, p, x, u)
     assert p[P_ALPHA + 1] == 0.5 and p[P_TAU] == 0.0  # the nominal plant again
+
+
+@pytest.mark.parametrize("zero", [0, 1])
+def test_a_lost_command_is_not_taken_the_one_in_force_is_held_or_the_thrust_cut(zero):
+    p = VehicleParams().as_array()
+    fx = FaultEffects(p, gyro_sigma=0.01, seed=1)
+    tl = Timeline(parse_events([{"at_s": 0, "until_s": 1, "fault": "command_loss", "zero": zero}], "f.toml"))
+    x, u = np.zeros(19), np.zeros(8)
+    u[0:5] = (5.0, 5.1, 5.2, 0.01, -0.02)  # the command in force when the link goes down
+    tl.boundary(0.0, 1)
+    fx.refresh(tl.active, p, x, u)
+    held = (0.0, 0.0, 0.0, 0.01, -0.02) if zero else (5.0, 5.1, 5.2, 0.01, -0.02)
+    assert tuple(u[0:5]) == pytest.approx(held)  # at once, not at the next command
+    u[0:5] = (9.0, 9.0, 9.0, 0.3, 0.3)  # a command that arrives in the window
+    fx.command(u)
+    assert tuple(u[0:5]) == pytest.approx(held)
+    tl.finish(2.0, 100)
+    fx.refresh(tl.active, p, x, u)
+    u[0:5] = (9.0, 9.0, 9.0, 0.3, 0.3)
+    fx.command(u)
+    assert tuple(u[0:5]) == (9.0, 9.0, 9.0, 0.3, 0.3)  # taken again after the window
 
 
 def test_extra_gyro_noise_comes_from_the_faults_own_stream():
