@@ -147,3 +147,34 @@ def test_small_sensor_faults_are_absorbed_by_the_estimator_without_a_failsafe():
     sim = read_log(d / "run" / "simulator")
     flying = sim[sim["phase"] == 2]
     assert np.abs(flying[["roll_rad", "pitch_rad"]].to_numpy()).max() < 0.05
+
+
+LOW_HOVER = Path(__file__).resolve().parents[2] / "vtav" / "scenarios" / "hover.toml"
+
+
+def test_commands_lost_near_the_ground_a_hard_touchdown_is_followed_by_the_estimator_and_flown_out_of():
+    """The hover at 1.2 m, its commands lost for 0.35 s with the thrust cut (as a host that holds the
+    autopilot up would): the vehicle hits the ground at about 3 m/s. The accelerometer feels the impact, so
+    the estimate stops with the vehicle: no monitor trips (before, the estimate went on falling through the
+    ground, the estimator monitor tripped and the failsafe landing climbed the vehicle), and the height hold
+    takes it back up to its height."""
+    d = Path(tempfile.mkdtemp(prefix="vtav-touchdown-"))
+    text = LOW_HOVER.read_text().replace("start_altitude_m = 10.0", "start_altitude_m = 1.2")
+    text = text.replace("duration_s = { sac = 0.0, pid = 0.0 }", "duration_s = { sac = 10.0, pid = 10.0 }")
+    text = text.replace("[simulator.initial]", '[[simulator.events]]\nat_s = 5.0\nuntil_s = 5.35\n'
+                        'fault = "command_loss"\nzero = 1\n\n[simulator.initial]')
+    path = d / "low-hover-command-loss.toml"
+    path.write_text(text)
+    log, res = _run(str(path), d / "run")
+    sim = read_log(d / "run" / "simulator")
+    flying = sim[sim["phase"] == 2]
+    lost = flying[(flying["t_s"] >= 5.0) & (flying["t_s"] < 5.35)]
+    assert (lost[["cmd0_rad_s", "cmd1_rad_s", "cmd2_rad_s"]].to_numpy() == 0.0).all()  # the thrust was cut
+    assert flying["z_m"].min() < 0.01 and flying["vz_m_s"].min() < -2.5  # down on the ground, hard
+    assert res["failsafe_trips"] == 0 and "failsafe" not in log, log[-3000:]
+    ap = read_log(d / "run" / "autopilot")
+    merged = ap.merge(flying, on="t_s", suffixes=("", "_sim"))
+    after = merged[merged["t_s"] > 5.3]
+    assert len(after) > 1000
+    assert (after["height_m"] - after["z_m"]).abs().max() < 1.0  # the estimate stopped with the vehicle ...
+    assert abs(flying["z_m"].iloc[-1] - flying[flying["t_s"] < 5.0]["z_m"].iloc[-1]) < 0.2  # ... back up

@@ -134,3 +134,32 @@ def test_the_paper_scenarios_parse_as_the_paper_gives_them():
     assert nom.duration_s == {"sac": 10.0, "pid": 10.0}
     assert par.duration_s == {"sac": 30.0, "pid": 100.0}
     assert unm.duration_s == {"sac": 30.0, "pid": 10.0}
+
+
+def test_the_accelerometer_feels_the_ground_a_touchdown_and_the_support_at_rest():
+    """Dropped from 1 m with the rotors stopped: the world-frame specific force, gravity added back and
+    integrated over the fall and the touchdown, is the velocity the vehicle has (the impact included: the
+    estimator's velocity follows the stop), and at rest it reads the support force, R^T (0, 0, g)."""
+    from simulator.world import World
+
+    cfg = simconfig.parse({"hold_s": 0.0, "start_altitude_m": 1.0, "ground": True, "sensors": {"noise": False},
+                           "initial": {"rotor_rad_s": [0.0, 0.0, 0.0], "roll_rad": 0.1}}, "drop.toml")
+    w = World(cfg, duration_s=0.0, seed=1, say=lambda s: None)
+    w.start()
+    dt = w.dt
+    v_imu = 0.0  # up, integrated from the accelerometer
+    touched = False
+    for _ in range(800):  # 0.45 s to the ground, then at rest
+        r = w.readings()
+        w.command(ch.rotor_controls((0.0, 0.0, 0.0)))
+        f_body = np.array(r.acc) * np.array((1.0, -1.0, -1.0))  # FRD -> the paper's FLU body
+        roll = 0.1
+        up = f_body[1] * math.sin(roll) + f_body[2] * math.cos(roll)  # world z of the body-frame force
+        v_imu += (up - 9.81) * dt
+        assert v_imu == pytest.approx(w.x[VEL + 2], abs=0.02)  # the IMU's velocity is the vehicle's
+        w.integrate()
+        w.k += 1
+        touched = touched or w.resting
+    assert touched and w.resting and w.x[VEL + 2] == 0.0
+    np.testing.assert_allclose(np.array(w.readings().acc) * np.array((1.0, -1.0, -1.0)),
+                               [0.0, 9.81 * math.sin(0.1), 9.81 * math.cos(0.1)], atol=1e-6)
