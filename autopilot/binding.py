@@ -233,7 +233,7 @@ def bind(values: Mapping[str, float | int], *, rate_hz: float, delay_samples: in
                         "LND_THR_MIN <= LND_THR_CONTACT") from None
     flight = FlightSettings(detector, land_speed_m_s=float(v["NAV_LAND_SPEED"]),
                             takeoff_speed_m_s=float(v["NAV_TKO_SPEED"]), takeoff_height_m=float(v["NAV_TKO_HGT"]),
-                            cut_time_s=float(v["NAV_CUT_TIME"]))
+                            cut_time_s=float(v["NAV_CUT_TIME"]), preflight_disarm_s=float(v["COM_DISARM_PRFLT"]))
     battery = BatterySettings(low=float(v["BAT_LOW_THR"]), critical=float(v["BAT_CRIT_THR"]),
                               action=CRITICAL_ACTIONS[int(v["BAT_CRIT_ACT"])])
     if battery.critical > battery.low:

@@ -8,7 +8,8 @@
   ``takeoff`` climbs from the ground to a height at ``NAV_TKO_SPEED``; ``land`` descends at
   ``NAV_LAND_SPEED``, level, and once the detector sees ground contact cuts the thrust over
   ``NAV_CUT_TIME``; ``idle`` is armed on the ground with the rotors stopped. Arming on the ground idles;
-  landed and idle for ``COM_DISARM_LAND`` after a flight, the vehicle disarms.
+  landed and idle for ``COM_DISARM_LAND`` after a flight, or for ``COM_DISARM_PRFLT`` after arming without a
+  takeoff (PX4's pre-flight disarm), the vehicle disarms.
 - **Disarming**: a plain disarm is refused unless the detector says landed (or knows nothing yet, before the
   first sample); a forced one (``--force``, MAVLink param2 = 21196) always disarms.
 
@@ -39,13 +40,15 @@ def thrust_ratio(cmd: tuple[float, float, float], trim: tuple[float, float, floa
 
 
 class FlightSettings(NamedTuple):
-    """The navigation parameters (``NAV_*``) and the detector's thresholds (``LND_*``, ``COM_DISARM_LAND``)."""
+    """The navigation parameters (``NAV_*``), the detector's thresholds (``LND_*``, ``COM_DISARM_LAND``) and
+    the pre-flight disarm (``COM_DISARM_PRFLT``; 0: never)."""
 
     detector: LandDetectorSettings
     land_speed_m_s: float = 0.7
     takeoff_speed_m_s: float = 1.5
     takeoff_height_m: float = 2.5
     cut_time_s: float = 0.5
+    preflight_disarm_s: float = 10.0
 
 
 class FlightStep(NamedTuple):
@@ -54,7 +57,7 @@ class FlightStep(NamedTuple):
     ref_height_m: float | None  # the height reference (None: the operator's, unchanged)
     level: bool  # fly level (landing): the attitude references are zero
     thrust_scale: float  # factor on the rotor speeds (1 in flight; down to 0 at touchdown)
-    disarm: bool  # landed long enough after a flight: disarm now
+    disarm: bool  # landed long enough after a flight, or armed on the ground too long: disarm now
 
 
 class Flight:
@@ -83,6 +86,8 @@ class Flight:
         self._scale = 1.0
         self._ceiling = 1.0  # the largest rotor scale of a landing (below 1: a failsafe's blind descent)
         self.resting = False  # landed with the rotors stopped after the last step (:meth:`track_rest`)
+        self._idle_since: float | None = None  # when the rotors went to idle (armed on the ground)
+        self.disarm_reason = ""  # why the last automatic disarm
 
     def configure(self, settings: FlightSettings) -> None:
         """New parameter values; the detector keeps its stage when its thresholds are unchanged."""
@@ -139,6 +144,7 @@ class Flight:
         idling a vehicle that is released in the air would drop it."""
         self.mode = FlightMode.IDLE if self.landed and not held else FlightMode.HOLD
         self._scale = 0.0 if self.mode == FlightMode.IDLE else 1.0
+        self._idle_since = None  # (the first idle step)
 
     def on_disarmed(self) -> None:
         self.mode = FlightMode.HOLD
@@ -214,7 +220,7 @@ class Flight:
         nav = self.update(t_s, dt, armed=armed, height_m=height_m, vz_up_m_s=vz_up_m_s,
                           thrust_ratio=thrust_ratio(last_cmd, trim), rates=rates)
         if nav.disarm:
-            self.say(f"{when(t_s)} disarmed: landed for COM_DISARM_LAND = {settings.detector.disarm_delay_s:g} s")
+            self.say(f"{when(t_s)} disarmed: {self.disarm_reason}")
         return nav
 
     def update(self, t_s: float, dt: float, *, armed: bool, height_m: float, vz_up_m_s: float,
@@ -245,7 +251,16 @@ class Flight:
                 self.say("landed: rotors at idle")
             return FlightStep(self._ref, True, self._scale, False)
         if mode == FlightMode.IDLE:
-            return FlightStep(None, True, 0.0, self.detector.disarm_due)
+            if self._idle_since is None:
+                self._idle_since = t_s
+            d = self.detector
+            early = (not d.flown and s.preflight_disarm_s > 0.0
+                     and t_s - self._idle_since >= s.preflight_disarm_s)
+            if early:
+                self.disarm_reason = f"no takeoff within COM_DISARM_PRFLT = {s.preflight_disarm_s:g} s of arming"
+            elif d.disarm_due:
+                self.disarm_reason = f"landed for COM_DISARM_LAND = {s.detector.disarm_delay_s:g} s"
+            return FlightStep(None, True, 0.0, early or d.disarm_due)
         return FlightStep(None, False, 1.0, False)
 
     @staticmethod

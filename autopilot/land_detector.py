@@ -204,6 +204,11 @@ class LandDetector:
         return LandedState.TAKEOFF if self._from == DetectorState.LANDED else LandedState.LANDING
 
     @property
+    def flown(self) -> bool:
+        """In the air at some step since arming."""
+        return self._flown
+
+    @property
     def disarm_due(self) -> bool:
         """Armed and landed, after having been in the air, for ``disarm_delay_s``: time to disarm."""
         return self._disarm_due

@@ -122,8 +122,10 @@ reference descends at `NAV_LAND_SPEED` with the attitude level; when the detecto
 `COM_DISARM_LAND` seconds later, the vehicle disarms by itself. **Takeoff** (`vtav gcs takeoff
 --height-m H`, MAV_CMD_NAV_TAKEOFF with the altitude above mean sea level in param7, NaN for
 `NAV_TKO_HGT`) needs an armed vehicle on the ground: arming on the ground idles the rotors until the
-takeoff, which climbs at `NAV_TKO_SPEED` to H and then holds. A height setpoint during a takeoff or a
-landing ends it and holds that height; on the ground a height setpoint is refused (take off first).
+takeoff, which climbs at `NAV_TKO_SPEED` to H and then holds; with no takeoff `COM_DISARM_PRFLT`
+seconds after arming (10 s; PX4's pre-flight disarm), the vehicle disarms by itself. A height setpoint
+during a takeoff or a landing ends it and holds that height; on the ground a height setpoint is refused
+(take off first).
 
 ## The battery
 

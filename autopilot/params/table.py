@@ -192,6 +192,9 @@ PARAMS: tuple[ParamDef, ...] = (
              "holds until the next arm); 0 = arm at release or by command"),
     ParamDef("COM_DISARM_LAND", "float", 2.0, 0.0, 600.0, "s",
              "Disarm this long after landing (landed, after having been in the air since arming); 0 = never"),
+    ParamDef("COM_DISARM_PRFLT", "float", 10.0, 0.0, 600.0, "s",
+             "Disarm this long after arming on the ground when no takeoff has come (PX4's pre-flight disarm); "
+             "0 = never"),
     ParamDef("COM_OF_LOSS_T", "float", 1.0, 0.1, 60.0, "s",
              "Offboard loss timeout: with no SET_ATTITUDE_TARGET for this long in offboard mode, the vehicle "
              "leaves offboard and flies level (as PX4's)"),

@@ -162,3 +162,17 @@ def test_ground_start_over_mavlink_takeoff_land_and_a_forced_disarm(ground):
         ground.wait("fallen to the ground", lambda st: st["landed_state"] == "on_ground", 10)
     finally:
         c.close()
+
+
+def test_armed_on_the_ground_and_left_there_it_disarms_after_com_disarm_prflt(ground):
+    healthy_on_the_ground(ground)
+    r = ground.gcs("param", "set", "COM_DISARM_PRFLT", "2")
+    assert r.returncode == 0, r.stderr
+    try:
+        assert ground.gcs("arm").returncode == 0
+        ground.wait("idle on the ground", lambda st: st["armed"] and st["flight_mode"] == "idle", 5)
+        st = ground.wait("disarmed by itself", lambda st: not st["armed"], 10)
+        assert st["landed_state"] == "on_ground"
+        assert "disarmed: no takeoff within COM_DISARM_PRFLT = 2 s of arming" in ground.output()
+    finally:
+        assert ground.gcs("param", "set", "COM_DISARM_PRFLT", "10").returncode == 0

@@ -190,3 +190,21 @@ def test_at_rest_only_when_landed_with_the_rotors_stopped():
     on_ground(g)
     assert g.at_rest((0.0, 0.0, 0.0))
     assert not g.at_rest((0.0, 1e-3, 0.0))  # a rotor turning: no longer still
+
+
+def test_armed_on_the_ground_without_a_takeoff_it_disarms_after_com_disarm_prflt():
+    f, said = flight()
+    on_ground(f)
+    f.on_armed()
+    assert f.mode == FlightMode.IDLE
+    t = 2.0
+    while t < 2.0 + SETTINGS.preflight_disarm_s - 2 * DT:
+        assert not step(f, t).disarm
+        t += DT
+    nav = step(f, 2.0 + SETTINGS.preflight_disarm_s + DT)
+    assert nav.disarm and f.disarm_reason == "no takeoff within COM_DISARM_PRFLT = 10 s of arming"
+    g, _ = flight()  # 0: never
+    g.configure(SETTINGS._replace(preflight_disarm_s=0.0))
+    on_ground(g)
+    g.on_armed()
+    assert not any(step(g, 2.0 + i * 0.5).disarm for i in range(100))
