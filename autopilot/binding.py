@@ -31,6 +31,7 @@ from autopilot.estimator import make_estimator
 from autopilot.failsafe import ACTIONS, FailsafeSettings
 from autopilot.flight import FlightSettings
 from autopilot.land_detector import LandDetectorSettings, check_settings
+from autopilot.record import when
 from protocols.kinds import ControllerKind, EstimatorMode, Kinematics
 
 # What each derived quantity is computed from (named in refusals).
@@ -219,7 +220,8 @@ def bind(values: Mapping[str, float | int], *, rate_hz: float, delay_samples: in
     fs = FailsafeSettings(sensor_timeout_s=float(v["FS_SENS_TO"]), action=ACTIONS[int(v["FS_ACTION"])],
                           attitude=v["FS_ATT_EN"] > 0.5, attitude_max_rad=float(v["FS_ATT_MAX"]),
                           estimator=v["FS_EST_EN"] > 0.5, estimator_max=float(v["FS_EST_MAX"]),
-                          descent_scale=math.sqrt(float(v["FS_DESC_THR"])))
+                          descent_scale=math.sqrt(float(v["FS_DESC_THR"])), saturation=v["FS_SAT_EN"] > 0.5,
+                          saturation_time_s=float(v["FS_SAT_TIME"]), omega_max_rad_s=float(v["VEH_OMEGA_MAX"]))
     detector = LandDetectorSettings(
         vz_max_m_s=float(v["LND_Z_VEL_MAX"]), rot_max_rad_s=float(v["LND_ROT_MAX"]),
         contact_thrust_ratio=float(v["LND_THR_CONTACT"]), min_thrust_ratio=float(v["LND_THR_MIN"]),
@@ -302,6 +304,19 @@ class InForce:
         self._own_change = False
         self.foreign_change = False
         store.subscribe(self._on_param)
+
+    def reset_law(self) -> None:
+        """The law back to its initial state, with the binding's bound of the adaptive gain (at arming, a
+        takeoff, release: a bound lowered by :meth:`limit_cycle` holds until then)."""
+        if self.binding.k_max is not None:
+            self.controller.restore_k_bound(self.binding.k_max)
+        self.controller.reset()
+
+    def limit_cycle(self, t_s: float) -> None:
+        """The saturation monitor saw the law in a limit cycle (``failsafe.py``): the law's answer, said."""
+        if text := self.controller.lower_k_bound():
+            self.say(f"{when(t_s)} limit cycle: the adaptive gain's bound halved, the adaptation starts again: "
+                     + text)
 
     def _make_estimator(self):
         if self.estimator_mode == EstimatorMode.IMU:

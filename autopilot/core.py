@@ -87,6 +87,7 @@ class Autopilot:
         self.gps_ok = True  # whether the estimate is aided by GPS (reported on a change)
         self.gps_fix: tuple | None = None  # the last HIL_GPS: (lat_deg, lon_deg, alt_m, vel_ned), for the links
         self.last_v = self.last_cmd = (0.0, 0.0, 0.0)
+        self.law_cmd: tuple | None = None  # the law's rotor commands of the last step (None: no law flew it)
         self.cmd_limited = 0  # steps whose rotor commands were limited to CMD_LIMIT_RAD_S
         self.dt_bounded = 0  # steps whose time step was bounded to DT_BOUNDS x the nominal period
         self.bumpless_switch: bool | None = None  # whether the last switch of law was bumpless
@@ -114,8 +115,7 @@ class Autopilot:
         self.notices.append(text)
 
     def state(self) -> tuple[bool, tuple, int, str]:
-        """``(armed, tripped monitors, phase, battery level)`` as they are now: cheap, for links that watch for
-        changes."""
+        """``(armed, tripped monitors, phase, battery level)`` now: cheap, for links that watch for changes."""
         return self.commander.armed, tuple(self.failsafe.names()), self.commander.phase, self.battery.level
 
     def status(self) -> CoreStatus:
@@ -221,7 +221,7 @@ class Autopilot:
 
     def _on_armed(self) -> None:
         self.laws.start_from = None
-        self.laws.controller.reset()
+        self.laws.reset_law()
         self.flight.on_armed(held=self.commander.phase == ch.PHASE_HOLD)
 
     def _nav_command(self, kind: str, a: dict) -> object:
@@ -232,7 +232,7 @@ class Autopilot:
         if refusal:
             raise CommandError(refusal, CommandError.STATE)
         if kind == "takeoff":
-            self.laws.controller.reset()
+            self.laws.reset_law()
         return self.flight.mode.value
 
     # --- inputs ------------------------------------------------------------------------------------------
@@ -245,7 +245,7 @@ class Autopilot:
             self.flight.resting = False  # (flight: until the land detector and the rotors say so)
         if phase == ch.PHASE_FLIGHT:
             self.release_usec = None  # set by the first flight sample
-            self.laws.controller.reset()
+            self.laws.reset_law()
 
     def on_gps(self, t_s: float, lat_deg: float, lon_deg: float, alt_m: float, vel_ned) -> None:
         self.gps_count += 1
@@ -313,8 +313,9 @@ class Autopilot:
                 dt, b, ref_roll, ref_pitch, self.ref_height_m, yaw, z_up, vel,
                 commander.armed and commander.phase == ch.PHASE_FLIGHT, e.gps_ok)
         if commander.phase == ch.PHASE_FLIGHT:
-            truth = laws.estimator_mode == EstimatorMode.TRUTH
-            for msg in self.failsafe.monitor(t_s, roll, pitch, b.failsafe, None if truth else est.innovation_check):
+            innovation = None if laws.estimator_mode == EstimatorMode.TRUTH else est.innovation_check
+            for msg in self.failsafe.monitor(t_s, roll, pitch, b.failsafe, innovation, dt, self.law_cmd,
+                                             laws.limit_cycle):
                 self.say(msg)
             if self.failsafe.any and b.failsafe.action == "land" and commander.armed:
                 self.flight.failsafe_land(height_hold=b.height_hold is not None, height_now=z_up,
@@ -326,7 +327,7 @@ class Autopilot:
                         *laws.start_from, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch, dt=dt)
                     laws.start_from = None
                 v_roll, v_pitch = controller.update(dt, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch)
-                cmd = laws.mixer.mix(v_roll, v_pitch, v_z)
+                cmd = self.law_cmd = laws.mixer.mix(v_roll, v_pitch, v_z)
             except ValueError as err:  # a non-finite estimate: the law refuses it and keeps its state
                 if msg := self.failsafe.set("estimator", True, t_s, str(err)[:120]):
                     self.say(msg)
@@ -342,7 +343,7 @@ class Autopilot:
                 cmd = tuple(c * nav.thrust_scale for c in cmd)
         else:  # disarmed, or idle on the ground (the laws wait for a takeoff)
             v_roll = v_pitch = v_z = 0.0
-            cmd = (0.0, 0.0, 0.0)
+            cmd, self.law_cmd = (0.0, 0.0, 0.0), None
         self.last_v = (v_roll, v_pitch, v_z)
         self.last_cmd = cmd
         if commander.phase == ch.PHASE_FLIGHT and (rest := self.flight.track_rest(cmd)) is not None:
@@ -385,9 +386,8 @@ class Autopilot:
     # --- what the loop sends ---------------------------------------------------------------------------
     def run_time_s(self) -> float:
         """Time of the last sample since release (negative before it)."""
-        if self.release_usec is None or self.last_sensor_usec is None:
-            return -1.0
-        return (self.last_sensor_usec - self.release_usec) * 1e-6
+        rel, last = self.release_usec, self.last_sensor_usec
+        return -1.0 if rel is None or last is None else (last - rel) * 1e-6
 
     def failsafe_controls(self) -> list[float]:
         """What to send unsolicited while sensor data is missing (real time)."""

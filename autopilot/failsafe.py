@@ -1,4 +1,5 @@
-"""Failsafe monitors: sensor timeout, attitude limit, estimator self-disagreement; each reported and recovering."""
+"""Failsafe monitors: sensor timeout, attitude limit, estimator self-disagreement, a law in a limit cycle
+(saturated rotor commands); each reported and recovering."""
 
 from __future__ import annotations
 
@@ -13,6 +14,8 @@ ACTIONS = {0: "zero", 1: "trim", 2: "hold", 3: "land"}
 #: The attitude and estimator monitors clear after their condition has been clear this long (s, run time);
 #: the sensor timeout clears with the first new IMU sample.
 CLEAR_AFTER_S = 1.0
+#: The saturation monitor trips when the running share of saturated steps exceeds this.
+SATURATED_SHARE = 0.5
 NOTHING: tuple = ()  # what the monitors say on a step where nothing changed (no list made at 1 kHz)
 
 
@@ -26,15 +29,20 @@ class FailsafeSettings(NamedTuple):
     estimator: bool
     estimator_max: float
     descent_scale: float = 0.95  # rotor speeds over trim of a blind descent: sqrt(FS_DESC_THR)
+    saturation: bool = False  # FS_SAT_EN
+    saturation_time_s: float = 0.3  # FS_SAT_TIME: time constant of the running share of saturated steps
+    omega_max_rad_s: float = 10.0  # VEH_OMEGA_MAX: a law's rotor command at or beyond it (or at 0) is saturated
 
 
 @dataclass
 class Failsafe:
     """Which monitors are tripped; ``action`` is the configured response while any is."""
 
-    active: dict = field(default_factory=lambda: {"sensor_timeout": False, "attitude": False, "estimator": False})
+    active: dict = field(default_factory=lambda: {"sensor_timeout": False, "attitude": False, "estimator": False,
+                                                  "saturation": False})
     events: list = field(default_factory=list)  # (t_s, name, entered?) for the log and telemetry
     trips: int = 0
+    saturated_share: float = 0.0  # running share of the steps whose law's rotor commands were saturated
 
     _ok_since: dict = field(default_factory=dict)  # monitor -> run time its condition was last seen clear
 
@@ -76,12 +84,40 @@ class Failsafe:
     def check_sensors(self, tripped: bool, t_s: float, waited_s: float) -> str | None:
         return self.set("sensor_timeout", tripped, t_s, lambda: f"no new IMU data for {waited_s:.3f} s")
 
-    def monitor(self, t_s: float, roll: float, pitch: float, fs: FailsafeSettings, innovation):
+    def check_saturation(self, t_s: float, dt: float, law_cmd: tuple | None, fs: FailsafeSettings,
+                         on_limit_cycle=None) -> str | None:
+        """A law in a limit cycle: its rotor commands (``law_cmd``, the last step's before any failsafe
+        output; None when no law flew it) saturated, a rotor at or below 0 or one at or beyond
+        ``omega_max_rad_s`` while another is not, in more than SATURATED_SHARE of a running share with time
+        constant ``saturation_time_s`` (all rotors at full speed, a vehicle recovering from a fall, is not
+        a limit cycle). An adaptive law whose gain has run to
+        a bound set for less delay than the loop has (a command delay, a host that holds the loop up)
+        chatters between the rotors' limits so, and its mean thrust climbs. Each time the share passes the
+        mark, ``on_limit_cycle(t_s)`` is called (the core lowers the gain's bound) and the share starts
+        again from 0; the monitor clears CLEAR_AFTER_S after the last such trip."""
+        w = fs.omega_max_rad_s
+        lo, hi = (min(law_cmd), max(law_cmd)) if law_cmd is not None else (1.0, 0.0)
+        sat = lo <= 0.0 or (hi >= w and lo < w)
+        share = self.saturated_share + ((1.0 if sat else 0.0) - self.saturated_share) * min(
+            1.0, dt / fs.saturation_time_s)
+        tripped = share > SATURATED_SHARE
+        self.saturated_share = 0.0 if tripped else share
+        msg = self.set("saturation", tripped, t_s,
+                       lambda: f"rotor commands saturated in {share:.0%} of the last {fs.saturation_time_s:g} s",
+                       CLEAR_AFTER_S)
+        if tripped and on_limit_cycle is not None:
+            on_limit_cycle(t_s)
+        return msg
+
+    def monitor(self, t_s: float, roll: float, pitch: float, fs: FailsafeSettings, innovation,
+                dt: float = 0.0, law_cmd: tuple | None = None, on_limit_cycle=None):
         """The in-flight monitors the settings turn on (``innovation``: a callable giving the estimator's
-        largest normalised innovation, or None for an estimator without one); the messages of changes."""
+        largest normalised innovation, or None for an estimator without one; ``law_cmd`` and
+        ``on_limit_cycle``: :meth:`check_saturation`'s); the messages of changes."""
         a = self.check_attitude(t_s, roll, pitch, fs.attitude_max_rad) if fs.attitude else None
         e = self.check_estimator(t_s, innovation(), fs.estimator_max) if fs.estimator and innovation else None
-        return NOTHING if a is None and e is None else [m for m in (a, e) if m]
+        s = self.check_saturation(t_s, dt, law_cmd, fs, on_limit_cycle) if fs.saturation else None
+        return NOTHING if a is None and e is None and s is None else [m for m in (a, e, s) if m]
 
     def output(self, fs: FailsafeSettings, cmd: tuple, trim: tuple, last: tuple) -> tuple:
         """The rotor commands while a monitor is tripped (``cmd``: the law's): zero thrust, trim thrust, the

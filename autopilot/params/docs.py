@@ -44,8 +44,8 @@ that writes both with different values is refused, naming both.
 
 Each monitor trips within its documented time, says why in the log, the zenoh status and telemetry
 (`failsafe`) and the MAVLink STATUSTEXT, and says so again when it recovers: the attitude and estimator
-monitors once their condition has been clear for 1 s (no chatter at the edge of a limit), the sensor timeout
-with the first new IMU sample. What the vehicle does while one
+monitors once their condition has been clear for 1 s (no chatter at the edge of a limit), the limit-cycle
+monitor 1 s after its last trip, the sensor timeout with the first new IMU sample. What the vehicle does while one
 is tripped is `FS_ACTION`; the default, 3 (land), is what a vehicle in flight should do:
 
 - **sensor timeout** (`sensor_timeout`): no new IMU data (a HIL_SENSOR without the IMU's bits in
@@ -57,6 +57,16 @@ is tripped is `FS_ACTION`; the default, 3 (land), is what a vehicle in flight sh
   descent: the rotors at `FS_DESC_THR` of hover thrust until ground contact, then cut as in a landing.
 - **estimator** (`estimator`, `FS_EST_EN`): the EKF's largest normalised innovation beyond `FS_EST_MAX` at
   an update, or a non-finite estimate: as the attitude limit.
+- **limit cycle** (`saturation`, `FS_SAT_EN`; on in the interactive scenarios `hover` and `ground-start`,
+  off for the paper's runs and the campaigns, which map the law itself): the law's rotor commands saturated
+  (a rotor at or below 0, or one at or beyond `VEH_OMEGA_MAX` while another is not) in more than half of a
+  running share with time constant `FS_SAT_TIME` (0.3 s); all rotors at full speed, a vehicle recovering
+  from a fall, is not a limit cycle. The adaptive gain's bound is set for a loop delay (none in lockstep,
+  two samples in real time); a loop slower than that (a command delay, a host that holds the autopilot up)
+  at the bound chatters between the rotors' limits with the tilt small, and its mean thrust climbs: a
+  vehicle rose 140 m in 8 s so before this monitor. Each trip halves the bound of both SAC axes and starts
+  the adaptation again, until the next arming (160 -> 80 -> 40 ended a limit cycle at 12 ms of delay within
+  1.5 s), and the vehicle lands as for the attitude limit.
 
 A landing a failsafe started goes on after the monitor recovers (the operator takes over with
 `vtav gcs takeoff` once landed, or `vtav gcs setpoint --height-m` in the air); on the ground the vehicle

@@ -181,6 +181,14 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("FS_EST_MAX", "float", 8.0, 1.0, 1000.0, "sigma",
              "Estimator self-disagreement limit: the largest normalised innovation (standard deviations) "
              "before the failsafe; about 1-3 when healthy"),
+    ParamDef("FS_SAT_EN", "int", 0, 0, 1, "",
+             "1 = trigger the failsafe when the law's rotor commands have been saturated (a rotor at or below "
+             "0, or one at or beyond VEH_OMEGA_MAX while another is not) in most of the last FS_SAT_TIME: a law "
+             "in a limit cycle. Each trip also halves the "
+             "adaptive gain's bound of both axes and starts the adaptation again, until the next arming. On in "
+             "the interactive scenarios; off for the paper's runs and campaigns, which map the law itself"),
+    ParamDef("FS_SAT_TIME", "float", 0.3, 0.05, 60.0, "s",
+             "Time constant of the saturation monitor's running share of saturated steps"),
     # --- telemetry ---
     ParamDef("TEL_RATE_HZ", "float", 50.0, 1.0, 1000.0, "Hz",
              "Rate of the attitude/state telemetry stream"),

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import re
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -178,3 +179,37 @@ def test_commands_lost_near_the_ground_a_hard_touchdown_is_followed_by_the_estim
     assert len(after) > 1000
     assert (after["height_m"] - after["z_m"]).abs().max() < 1.0  # the estimate stopped with the vehicle ...
     assert abs(flying["z_m"].iloc[-1] - flying[flying["t_s"] < 5.0]["z_m"].iloc[-1]) < 0.2  # ... back up
+
+
+def _delayed_hover(d: Path, monitor: int) -> Path:
+    """The hover with 12 ms of command delay and the adaptive gain bounded at 160 (the real-time bound, set
+    for two samples of delay): a loop slower than its bound was set for."""
+    text = LOW_HOVER.read_text().replace("duration_s = { sac = 0.0, pid = 0.0 }",
+                                         "duration_s = { sac = 8.0, pid = 8.0 }")
+    text = text.replace("[simulator.initial]", "[simulator.actuators]\ndelay_steps = 12\n\n[simulator.initial]")
+    text = text.replace("FS_SAT_EN = 1", f"FS_SAT_EN = {monitor}\nSAC_K_MAX = 160")
+    path = d / f"delayed-hover-{monitor}.toml"
+    path.write_text(text)
+    return path
+
+
+def test_a_law_in_a_limit_cycle_lowers_its_gain_bound_and_lands_instead_of_climbing_away():
+    """With the monitor off, the adaptive gain runs to its bound, the rotors chatter between their limits at
+    a small tilt and the vehicle climbs away (140 m in 8 s); with it on (the interactive scenarios' setting)
+    the bound halves until the chatter ends, and the vehicle lands from about its height."""
+    d = Path(tempfile.mkdtemp(prefix="vtav-limit-cycle-"))
+    with ThreadPoolExecutor(2) as pool:
+        (off_log, _), (on_log, on_res) = pool.map(lambda m: _run(str(_delayed_hover(d, m)), d / f"fs{m}"), (0, 1))
+    off = read_log(d / "fs0" / "simulator")
+    assert off["z_m"].iloc[-1] > 50.0 and "limit cycle" not in off_log  # the failure the monitor is for
+    on = read_log(d / "fs1" / "simulator")
+    on = on[on["phase"] == 2]
+    halvings = re.findall(r"limit cycle: the adaptive gain's bound halved.*"
+                          r"pitch K [\d.]+ \(bound ([\d.]+) -> ([\d.]+)\)", on_log)
+    assert halvings and halvings[0] == ("160", "80"), on_log[-3000:]
+    assert "failsafe saturation entered" in on_log and "landing from" in on_log
+    assert on["z_m"].max() < 15.0 and on["z_m"].iloc[-1] < on["z_m"].max() - 3.0  # held near, then coming down
+    late = on[on["t_s"] > 3.0]
+    assert late["saturated"].mean() < 0.05  # the chatter has ended
+    ap = read_log(d / "fs1" / "autopilot")
+    assert (ap[ap["t_s"] > 1.0]["flight_mode"] == LAND).all() and on_res["failsafe_trips"] >= 1
