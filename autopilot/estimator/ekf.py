@@ -126,7 +126,9 @@ class AttitudeEkf:
     mag_declination_rad : float
         Heading of the horizontal field when ``mag_ref_ned`` is None, rad.
     baro_std : float
-        Baro altitude 1-sigma, m (fused at a tenth of the covariance rate; offset = the first mean).
+        Baro altitude 1-sigma, m (fused at a tenth of the covariance rate; its offset is the first mean
+        after the position was last set from a GPS fix, so that the barometer and the GPS agree on the
+        height they start from).
     innovation_gate : float
         A GPS velocity / position, magnetometer or baro update whose largest normalised innovation exceeds
         this (sigmas) is rejected.
@@ -497,6 +499,7 @@ class AttitudeEkf:
         if not self._gps_init:
             self._gps_init = True
             self._reset_block(7, z_p, self._gps_pos_var)
+            self._rebase_baro()  # against the height the fix gives
             if z_v is not None and not self._held:
                 self._reset_block(4, z_v, self._gps_vel_var)
             self._gps_vel_ok_t = self._gps_pos_ok_t = self._t
@@ -512,6 +515,7 @@ class AttitudeEkf:
         elif self._t - self._gps_pos_ok_t > self._gps_reset_s:
             self._reset_block(7, z_p + (np.array(self._s[7:10]) - p_then), self._gps_pos_var)
             self._gps_pos_ok_t = self._t
+            self._rebase_baro()
         ok_v = False
         if z_v is not None:
             nu_v = z_v - v_then
@@ -734,6 +738,12 @@ class AttitudeEkf:
             self._s[0:4] = [c * qw - sn * qz, c * qx - sn * qy, c * qy + sn * qx, c * qz + sn * qw]
         else:
             self._e[2] += d_yaw
+
+    def _rebase_baro(self) -> None:
+        """The position was set from a GPS fix: the baro offset is taken again, from samples after it only
+        (a mean over samples from before would carry the old height into the offset)."""
+        self._baro_offset = None
+        self._baro_acc[:] = [0.0, 0]
 
     def _fuse_baro(self, alt_plus_pd_m: float) -> None:
         """Baro height: mean of (baro altitude + p_down) over the samples, against the offset (first mean).

@@ -257,3 +257,20 @@ def test_heading_from_a_late_magnetometer():
     est = ekf.estimate()
     assert ekf.aligned
     assert abs(est.yaw - START[2]) < 0.03, f"yaw error {est.yaw - START[2]:.4f} rad"
+
+
+@pytest.mark.parametrize("height_m", [1.2, 3.0, 20.0])
+def test_the_barometer_starts_from_the_height_the_first_fix_gives(height_m):
+    """Held at a height, with the barometer's samples arriving before the first GPS fix: the baro offset is
+    taken against the height that fix gives, not against the zero before it. (It was taken from a mean of
+    samples mostly from before the fix: a vehicle held at 1.2 m read 0.64 m, half-way between the two.)"""
+    ekf = AttitudeEkf()
+    ekf.set_held(True)
+    baro = 400.0 + height_m
+    for k in range(4000):
+        t = k / RATE_HZ
+        ekf.update_imu(t, (0.0, 0.0, 0.0), (0.0, 0.0, -9.80665), (0.2, 0.0, 0.4), baro)
+        if k % 100 == 99:
+            ekf.update_gps(t, (0.0, 0.0, -height_m), (0.0, 0.0, 0.0))
+    assert -ekf.estimate().pos_ned[2] == pytest.approx(height_m, abs=0.02)
+    assert ekf.innovation_ratios()["baro"] < 1.0
