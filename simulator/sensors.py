@@ -46,6 +46,10 @@ class SensorConfig:
     home_alt_amsl_m: float = DEFAULT_HOME[2]
 
 
+NO_CONTACT = np.zeros(3)  # off the ground: no force but the flight's (read only)
+NO_CONTACT.flags.writeable = False
+
+
 @njit
 def isa(h_m):
     """International standard atmosphere (troposphere law, valid kilometres below sea level too): Pa, K."""
@@ -54,8 +58,11 @@ def isa(h_m):
 
 
 @njit
-def imu_kernel(x, u, p, held, mag_w, noise, sig, bias, dt, home_alt, out):
+def imu_kernel(x, u, p, held, contact, mag_w, noise, sig, bias, dt, home_alt, out):
     """One sample of accel, gyro, mag (paper's body frame), pressure (hPa), pressure altitude (m), temperature.
+
+    ``contact``: the ground's acceleration over the last step (paper's world frame), felt on top of the
+    forces of flight (zero off the ground).
 
     ``sig``: white sigmas (accel, gyro, mag, baro), walk sigmas (gyro, accel), decays (gyro, accel);
     ``bias``: gyro (0:3) and accel (3:6) biases, advanced in place.
@@ -69,6 +76,8 @@ def imu_kernel(x, u, p, held, mag_w, noise, sig, bias, dt, home_alt, out):
             f[i] = r[2, i] * p[P_G]
     else:
         specific_force_body(x, u, p, f)
+        for i in range(3):  # R^T contact
+            f[i] += r[0, i] * contact[0] + r[1, i] * contact[1] + r[2, i] * contact[2]
     for i in range(3):
         bias[i] = bias[i] * sig[6] + sig[4] * noise[6 + i]
         bias[3 + i] = bias[3 + i] * sig[7] + sig[5] * noise[9 + i]
@@ -118,14 +127,16 @@ class SensorSuite:
         self._block = self.rng.standard_normal((self.BLOCK, N_NOISE))
         self._i = 0
 
-    def imu(self, x, u, p, held: bool) -> np.ndarray:
-        """accel (m/s^2), gyro (rad/s), mag (gauss) in the paper's body frame; pressure hPa, altitude m, degC."""
+    def imu(self, x, u, p, held: bool, contact=NO_CONTACT) -> np.ndarray:
+        """accel (m/s^2), gyro (rad/s), mag (gauss) in the paper's body frame; pressure hPa, altitude m, degC.
+        ``held``: the support force alone; else the forces of flight and the ground's ``contact``
+        acceleration (paper's world frame, m/s^2)."""
         if self._i == self.BLOCK:
             self._block = self.rng.standard_normal((self.BLOCK, N_NOISE))
             self._i = 0
         noise = self._block[self._i]
         self._i += 1
-        imu_kernel(x, u, p, held, self.mag_world, noise, self.sig, self.bias, self.dt,
+        imu_kernel(x, u, p, held, contact, self.mag_world, noise, self.sig, self.bias, self.dt,
                    self.cfg.home_alt_amsl_m, self.out)
         return self.out
 

@@ -27,8 +27,8 @@ from simulator.config import LOG_COLUMNS
 from simulator.events import Event, Timeline
 from simulator.fault_effects import FaultEffects
 from simulator.integrate import advance
-from simulator.sensors import SensorSuite, isa, truth_euler_paper
-from simulator.vehicle import EULER, P_LAG, POS, QUAT, RATES, ROTOR, VEL, initial_state, rotation_columns, rotor_speeds
+from simulator.sensors import NO_CONTACT, SensorSuite, isa, truth_euler_paper
+from simulator.vehicle import EULER, P_LAG, POS, QUAT, RATES, ROTOR, VEL, initial_state, rotor_speeds
 
 
 class StopRun(Exception):
@@ -99,7 +99,7 @@ class World:
         self.u[0:3] = cfg.initial.rotor_rad_s
         # [simulator.actuators] delay_steps: the commands not yet applied, oldest first (the initial one before)
         self._delayed = deque([tuple(self.u[0:5])] * cfg.delay_steps) if cfg.delay_steps else None
-        self._r = np.empty((3, 3))  # the attitude's rotation, for the ground's force in the body frame
+        self.contact_acc = np.zeros(3)  # the ground's acceleration over the last step (paper's world frame)
         self._warm_up()
         self.phase = ch.PHASE_WAITING
         self.phase_epoch = 0  # counts the starts of a phase (a new session's hold too): each is announced
@@ -109,7 +109,6 @@ class World:
 
     # --- the vehicle -----------------------------------------------------------------------------------
     resting = False  # on the ground, the support force holding the vehicle up (set by each step)
-    contact_acc = (0.0, 0.0, 0.0)  # the ground's acceleration over the last step (paper's world frame, m/s^2)
 
     def _reset_vehicle(self, full: bool) -> None:
         i = self.cfg.initial
@@ -123,7 +122,6 @@ class World:
         advance(0.0, self.x.copy(), self.u.copy(), self.p, self.dt, self.cfg.substeps)
         rotor_speeds(self.x, self.u, self.p, self._omega)  # the battery's, called on its own
         SensorSuite(self.cfg.sensors, self.cfg.sensor_rate_hz, 0).imu(self.x, self.u, self.p, False)
-        rotation_columns(self.x, self.p, self._r)  # the ground's force on the accelerometer
 
     def run_time_s(self) -> float:
         return self.flight_k * self.dt
@@ -141,16 +139,9 @@ class World:
         """The sensors at step k (one draw of the noise: call once per step, resends reuse what it gave)."""
         x, p, k = self.x, self.p, self.k
         held = self.phase == ch.PHASE_HOLD
-        # held: the IMU feels the support force, not the thrust alone
-        s = self.sensors.imu(x, self.u, p, held).tolist()
-        if self.resting and not held:
-            # on the ground: the forces in flight plus the ground's, the velocity it took out over the last
-            # step (at rest that is the support force; at a touchdown, the impact the accelerometer feels)
-            r, (ax, ay, az) = self._r, self.contact_acc
-            rotation_columns(x, p, r)
-            s[0] += r[0, 0] * ax + r[1, 0] * ay + r[2, 0] * az
-            s[1] += r[0, 1] * ax + r[1, 1] * ay + r[2, 1] * az
-            s[2] += r[0, 2] * ax + r[1, 2] * ay + r[2, 2] * az
+        # held: the IMU feels the support force, not the thrust alone; resting on the ground, the forces of
+        # flight and the ground's (at rest that is the support force; at a touchdown, the impact)
+        s = self.sensors.imu(x, self.u, p, held, self.contact_acc if self.resting else NO_CONTACT).tolist()
         acc = vec_paper_to_ned(s[0], s[1], s[2])  # body FLU -> FRD
         gyro = vec_paper_to_ned(s[3], s[4], s[5])
         mag = vec_paper_to_ned(s[6], s[7], s[8])
@@ -239,11 +230,10 @@ class World:
             # took out of the velocity over the step is its force, for the accelerometer (readings)
             x[POS + 2] = 0.0
             if x[VEL + 2] < 0.0:
-                k = 1.0 / self.dt
-                self.contact_acc = (-x[VEL] * k, -x[VEL + 1] * k, -x[VEL + 2] * k)
+                np.multiply(x[VEL:VEL + 3], -1.0 / self.dt, out=self.contact_acc)
                 x[VEL:VEL + 3] = 0.0
             else:
-                self.contact_acc = (0.0, 0.0, 0.0)
+                self.contact_acc[:] = 0.0
             x[RATES:RATES + 3] = 0.0
         self.x = x
         self.flight_k += 1
