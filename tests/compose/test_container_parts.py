@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -50,14 +51,23 @@ def test_writer_and_checker_command(tmp_path):
         cmd = [sys.executable, "-m", "autopilot.health", str(path), "--max-age", "3", "--window", "0.1"]
         p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=30)
         assert p.returncode == 1 and "no sensor data" in p.stdout
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:  # a loop that steps
-            loop.stats.cycles += 100
-            loop._last_sensor_wall = time.monotonic()
-            time.sleep(0.05)
-            if len(json.loads(path.read_text())["history"]) >= 5:
-                break
-        p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=30)
+        stop = threading.Event()
+
+        def steps() -> None:  # a loop that steps, also while the checker starts (a second on a busy host)
+            while not stop.wait(0.05):
+                loop.stats.cycles += 100
+                loop._last_sensor_wall = time.monotonic()
+
+        stepper = threading.Thread(target=steps, daemon=True)
+        stepper.start()
+        try:
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline and len(json.loads(path.read_text())["history"]) < 5:
+                time.sleep(0.05)
+            p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=30)
+        finally:
+            stop.set()
+            stepper.join(5)
         assert p.returncode == 0, p.stdout
         assert not list(path.parent.glob(".*.tmp"))  # written by rename, no debris
     finally:
