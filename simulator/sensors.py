@@ -46,8 +46,10 @@ class SensorConfig:
     home_alt_amsl_m: float = DEFAULT_HOME[2]
 
 
-NO_CONTACT = np.zeros(3)  # off the ground: no force but the flight's (read only)
-NO_CONTACT.flags.writeable = False
+#: Off the ground: no force but the flight's. Not to be written; left writable so that numba compiles one
+#: kernel for it and the world's contact array alike (a read-only array is a type of its own: a compile in
+#: flight at the first touchdown).
+NO_CONTACT = np.zeros(3)
 
 
 @njit
