@@ -208,7 +208,8 @@ def summary(core: Autopilot) -> dict:
     return {"controller": st.controller, "estimator": st.estimator, "k_limit": st.k_limit,
             "trim_rad_s": list(st.trim_rad_s), "failsafe_trips": st.failsafe_trips,
             "commands": [list(c) for c in core.command_log], "commands_refused": st.commands_refused,
-            "dt_bounded_steps": st.dt_bounded, "cmd_limited_steps": st.cmd_limited, "param_notices": list(st.notices)}
+            "dt_bounded_steps": st.dt_bounded, "cmd_limited_steps": st.cmd_limited, "param_notices": list(st.notices),
+            "gain_bound": st.gain_bound}
 
 
 def _k_bound_text(core: Autopilot) -> str:

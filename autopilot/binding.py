@@ -16,7 +16,6 @@ cached (it takes milliseconds), so a binding whose gains were seen before costs 
 
 from __future__ import annotations
 
-import collections
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -30,8 +29,8 @@ from autopilot.control.stability import sac_gain_limit
 from autopilot.estimator import make_estimator
 from autopilot.failsafe import ACTIONS, FailsafeSettings
 from autopilot.flight import FlightSettings
+from autopilot.gain_bound import delay_limits
 from autopilot.land_detector import LandDetectorSettings, check_settings
-from autopilot.record import when
 from protocols.kinds import ControllerKind, EstimatorMode, Kinematics
 
 # What each derived quantity is computed from (named in refusals).
@@ -86,6 +85,8 @@ class Binding:
         ``COM_AUTO_ARM``.
     telemetry_hz, status_hz : float
         ``TEL_RATE_HZ``, ``TEL_STATUS_HZ``.
+    delay_limits : tuple of (delay, bound)
+        Real time, SAC bound: the bound of ``K`` at longer measured delays (``autopilot/gain_bound.py``).
     """
 
     values: Mapping[str, float | int]
@@ -106,6 +107,7 @@ class Binding:
     auto_arm: bool
     telemetry_hz: float
     status_hz: float
+    delay_limits: tuple[tuple[int, float], ...] = ()
 
     @property
     def trim_rad_s(self) -> tuple[float, float, float]:
@@ -113,7 +115,7 @@ class Binding:
 
     @property
     def k_max(self) -> float | None:
-        """The bound of ``K`` in force, or None when the SAC cannot be bound."""
+        """The binding's bound of ``K`` (lowered in flight by ``gain_bound.py``); None: the SAC cannot bind."""
         return None if self.sac is None else self.sac["k_max"]
 
     def gains(self, kind: str) -> dict:
@@ -205,6 +207,10 @@ def bind(values: Mapping[str, float | int], *, rate_hz: float, delay_samples: in
     except ValueError as e:
         raise BindError("the PID law", ("PID_KP", "PID_KI", "PID_KD"), str(e), "finite gains >= 0") from None
     sac, sac_error, k_limit = _bind_sac(v, rate_hz, delay_samples, loop_gain)
+    try:
+        by_delay = delay_limits(v, rate_hz, delay_samples, loop_gain) if sac is not None else ()
+    except (ValueError, ArithmeticError) as e:
+        raise BindError("the bound of K at longer delays", _LIMIT_FEEDS, str(e), "SAC_K_DLY_EN = 0") from None
     if controller == ControllerKind.SAC and sac is None:
         raise BindError("the bound of the adaptive gain K", _LIMIT_FEEDS, str(sac_error),
                         "SAC gains with which some frozen K stabilises the sampled loop, an explicit "
@@ -248,7 +254,7 @@ def bind(values: Mapping[str, float | int], *, rate_hz: float, delay_samples: in
                    velocity_hold=VelocityHold(v["VEL_KP"], v["VEL_MAX_TILT"]) if v["VEL_HOLD_EN"] > 0.5 else None,
                    failsafe=fs, flight=flight, battery=battery, auto_arm=v["COM_AUTO_ARM"] > 0.5,
                    telemetry_hz=float(v["TEL_RATE_HZ"]),
-                   status_hz=float(v["TEL_STATUS_HZ"]))
+                   status_hz=float(v["TEL_STATUS_HZ"]), delay_limits=by_delay)
 
 
 def _bind_sac(v: Mapping, rate_hz: float, delay: int, loop_gain: float):
@@ -277,120 +283,3 @@ def _bind_sac(v: Mapping, rate_hz: float, delay: int, loop_gain: float):
     except ValueError as e:
         return None, f"the SAC law refuses its gains ({e})", k_limit
     return gains, None, k_limit
-
-
-class InForce:
-    """The binding in force and what is built from it: the attitude law, the mixer, the estimator.
-
-    Changes come only through :meth:`set_param` (a command, at a step boundary): bound first, then put
-    in force and stored together, or refused with :class:`BindError` and nothing changes. A change made on
-    the store by another path is bound at the next boundary or undone (:meth:`bind_foreign_change`).
-    Bindings made ahead on other threads (:meth:`propose`) are kept for the boundary, which then only
-    compares values.
-    """
-
-    def __init__(self, store, *, rate_hz: float, delay_samples: int, kinematics: str, say=print) -> None:
-        self.store, self.say = store, say
-        self.rate_hz, self.delay_samples, self.kinematics = rate_hz, delay_samples, kinematics
-        self.binding = bind(store.as_dict(), rate_hz=rate_hz, delay_samples=delay_samples, kinematics=kinematics)
-        b = self.binding
-        self.controller = b.make_controller(b.controller)
-        self.controller_kind = b.controller
-        self.mixer = b.mixer
-        self.estimator_mode = b.estimator
-        self.est = self._make_estimator()
-        self.start_from: tuple[float, float] | None = None  # a switch of law waiting for its first step
-        self._prepared: collections.deque[Binding] = collections.deque(maxlen=8)
-        self._own_change = False
-        self.foreign_change = False
-        store.subscribe(self._on_param)
-
-    def reset_law(self) -> None:
-        """The law back to its initial state, with the binding's bound of the adaptive gain (at arming, a
-        takeoff, release: a bound lowered by :meth:`limit_cycle` holds until then)."""
-        if self.binding.k_max is not None:
-            self.controller.restore_k_bound(self.binding.k_max)
-        self.controller.reset()
-
-    def limit_cycle(self, t_s: float) -> None:
-        """The saturation monitor saw the law in a limit cycle (``failsafe.py``): the law's answer, said."""
-        if text := self.controller.lower_k_bound():
-            self.say(f"{when(t_s)} limit cycle: the adaptive gain's bound halved, the adaptation starts again: "
-                     + text)
-
-    def _make_estimator(self):
-        if self.estimator_mode == EstimatorMode.IMU:
-            est = make_estimator("ekf", **self.binding.estimator_options)
-        else:
-            est = make_estimator("truth")
-        est.defer_covariance = True  # the loop calls after_reply() -> est.post_step()
-        return est
-
-    def propose(self, changes: dict) -> Binding:
-        """The binding with ``changes`` (checked values) over the values in force; :class:`BindError`."""
-        values = dict(self.binding.values)
-        values.update(changes)
-        for b in tuple(self._prepared):
-            if b.values == values:
-                return b
-        b = bind(values, rate_hz=self.rate_hz, delay_samples=self.delay_samples, kinematics=self.kinematics)
-        self._prepared.append(b)
-        return b
-
-    def set_param(self, name: str, value, *, armed: bool, last_v: tuple, held: bool) -> None:
-        """Bind ``name = value`` (checked) with the rest, put it in force and store it; BindError if not."""
-        if value == self.binding.values[name]:
-            return
-        b = self.propose({name: value})
-        self.adopt(b, armed=armed, last_v=last_v, held=held)
-        self._store({name: value})
-
-    def _store(self, changes: dict) -> None:
-        """Put bound values in the store (the observers hear of them in this thread)."""
-        self._own_change = True
-        try:
-            self.store.apply_overrides(changes, source="binding")
-        finally:
-            self._own_change = False
-
-    def adopt(self, b: Binding, *, armed: bool, last_v: tuple, held: bool) -> None:
-        """Put a checked binding in force: gains go to the running law (bumpless), a new law starts from
-        the old one's output, the mixer, trim and bound follow. Everything that can fail is built first."""
-        controller = None
-        if b.controller != self.controller_kind:
-            controller = b.make_controller(b.controller)
-        else:
-            new, old = b.gains(b.controller), self.binding.gains(b.controller)
-            changed = {k: x for k, x in new.items() if old.get(k) != x}
-            if changed:
-                self.controller.set_gains(**changed)  # checks both axes before either changes
-        restart_est = b.estimator != self.estimator_mode or b.estimator_options != self.binding.estimator_options
-        self.binding = b
-        self.mixer = b.mixer
-        if controller is not None:
-            self.controller = controller
-            self.controller_kind = b.controller
-            if armed:  # the new law starts from the old one's output, on the inputs of its first step
-                self.start_from = (last_v[0], last_v[1])
-        if restart_est:
-            self.estimator_mode = b.estimator
-            self.est = self._make_estimator()
-            self.est.set_held(held)
-            self.say(f"estimator restarted ({b.estimator})")
-
-    def _on_param(self, name: str, old, new) -> None:
-        if not self._own_change:  # the store was changed by another path than the commands
-            self.foreign_change = True
-
-    def bind_foreign_change(self, *, armed: bool, last_v: tuple, held: bool) -> None:
-        """A change made on the store directly: bind it, or put the store back to the values in force."""
-        self.foreign_change = False
-        values = self.store.as_dict()
-        try:
-            b = self.propose(values)
-            if armed and b.estimator_options != self.binding.estimator_options:
-                raise ValueError("the estimator's parameters can change only while disarmed")
-            self.adopt(b, armed=armed, last_v=last_v, held=held)
-        except ValueError as e:  # BindError too
-            self._store({name: v for name, v in self.binding.values.items() if values[name] != v})
-            self.say(f"a parameter change outside the command path was undone: {e}")

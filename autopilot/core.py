@@ -1,8 +1,8 @@
 """The autopilot's step: inputs in (a sensor sample, GPS, truth, battery, the simulator's phase), one record out.
 
 estimate -> outer loops (``control/holds.py``) -> attitude law -> mixer -> failsafe output -> controls. The
-rooms around it: the parameter binding (``binding.py``), the commands (``commands.py``), the commander
-(``commander.py``), the failsafe monitors (``failsafe.py``), the battery (``battery.py``). Consumers read
+rooms around it: the binding and laws in force (``binding.py``, ``laws.py``), the commands (``commands.py``),
+the commander (``commander.py``), the failsafe monitors (``failsafe.py``), the battery (``battery.py``). Consumers read
 :attr:`Autopilot.latest` (a :class:`~autopilot.record.StepRecord`) and :meth:`Autopilot.status`, never the
 core's attributes. No sockets, no clocks of its own.
 """
@@ -12,27 +12,25 @@ from __future__ import annotations
 import time
 
 from autopilot.battery import BatteryMonitor
-from autopilot.binding import BindError, Binding, InForce
+from autopilot.binding import BindError, Binding
 from autopilot.commander import Commander, failsafe_refusal, prearm_checks
 from autopilot.commands import CommandBus, CommandError, Pending, validate
 from autopilot.config import AutopilotConfig
 from autopilot.failsafe import Failsafe
 from autopilot.flight import Flight
 from autopilot.flightlog import fill_row
+from autopilot.laws import InForce
 from autopilot.params import ParamStore, check_value
 from autopilot.record import CoreStatus, Sample, StepRecord, make_record, when
 from protocols import channels as ch
 from protocols.frames import euler_ned_to_paper, vec_ned_to_paper
 from protocols.kinds import ControllerKind, EstimatorMode, FlightMode, Kinematics
 
-#: The time step given to the laws is bounded to these multiples of the nominal period (lost datagrams,
-#: a stalled sender); each bounded step is counted.
+#: The laws' time step is bounded to these multiples of the nominal period (lost datagrams, a stalled sender)
 DT_BOUNDS = (0.2, 5.0)
-#: Command delay the bound of K is computed for in real time (lockstep has none): one sample by design (the
-#: simulator holds the latest command) and one of margin for a reply late on a loaded host.
+#: Real-time delay of the binding's bound of K: 1 by design, 1 of margin (longer ones lower it: gain_bound.py)
 REALTIME_DELAY_SAMPLES = 2
-#: Rotor commands beyond this (rad/s), or not a number, are limited (and counted) before they go on the
-#: wire: a legal but silly gain may make a law diverge, never the reply (HIL_ACTUATOR_CONTROLS are float32)
+#: Rotor commands beyond this (rad/s), or NaN, are limited and counted: a law may diverge, never the reply
 CMD_LIMIT_RAD_S = 1e9
 #: What a change of the estimate's GPS aiding means (docs/estimator.md, "Without GPS")
 GPS_NOTICES = {False: "lost: dead reckoning, the velocity hold waits, height from the barometer",
@@ -134,7 +132,7 @@ class Autopilot:
             commands_refused=self.bus.refused, dt_bounded=self.dt_bounded, cmd_limited=self.cmd_limited,
             notices=tuple(self.notices), k_max=b.k_max, k_limit=b.k_limit, trim_rad_s=b.trim_rad_s,
             run_time_s=self.run_time_s(), landed_state=self.flight.landed_state, flight_mode=self.flight.mode,
-            home=self.flight.home, battery=self.battery.record)
+            home=self.flight.home, battery=self.battery.record, gain_bound=self.laws.bound.snapshot())
 
     # --- the parameter binding (binding.py) -----------------------------------------------------------
     def _set_param(self, name: str, value) -> float | int:
@@ -353,11 +351,12 @@ class Autopilot:
                      (v_roll, v_pitch, v_z), cmd, time.perf_counter() - t0)
         return controls
 
-    def after_reply(self, row=None) -> StepRecord:
-        """What the step does not need before its reply: the estimator's deferred covariance step, and the
-        step's record (kept as :attr:`latest`; with ``row``, the flight-log row is filled from it). Called
-        by the loop once the reply is sent."""
+    def after_reply(self, row=None, answered: bool = True) -> StepRecord:
+        """After the reply (or, ``answered`` False, none: real time, behind): the estimator's deferred covariance
+        step, the delay the answers show (``gain_bound.py``), the record (:attr:`latest`; ``row`` filled)."""
         self.laws.est.post_step()
+        if answered:
+            self.laws.answered(self._ctx[0], self._ctx[1])
         rec = self._record()
         self.latest = rec
         if row is not None:

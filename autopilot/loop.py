@@ -221,7 +221,7 @@ class ControlLoop:
         now = time.perf_counter()
         self.stats.tick(now, now - t0)
         self._last_sensor_wall = time.monotonic()
-        self.core.after_reply(self.log.row if self.log is not None else None)
+        self.core.after_reply(self.log.row if self.log is not None else None, self._answer)
         if self.log is not None:
             self.log.write()
         if self.on_step is not None:

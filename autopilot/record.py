@@ -115,7 +115,7 @@ class CoreStatus(NamedTuple):
     dt_bounded: int
     cmd_limited: int
     notices: tuple  # start-up warnings
-    k_max: float | None  # the bound of K in force (None: the SAC cannot be bound)
+    k_max: float | None  # the binding's bound of K (None: the SAC cannot be bound); in flight see gain_bound
     k_limit: float | None  # SAC_KMAX_MRG x the stability limit (None: cannot be computed)
     trim_rad_s: tuple
     run_time_s: float  # time of the last sample since release (-1 before it)
@@ -123,6 +123,7 @@ class CoreStatus(NamedTuple):
     flight_mode: str  # protocols.kinds.FlightMode
     home: tuple | None  # (lat_deg, lon_deg, alt_m) of the local frame's origin; None before the first fix
     battery: BatteryRecord  # the pack's last report and its level, now (the record's may be a step older)
+    gain_bound: dict  # the bound of K in force and the delay measured (``gain_bound.GainBound.snapshot``)
 
 
 def make_record(ctx: tuple, law_status: dict, truth: tuple | None, *, phase: int, armed: bool, failsafe: bool,

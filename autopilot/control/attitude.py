@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any, Protocol
 
 from autopilot.control.pid import PidAxis
@@ -121,25 +120,10 @@ class AttitudeController:
         self._roll.reset()
         self._pitch.reset()
 
-    def lower_k_bound(self) -> str | None:
-        """The answer to a limit cycle (``autopilot/failsafe.py``): the loop's real delay is longer than the
-        adaptive gain's bound was set for. Both SAC axes (the delay is the loop's, not an axis's) get half
-        their bound, never below 1, and start again from ``min(K0, bound)``, so the gains the loop chattered
-        at are not used again until :meth:`restore_k_bound`. Returns what changed; None for the PID, which
-        has no gain of its own to lower."""
-        if self.kind != ControllerKind.SAC:
-            return None
-        said = []
-        for name, axis in (("roll", self._roll), ("pitch", self._pitch)):
-            bound, k = axis.gains()["k_max"], axis.k
-            new = max(1.0, 0.5 * (bound if math.isfinite(bound) else k))
-            axis.set_gains(k_max=new)
-            axis.reset()
-            said.append(f"{name} K {k:.4g} (bound {bound:.4g} -> {new:.4g})")
-        return ", ".join(said)
-
-    def restore_k_bound(self, k_max: float) -> None:
-        """Both SAC axes bounded at ``k_max`` again (the binding's), after :meth:`lower_k_bound`."""
+    def set_k_bound(self, k_max: float) -> None:
+        """Both SAC axes bounded at ``k_max`` (``autopilot/gain_bound.py``: the binding's, a limit cycle's or
+        the loop's measured delay's): a ``K`` above it is clipped, nothing else of the state changes. Nothing
+        for the PID, which has no adaptive gain."""
         if self.kind == ControllerKind.SAC:
             for axis in (self._roll, self._pitch):
                 if axis.gains()["k_max"] != k_max:

@@ -26,6 +26,7 @@ _K_GRID_MIN = 1e-6
 _K_GRID_MAX = 1e9
 _K_GRID_STEP = 1.15
 _BISECT_REL_TOL = 1e-9
+_DELAY_REL_TOL = 1e-4  # the limits at measured delays: the largest stable K found to 0.01 %
 
 
 def sac_loop_matrices(
@@ -152,9 +153,54 @@ def sac_gain_limit(
     return sac_gain_range(rate_hz, delay_samples, loop_gain, kp, ki, kd, pfc_q, pfc_p)[1]
 
 
-def _bisect(pred, lo: float, hi: float) -> float:  # type: ignore[no-untyped-def]
-    """Largest x in [lo, hi] with pred(x) true, given pred(lo) true and pred(hi) false."""
-    while hi - lo > _BISECT_REL_TOL * hi:
+@functools.lru_cache(maxsize=64)
+def sac_delay_limits(
+    rate_hz: float,
+    delays: tuple[int, ...],
+    loop_gain: float,
+    kp: float,
+    ki: float,
+    kd: float,
+    pfc_q: float,
+    pfc_p: float,
+) -> tuple[float, ...]:
+    """The stability limit of frozen ``K`` (:func:`sac_gain_limit`) at each of ``delays`` (increasing), for
+    a loop whose delay is measured as it flies (``autopilot/gain_bound.py``).
+
+    The first is :func:`sac_gain_limit`'s. Each next one is searched below the one before (a longer delay is
+    given no larger ``K``, which is conservative where the true limit would be larger): a step down by the
+    grid factor until stable, then bisection. That takes tens of eigenvalue problems per delay instead of
+    the full grid's hundreds. 0.0 where no ``K`` below the previous limit is stable (and at every longer
+    delay after it). Cached.
+    """
+    ds = [int(d) for d in delays]
+    if not ds or any(b <= a for a, b in zip(ds, ds[1:], strict=False)):
+        raise ValueError(f"delays: {delays!r} is not accepted; accepted: increasing whole sample counts >= 0")
+    first = sac_gain_limit(rate_hz, ds[0], loop_gain, kp, ki, kd, pfc_q, pfc_p)
+    out = [first]
+    for d in ds[1:]:
+        hi = out[-1]
+        if hi <= 0.0:
+            out.append(0.0)
+            continue
+        a0, a1 = sac_loop_matrices(float(rate_hz), d, float(loop_gain), kp, ki, kd, pfc_q, pfc_p)
+
+        def stable(k: float, a0=a0, a1=a1) -> bool:
+            return spectral_radius(a0 + k * a1) < 1.0
+
+        if stable(hi):
+            out.append(hi)
+            continue
+        lo = hi / _K_GRID_STEP
+        while lo > _K_GRID_MIN and not stable(lo):
+            hi, lo = lo, lo / _K_GRID_STEP
+        out.append(_bisect(stable, lo, hi, _DELAY_REL_TOL) if lo > _K_GRID_MIN else 0.0)
+    return tuple(out)
+
+
+def _bisect(pred, lo: float, hi: float, tol: float = _BISECT_REL_TOL) -> float:  # type: ignore[no-untyped-def]
+    """Largest x in [lo, hi] with pred(x) true, given pred(lo) true and pred(hi) false (to ``tol`` of hi)."""
+    while hi - lo > tol * hi:
         mid = 0.5 * (lo + hi)
         if pred(mid):
             lo = mid

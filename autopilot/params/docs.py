@@ -64,9 +64,24 @@ is tripped is `FS_ACTION`; the default, 3 (land), is what a vehicle in flight sh
   from a fall, is not a limit cycle. The adaptive gain's bound is set for a loop delay (none in lockstep,
   two samples in real time); a loop slower than that (a command delay, a host that holds the autopilot up)
   at the bound chatters between the rotors' limits with the tilt small, and its mean thrust climbs: a
-  vehicle rose 140 m in 8 s so before this monitor. Each trip halves the bound of both SAC axes and starts
-  the adaptation again, until the next arming (160 -> 80 -> 40 ended a limit cycle at 12 ms of delay within
-  1.5 s), and the vehicle lands as for the attitude limit.
+  vehicle rose 140 m in 8 s so before this monitor. Each trip halves the bound of both SAC axes (K is
+  clipped to it, the rest of the law's state kept), until the next arming or takeoff (160 -> 80 -> 40
+  ended a limit cycle at 12 ms of delay within 1.5 s), and the vehicle lands as for the attitude limit.
+
+## The bound of K in flight
+
+The bound in force on both SAC axes is the lowest of three: the binding's (`SAC_K_MAX`, or
+`SAC_KMAX_MRG` times the discrete stability limit at the design delay), a limit cycle's (above), and, in real
+time with `SAC_K_DLY_EN` on, the one the loop's measured delay allows. A host that holds the autopilot up
+makes it answer only the newest of the samples waiting, and the simulator flies each answer until the next:
+a command held for h samples acts with a delay of up to 1 + h samples. The worst hold of the last 5 s of
+sensor time, rounded up to a delay of 2, 3, 4, 6, 8, 12, 16, 24, 32, 48 or 64 samples, gives the stability
+limit there, times `SAC_KMAX_MRG` (160 at 2 samples, 15 at 24, 3.6 at 64 with the defaults); K above it is
+clipped, and the bound comes back a window after the host stops. The first lowering to each new low is said
+in the log ("the host holds the loop up"), and `autopilot.json` keeps `gain_bound` (the bound at the end, the
+worst hold, how often the delay lowered the bound). On a machine whose hypervisor took 40 % of the CPU away,
+the hover climbed to K = 160 and rolled over with the bound fixed; with it following the delay, it stayed
+within 0.003 rad of level.
 
 A landing a failsafe started goes on after the monitor recovers (the operator takes over with
 `vtav gcs takeoff` once landed, or `vtav gcs setpoint --height-m` in the air); on the ground the vehicle

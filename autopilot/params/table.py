@@ -91,6 +91,9 @@ PARAMS: tuple[ParamDef, ...] = (
              "Fraction of the discrete stability limit of K used as the automatic bound"),
     ParamDef("SAC_DEADZONE", "float", 0.0, 0.0, 10.0, "",
              "No adaptation (gamma term) while |y_a| is below this; 0 = no dead zone"),
+    ParamDef("SAC_K_DLY_EN", "int", 1, 0, 1, "",
+             "1 = in real time the bound of K also follows the loop's measured delay (a host that holds the loop "
+             "up): SAC_KMAX_MRG x the stability limit at the worst delay of the last 5 s"),
     # --- comparison PID ---
     ParamDef("PID_KP", "float", 5.0, 0.0, 1000.0, "1/s^2",
              "Comparison PID proportional gain", "K_P"),

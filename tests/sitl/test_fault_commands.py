@@ -2,8 +2,10 @@
 reached through the real `vtav gcs fault` CLI (and `gcs.client.Client` where it reads better). The catalogue is
 listed; a fan's thrust loss is acknowledged, published on the simulator's event stream and ends by itself; an
 out-of-range value and an unknown fault are refused with what is accepted and change nothing; a GPS loss is
-said by the autopilot and its end too; a roll torque step leaves the adaptive controller upright; a pause is
-taken in real time; an observer cannot inject. The vehicle is still armed and upright at the end.
+said by the autopilot and its end too; a pause is taken in real time; an observer cannot inject. The vehicle
+is still armed and upright at the end. A roll torque step leaves the adaptive controller upright: on a stack
+of its own in paced lockstep (instance 36), since what it measures is the law's rejection at its rate, not
+how long this host holds a real-time loop up (that lowers the gain's bound: ``autopilot/gain_bound.py``).
 
 The stack is the secure one because it costs nothing more here (the same start, the operator's credential for
 every request) and the observer's refusal needs it."""
@@ -24,6 +26,7 @@ from tests.sitl import stack
 pytestmark = pytest.mark.sitl
 
 INSTANCE = 31  # vtav sitl's instance for this module (its own simulator port, 4560 + 31)
+LOCKSTEP_INSTANCE = 36  # the torque step's stack
 UPRIGHT_RAD = 0.3  # "upright": roll and pitch within this, far below the attitude failsafe's FS_ATT_MAX (1 rad)
 TORQUE_NM, TORQUE_S = 1.0, 3.0  # the roll step of the torque test (Ixx = 0.04 kg m2: 25 rad/s2), and how long
 TORQUE_BOUND_RAD = 0.1  # the adaptive controller keeps roll and pitch within this through the step
@@ -45,23 +48,35 @@ def _flying(s: stack.Sitl, timeout: float) -> dict:
     raise AssertionError(f"not armed and flying within {timeout:g} s: {last}\n{s.output()}")
 
 
-@pytest.fixture(scope="module")
-def sitl(tmp_path_factory):
-    s = stack.Sitl(tmp_path_factory.mktemp("fault-commands"), INSTANCE, secure=True)
+def _faults_served(s: stack.Sitl) -> stack.Sitl:
+    """``s`` once armed, flying and serving the simulator's faults."""
+    _flying(s, 60)
+    with s.client() as c:  # the simulator's session joins after the autopilot's listener is up
+        deadline = time.monotonic() + 20
+        while True:
+            try:
+                c.faults()
+                return s
+            except Exception:
+                assert time.monotonic() < deadline, f"the simulator's faults are not served\n{s.output()}"
+                time.sleep(0.25)
+
+
+def _serving(s: stack.Sitl):
     try:
-        _flying(s, 60)
-        with s.client() as c:  # the simulator's session joins after the autopilot's listener is up
-            deadline = time.monotonic() + 20
-            while True:
-                try:
-                    c.faults()
-                    break
-                except Exception:
-                    assert time.monotonic() < deadline, f"the simulator's faults are not served\n{s.output()}"
-                    time.sleep(0.25)
-        yield s
+        yield _faults_served(s)
     finally:
         s.stop()
+
+
+@pytest.fixture(scope="module")
+def paced(tmp_path_factory):
+    yield from _serving(stack.Sitl(tmp_path_factory.mktemp("fault-torque"), LOCKSTEP_INSTANCE, lockstep=True))
+
+
+@pytest.fixture(scope="module")
+def sitl(tmp_path_factory):
+    yield from _serving(stack.Sitl(tmp_path_factory.mktemp("fault-commands"), INSTANCE, secure=True))
 
 
 class Events:
@@ -95,6 +110,18 @@ def _attitude(s: stack.Sitl, seconds: float) -> list[tuple[float, float, float]]
     t0 = time.monotonic()
     with s.client() as c:
         return [(time.monotonic() - t0, t["roll_rad"], t["pitch_rad"]) for t in c.telemetry(duration=seconds)]
+
+
+def _attitude_until(s: stack.Sitl, t_end_s: float, timeout: float) -> list[tuple[float, float, float]]:
+    """(vehicle time, roll, pitch) of the telemetry samples until the vehicle's clock passes ``t_end_s`` (paced
+    lockstep: a busy host slows the vehicle's clock, so wall time does not say where the vehicle is)."""
+    out: list[tuple[float, float, float]] = []
+    with s.client() as c:
+        for t in c.telemetry(duration=timeout):
+            out.append((t["t_s"], t["roll_rad"], t["pitch_rad"]))
+            if t["t_s"] >= t_end_s:
+                break
+    return out
 
 
 def _worst(att) -> float:
@@ -171,13 +198,18 @@ def test_a_gps_loss_is_said_by_the_autopilot_and_its_end_too(sitl):
     assert sitl.status()["armed"] is True
 
 
-def test_a_roll_torque_step_leaves_the_adaptive_controller_upright(sitl):
+def test_a_roll_torque_step_leaves_the_adaptive_controller_upright(paced):
+    sitl = paced
     assert sitl.status()["controller"] == "sac"
     before = _attitude(sitl, 0.5)
     r = sitl.gcs("fault", "inject", "torque_disturbance", f"roll_nm={TORQUE_NM}", "--duration", str(TORQUE_S))
     assert r.returncode == 0, (r.stdout, r.stderr)
-    att = _attitude(sitl, TORQUE_S)  # through the step (it began before the CLI returned) and past its end
-    during = [roll for t, roll, _ in att if t < TORQUE_S - 1.0]  # surely within the step
+    m = re.search(r"injected at t=([\d.]+) s \(step \d+\), until t=([\d.]+) s", r.stdout)
+    assert m, r.stdout
+    start, until = float(m[1]), float(m[2])
+    att = _attitude_until(sitl, until + 1.0, 60)  # through the step (it began before the CLI returned), past its end
+    assert att and att[-1][0] >= until + 1.0, att[-3:]
+    during = [roll for t, roll, _ in att if start + 0.5 <= t < until - 0.5]  # surely within the step
     assert len(before) > 5 and len(during) > 10, (before, att)
     assert _worst(before + att) < TORQUE_BOUND_RAD, att
     mean = sum(during) / len(during) - sum(roll for _, roll, _ in before) / len(before)

@@ -196,7 +196,8 @@ def _delayed_hover(d: Path, monitor: int) -> Path:
 def test_a_law_in_a_limit_cycle_lowers_its_gain_bound_and_lands_instead_of_climbing_away():
     """With the monitor off, the adaptive gain runs to its bound, the rotors chatter between their limits at
     a small tilt and the vehicle climbs away (140 m in 8 s); with it on (the interactive scenarios' setting)
-    the bound halves until the chatter ends, and the vehicle lands from about its height."""
+    the bound halves until the chatter ends (K clipped to it, the rest of the law's state kept), and the
+    vehicle lands from about its height."""
     d = Path(tempfile.mkdtemp(prefix="vtav-limit-cycle-"))
     with ThreadPoolExecutor(2) as pool:
         (off_log, _), (on_log, on_res) = pool.map(lambda m: _run(str(_delayed_hover(d, m)), d / f"fs{m}"), (0, 1))
@@ -204,8 +205,7 @@ def test_a_law_in_a_limit_cycle_lowers_its_gain_bound_and_lands_instead_of_climb
     assert off["z_m"].iloc[-1] > 50.0 and "limit cycle" not in off_log  # the failure the monitor is for
     on = read_log(d / "fs1" / "simulator")
     on = on[on["phase"] == 2]
-    halvings = re.findall(r"limit cycle: the adaptive gain's bound halved.*"
-                          r"pitch K [\d.]+ \(bound ([\d.]+) -> ([\d.]+)\)", on_log)
+    halvings = re.findall(r"limit cycle: the adaptive gain's bound halved, ([\d.]+) -> ([\d.]+)", on_log)
     assert halvings and halvings[0] == ("160", "80"), on_log[-3000:]
     assert "failsafe saturation entered" in on_log and "landing from" in on_log
     assert on["z_m"].max() < 15.0 and on["z_m"].iloc[-1] < on["z_m"].max() - 3.0  # held near, then coming down

@@ -117,10 +117,18 @@ def test_realtime_hover_through_vtav_sitl_with_loss_and_delay(tmp_path):
     assert sim["stale_events"] == 0
     fifo = may_use_sched_fifo()  # then both loops run ahead of whatever else keeps this machine busy
     assert (sim["scheduling"] == ap["scheduling"] == "SCHED_FIFO 10") is fifo, (sim["scheduling"], ap["scheduling"])
-    # sent: every step (33 s at 1 kHz, hold included); answered: most of them (a loop held up answers only the
-    # newest of the samples waiting)
+    # sent: every step (33 s at 1 kHz, hold included); what the loss let through reached the autopilot, which
+    # stepped on each sample and answered each one it was not behind on (a loop held up answers only the newest
+    # of the samples waiting; how many depends on the host); the simulator read every answer, but for the last
+    # few sent after its end
     assert sim["link_faults"]["send"]["datagrams"] >= sim["steps"] == 33000
-    assert sim["link_faults"]["receive"]["datagrams"] > 0.6 * sim["steps"], sim["link_faults"]["receive"]
+    assert ap["link"]["datagrams_in"] == sim["link"]["datagrams_out"]
+    loop = ap["loop"]
+    assert loop["cycles"] - loop["unanswered_samples"] <= ap["link"]["datagrams_out"]
+    assert 0 <= ap["link"]["datagrams_out"] - sim["link_faults"]["receive"]["datagrams"] <= 10, (ap["link"], sim)
+    # a host that held the loop up lowered the adaptive gain's bound to what the longer delay allows
+    gb = ap["gain_bound"]
+    assert (gb["delay_lowered"] > 0) == (gb["worst_hold_samples"] > 1) and gb["k_bound"] > 0, gb
     for side in ("send", "receive"):
         f = sim["link_faults"][side]
         n = f["datagrams"]

@@ -1,6 +1,7 @@
 """The limit-cycle monitor (``FS_SAT_EN``) alone and on the laws in force: saturated rotor commands trip it
 after the running share passes one half; all rotors at full speed does not; each trip lowers the adaptive
-gain's bound of both axes by half and starts the adaptation again, and arming gives the binding's bound back."""
+gain's bound of both axes by half (K clipped, the rest of the state kept), and arming gives the binding's
+bound back."""
 
 from __future__ import annotations
 
@@ -8,8 +9,8 @@ import math
 
 import pytest
 
-from autopilot.binding import InForce
 from autopilot.failsafe import CLEAR_AFTER_S, Failsafe, FailsafeSettings
+from autopilot.laws import InForce
 from autopilot.params import PARAMS, ParamStore
 from protocols.kinds import Kinematics
 
@@ -62,9 +63,13 @@ def test_each_trip_halves_the_bound_of_both_axes_and_arming_gives_the_binding_bo
         axes[1].update(DT, 0.5, 0.0)
     assert axes[1].k == 160.0
     laws.limit_cycle(1.0)
-    assert [a.gains()["k_max"] for a in axes] == [80.0, 80.0] and axes[1].k == 50.0  # min(K0, bound)
+    # K clipped, nothing else of the law's state touched (a reset of its integral and PFC is a bump)
+    assert [a.gains()["k_max"] for a in axes] == [80.0, 80.0] and axes[1].k == 80.0 and axes[0].k == 50.0
+    integral = axes[1].status()["integral"]
+    assert integral != 0.0
     laws.limit_cycle(2.0)
     assert [a.gains()["k_max"] for a in axes] == [40.0, 40.0] and axes[1].k == 40.0
+    assert axes[1].status()["integral"] == integral
     for _ in range(20):
         laws.limit_cycle(3.0)
     assert [a.gains()["k_max"] for a in axes] == [1.0, 1.0]  # never below 1
