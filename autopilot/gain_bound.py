@@ -35,16 +35,16 @@ CYCLE_FLOOR = 1.0
 def delay_limits(values: Mapping[str, float | int], rate_hz: float, base: int,
                  loop_gain: float) -> tuple[tuple[int, float], ...]:
     """``((delay, bound), ...)`` for a real-time binding (``base`` > 0, ``SAC_K_DLY_EN`` on): the stability
-    limit at each delay of :data:`DELAY_GRID` from ``base`` on, times ``SAC_KMAX_MRG``; () otherwise.
-    Raises ValueError when the computation refuses its inputs."""
+    limit at each delay of :data:`DELAY_GRID` from ``base`` on, times ``SAC_KMAX_MRG``, up to the last delay at
+    which some K is stable; () otherwise. Raises ValueError when the computation refuses its inputs."""
     v = values
     if base <= 0 or v["SAC_K_DLY_EN"] < 0.5:
         return ()
     grid = (base, *(d for d in DELAY_GRID if d > base))
     limits = sac_delay_limits(float(rate_hz), grid, float(loop_gain), float(v["SAC_KP"]), float(v["SAC_KI"]),
                               float(v["SAC_KD"]), float(v["SAC_PFC_Q"]), float(v["SAC_PFC_P"]))
-    margin = float(v["SAC_KMAX_MRG"])
-    return tuple((d, margin * k) for d, k in zip(grid, limits, strict=True))
+    margin = float(v["SAC_KMAX_MRG"])  # a delay at which no K is stable keeps the bound of the last one that has
+    return tuple((d, margin * k) for d, k in zip(grid, limits, strict=True) if k > 0.0)
 
 
 class LoopDelay:

@@ -26,7 +26,7 @@ _K_GRID_MIN = 1e-6
 _K_GRID_MAX = 1e9
 _K_GRID_STEP = 1.15
 _BISECT_REL_TOL = 1e-9
-_DELAY_REL_TOL = 1e-4  # the limits at measured delays: the largest stable K found to 0.01 %
+_DELAY_REL_TOL = 1e-2  # the limits at measured delays: the largest stable K found to 1 %, from below
 
 
 def sac_loop_matrices(

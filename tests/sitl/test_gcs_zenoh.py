@@ -31,7 +31,9 @@ def _free_port(kind: int) -> int:
 
 
 class Stack:
-    """One simulator/autopilot pair in real time with a zenoh endpoint on a free port."""
+    """One simulator/autopilot pair with a zenoh endpoint on a free port, in lockstep paced at real time (as
+    `vtav sitl --lockstep`): a ground station sees the vehicle in real time, and what it changes (a gain, K
+    frozen at a value) is what flies, whatever the host does to a real-time loop (``gain_bound.py``)."""
 
     def __init__(self, vid: str, instance: int, logdir: Path) -> None:
         self.vid = vid
@@ -41,8 +43,8 @@ class Stack:
         self.sim_log = open(logdir / f"{vid}-simulator.log", "w")
         self.ap_log_path = logdir / f"{vid}-autopilot.log"
         self.ap_log = open(self.ap_log_path, "w")
-        common = ["--scenario", "hover", "--mode", "realtime", "--instance", str(instance)]
-        self.sim = subprocess.Popen([PY, "-m", "simulator", *common, "--duration", "0",
+        common = ["--scenario", "hover", "--mode", "lockstep", "--instance", str(instance)]
+        self.sim = subprocess.Popen([PY, "-m", "simulator", *common, "--duration", "0", "--speed", "1",
                                      "--listen", f"udpin:127.0.0.1:{udp}", "--wait", "60"],
                                     stdout=self.sim_log, stderr=subprocess.STDOUT, env=env, cwd=REPO)
         self.ap = subprocess.Popen([PY, "-m", "autopilot", *common, "--connect", f"udpout:127.0.0.1:{udp}",

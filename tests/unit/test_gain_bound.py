@@ -47,7 +47,7 @@ def test_the_limits_at_longer_delays_are_the_full_searchs_and_fall_with_the_dela
     grid = (2, 5, 9, 20, 40)
     fast = sac_delay_limits(RATE, grid, *GAINS)
     full = [sac_gain_range(RATE, d, *GAINS)[1] for d in grid]
-    assert fast == pytest.approx(full, rel=2e-4)
+    assert fast == pytest.approx(full, rel=1.1e-2)  # to 1 %
     assert all(b < a for a, b in zip(fast, fast[1:], strict=False))
     assert all(f <= g for f, g in zip(fast[1:], full[1:], strict=True))  # from the stable side
     with pytest.raises(ValueError, match="increasing"):
@@ -131,3 +131,19 @@ def test_any_answer_times_keep_k_within_a_bound_no_larger_than_the_bindings(time
         assert 0.0 < bound <= top
         assert laws.controller.pitch.k <= bound and laws.controller.roll.k <= bound
     assert bind(laws.binding.values, rate_hz=RATE, delay_samples=2).k_max == top  # the binding is untouched
+
+
+def test_a_delay_at_which_no_k_is_stable_keeps_the_last_bound_that_has_one(monkeypatch):
+    from autopilot import gain_bound
+
+    monkeypatch.setattr(gain_bound, "sac_delay_limits", lambda rate, grid, *g: tuple(
+        100.0 / d if d < 16 else 0.0 for d in grid))
+    values = ParamStore(PARAMS).as_dict()
+    limits = gain_bound.delay_limits(values, RATE, 2, 7.72)
+    assert [d for d, _ in limits] == [d for d in DELAY_GRID if d < 16]
+    bound = gain_bound.GainBound(RATE, 2, say=lambda s: None)
+    t = 0
+    for _ in range(10):
+        t += 40_000  # held 40 samples at a time: beyond the last stable delay
+        bound.delay.answered(t)
+    assert bound.delay_ceiling(limits) == limits[-1][1] > 0.0
