@@ -204,10 +204,13 @@ def test_in_process_link_answers_even_when_the_loop_does_not_apply(monkeypatch):
         ack = command(c, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         assert ack is not None and ack.result == M.MAV_RESULT_FAILED and time.monotonic() - t0 > 0.35
         assert wait_text(c, "not applied within") is not None
+        # each set is bound as it is submitted, on the link's thread (tens of ms in real time, more on a busy
+        # host): a longer wait keeps the first sets outstanding until the last ones arrive
+        monkeypatch.setattr(gcs_link, "COMMAND_TIMEOUT_S", 2.0)
         for i in range(gcs_link.MAX_OUTSTANDING + 4):
             c.mav.param_set_send(1, 1, b"SAC_KP", 6.0 + i, M.MAV_PARAM_TYPE_REAL32)
         echoes = []
-        deadline = time.monotonic() + 3.0
+        deadline = time.monotonic() + 10.0
         while len(echoes) < gcs_link.MAX_OUTSTANDING + 4 and time.monotonic() < deadline:
             m = wait_for(c, "PARAM_VALUE", lambda m: m.param_id == "SAC_KP", timeout=0.5)
             if m is not None:
