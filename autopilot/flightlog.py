@@ -16,7 +16,7 @@ COLUMNS = [
     "ya_roll", "ya_pitch", "k_roll", "k_pitch", "v_roll", "v_pitch", "v_z", "k_bound_active",
     "cmd0_rad_s", "cmd1_rad_s", "cmd2_rad_s", "compute_us",
     "height_m", "ref_height_m", "landed_state", "flight_mode",
-    "battery_v", "battery_a", "battery_remaining", "battery_level",
+    "battery_v", "battery_a", "battery_remaining", "battery_level", "k_bound",
 ]
 #: The ``flight_mode`` column's codes: the position in protocols.kinds.FlightMode.
 FLIGHT_MODE_CODES = {m: float(i) for i, m in enumerate(FlightMode)}
@@ -73,3 +73,4 @@ def fill_row(r, rec) -> None:
     r[33] = _NAN if b.battery_a is None else b.battery_a
     r[34] = _NAN if b.battery_remaining is None else b.battery_remaining
     r[35] = BATTERY_LEVEL_CODES[b.battery_level]
+    r[36] = _NAN if rec.k_bound is None else rec.k_bound

@@ -73,6 +73,7 @@ class StepRecord(NamedTuple):
     k_roll: float | None
     k_pitch: float | None
     k_bound_active: bool
+    k_bound: float | None  # the bound of K in force on the axes (gain_bound.py); None for the PID
     v_roll: float
     v_pitch: float
     v_z: float
@@ -147,7 +148,7 @@ def make_record(ctx: tuple, law_status: dict, truth: tuple | None, *, phase: int
         truth_roll=tr, truth_pitch=tp, est_err=err, ref_roll=ref[0], ref_pitch=ref[1],
         ctl_ref_roll=ref_roll, ctl_ref_pitch=ref_pitch, ref_height_m=ref[2],
         y_a_roll=sr.get("y_a"), y_a_pitch=sp.get("y_a"), k_roll=sr.get("k"), k_pitch=sp.get("k"),
-        k_bound_active=bool(sr.get("bound_active") or sp.get("bound_active")),
+        k_bound_active=bool(sr.get("bound_active") or sp.get("bound_active")), k_bound=sr.get("k_max"),
         v_roll=v[0], v_pitch=v[1], v_z=v[2], cmd=cmd, compute_us=compute_s * 1e6,
         landed_state=flight.landed_state, flight_mode=flight.mode, battery=battery,
         pos_ned=tuple(float(x) + 0.0 for x in e.pos_ned), vel_ned=tuple(float(x) + 0.0 for x in e.vel_ned),

@@ -80,6 +80,8 @@ TELEMETRY_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("k_roll", "", "adaptive gain K used in the last step, roll axis (null for PID)"),
     ("k_pitch", "", "adaptive gain K used in the last step, pitch axis (null for PID)"),
     ("k_bound_active", "", "true when K sits at its bound on either axis"),
+    ("k_bound", "", "the bound of K in force: the binding's, lowered by a limit cycle or by the loop's measured "
+                    "delay (docs/parameters.md, \"The bound of K in flight\"; null for PID)"),
     ("y_a_roll", "", "augmented output y_a, roll axis (null for PID)"),
     ("y_a_pitch", "", "augmented output y_a, pitch axis (null for PID)"),
     ("v_roll", "rad/s^2", "controller output v, roll axis"),

@@ -520,7 +520,8 @@ class SacAxis:
         dict
             ``e`` (rad), ``edot`` (rad/s), ``integral`` (rad s) and ``y_pfc``, the states that step used,
             ``y_a``, ``k`` (the gain that step used, so ``v == -k * y_a``), ``v`` (rad/s^2),
-            ``bound_active`` (bool), and ``k_next``, the adapted gain the next step will use. After
+            ``bound_active`` (bool), ``k_max`` (the bound in force), and ``k_next``, the adapted gain the next
+            step will use. After
             :meth:`reset` all are 0 except ``k = k_next = min(k0, k_max)``.
         """
         return {
@@ -532,6 +533,7 @@ class SacAxis:
             "k": self._used_k,
             "v": self._v,
             "bound_active": self._bound_active,
+            "k_max": self._k_max,
             "k_next": self._k,
         }
 

@@ -41,6 +41,7 @@ def telemetry_snapshot(core, loop) -> dict:
         "ctl_ref_roll_rad": rec.ctl_ref_roll, "ctl_ref_pitch_rad": rec.ctl_ref_pitch,
         "ref_height_m": rec.ref_height_m,
         "k_roll": rec.k_roll, "k_pitch": rec.k_pitch, "k_bound_active": rec.k_bound_active,
+        "k_bound": rec.k_bound,
         "y_a_roll": rec.y_a_roll, "y_a_pitch": rec.y_a_pitch,
         "v_roll": rec.v_roll, "v_pitch": rec.v_pitch, "v_z": rec.v_z,
         "cmd0_rad_s": c0, "cmd1_rad_s": c1, "cmd2_rad_s": c2,
