@@ -64,9 +64,10 @@ class LoopDelay:
         if last is None or time_usec <= last:  # the first answer, or a new session
             self._block_end = time_usec + 1_000_000
             return
-        while time_usec >= self._block_end:
-            self._blocks = [*self._blocks[1:], 1]
-            self._block_end += 1_000_000
+        if time_usec >= self._block_end:  # into a later second: the blocks passed are dropped (any jump, at once)
+            n = min((time_usec - self._block_end) // 1_000_000 + 1, WINDOW_BLOCKS)
+            self._blocks = [*self._blocks[n:], *([1] * n)]
+            self._block_end += ((time_usec - self._block_end) // 1_000_000 + 1) * 1_000_000
         hold = max(1, round((time_usec - last) / self.period_us))
         if hold > self._blocks[-1]:
             self._blocks[-1] = hold

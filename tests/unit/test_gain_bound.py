@@ -75,6 +75,10 @@ def test_the_holds_between_answers_are_the_delay_and_the_window_gives_it_back():
     d.answered(5_000)  # time went back: a new session starts a new time base, no hold measured
     d.answered(6_000)
     assert d.samples == 2
+    d.answered(2**62)  # a jump of any size (HIL_SENSOR's time is a uint64) is one hold, taken at once
+    assert d.samples == 2 + round((2**62 - 6_000) / 1000) - 1
+    d.answered(2**62 + 1000)
+    assert d.worst_hold > 10**15
 
 
 def test_a_loop_held_up_clips_k_to_the_limit_of_its_delay_and_keeps_the_rest_of_the_law():
@@ -120,7 +124,7 @@ def test_the_pid_has_no_adaptive_gain_to_bound():
 
 
 @settings(max_examples=EXAMPLES, deadline=None)
-@given(st.lists(st.integers(min_value=-5_000_000, max_value=2**40), min_size=1, max_size=60))
+@given(st.lists(st.integers(min_value=0, max_value=2**64 - 1), min_size=1, max_size=60))
 def test_any_answer_times_keep_k_within_a_bound_no_larger_than_the_bindings(times):
     laws = _laws()
     top = laws.binding.k_max
