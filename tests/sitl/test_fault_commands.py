@@ -30,7 +30,8 @@ LOCKSTEP_INSTANCE = 36  # the torque step's stack
 UPRIGHT_RAD = 0.3  # "upright": roll and pitch within this, far below the attitude failsafe's FS_ATT_MAX (1 rad)
 TORQUE_NM, TORQUE_S = 1.0, 3.0  # the roll step of the torque test (Ixx = 0.04 kg m2: 25 rad/s2), and how long
 TORQUE_BOUND_RAD = 0.1  # the adaptive controller keeps roll and pitch within this through the step
-TORQUE_FELT_RAD = 0.005  # ... and the roll is held off level by it, on average (0.5 N m: 0.007 rad; 1 N m twice)
+TORQUE_FELT_RAD = 0.005  # ... and the roll is pushed off level by it (about 0.017 rad at the onset, before the
+#                           integral takes the torque over; the noise of the hover is about 0.001 rad)
 
 
 def _flying(s: stack.Sitl, timeout: float) -> dict:
@@ -110,6 +111,11 @@ def _attitude(s: stack.Sitl, seconds: float) -> list[tuple[float, float, float]]
     t0 = time.monotonic()
     with s.client() as c:
         return [(time.monotonic() - t0, t["roll_rad"], t["pitch_rad"]) for t in c.telemetry(duration=seconds)]
+
+
+def _attitude_count(s: stack.Sitl, n: int) -> list[tuple[float, float, float]]:
+    """(vehicle time, roll, pitch) of the next ``n`` telemetry samples."""
+    return [(t["t_s"], t["roll_rad"], t["pitch_rad"]) for t in s.telemetry(n)]
 
 
 def _attitude_until(s: stack.Sitl, t_end_s: float, timeout: float) -> list[tuple[float, float, float]]:
@@ -201,7 +207,7 @@ def test_a_gps_loss_is_said_by_the_autopilot_and_its_end_too(sitl):
 def test_a_roll_torque_step_leaves_the_adaptive_controller_upright(paced):
     sitl = paced
     assert sitl.status()["controller"] == "sac"
-    before = _attitude(sitl, 0.5)
+    before = _attitude_count(sitl, 25)  # 0.5 s of the vehicle's telemetry (50 Hz)
     r = sitl.gcs("fault", "inject", "torque_disturbance", f"roll_nm={TORQUE_NM}", "--duration", str(TORQUE_S))
     assert r.returncode == 0, (r.stdout, r.stderr)
     m = re.search(r"injected at t=([\d.]+) s \(step \d+\), until t=([\d.]+) s", r.stdout)
@@ -209,11 +215,12 @@ def test_a_roll_torque_step_leaves_the_adaptive_controller_upright(paced):
     start, until = float(m[1]), float(m[2])
     att = _attitude_until(sitl, until + 1.0, 60)  # through the step (it began before the CLI returned), past its end
     assert att and att[-1][0] >= until + 1.0, att[-3:]
-    during = [roll for t, roll, _ in att if start + 0.5 <= t < until - 0.5]  # surely within the step
+    during = [roll for t, roll, _ in att if start <= t < until - 0.5]  # within the step, its onset included
     assert len(before) > 5 and len(during) > 10, (before, att)
     assert _worst(before + att) < TORQUE_BOUND_RAD, att
-    mean = sum(during) / len(during) - sum(roll for _, roll, _ in before) / len(before)
-    assert abs(mean) > TORQUE_FELT_RAD, (mean, att)  # the step did reach the vehicle: the roll is held off level
+    level = sum(roll for _, roll, _ in before) / len(before)
+    felt = max(abs(roll - level) for roll in during)
+    assert felt > TORQUE_FELT_RAD, (felt, att)  # the step did reach the vehicle: the roll is pushed off level
     with sitl.client() as c:
         assert c.faults()["active"] == []  # over by itself
         st = c.status()

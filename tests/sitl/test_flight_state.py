@@ -128,9 +128,21 @@ def test_ground_start_takeoff_then_land_over_zenoh(ground):
     assert st["landed_state"] == "on_ground"
 
 
+def on_the_ground(sitl: Sitl, timeout: float) -> None:
+    """The vehicle down: on the ground in the telemetry of 0.2 s running, and low (a vehicle disarmed at 1.9 m,
+    below LND_HGT_MAX, is "on the ground" for the instant before it starts to fall)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        t = sitl.telemetry(10)
+        if all(s["landed_state"] == "on_ground" and s["height_m"] < 0.3 for s in t):
+            return
+        assert time.monotonic() < deadline, f"not down on the ground within {timeout:g} s: {t[-1]}"
+
+
 def healthy_on_the_ground(sitl: Sitl) -> None:
-    """What an operator waits for before arming: disarmed on the ground with no failsafe active (after a
-    touchdown the estimator's height innovation can stay above its limit for a moment)."""
+    """What an operator waits for before arming: disarmed and down on the ground with no failsafe active
+    (after a touchdown the estimator's height innovation can stay above its limit for a moment)."""
+    on_the_ground(sitl, 30)
     sitl.wait("disarmed on the ground, no failsafe", lambda st: not st["armed"] and st["landed_state"] == "on_ground"
               and not st["failsafe"], 30)
 
@@ -159,7 +171,7 @@ def test_ground_start_over_mavlink_takeoff_land_and_a_forced_disarm(ground):
         assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
         ground.wait("forced down", lambda st: not st["armed"], 5)
         assert "forced disarm in the air" in ground.output()
-        ground.wait("fallen to the ground", lambda st: st["landed_state"] == "on_ground", 10)
+        on_the_ground(ground, 10)  # fallen to the ground
     finally:
         c.close()
 
