@@ -755,9 +755,10 @@ def test_shutdown_reports_the_link_counters(stack):
     assert extra["handler_errors"] == 0 and extra["stream_errors"] == 0  # nothing ever raised
     # a tick of the link thread does not run long: under 5 ms of CPU (CPython's GIL switch interval), so
     # the control loop never waits on it longer than on any other thread (a rare garbage collection that
-    # lands in a tick may take longer: allowed in 0.2 % of them, or twice)
+    # lands in a tick may take longer: allowed in 0.2 % of them, or twice); a tick that binds a parameter set
+    # (the stability limits of K, tens of ms, most of it in LAPACK without the GIL) may too
     assert extra["ticks"] > 1000 and 0 < extra["tick_cpu_max_us"], extra
-    assert extra["ticks_over_5ms"] <= max(2, extra["ticks"] // 500), extra  # at most 0.2 % of them
+    assert extra["ticks_over_5ms"] <= max(2, extra["ticks"] // 500) + extra["param_sets"], extra
 
 
 # --- signing -------------------------------------------------------------------------------------------

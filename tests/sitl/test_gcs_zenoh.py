@@ -31,11 +31,12 @@ def _free_port(kind: int) -> int:
 
 
 class Stack:
-    """One simulator/autopilot pair with a zenoh endpoint on a free port, in lockstep paced at real time (as
+    """One simulator/autopilot pair with a zenoh endpoint on a free port. ``lockstep``: paced at real time (as
     `vtav sitl --lockstep`): a ground station sees the vehicle in real time, and what it changes (a gain, K
-    frozen at a value) is what flies, whatever the host does to a real-time loop (``gain_bound.py``)."""
+    frozen at a value) is what flies, whatever the host does to a real-time loop (``gain_bound.py``). The
+    second vehicle, whose autopilot the liveliness test stops, flies in real time."""
 
-    def __init__(self, vid: str, instance: int, logdir: Path) -> None:
+    def __init__(self, vid: str, instance: int, logdir: Path, lockstep: bool = True) -> None:
         self.vid = vid
         udp = _free_port(socket.SOCK_DGRAM)
         self.endpoint = f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
@@ -43,8 +44,9 @@ class Stack:
         self.sim_log = open(logdir / f"{vid}-simulator.log", "w")
         self.ap_log_path = logdir / f"{vid}-autopilot.log"
         self.ap_log = open(self.ap_log_path, "w")
-        common = ["--scenario", "hover", "--mode", "lockstep", "--instance", str(instance)]
-        self.sim = subprocess.Popen([PY, "-m", "simulator", *common, "--duration", "0", "--speed", "1",
+        common = ["--scenario", "hover", "--mode", "lockstep" if lockstep else "realtime", "--instance", str(instance)]
+        pace = ["--speed", "1"] if lockstep else []
+        self.sim = subprocess.Popen([PY, "-m", "simulator", *common, "--duration", "0", *pace,
                                      "--listen", f"udpin:127.0.0.1:{udp}", "--wait", "60"],
                                     stdout=self.sim_log, stderr=subprocess.STDOUT, env=env, cwd=REPO)
         self.ap = subprocess.Popen([PY, "-m", "autopilot", *common, "--connect", f"udpout:127.0.0.1:{udp}",
@@ -101,7 +103,7 @@ def v1(logdir):
 
 @pytest.fixture(scope="module")
 def v2(logdir, v1):
-    s = Stack("vtest2", 12, logdir)
+    s = Stack("vtest2", 12, logdir, lockstep=False)
     try:
         s.wait_armed()
         yield s
