@@ -25,11 +25,11 @@ from autopilot.battery import CRITICAL_ACTIONS, BatterySettings
 from autopilot.control import AttitudeController, Mixer, PidAxis, SacAxis, VehicleModel
 from autopilot.control.decoupling import reading_from_index
 from autopilot.control.holds import HeightHold, VelocityHold
-from autopilot.control.stability import sac_gain_limit
+from autopilot.control.stability import sac_delay_limits, sac_gain_limit
 from autopilot.estimator import make_estimator
 from autopilot.failsafe import ACTIONS, FailsafeSettings
 from autopilot.flight import FlightSettings
-from autopilot.gain_bound import delay_limits
+from autopilot.gain_bound import DELAY_GRID
 from autopilot.land_detector import LandDetectorSettings, check_settings
 from protocols.kinds import ControllerKind, EstimatorMode, Kinematics
 
@@ -137,9 +137,26 @@ def stability_limit(values: Mapping[str, float | int], rate_hz: float, delay_sam
                     loop_gain: float) -> float:
     """The discrete stability limit of ``K`` for these values (cached); raises ValueError when the
     computation itself refuses its inputs."""
-    v = values
-    return sac_gain_limit(float(rate_hz), int(delay_samples), float(loop_gain), float(v["SAC_KP"]), float(v["SAC_KI"]),
-                  float(v["SAC_KD"]), float(v["SAC_PFC_Q"]), float(v["SAC_PFC_P"]))
+    return sac_gain_limit(float(rate_hz), int(delay_samples), float(loop_gain), *_loop_gains(values))
+
+
+def delay_limits(values: Mapping[str, float | int], rate_hz: float, base: int,
+                 loop_gain: float) -> tuple[tuple[int, float], ...]:
+    """``((delay, bound), ...)`` for a real-time binding (``base`` > 0, ``SAC_K_DLY_EN`` on): the stability
+    limit at each delay of ``gain_bound.DELAY_GRID`` from ``base`` on, times ``SAC_KMAX_MRG``, up to the last
+    delay at which some K is stable; () otherwise. Raises ValueError when the computation refuses its inputs."""
+    if base <= 0 or values["SAC_K_DLY_EN"] < 0.5:
+        return ()
+    grid = (base, *(d for d in DELAY_GRID if d > base))
+    limits = sac_delay_limits(float(rate_hz), grid, float(loop_gain), *_loop_gains(values))
+    margin = float(values["SAC_KMAX_MRG"])  # a delay at which no K is stable keeps the last bound that has one
+    return tuple((d, margin * k) for d, k in zip(grid, limits, strict=True) if k > 0.0)
+
+
+def _loop_gains(v: Mapping[str, float | int]) -> tuple[float, ...]:
+    """The SAC gains the stability limits depend on: KP, KI, KD, PFC q and p."""
+    return (float(v["SAC_KP"]), float(v["SAC_KI"]), float(v["SAC_KD"]), float(v["SAC_PFC_Q"]),
+            float(v["SAC_PFC_P"]))
 
 
 def vehicle_model(values: Mapping[str, float | int]) -> VehicleModel:

@@ -8,7 +8,7 @@
   sample but answers only the newest, and the simulator flies each answer until the next one: a command
   held for ``h`` samples acts with a delay of up to ``base + h - 1`` samples. The worst hold of the last
   :data:`WINDOW_BLOCKS` seconds of sensor time, rounded up to a delay of :data:`DELAY_GRID`, gives the
-  stability limit the loop can live with (times ``SAC_KMAX_MRG``; ``sac_delay_limits``). A host that
+  stability limit the loop can live with (times ``SAC_KMAX_MRG``; ``binding.delay_limits``). A host that
   stops holding the loop up gives the bound back a window later.
 
 Lowering the bound clips ``K`` on both axes and changes nothing else of the law's state: its integral and
@@ -18,10 +18,10 @@ PFC go on flying the vehicle (a reset there would be a bump of its own).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 
-from autopilot.control.stability import sac_delay_limits
 from autopilot.record import when
+from protocols.kinds import ControllerKind
 
 #: The delays (samples) at which a real-time binding knows the stability limit of K: a measured delay
 #: between two of them takes the limit of the longer; beyond the last, the last one's
@@ -30,21 +30,6 @@ DELAY_GRID = (2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64)
 WINDOW_BLOCKS = 5
 #: A limit cycle never lowers the bound below this
 CYCLE_FLOOR = 1.0
-
-
-def delay_limits(values: Mapping[str, float | int], rate_hz: float, base: int,
-                 loop_gain: float) -> tuple[tuple[int, float], ...]:
-    """``((delay, bound), ...)`` for a real-time binding (``base`` > 0, ``SAC_K_DLY_EN`` on): the stability
-    limit at each delay of :data:`DELAY_GRID` from ``base`` on, times ``SAC_KMAX_MRG``, up to the last delay at
-    which some K is stable; () otherwise. Raises ValueError when the computation refuses its inputs."""
-    v = values
-    if base <= 0 or v["SAC_K_DLY_EN"] < 0.5:
-        return ()
-    grid = (base, *(d for d in DELAY_GRID if d > base))
-    limits = sac_delay_limits(float(rate_hz), grid, float(loop_gain), float(v["SAC_KP"]), float(v["SAC_KI"]),
-                              float(v["SAC_KD"]), float(v["SAC_PFC_Q"]), float(v["SAC_PFC_P"]))
-    margin = float(v["SAC_KMAX_MRG"])  # a delay at which no K is stable keeps the bound of the last one that has
-    return tuple((d, margin * k) for d, k in zip(grid, limits, strict=True) if k > 0.0)
 
 
 class LoopDelay:
@@ -96,7 +81,7 @@ class GainBound:
 
     def limit_cycle(self, t_s: float, controller) -> None:
         """The saturation monitor saw a limit cycle: halve the bound in force (never below 1), said."""
-        if self.in_force is None or not hasattr(controller.roll, "k"):
+        if self.in_force is None or controller.kind != ControllerKind.SAC:
             return
         old, ks = self.in_force, (controller.roll.k, controller.pitch.k)
         self.cycle = max(CYCLE_FLOOR, 0.5 * old)
@@ -117,7 +102,7 @@ class GainBound:
 
     def apply(self, binding, controller, t_s: float) -> None:
         """Put the bound in force on ``controller`` (the SAC; nothing for the PID) when it changed."""
-        if binding.k_max is None or not hasattr(controller.roll, "k"):
+        if binding.k_max is None or controller.kind != ControllerKind.SAC:
             self.in_force = None
             return
         by_delay = self.delay_ceiling(binding.delay_limits)
