@@ -147,8 +147,8 @@ def main(argv: list[str] | None = None) -> int:
         return ExitCode.REFUSED
     link = MavlinkLink(args.connect or inst.sim_connect(), inst.system_id, AUTOPILOT_COMPONENT_ID,
                        accept_system=inst.system_id, tlog=tlog, signing_key=key)
-    flog = open_flight_log(log_dir, log_settings, lambda: (len(core.command_log), core.state()[1])) if log_dir \
-        else None
+    flog = open_flight_log(log_dir, log_settings, lambda: (len(core.command_log), core.state()[1]), say) \
+        if log_dir else None
     loop = ControlLoop(core, link, log=flog, say=say, give_up_s=args.give_up)
     extras = start_interfaces(args, inst, core, loop, say, key)
     saver = ParamSaver(saved_path, start, say)

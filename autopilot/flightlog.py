@@ -30,13 +30,14 @@ IDX = {c: i for i, c in enumerate(COLUMNS)}
 EVENT_COLUMNS = ("phase", "armed", "failsafe", "controller", "landed_state", "flight_mode", "battery_level")
 
 
-def open_flight_log(log_dir: Path, settings: LogSettings | None = None, events=None) -> ColumnLog:
+def open_flight_log(log_dir: Path, settings: LogSettings | None = None, events=None, say=print) -> ColumnLog:
     """``autopilot.parquet/`` in the run folder (``protocols/columnlog.py``), with its segments of
     ``settings.segment_mb`` and, at ``settings.rate_hz``, thinned with every event row kept (a change of an
     :data:`EVENT_COLUMNS` value, or of what ``events()`` returns: the commands and the tripped monitors)."""
     settings = settings or LogSettings()
     return ColumnLog(log_dir / "autopilot", COLUMNS, segment_rows=settings.segment_bytes // (8 * len(COLUMNS)),
-                     rate_hz=settings.rate_hz, event_columns=EVENT_COLUMNS, events=events)
+                     rate_hz=settings.rate_hz, event_columns=EVENT_COLUMNS, events=events,
+                     keep_every_row=settings.keep_every_row, say=say)
 
 
 _NAN = float("nan")

@@ -6,13 +6,25 @@ table. It holds:
 
 - sealed segments ``seg-NNNNNN.parquet`` (zstd), each written to a temporary name and renamed when
   complete, so a reader never sees half a file;
-- the open segment ``_open.bin``: float64 rows, flushed at least every ``flush_s`` (a crash loses at most
-  that), with its columns in ``_columns.json``. Every ``segment_rows`` rows it is sealed into the next
-  segment; at the end of the process, so is the rest (a segment at most: milliseconds, never minutes).
+- pending segments ``_pending-NNNNNN.bin``: full segments of raw rows waiting to be sealed;
+- the open segment ``_open.bin``: float64 rows, on the disk at least every ``flush_s`` (a crash loses at
+  most that), with its columns in ``_columns.json``.
+
+Nothing of this is done on the caller's thread (the control loop's), which only copies its row into a ring
+in memory (:meth:`ColumnLog.write`, a microsecond). A writer thread of the log takes the rows from the ring
+to ``_open.bin``; every ``segment_rows`` rows it renames ``_open.bin`` to the next pending segment (O(1))
+and hands it to the sealer, one child process per process at low priority (:class:`Sealer`), which writes
+the Parquet segment and removes the pending one: a seal never holds up the loop, and the loop's process
+never imports pyarrow while it flies. At the end of the process (:meth:`ColumnLog.close`) the rest is sealed
+there (a segment at most: milliseconds, never minutes), after the sealer has done the pending ones.
+
+A log that must keep every row (lockstep: its metrics and the golden digests need them) makes its caller
+wait when the ring is full; a real-time one (``keep_every_row=False``) drops the row instead and counts it
+(:attr:`ColumnLog.rows_dropped`), never the loop.
 
 A Parquet file is readable only once its footer is written, so the segment being filled cannot itself be
 Parquet if a crash is to lose at most a second: that is what ``_open.bin`` is for. :func:`read_log` reads
-the sealed segments and the open rows of a process that died, in order.
+the sealed segments, the pending ones and the open rows of a process that died, in order.
 
 The cap on a log directory and the stop on a nearly full disk are ``protocols/logbudget.py``'s: the cap
 removes the oldest sealed segments, so a capped log starts where its oldest remaining segment does. A real-
@@ -23,7 +35,12 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import subprocess
+import sys
+import threading
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +49,16 @@ from protocols.logbudget import budget_for, stop_writer
 
 #: Rows per sealed segment by default: a minute of a 1 kHz loop (some 2 MB of Parquet for the autopilot).
 SEGMENT_ROWS = 60_000
+#: Rows the ring between the caller and the writer thread holds: 8 s of a 1 kHz loop.
+RING_ROWS = 8192
+#: The writer thread takes the ring's rows to the disk at least this often (seconds).
+WRITER_PERIOD_S = 0.05
+#: How long the end of a log waits for the sealer to finish its pending segments before sealing them itself.
+SEAL_WAIT_S = 60.0
 SUFFIX = ".parquet"
+OPEN = "_open.bin"
+_PENDING = re.compile(r"_pending-(\d{6})\.bin$")
+_SEALED = re.compile(r"seg-(\d{6})\.parquet$")
 _FIND = object()  # ColumnLog's budget: the running budget of its directory
 
 
@@ -40,6 +66,14 @@ def log_dir(path_stem: str | Path) -> Path:
     """The dataset directory of log ``path_stem`` (``run/autopilot`` -> ``run/autopilot.parquet``)."""
     p = Path(path_stem)
     return p if p.suffix == SUFFIX else p.with_name(p.name + SUFFIX)
+
+
+def pending_name(index: int) -> str:
+    return f"_pending-{index:06d}.bin"
+
+
+def segment_name(index: int) -> str:
+    return f"seg-{index:06d}{SUFFIX}"
 
 
 class ColumnLog:
@@ -51,7 +85,7 @@ class ColumnLog:
         ``run/autopilot`` writes ``run/autopilot.parquet/``.
     columns : list of str
     flush_s : float
-        The open rows reach the disk at least this often.
+        The rows reach the disk at least this often.
     segment_rows : int
         Rows per sealed segment.
     budget : LogBudget or None
@@ -61,11 +95,17 @@ class ColumnLog:
     rate_hz : float or None
         Keep a row at most this often (wall clock), and every row in which an ``event_columns`` value or
         what ``events()`` returns has changed since the row before; None keeps every row.
+    keep_every_row : bool
+        True (lockstep): the caller waits for the writer when the ring is full. False (real time): the row
+        is dropped and counted.
+    say : callable
+        Where the writer and the sealer say what went wrong (a failed seal, dropped rows).
     """
 
     def __init__(self, path_stem: str | Path, columns: list[str], flush_s: float = 1.0,
                  segment_rows: int = SEGMENT_ROWS, *, budget=_FIND, rate_hz: float | None = None,
-                 event_columns: tuple[str, ...] = (), events=None) -> None:
+                 event_columns: tuple[str, ...] = (), events=None, keep_every_row: bool = True,
+                 ring_rows: int = RING_ROWS, say=print) -> None:
         self.dir = log_dir(path_stem)
         self.columns = list(columns)
         self.dir.mkdir(parents=True, exist_ok=True)
@@ -74,46 +114,62 @@ class ColumnLog:
         (self.dir / "_columns.json").write_text(json.dumps(self.columns))
         self.budget = budget_for(self.dir) if budget is _FIND else budget
         self.halted = self.budget is not None and self.budget.stopped is not None  # a full disk: nothing written
-        self._flush_s = flush_s
+        self.say = say
+        self._period = min(WRITER_PERIOD_S, flush_s)
         self._segment_rows = max(1, int(segment_rows))
-        self._segments = 0
         self._every = 1.0 / rate_hz if rate_hz else None
-        self._mask = 255 if self._every is None else 0  # a thinned log looks at the clock at every kept row
         self._ev = np.array([self.columns.index(c) for c in event_columns], dtype=int)
         self._last_ev = b""
         self._events, self._last_events = events, None
         self._next_keep = 0.0
-        self.rows_skipped = 0
+        self.rows_skipped = 0  # thinned out (rate_hz)
+        self.rows_dropped = 0  # real time: the ring was full (the writer fell behind)
+        self.keep_every_row = keep_every_row
+        # the ring: the caller puts rows at _head, the writer thread takes them from _tail (each its own count)
+        self._ring = np.zeros((max(16, int(ring_rows)), len(self.columns)))
+        self._cap = len(self._ring)
+        self._head = 0
+        self._tail = 0
+        self._wake_at = max(1, self._cap // 4)  # rows waiting that wake the writer before its period
+        self._wake = threading.Event()
+        self._space = threading.Condition()
+        self._closing = False
+        self._index = 0  # the segment the open rows will be
+        self._sealed = 0
+        self._pending: set[int] = set()  # handed to the sealer, not sealed yet
+        self._done = threading.Condition()
         self._open()
-        self._last = time.monotonic()
         self.row = np.zeros(len(columns))
+        self._thread = threading.Thread(target=self._drain, name=f"log-{self.dir.name}", daemon=True)
+        self._thread.start()
 
     def _open(self) -> None:
-        self._f = open(self.dir / "_open.bin", "wb", buffering=1 << 20)
+        self._f = open(self.dir / OPEN, "wb", buffering=0)
         self._n = 0
         if self.budget is not None:
-            self.budget.opened(self.dir / "_open.bin")
+            self.budget.opened(self.dir / OPEN)
 
+    # --- the caller's thread: a copy into the ring, nothing else -------------------------------------
     def write(self, row: np.ndarray | None = None) -> None:
         """Append one row (default: ``self.row``, which callers may fill in place)."""
         r = self.row if row is None else row
         if self.halted or (self._every is not None and not self._keep(r)):
             return
-        try:
-            self._f.write(r.tobytes())
-            self._n += 1
-            if self._n >= self._segment_rows:
-                self._seal()
-                self._open()
-            elif self._n & self._mask == 0:
-                now = time.monotonic()
-                if now - self._last >= self._flush_s:
-                    self._f.flush()
-                    self._last = now
-                    if self.budget is not None and self.budget.stopped:
-                        self._halt(None)
-        except OSError as e:  # the disk is full, or failing: stop logging, not the caller
-            self._halt(f"writing {self.dir} failed: {e}")
+        waiting = self._head - self._tail
+        if waiting >= self._cap:
+            if not self.keep_every_row:
+                self.rows_dropped += 1
+                return
+            self._wake.set()
+            with self._space:  # lockstep: wait for the writer (every row is kept)
+                while self._head - self._tail >= self._cap and not self.halted and self._thread.is_alive():
+                    self._space.wait(0.1)
+            if self.halted or not self._thread.is_alive():
+                return
+        self._ring[self._head % self._cap] = r
+        self._head += 1
+        if waiting + 1 == self._wake_at:
+            self._wake.set()
 
     def _keep(self, r: np.ndarray) -> bool:
         """Whether a thinned log keeps row ``r``: an event, or the rate's time has come."""
@@ -134,40 +190,232 @@ class ColumnLog:
         self.rows_skipped += 1
         return False
 
-    def _halt(self, reason: str | None) -> None:
-        """Stop writing: flush what is open (it stays readable as open rows), say why through the budget."""
-        self.halted = True
-        stop_writer(self._f, self.budget, reason, self.dir / "_open.bin")
+    # --- the writer thread ---------------------------------------------------------------------------
+    def _drain(self) -> None:
+        while True:
+            self._wake.wait(self._period)
+            self._wake.clear()
+            closing = self._closing
+            try:
+                self._take()
+            except OSError as e:  # the disk is full, or failing: stop logging, not the caller
+                self._halt(f"writing {self.dir} failed: {e}")
+            except Exception as e:  # never silently: the log stops, the flying goes on
+                self._halt(f"the writer of {self.dir} failed: {type(e).__name__}: {e}")
+            with self._space:
+                self._space.notify_all()
+            if self.halted or (closing and self._tail == self._head):
+                return
+            if self.budget is not None and self.budget.stopped:
+                self._halt(None)
 
-    def _seal(self) -> None:
-        """The open rows as the next Parquet segment (written aside, then renamed), and ``_open.bin`` gone."""
-        self._f.flush()
+    def _take(self) -> None:
+        """The ring's waiting rows to ``_open.bin``; a full segment becomes pending and goes to the sealer."""
+        head = self._head
+        while self._tail < head and not self.halted:
+            a = self._tail % self._cap
+            n = min(head - self._tail, self._cap - a, self._segment_rows - self._n)
+            self._f.write(memoryview(self._ring[a:a + n]).cast("B"))
+            self._tail += n
+            self._n += n
+            if self._n >= self._segment_rows:
+                self._rotate()
+
+    def _rotate(self) -> None:
+        """``_open.bin`` is the next pending segment (a rename) and a new one opens; the sealer takes it."""
         self._f.close()
-        rows = _read_open(self.dir, len(self.columns))
-        if len(rows):
-            _write_segment(self.dir, self._segments, self.columns, rows)
-            self._segments += 1
-        os.remove(self.dir / "_open.bin")
+        index = self._index
+        os.replace(self.dir / OPEN, self.dir / pending_name(index))
         if self.budget is not None:
-            self.budget.released(self.dir / "_open.bin")
+            self.budget.released(self.dir / OPEN)
+        self._index += 1
+        self._open()
+        with self._done:
+            self._pending.add(index)
+        Sealer.instance(self.say).submit(self.dir, index, len(self.columns), self._sealed_one)
+
+    def _sealed_one(self, index: int, error: str | None) -> None:
+        """The sealer's answer for pending segment ``index`` (on the sealer's thread)."""
+        with self._done:
+            self._pending.discard(index)
+            if error is None:
+                self._sealed += 1
+            self._done.notify_all()
+        if error is not None:
+            self.say(f"sealing {self.dir / pending_name(index)} failed ({error}); its rows stay readable there")
+        elif self.budget is not None:
             self.budget.sealed()
 
+    def _halt(self, reason: str | None) -> None:
+        """Stop writing: what was written stays readable as open rows; say why through the budget."""
+        self.halted = True
+        stop_writer(self._f, self.budget, reason, self.dir / OPEN)
+
+    # --- the end -------------------------------------------------------------------------------------
+    def sync(self, timeout: float = SEAL_WAIT_S) -> bool:
+        """Wait until every row written so far is on the disk and every pending segment is sealed (tests,
+        readers in the same process); whether it came to that within ``timeout``."""
+        deadline = time.monotonic() + timeout
+        target = self._head
+        while self._tail < target and not self.halted and self._thread.is_alive():
+            self._wake.set()
+            with self._space:
+                self._space.wait(0.05)
+            if time.monotonic() > deadline:
+                return False
+        with self._done:
+            return self._done.wait_for(lambda: not self._pending, max(0.0, deadline - time.monotonic()))
+
     def close(self) -> None:
-        """Seal what is open (the end of the process); a log that stopped keeps its open rows as they are."""
+        """The rest to the disk and sealed (the end of the process), after the sealer's pending segments;
+        a log that stopped keeps its open rows as they are."""
+        if self._closing:
+            return
+        self._closing = True
+        self._wake.set()
+        self._thread.join(timeout=SEAL_WAIT_S)
+        with self._done:  # the sealer's pending segments first; what it has not done by then, done here
+            self._done.wait_for(lambda: not self._pending, SEAL_WAIT_S)
+            left = sorted(self._pending)
+        for index in left:
+            try:
+                _seal_pending(self.dir, index, len(self.columns))
+                self._sealed += 1
+            except OSError as e:
+                self.say(f"sealing {self.dir / pending_name(index)} failed ({e}); its rows stay readable there")
         if self._f.closed:
             return
         if self.halted:
             self._f.close()
             return
         try:
-            self._seal()
+            self._f.close()
+            rows = _read_raw(self.dir / OPEN, len(self.columns))
+            if len(rows):
+                _write_segment(self.dir, self._index, self.columns, rows)
+                self._sealed += 1
+            os.remove(self.dir / OPEN)
+            if self.budget is not None:
+                self.budget.released(self.dir / OPEN)
+                self.budget.sealed()
         except OSError as e:  # the open rows stay readable where they are
             self._halt(f"sealing {self.dir} failed: {e}")
 
     @property
     def segments(self) -> int:
         """Segments sealed so far."""
-        return self._segments
+        return self._sealed
+
+
+class Sealer:
+    """The child process that turns pending segments into Parquet, one per process, started at the first
+    seal (never before: a run that seals nothing starts none) from a thread of its own on the normal
+    scheduler, so that it runs at low priority (``nice`` 10) whatever the loop's thread runs under. The
+    child is ``python -m protocols.columnlog`` (:func:`_serve`): one line in per segment, one line out."""
+
+    _lock = threading.Lock()
+    _one: Sealer | None = None
+
+    @classmethod
+    def instance(cls, say=print) -> Sealer:
+        with cls._lock:
+            if cls._one is None:
+                cls._one = cls(say)
+            return cls._one
+
+    def __init__(self, say=print) -> None:
+        self.say = say
+        self._jobs: deque = deque()
+        self._have = threading.Condition()
+        self._proc: subprocess.Popen | None = None
+        self.sealed = 0
+        self.failed = 0
+        self._thread = threading.Thread(target=self._run, name="log-sealer", daemon=True)
+        self._thread.start()
+
+    def submit(self, directory: Path, index: int, ncols: int, done) -> None:
+        with self._have:
+            self._jobs.append((directory, index, ncols, done))
+            self._have.notify()
+
+    def _run(self) -> None:
+        try:  # this thread and the child it starts stay on the normal scheduler
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except (AttributeError, OSError):
+            pass
+        while True:
+            with self._have:
+                while not self._jobs:
+                    self._have.wait()
+                directory, index, ncols, done = self._jobs.popleft()
+            try:
+                error = self._ask(directory, index, ncols)
+            except Exception as e:  # the child died or could not start: the next job starts another
+                error = f"the sealer process: {type(e).__name__}: {e}"
+                self._stop_child()
+            if error is None:
+                self.sealed += 1
+            else:
+                self.failed += 1
+            try:
+                done(index, error)
+            except Exception as e:
+                self.say(f"log sealer: {type(e).__name__}: {e}")
+
+    def _ask(self, directory: Path, index: int, ncols: int) -> str | None:
+        if self._proc is None or self._proc.poll() is not None:
+            self._proc = subprocess.Popen([sys.executable, "-m", "protocols.columnlog"], stdin=subprocess.PIPE,
+                                          stdout=subprocess.PIPE, text=True, close_fds=True)
+        self._proc.stdin.write(json.dumps({"dir": str(directory), "index": index, "ncols": ncols}) + "\n")
+        self._proc.stdin.flush()
+        line = self._proc.stdout.readline()
+        if not line:
+            raise EOFError(f"it ended (code {self._proc.poll()})")
+        answer = json.loads(line)
+        return answer.get("error")
+
+    def _stop_child(self) -> None:
+        p, self._proc = self._proc, None
+        if p is not None and p.poll() is None:
+            p.kill()
+            p.wait(timeout=5)
+
+
+def _serve() -> None:
+    """The sealer's child: for each line ``{"dir", "index", "ncols"}`` seal that pending segment, answer a line."""
+    try:
+        os.nice(10)
+    except OSError:
+        pass
+    for line in sys.stdin:
+        try:
+            job = json.loads(line)
+            _seal_pending(Path(job["dir"]), int(job["index"]), int(job["ncols"]))
+            answer = {"index": job["index"]}
+        except Exception as e:  # said to the parent, which keeps the pending rows readable
+            answer = {"error": f"{type(e).__name__}: {e}"}
+        sys.stdout.write(json.dumps(answer) + "\n")
+        sys.stdout.flush()
+
+
+def _seal_pending(directory: Path, index: int, ncols: int) -> None:
+    """Pending segment ``index`` as ``seg-index.parquet`` (written aside, renamed), then the pending one gone."""
+    path = directory / pending_name(index)
+    columns = json.loads((directory / "_columns.json").read_text())
+    if len(columns) != ncols:
+        raise ValueError(f"{directory}: {len(columns)} columns in _columns.json, {ncols} in the log")
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:  # the cap removed it first (the oldest rows go first)
+        return
+    rows = _read_raw(path, ncols)
+    if len(rows):
+        final = _write_segment(directory, index, columns, rows)
+        os.utime(final, ns=(st.st_atime_ns, st.st_mtime_ns))  # as old as its rows: the cap's order
+    try:
+        os.remove(path)
+    except FileNotFoundError:
+        pass
 
 
 def _write_segment(directory: Path, index: int, columns: list[str], rows: np.ndarray) -> Path:
@@ -175,7 +423,7 @@ def _write_segment(directory: Path, index: int, columns: list[str], rows: np.nda
     import pyarrow.parquet as pq
 
     table = pa.table({c: rows[:, i] for i, c in enumerate(columns)})
-    final = directory / f"seg-{index:06d}{SUFFIX}"
+    final = directory / segment_name(index)
     tmp = directory / f".seg-{index:06d}.tmp"
     try:
         pq.write_table(table, tmp, compression="zstd")
@@ -186,36 +434,64 @@ def _write_segment(directory: Path, index: int, columns: list[str], rows: np.nda
     return final
 
 
-def _read_open(directory: Path, ncols: int) -> np.ndarray:
-    path = directory / "_open.bin"
-    if not path.exists():
+def _read_raw(path: Path, ncols: int) -> np.ndarray:
+    """The rows of a raw file (open or pending); a row cut short by a crash is left out."""
+    try:
+        raw = np.fromfile(path, dtype=np.float64)
+    except FileNotFoundError:
         return np.zeros((0, ncols))
-    raw = np.fromfile(path, dtype=np.float64)
-    n = len(raw) // ncols  # a row cut short by a crash is left out
+    n = len(raw) // ncols
     return raw[: n * ncols].reshape(n, ncols)
 
 
+def parts(directory: Path) -> list[Path]:
+    """The files of a log in the order of its rows: for each segment its sealed Parquet file, or the pending
+    raw one while it waits for the sealer; then ``_open.bin`` (whether or not it exists)."""
+    found: dict[int, Path] = {}
+    for p in directory.iterdir():
+        m = _SEALED.fullmatch(p.name)
+        if m:
+            found[int(m.group(1))] = p
+        else:
+            m = _PENDING.fullmatch(p.name)
+            if m:
+                found.setdefault(int(m.group(1)), p)
+    return [found[i] for i in sorted(found)] + [directory / OPEN]
+
+
+def _read_part(path: Path, columns: list[str]):
+    """One part of a log as a DataFrame; a pending segment sealed meanwhile is read from its Parquet file."""
+    import pandas as pd
+
+    if path.suffix == SUFFIX:
+        return pd.read_parquet(path)
+    rows = _read_raw(path, len(columns))
+    m = _PENDING.fullmatch(path.name)
+    if m and not len(rows) and not path.exists():  # sealed between the listing and the reading
+        sealed = path.with_name(segment_name(int(m.group(1))))
+        if sealed.exists():
+            return pd.read_parquet(sealed)
+    return pd.DataFrame(rows, columns=columns)
+
+
 def read_log(path_stem: str | Path):
-    """A DataFrame of log ``path_stem`` (``run/autopilot`` or ``run/autopilot.parquet``): its sealed
-    segments in order, then the open rows of a process that did not end."""
+    """A DataFrame of log ``path_stem`` (``run/autopilot`` or ``run/autopilot.parquet``): its segments in
+    order (sealed or pending), then the open rows of a process that did not end."""
     import pandas as pd
 
     d = log_dir(path_stem)
     if not d.is_dir():
         raise FileNotFoundError(f"no log at {d} (a run writes NAME.parquet/ in its --log-dir)")
     columns = json.loads((d / "_columns.json").read_text())
-    parts = [pd.read_parquet(p) for p in sorted(d.glob(f"seg-*{SUFFIX}"))]
-    tail = _read_open(d, len(columns))
-    if len(tail):
-        parts.append(pd.DataFrame(tail, columns=columns))
-    if not parts:
+    frames = [f for f in (_read_part(p, columns) for p in parts(d)) if len(f)]
+    if not frames:
         return pd.DataFrame({c: np.zeros(0) for c in columns})
-    return pd.concat(parts, ignore_index=True)[columns]
+    return pd.concat(frames, ignore_index=True)[columns]
 
 
 class RowCounter:
-    """Rows written so far to log ``path_stem`` by a running process (sealed segments and open rows), cheap
-    to ask often: a sealed segment's count is read once from its footer."""
+    """Rows written so far to log ``path_stem`` by a running process (sealed, pending and open segments),
+    cheap to ask often: a sealed segment's count is read once from its footer."""
 
     def __init__(self, path_stem: str | Path, ncols: int) -> None:
         self.dir = log_dir(path_stem)
@@ -226,13 +502,26 @@ class RowCounter:
         """None before the process has opened its log."""
         if not (self.dir / "_columns.json").exists():
             return None
-        import pyarrow.parquet as pq
+        total = 0
+        for p in parts(self.dir):
+            if p.suffix == SUFFIX:
+                if p.name not in self._sealed:
+                    import pyarrow.parquet as pq
 
-        for p in self.dir.glob(f"seg-*{SUFFIX}"):
-            if p.name not in self._sealed:
-                self._sealed[p.name] = pq.read_metadata(p).num_rows
-        try:
-            open_rows = (self.dir / "_open.bin").stat().st_size // self.row_bytes
-        except FileNotFoundError:  # between a seal and the next open
-            open_rows = 0
-        return sum(self._sealed.values()) + open_rows
+                    self._sealed[p.name] = pq.read_metadata(p).num_rows
+                total += self._sealed[p.name]
+                continue
+            try:
+                total += p.stat().st_size // self.row_bytes
+            except FileNotFoundError:  # sealed meanwhile, or between a rotation and the next open
+                m = _PENDING.fullmatch(p.name)
+                sealed = p.with_name(segment_name(int(m.group(1)))) if m else None
+                if sealed is not None and sealed.exists():
+                    import pyarrow.parquet as pq
+
+                    total += pq.read_metadata(sealed).num_rows
+        return total
+
+
+if __name__ == "__main__":  # the sealer's child process (Sealer)
+    _serve()

@@ -38,6 +38,9 @@ STALE_S = 600.0
 OPEN_RESERVE = 1.25
 SEALED_TLOG = re.compile(r".+-\d{6}\.tlog$")
 SEALED_PARQUET = re.compile(r"seg-\d{6}\.parquet$")
+#: A full segment of raw rows waiting for the sealer (protocols/columnlog.py): removable as a sealed one is
+#: (its sealed form keeps its time, so the oldest rows go first whichever form they are in).
+PENDING_RAW = re.compile(r"_pending-\d{6}\.bin$")
 
 
 @dataclass
@@ -49,6 +52,8 @@ class LogSettings:
     segment_mb: float = DEFAULT_SEGMENT_MB
     rate_hz: float | None = None
     cap_dir: Path | None = None
+    #: lockstep: the loop waits for a log's writer rather than lose a row; real time: a row is dropped, counted
+    keep_every_row: bool = True
 
     @property
     def segment_bytes(self) -> int:
@@ -93,7 +98,8 @@ def settings_from(args, lockstep: bool) -> LogSettings:
     if segment is None:
         segment = DEFAULT_SEGMENT_MB if max_mb is None else min(DEFAULT_SEGMENT_MB, max_mb / 16)
     return LogSettings(max_mb=max_mb, min_free_mb=args.log_min_free_mb, segment_mb=segment,
-                       rate_hz=args.log_rate_hz, cap_dir=Path(args.log_cap_dir) if args.log_cap_dir else None)
+                       rate_hz=args.log_rate_hz, cap_dir=Path(args.log_cap_dir) if args.log_cap_dir else None,
+                       keep_every_row=lockstep)
 
 
 _BUDGETS: dict[Path, LogBudget] = {}
@@ -203,7 +209,7 @@ class LogBudget:
                     continue
                 total += st.st_size
                 is_open = name == "_open.bin" or (name.endswith(".tlog") and not SEALED_TLOG.match(name))
-                if SEALED_PARQUET.match(name) or SEALED_TLOG.match(name):
+                if SEALED_PARQUET.match(name) or SEALED_TLOG.match(name) or PENDING_RAW.match(name):
                     sealed.append((st.st_mtime, st.st_size, path))
                 elif is_open:
                     if path in self._own_open or now - st.st_mtime < STALE_S:

@@ -82,7 +82,7 @@ class Simulator:
         # flushed often: the scenario runner reads the run's progress from it
         ls = log_settings or logbudget.LogSettings()  # thinned in real time by --log-rate-hz, EVENT_COLUMNS kept
         log = ColumnLog(log_dir / "simulator", LOG_COLUMNS, flush_s=0.25, rate_hz=ls.rate_hz,
-                        event_columns=EVENT_COLUMNS,
+                        event_columns=EVENT_COLUMNS, keep_every_row=ls.keep_every_row, say=self.say,
                         segment_rows=ls.segment_bytes // (8 * len(LOG_COLUMNS))) if log_dir else None
         self.world = World(cfg, duration_s=cfg.duration_for(controller) if duration_s is None else duration_s,
                            seed=seed, log=log, say=self.say)

@@ -36,9 +36,9 @@ def expected(n: int) -> pd.DataFrame:
 def test_rows_come_back_exactly_in_order_across_segments(tmp_path):
     log = ColumnLog(tmp_path / "autopilot", COLS, segment_rows=1000)
     fill(log, 3500)
-    assert log.segments == 3  # sealed as they filled
+    assert log.sync()
+    assert log.segments == 3  # sealed as they filled, by the sealer process
     counter = RowCounter(tmp_path / "autopilot", len(COLS))
-    log._f.flush()
     assert counter.rows() == 3500
     log.close()
     assert log.segments == 4 and not (log_dir(tmp_path / "autopilot") / "_open.bin").exists()

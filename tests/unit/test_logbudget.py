@@ -65,6 +65,7 @@ def test_the_cap_removes_the_oldest_segments_of_every_log_and_keeps_the_newest(t
             log.row[:] = (k * 1e-3, 2.0, rng.normal())  # noise: Parquet cannot shrink it away
             log.write()
             k += 1
+        assert log.sync()  # the writer thread and the sealer have done their part
         budget.check()
         assert tree_bytes(tmp_path) <= 0.3e6
     log.close()
@@ -171,9 +172,10 @@ def test_a_failing_write_stops_that_log_not_its_caller(tmp_path, budget):
     fill = 300
     for _ in range(fill):
         log.write()
-    log._f.flush()
-    log._f = _FullDisk()
+    assert log.sync()
+    log._f = _FullDisk()  # under the writer thread, which fails at its next write
     log.write()  # no exception: the control loop goes on
+    log.sync(timeout=5)
     tlog = TlogWriter(str(tmp_path / "y.tlog"))
     tlog._f = _FullDisk()
     tlog.write(frames(1)[0])
