@@ -1,7 +1,8 @@
 # The full SITL in containers (docs/docker.md):
 #   docker compose up                    simulator + autopilot, real time, the hover scenario, until stopped;
 #                                        zenoh secure (TLS, user/password, access control): the one-shot service
-#                                        "secrets" makes the credentials into the volume "vtav-secrets" first
+#                                        "secrets" makes the credentials into the volume "vtav-secrets" first;
+#                                        the MAVLink GCS link is signed with the key it makes there too
 #   docker compose run --rm gcs watch    the zenoh ground station in a container (profile "gcs"), as operator
 #   docker cp "$(docker compose ps -q autopilot)":/secrets/operator vtav-operator   the operator credential ...
 #   vtav gcs --secrets vtav-operator watch       ... for the host's ground station (tls/127.0.0.1:7447)

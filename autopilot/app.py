@@ -66,6 +66,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--gcs-link", default=None,
                     help="MAVLink GCS link (default udpout:127.0.0.1:14550+instance); 'off' disables")
     ap.add_argument("--signing-key", default=None, help="file with a 32-byte key: sign and require signing")
+    ap.add_argument("--mavlink-unsigned", action="store_true",
+                    help="with --zenoh-secrets: run the MAVLink GCS link unsigned (otherwise signed with the key "
+                         "of the secrets, docs/security.md): anyone who reaches it commands the vehicle, except a "
+                         "forced disarm in flight")
     ap.add_argument("--health-file", default=None, metavar="PATH",
                     help="rewrite this JSON file every second (for `python -m autopilot.health PATH`)")
     ap.add_argument("--kinematics", choices=Kinematics.names(), default=None,
@@ -142,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     tlog = TlogWriter(str(log_dir / "autopilot.tlog")) if log_dir else None
     try:
         key = load_signing_key(args.signing_key) if args.signing_key else None
+        gcs_key = gcs_signing_key(args, key)
     except (OSError, ValueError) as e:
         print(f"vtav autopilot: {e}", file=sys.stderr)
         return ExitCode.REFUSED
@@ -150,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     flog = open_flight_log(log_dir, log_settings, lambda: (len(core.command_log), core.state()[1]), say) \
         if log_dir else None
     loop = ControlLoop(core, link, log=flog, say=say, give_up_s=args.give_up)
-    extras = start_interfaces(args, inst, core, loop, say, key)
+    extras = start_interfaces(args, inst, core, loop, say, gcs_key)
     saver = ParamSaver(saved_path, start, say)
     saver.attach(params)
     if args.health_file:
@@ -272,6 +277,25 @@ def zenoh_plan(args, inst) -> tuple[str | None, dict | None, str]:
     return listen, security, "client" if args.zenoh_connect else "peer"
 
 
+def gcs_signing_key(args, key: bytes | None) -> bytes | None:
+    """The MAVLink GCS link's signing key: ``--signing-key``'s (which signs the simulator link too); else, on a
+    secure vehicle (``--zenoh-secrets DIR``), the key of its secrets, unless ``--mavlink-unsigned`` asks for an
+    unsigned link; else none. ValueError (a SecretsError) with the reason when the options contradict each other or
+    the key is missing."""
+    if args.mavlink_unsigned:
+        if args.signing_key:
+            raise ValueError("--mavlink-unsigned contradicts --signing-key (which signs both links); give one of them")
+        if not args.zenoh_secrets:
+            raise ValueError("--mavlink-unsigned is for a secure vehicle (--zenoh-secrets DIR), whose MAVLink GCS "
+                             "link is otherwise signed")
+        return None
+    if key is not None or not args.zenoh_secrets or args.gcs_link == "off":
+        return key
+    from protocols.zenoh_security import mavlink_key_file
+
+    return load_signing_key(str(mavlink_key_file(args.zenoh_secrets)))
+
+
 def gcs_link_warning(url: str, signed: bool) -> str | None:
     """A warning for a MAVLink GCS link that leaves the machine unsigned, or None."""
     import ipaddress
@@ -296,7 +320,8 @@ def gcs_link_warning(url: str, signed: bool) -> str | None:
 def start_interfaces(args, inst, core, loop, say, key) -> list:
     """Zenoh node and MAVLink GCS link, each on its own thread; both optional. With --zenoh-required a zenoh
     interface that cannot start ends the process (SystemExit 2, the reason on stderr) before the loop runs;
-    so does a zenoh interface that is not secured as the options say (:func:`zenoh_plan`)."""
+    so does a zenoh interface that is not secured as the options say (:func:`zenoh_plan`). ``key``: the GCS link's
+    signing key (:func:`gcs_signing_key`)."""
     out = []
     if args.zenoh == "off" and args.zenoh_required:
         print("vtav autopilot: --zenoh-required contradicts --zenoh off; give one of them", file=sys.stderr)
@@ -340,8 +365,12 @@ def start_interfaces(args, inst, core, loop, say, key) -> list:
             # its traffic, both ways, as gcs.tlog beside the simulator link's autopilot.tlog
             tlog = str(Path(args.log_dir) / "gcs.tlog") if args.log_dir else None
             try:
-                out.append(GcsLink(core, loop, url=url, system_id=inst.system_id,
-                                   signing_key=key, say=say, tlog=tlog))
+                gcs = GcsLink(core, loop, url=url, system_id=inst.system_id, signing_key=key, say=say, tlog=tlog,
+                              secure=args.zenoh_secrets is not None, unsigned_asked=args.mavlink_unsigned)
             except Exception as e:
                 say(f"MAVLink GCS link not started: {e}")
+            else:
+                for node in out:  # the zenoh node: its status tells of this link (signed, refused frames)
+                    node.mavlink = gcs
+                out.append(gcs)
     return out

@@ -22,7 +22,8 @@
 #   VTAV_GCS_LINK [udpout:$VTAV_GCS_HOST:14550+index]  the whole MAVLink GCS link, or "off"
 #   VTAV_GCS_CONNECT [tls/autopilot:7447+index]  the zenoh endpoint `gcs` commands connect to
 #   VTAV_SECRETS_DIR [/secrets]  the zenoh secrets (TLS, user/password, access control; docs/security.md): the
-#                                autopilot listens with them, the `secrets` role makes them there
+#                                autopilot listens with them and signs its MAVLink GCS link with their
+#                                mavlink-signing.txt, the `secrets` role makes them there
 #   VTAV_SECRETS_HOSTS [autopilot]  "NAME NAME": the names ground stations connect to, besides 127.0.0.1
 #                                and localhost (the vehicle's certificate names them)
 #   VTAV_ZENOH_SECRETS [$VTAV_SECRETS_DIR], VTAV_ZENOH_ROLE [operator]  the credential of `gcs` commands

@@ -151,6 +151,17 @@ def _fmt(x) -> str:
     return str(x)
 
 
+def _mavlink_line(m: dict | None) -> str:
+    """The status's ``mavlink`` field in one line: where the link sends, whether it signs, what it refused."""
+    if not isinstance(m, dict):
+        return "off"
+    signing = "signed" if m.get("signed") else (
+        "UNSIGNED (--mavlink-unsigned)" if m.get("unsigned_asked") else "unsigned")
+    return (f"{m.get('url')} {signing}; unsigned refused {m.get('unsigned_refused')}, messages in "
+            f"{m.get('messages_in')}, dropped {m.get('dropped')}, commands refused {m.get('commands_refused')}, "
+            f"parameter sets refused {m.get('param_sets_refused')}")
+
+
 def _print_param(e: dict) -> None:
     unit = f" {e['unit']}" if e.get("unit") else ""
     print(f"{e['name']} = {_fmt(e['value'])}{unit}   ({e['type']}, {_fmt(e['min'])} .. {_fmt(e['max'])}, "
@@ -236,7 +247,8 @@ def _command(cl, args, as_json: bool) -> int:
         return 0
     if cmd == "status":
         s = cl.status()
-        _emit(as_json, s, "\n".join(f"{k:18s} {_fmt(v)}" for k, v in s.items()))
+        shown = {k: _mavlink_line(v) if k == "mavlink" else _fmt(v) for k, v in s.items()}
+        _emit(as_json, s, "\n".join(f"{k:18s} {v}" for k, v in shown.items()))
         return 0
     if cmd == "watch":
         from gcs.watch import watch_json, watch_table

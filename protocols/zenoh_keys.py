@@ -138,6 +138,9 @@ STATUS_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("landed_state", "", "land detector: undefined, on_ground, in_air, takeoff or landing (MAV_LANDED_STATE)"),
     ("flight_mode", "", "hold (the operator's setpoints), takeoff, land, or idle (armed on the ground)"),
     ("home", "", "[lat_deg, lon_deg, alt_m] of home, the origin of the local frame (null before the first fix)"),
+    ("mavlink", "", "the MAVLink GCS link: url, signed (MAVLink 2 signing), unsigned_asked (unsigned because "
+                    "--mavlink-unsigned asked), unsigned_refused (frames refused unsigned or badly signed), "
+                    "messages_in, dropped, commands_refused, param_sets_refused (null when the link is off)"),
     ("log_size_mb", "MB", "size of the log directory the cap covers (null when the autopilot logs nothing)"),
     ("log_max_mb", "MB", "the cap on it, --log-max-mb (null: none); the oldest sealed segments go first"),
     ("log_stopped", "", "why logging stopped (the disk nearly full, a write failed); null while it logs"),

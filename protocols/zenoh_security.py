@@ -28,8 +28,10 @@ The secrets directory (every private file readable by its owner only, 0600, in d
     DIR/vehicle.json      the vehicle's user and password, for a router (``vtav router``)
     DIR/router.pem        the router's certificate, for the same names, and router-key.pem its private key
     DIR/users.txt         zenoh's user/password dictionary (``user:password`` per line)
+    DIR/mavlink-signing.txt  the MAVLink 2 signing key of the GCS link (a passphrase; its SHA-256 is the key)
     DIR/<role>/           one ground-station credential per role, self-contained (copy it to another machine):
-        ca.pem, cert.pem, key.pem, credential.json (role, user, password)
+        ca.pem, cert.pem, key.pem, credential.json (role, user, password); the operator's also
+        mavlink-signing.txt
     DIR/simulator/        the simulator's credential, in the same form (made for older directories on start)
 """
 
@@ -67,6 +69,11 @@ VEHICLE_FILES = ("ca.pem", "ca-key.pem", "vehicle.pem", "vehicle-key.pem", "vehi
 PRIVATE_FILES = ("ca-key.pem", "vehicle-key.pem", "vehicle.json", "router-key.pem", USERS_FILE)
 ROUTER_FILES = ("ca.pem", "router.pem", "router-key.pem", USERS_FILE)  # what a router's machine needs
 ROLE_FILES = ("ca.pem", "cert.pem", "key.pem", CREDENTIAL_FILE)
+#: The MAVLink 2 signing key of the GCS link: a random passphrase whose SHA-256 is the 32-byte key (MAVProxy's
+#: ``signing key PASSPHRASE`` convention; ``protocols.mavlink_link.load_signing_key`` reads it), in DIR for the
+#: vehicle and in DIR/<role>/ for the roles that command (MAVLink signing has no roles: whoever holds it commands)
+MAVLINK_KEY = "mavlink-signing.txt"
+MAVLINK_KEY_ROLES = ("operator",)
 PRIVATE = 0o600
 PRIVATE_DIR = 0o700
 
@@ -290,6 +297,7 @@ def make_secrets(directory: str | os.PathLike, hosts: Iterable[str] = ()) -> Veh
     _write_private(d / "vehicle.json", json.dumps({"user": VEHICLE_USER, "password": vehicle_password}).encode())
     lines = [f"{VEHICLE_USER}:{vehicle_password}"]
     lines += [_make_credential(d, role, ca_cert, ca_key) for role in CREDENTIALS]
+    _make_mavlink_key(d)
     _write_private(d / USERS_FILE, ("\n".join(lines) + "\n").encode())  # last: its presence means complete
     return load_vehicle(d)
 
@@ -306,6 +314,45 @@ def _make_credential(d: Path, role: str, ca_cert, ca_key) -> str:
     _write_private(rd / CREDENTIAL_FILE,
                    json.dumps({"role": role, "user": role, "password": password}, indent=2).encode())
     return f"{role}:{password}"
+
+
+def _make_mavlink_key(d: Path) -> None:
+    """The GCS link's MAVLink signing key (:data:`MAVLINK_KEY`), in ``d`` and in each credential of
+    :data:`MAVLINK_KEY_ROLES`: 256 random bits as 43 URL-safe characters (no whitespace, never 32 or 64 long, so
+    it is read as a passphrase)."""
+    text = (pysecrets.token_urlsafe(32) + "\n").encode()
+    for where in (d, *(d / role for role in MAVLINK_KEY_ROLES)):
+        _write_private(where / MAVLINK_KEY, text)
+
+
+def _ensure_mavlink_key(d: Path, say) -> None:
+    """A secrets directory made before the MAVLink link was signed: make its key; a role credential copied
+    without it gets the vehicle's."""
+    if not (d / MAVLINK_KEY).exists():
+        _make_mavlink_key(d)
+        say(f"zenoh secrets in {d}: the MAVLink signing key was added ({d / MAVLINK_KEY}; the operator's copy "
+            f"{d / 'operator' / MAVLINK_KEY})")
+        return
+    _check_private(d / MAVLINK_KEY)
+    for role in MAVLINK_KEY_ROLES:
+        if (d / role).is_dir() and not (d / role / MAVLINK_KEY).exists():
+            _write_private(d / role / MAVLINK_KEY, (d / MAVLINK_KEY).read_bytes())
+
+
+def mavlink_key_file(directory: str | os.PathLike) -> Path:
+    """The vehicle's MAVLink signing key file in the secrets ``directory`` (checked private), or SecretsError
+    saying how to make it."""
+    d = Path(directory).absolute()
+    if not d.is_dir():
+        raise SecretsError(f"zenoh secrets directory {d} does not exist; `vtav sitl --secure --secrets {d}` "
+                           "makes it")
+    p = d / MAVLINK_KEY
+    if not p.exists():
+        raise SecretsError(f"{d} holds no MAVLink signing key ({MAVLINK_KEY}: the secure stack signs its MAVLink "
+                           f"GCS link); add it with `python -m vtav.runner.secrets {d}` (or `vtav sitl --secure "
+                           f"--secrets {d}`), or run the link unsigned with --mavlink-unsigned")
+    _check_private(p)
+    return p
 
 
 def _add_simulator(d: Path, say) -> None:
@@ -345,6 +392,7 @@ def ensure_secrets(directory: str | os.PathLike, hosts: Iterable[str] = (), say=
     vs = load_vehicle(d)
     if not (d / SIMULATOR / CREDENTIAL_FILE).exists():
         _add_simulator(d, say)
+    _ensure_mavlink_key(d, say)
     names = _hosts(hosts)
     have = certificate_names(vs.certificate)["hosts"]
     missing = [h for h in names if h not in have and str(_ip_or(h)) not in have]

@@ -1,5 +1,6 @@
 """The command microservice of the MAVLink ground-station link: COMMAND_LONG and COMMAND_INT, each
-answered by one COMMAND_ACK. Arm and disarm (param2 = 21196 forces a disarm in the air), land and takeoff
+answered by one COMMAND_ACK. Arm and disarm (param2 = 21196 forces a disarm in the air, except over the unsigned
+link of a secure vehicle, ``--mavlink-unsigned``: there it is a plain disarm, refused in flight), land and takeoff
 go through the core's one command path and are acknowledged when applied at a step boundary, or refused
 with the reason as STATUSTEXT (a disarm in the air: DENIED); MAV_CMD_DO_SET_MODE is answered by the modes
 (autopilot/links/gcs_modes.py), a takeoff or landing asked as a mode going the way of its command; the
@@ -23,6 +24,11 @@ if TYPE_CHECKING:
     from autopilot.links.gcs_rates import StreamRates
 
 M = mavlink
+
+#: Why a forced disarm in flight is refused on a secure vehicle whose link runs unsigned (--mavlink-unsigned).
+#: (STATUSTEXT carries 50 characters a chunk: "disarm refused: " and the gist fit in the first)
+UNSIGNED_FORCE_REFUSED = ("forced disarm needs a signed link: in flight, on a secure vehicle whose MAVLink link runs "
+                          "unsigned (--mavlink-unsigned); land first, or force it as operator over zenoh")
 
 
 class Commands:
@@ -73,13 +79,19 @@ class Commands:
                       key="cmd-arm-param")
             return
         kind = "arm" if p[0] == 1.0 else "disarm"
-        args = {"force": True} if kind == "disarm" and p[1] == FORCE_DISARM_MAGIC else {}
+        forced = kind == "disarm" and p[1] == FORCE_DISARM_MAGIC
+        # a secure vehicle's link unsigned on request (--mavlink-unsigned): anyone on the network could send it,
+        # so a forced disarm is a plain one, refused in flight (on the ground the two are the same)
+        unsigned_force = forced and link.secure and not link.signed
+        args = {"force": True} if forced and not unsigned_force else {}
 
         def done(result, error, refusal=None):
             if error is None:
                 self._ack(m, cmd, M.MAV_RESULT_ACCEPTED)
                 return
             link.stats.extra["commands_refused"] += 1
+            if unsigned_force and refusal == CommandError.STATE:
+                error = UNSIGNED_FORCE_REFUSED
             if error == link.TIMED_OUT:
                 result = M.MAV_RESULT_FAILED
             elif refusal in (CommandError.VALUE, CommandError.STATE):  # not as asked, or not in flight

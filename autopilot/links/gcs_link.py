@@ -80,12 +80,16 @@ class GcsLink:
 
     def __init__(self, core, loop, *, url: str, system_id: int, signing_key: bytes | None = None,
                  say=print, component_id: int = AUTOPILOT_COMPONENT_ID, start: bool = True,
-                 tlog: str | None = None) -> None:
+                 tlog: str | None = None, secure: bool = False, unsigned_asked: bool = False) -> None:
         self.core = core
         self.loop = loop
         self.say = say
         self.system_id = system_id
         self.component_id = component_id
+        # a secure vehicle (secure zenoh) whose link runs unsigned only because --mavlink-unsigned asked: a forced
+        # disarm in flight over it is refused (autopilot/links/gcs_commands.py)
+        self.secure = secure
+        self.unsigned_asked = unsigned_asked and signing_key is None
         self.link = MavlinkLink(url, system_id, component_id, signing_key=signing_key)
         if tlog:  # once the link is open, so a link that cannot open leaves no file behind
             try:
@@ -119,7 +123,8 @@ class GcsLink:
                           "TIMESYNC": self._on_timesync, "PING": self._on_ping,
                           "MISSION_REQUEST_LIST": self._on_mission_request_list, "FILE_TRANSFER_PROTOCOL": self._on_ftp}
         self._thread = threading.Thread(target=self._run, name="gcs-mavlink", daemon=True)
-        signing = ", signed" if signing_key is not None else ""
+        signing = ", signed" if signing_key is not None else (
+            ", UNSIGNED (--mavlink-unsigned)" if self.unsigned_asked else "")
         logged = f", recorded in {tlog}" if tlog else ""
         say(f"MAVLink GCS link {url} (system {system_id}, component {component_id}{signing}), "
             f"local {self.link.local_address[0]}:{self.link.local_address[1]}{logged}")
@@ -127,6 +132,19 @@ class GcsLink:
             self._thread.start()
 
     # --- life cycle ------------------------------------------------------------------------------
+    @property
+    def signed(self) -> bool:
+        """MAVLink 2 signing on: frames sent are signed, unsigned or badly signed ones refused and counted."""
+        return self.link.signing
+
+    def status(self) -> dict:
+        """What the zenoh status says of this link (its ``mavlink`` field; any thread): where it sends, whether it
+        signs, whether it is unsigned because ``--mavlink-unsigned`` asked, and its counters."""
+        s = self.stats
+        return {"url": self.link.url, "signed": self.signed, "unsigned_asked": self.unsigned_asked,
+                "unsigned_refused": s.unsigned_refused, "messages_in": s.messages_in, "dropped": s.dropped,
+                "commands_refused": s.extra["commands_refused"], "param_sets_refused": s.extra["param_sets_refused"]}
+
     def close(self) -> None:
         self.stop.set()
         if self._thread.is_alive():

@@ -87,6 +87,7 @@ class ZenohNode:
         self.snapshot_errors = 0
         self._status_seqs = itertools.count(1)
         self.last_refusal: str | None = None
+        self.mavlink = None  # the MAVLink GCS link (autopilot/links/gcs_link.py), for the status; None: off
         self._closing = False
         self._tel_seq = 0
         self._count = 0
@@ -214,6 +215,7 @@ class ZenohNode:
             "commands_refused": st.commands_refused, "dt_bounded": st.dt_bounded,
             "param_notices": list(st.notices), "landed_state": LandedState(st.landed_state).name.lower(),
             "flight_mode": str(st.flight_mode), "home": list(st.home) if st.home is not None else None,
+            "mavlink": self.mavlink.status() if self.mavlink is not None else None,
             **logbudget.status_fields(getattr(loop.log, "budget", None)),  # size and cap of the logs
         }
 

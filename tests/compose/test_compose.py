@@ -147,11 +147,17 @@ def test_plain_tcp_and_no_credential_see_nothing_and_set_nothing(stack):
 
 def test_mavlink_gcs_link_reaches_host(stack):
     """The MAVLink GCS link's target is configurable: HEARTBEATs of system 1 reach a port on the host
-    (where QGroundControl would listen) through host.docker.internal."""
+    (where QGroundControl would listen) through host.docker.internal, signed with the MAVLink key of the
+    secrets volume (secure by default; the operator credential holds the key)."""
     from pymavlink.dialects.v20 import common as mavlink
+
+    from protocols import zenoh_security as sec
+    from protocols.mavlink_link import load_signing_key
 
     mav = mavlink.MAVLink(None)
     mav.robust_parsing = True
+    mav.signing.secret_key = load_signing_key(str((stack.operator or stack.copy_credential()) / sec.MAVLINK_KEY))
+    mav.signing.allow_unsigned_callback = None  # a frame unsigned or signed with another key: BAD_DATA, not counted
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("0.0.0.0", stack.mavlink_port))
         s.settimeout(1.0)
@@ -163,9 +169,9 @@ def test_mavlink_gcs_link_reaches_host(stack):
             except TimeoutError:
                 continue
             for m in mav.parse_buffer(data) or []:
-                if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1:
+                if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 and m._signed:
                     beats += 1
-    assert beats >= 2, f"no HEARTBEAT from system 1 on host UDP port {stack.mavlink_port} in 20 s"
+    assert beats >= 2, f"no signed HEARTBEAT from system 1 on host UDP port {stack.mavlink_port} in 20 s"
 
 
 def test_param_set_acknowledged_and_in_effect(stack):

@@ -190,13 +190,18 @@ def test_entrypoint_secrets_made_kept_and_rotated(tmp_path):
     assert f"the operator credential is {d / 'operator'}" in p.stdout
     assert "autopilot" in sec.certificate_names(d / "vehicle.pem")["hosts"]
     ca = (d / "ca.pem").read_bytes()
+    key = (d / sec.MAVLINK_KEY).read_bytes()  # the MAVLink signing key the autopilot signs its GCS link with
+    assert (d / "operator" / sec.MAVLINK_KEY).read_bytes() == key
     p, _ = entry(tmp_path, "secrets", env={**env, "VTAV_SECRETS_HOSTS": "autopilot autopilot-1"})
     assert p.returncode == 0 and "issued again to add autopilot-1" in p.stdout, p.stdout + p.stderr
     assert (d / "ca.pem").read_bytes() == ca  # kept: the copied credentials stay valid
+    assert (d / sec.MAVLINK_KEY).read_bytes() == key
     assert sec.load_credential(d).role == "operator"
     p, _ = entry(tmp_path, "secrets", "rotate", env=env)
     assert p.returncode == 0 and "rotating: removed" in p.stdout, p.stdout + p.stderr
     assert (d / "ca.pem").read_bytes() != ca and sec.load_credential(d, "observer").role == "observer"
+    assert (d / sec.MAVLINK_KEY).read_bytes() != key  # a new MAVLink key too
+    assert (d / "operator" / sec.MAVLINK_KEY).read_bytes() == (d / sec.MAVLINK_KEY).read_bytes()
     assert "autopilot-1" in sec.certificate_names(d / "vehicle.pem")["hosts"]  # the names stay
     for name in sec.CREDENTIALS:  # every credential is of the new CA
         assert (d / name / "ca.pem").read_bytes() == (d / "ca.pem").read_bytes(), name

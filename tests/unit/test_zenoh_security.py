@@ -8,6 +8,7 @@ import argparse
 import dataclasses
 import json
 import os
+import re
 import socket
 import stat
 import time
@@ -38,7 +39,8 @@ def _mode(p: Path) -> int:
 def test_every_secret_is_readable_by_its_owner_only(secrets_dir):
     files = [p for p in secrets_dir.rglob("*") if p.is_file()]
     assert {p.relative_to(secrets_dir).as_posix() for p in files} == {
-        *sec.VEHICLE_FILES, *(f"{role}/{f}" for role in sec.CREDENTIALS for f in sec.ROLE_FILES)}
+        *sec.VEHICLE_FILES, *(f"{role}/{f}" for role in sec.CREDENTIALS for f in sec.ROLE_FILES),
+        sec.MAVLINK_KEY, *(f"{role}/{sec.MAVLINK_KEY}" for role in sec.MAVLINK_KEY_ROLES)}
     assert all(_mode(p) == 0o600 for p in files), {str(p): oct(_mode(p)) for p in files}
     dirs = [secrets_dir, *(p for p in secrets_dir.rglob("*") if p.is_dir())]
     assert all(_mode(p) == 0o700 for p in dirs)
@@ -127,6 +129,41 @@ def test_existing_secrets_are_kept_and_a_new_host_is_added_by_the_same_ca(secret
     with pytest.raises(sec.SecretsError, match="holds other files"):
         sec.ensure_secrets(tmp_path / "busy")
     assert _mode(tmp_path / "busy") == 0o755  # a directory of other uses is left as it was
+
+
+def test_the_mavlink_signing_key_is_made_beside_the_credentials_for_the_operator_only(secrets_dir, tmp_path):
+    import hashlib
+
+    from protocols.mavlink_link import load_signing_key
+
+    text = (secrets_dir / sec.MAVLINK_KEY).read_text()
+    passphrase = text.strip()
+    assert text == passphrase + "\n" and len(passphrase) == 43 and passphrase.isascii()  # 256 random bits
+    assert (secrets_dir / "operator" / sec.MAVLINK_KEY).read_text() == text  # the operator commands: its copy
+    assert not any((secrets_dir / r / sec.MAVLINK_KEY).exists() for r in ("observer", sec.SIMULATOR))
+    key = load_signing_key(str(sec.mavlink_key_file(secrets_dir)))
+    assert key == hashlib.sha256(passphrase.encode("ascii")).digest()  # MAVProxy's `signing key PASSPHRASE`
+    other = tmp_path / "other"
+    sec.make_secrets(other)
+    assert load_signing_key(str(other / sec.MAVLINK_KEY)) != key  # one key per secrets directory
+    # a directory made before the link was signed gets its key (and the operator its copy) on the next start
+    for f in (other / sec.MAVLINK_KEY, other / "operator" / sec.MAVLINK_KEY):
+        f.unlink()
+    with pytest.raises(sec.SecretsError, match=r"holds no MAVLink signing key .*vtav.runner.secrets .*"
+                                               r"--mavlink-unsigned"):
+        sec.mavlink_key_file(other)
+    said = []
+    sec.ensure_secrets(other, say=said.append)
+    assert any("the MAVLink signing key was added" in t for t in said), said
+    assert (other / "operator" / sec.MAVLINK_KEY).read_bytes() == (other / sec.MAVLINK_KEY).read_bytes()
+    (other / "operator" / sec.MAVLINK_KEY).unlink()
+    sec.ensure_secrets(other, say=said.append)  # a copy lost: the vehicle's is copied again
+    assert (other / "operator" / sec.MAVLINK_KEY).read_bytes() == (other / sec.MAVLINK_KEY).read_bytes()
+    os.chmod(other / sec.MAVLINK_KEY, 0o644)
+    with pytest.raises(sec.SecretsError, match="readable by others"):
+        sec.mavlink_key_file(other)
+    with pytest.raises(sec.SecretsError, match="does not exist"):
+        sec.mavlink_key_file(tmp_path / "nowhere")
 
 
 # --- the configuration builder ---------------------------------------------------------------------------
@@ -414,6 +451,49 @@ def test_an_unsigned_mavlink_link_beyond_the_machine_is_warned_about():
     assert "listens on 0.0.0.0" in gcs_link_warning("udpin:0.0.0.0:14550", signed=False)
     assert gcs_link_warning("udpout:qgc.example:14550", signed=False) is not None
     assert gcs_link_warning("udpout:192.168.1.20:14550", signed=True) is None
+
+
+def test_a_secure_autopilot_signs_its_mavlink_link_with_the_key_of_its_secrets(secrets_dir, tmp_path):
+    from autopilot.app import gcs_signing_key
+    from protocols.mavlink_link import load_signing_key
+
+    own = load_signing_key(str(secrets_dir / sec.MAVLINK_KEY))
+    assert gcs_signing_key(_ap_args(), None) is None  # not secure: unsigned, as before
+    assert gcs_signing_key(_ap_args(zenoh_secrets=str(secrets_dir)), None) == own
+    assert gcs_signing_key(_ap_args(zenoh_secrets=str(secrets_dir), gcs_link="off"), None) is None  # no link
+    given = bytes(range(32))
+    assert gcs_signing_key(_ap_args(zenoh_secrets=str(secrets_dir), signing_key="k.bin"), given) == given
+    assert gcs_signing_key(_ap_args(zenoh_secrets=str(secrets_dir), mavlink_unsigned=True), None) is None
+    for kw, needle in (({"mavlink_unsigned": True}, "is for a secure vehicle (--zenoh-secrets DIR)"),
+                       ({"mavlink_unsigned": True, "zenoh_secrets": str(secrets_dir), "signing_key": "k.bin"},
+                        "contradicts --signing-key"),
+                       ({"zenoh_secrets": str(tmp_path / "nowhere")}, "does not exist")):
+        with pytest.raises(ValueError, match=re.escape(needle)):
+            gcs_signing_key(_ap_args(**kw), given if kw.get("signing_key") else None)
+
+
+def test_vtav_sitl_passes_mavlink_unsigned_only_with_secure(tmp_path, capsys):
+    from types import SimpleNamespace
+
+    from protocols.scenarios import resolve_scenario
+    from simulator import config as simconfig
+    from vtav.runner.sitl import commands, main, mavlink_note
+
+    assert main(["--instance", "28", "--log-dir", str(tmp_path / "logs"), "--mavlink-unsigned"]) == 2
+    assert "--mavlink-unsigned is for a secure stack" in capsys.readouterr().err
+    assert not (tmp_path / "logs").exists()
+    base = dict(scenario="hover", duration=0.0, instance=3, controller=None, gcs_link=None, zenoh=None,
+                secure=True, insecure=False, secrets=None, secrets_host=[], router=None)
+    cfg = simconfig.load(resolve_scenario("hover"))
+    _, ap = commands(SimpleNamespace(**base, mavlink_unsigned=True), tmp_path, cfg)
+    assert "--mavlink-unsigned" in ap and "--zenoh-secrets" in ap
+    _, ap = commands(SimpleNamespace(**base), tmp_path, cfg)
+    assert "--mavlink-unsigned" not in ap  # signed: the autopilot takes the key of its secrets
+    key = tmp_path / "secrets" / "operator" / sec.MAVLINK_KEY
+    assert mavlink_note(SimpleNamespace(**base), tmp_path).startswith(f"(signed, MAVLink 2 signing: the key is {key};")
+    assert mavlink_note(SimpleNamespace(**base, mavlink_unsigned=True), tmp_path).startswith(
+        "(UNSIGNED, --mavlink-unsigned:")
+    assert mavlink_note(SimpleNamespace(**{**base, "secure": False}), tmp_path) == "(QGroundControl, MAVProxy)"
 
 
 def test_vtav_sitl_refuses_an_open_or_contradictory_zenoh_before_anything_starts(tmp_path, capsys):

@@ -1,7 +1,7 @@
 """``python -m vtav.runner.secrets DIR [--host NAME]... [--rotate]``: the zenoh secrets of a secure stack in DIR,
-made when it holds none, checked (and the vehicle's and router's certificates issued again for a new name) when
-it does; ``--rotate`` replaces them all with new ones (a new CA: every old credential is refused from the next
-session on).
+made when it holds none, checked (and the vehicle's and router's certificates issued again for a new name, the
+MAVLink signing key of the GCS link added to a directory made before it) when it does; ``--rotate`` replaces them
+all with new ones (a new CA and a new MAVLink key: every old credential is refused from the next session on).
 
 The docker compose stack runs it as its one-shot ``secrets`` service before the autopilots start
 (docs/docker.md); ``vtav sitl --secure`` does the same in-process. Zenoh reads the secrets when a session
@@ -22,7 +22,7 @@ def remove_secrets(directory: Path) -> list[str]:
     from protocols import zenoh_security as sec
 
     gone = []
-    for name in sec.VEHICLE_FILES:
+    for name in (*sec.VEHICLE_FILES, sec.MAVLINK_KEY):
         p = directory / name
         if p.exists():
             p.unlink()
@@ -57,6 +57,7 @@ def rotate(directory: Path, hosts: list[str], say) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from protocols import zenoh_security as sec
     from protocols.zenoh_security import SecretsError, ensure_secrets
 
     ap = argparse.ArgumentParser(prog="python -m vtav.runner.secrets", description=__doc__)
@@ -78,7 +79,8 @@ def main(argv: list[str] | None = None) -> int:
     except (SecretsError, OSError) as e:
         print(f"secrets: {e}", file=sys.stderr)
         return 2
-    say(f"ready in {vs.directory}: the operator credential is {d / 'operator'}, the observer's {d / 'observer'}")
+    say(f"ready in {vs.directory}: the operator credential is {d / 'operator'} (with the MAVLink signing key "
+        f"{sec.MAVLINK_KEY}), the observer's {d / 'observer'}")
     return 0
 
 

@@ -15,8 +15,10 @@ interfaces run so; real time stays the default, and what the real-time tests fly
 ``--secure``: the zenoh listener is TLS with client certificates, user/password authentication and access
 control by role (docs/security.md), ``tls/127.0.0.1:7447+i`` by default, with the secrets of ``--secrets DIR``
 (made there when it holds none); with ``--router ENDPOINT`` the vehicle listens nowhere and connects to that
-zenoh router (``vtav router``) as its client, whose rules judge the ground stations. Without ``--secure``, a
-zenoh endpoint that is not loopback is refused unless ``--insecure`` accepts an open interface."""
+zenoh router (``vtav router``) as its client, whose rules judge the ground stations. The MAVLink GCS link is then
+signed (MAVLink 2 signing with the key of the secrets; ``--mavlink-unsigned`` runs it unsigned, and says so).
+Without ``--secure``, a zenoh endpoint that is not loopback is refused unless ``--insecure`` accepts an open
+interface."""
 
 from __future__ import annotations
 
@@ -152,6 +154,8 @@ def commands(a: argparse.Namespace, out: Path, sim_cfg: simconfig.SimConfig) -> 
         ap_cmd += ["--zenoh-secrets", str(secrets_dir(a, out))]
     if getattr(a, "insecure", False):
         ap_cmd.append("--insecure")
+    if getattr(a, "mavlink_unsigned", False):  # (a secure stack otherwise signs its MAVLink GCS link)
+        ap_cmd.append("--mavlink-unsigned")
     sim_cmd += sim_zenoh_args(a, out)
     return sim_cmd, ap_cmd
 
@@ -188,6 +192,9 @@ def zenoh_refusal(a: argparse.Namespace) -> str | None:
         return "--secure contradicts --zenoh off; give one of them" if a.secure else None
     if a.secure and a.insecure:
         return "--secure contradicts --insecure; give one of them"
+    if getattr(a, "mavlink_unsigned", False) and not a.secure:
+        return ("--mavlink-unsigned is for a secure stack, whose MAVLink GCS link is otherwise signed: add --secure "
+                "(without it the link is unsigned anyway)")
     if not a.secure and (a.secrets or a.secrets_host):
         return "--secrets and --secrets-host are for a secure stack: add --secure"
     try:
@@ -215,6 +222,21 @@ def connect_hint(a: argparse.Namespace, inst: Instance, secrets: Path) -> str:
     return (f"    vtav gcs --secrets {secrets}{connect} watch                  (operator: everything)\n"
             f"    vtav gcs --secrets {secrets} --role observer{connect} watch  (observer: reads only)\n"
             f"    another machine: copy {secrets / 'operator'} (or observer) and give it as --secrets")
+
+
+def mavlink_note(a: argparse.Namespace, out: Path) -> str:
+    """What the banner says of the MAVLink GCS link: signed with the secrets' key on a secure stack (and where a
+    ground station finds it), unsigned when --mavlink-unsigned asked, else plain."""
+    if not getattr(a, "secure", False):
+        return "(QGroundControl, MAVProxy)"
+    if getattr(a, "mavlink_unsigned", False):
+        return ("(UNSIGNED, --mavlink-unsigned: anyone who reaches it commands the vehicle, but for a forced disarm "
+                "in flight)")
+    from protocols.zenoh_security import MAVLINK_KEY
+
+    key = secrets_dir(a, out) / "operator" / MAVLINK_KEY
+    return (f"(signed, MAVLink 2 signing: the key is {key}; MAVProxy `signing key` with its text, "
+            "docs/security.md)")
 
 
 def link_args(loss: float | None, delay_ms: float | None) -> list[str]:
@@ -246,6 +268,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--secrets-host", action="append", default=[], metavar="NAME",
                     help="a name or address ground stations connect to, besides 127.0.0.1 and localhost "
                          "(repeatable; the vehicle's certificate must name it)")
+    ap.add_argument("--mavlink-unsigned", action="store_true",
+                    help="with --secure: run the MAVLink GCS link unsigned (otherwise MAVLink 2 signing with the "
+                         "key of the secrets): anyone who reaches it commands the vehicle, except a forced disarm "
+                         "in flight (docs/security.md)")
     ap.add_argument("--insecure", action="store_true",
                     help="accept a zenoh endpoint that is not loopback without --secure (an open interface)")
     ap.add_argument("--router", default=None, metavar="ENDPOINT",
@@ -306,7 +332,7 @@ def main(argv: list[str] | None = None) -> int:
     sim_cmd, ap_cmd = commands(a, out, sim_cfg)
     print(f"vtav sitl: scenario {a.scenario}, instance {a.instance}; logs in {out}\n"
           f"  zenoh: {zenoh_line}\n"
-          f"  MAVLink GCS: {a.gcs_link or inst.gcs_mavlink()}   (QGroundControl, MAVProxy)\n"
+          f"  MAVLink GCS: {a.gcs_link or inst.gcs_mavlink()}   {mavlink_note(a, out)}\n"
           f"  Ctrl-C stops", flush=True)
     previous_term = signal.signal(signal.SIGTERM, _interrupt)  # stopped from outside: stop both, as on Ctrl-C
     sim = subprocess.Popen(sim_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True)
