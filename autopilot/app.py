@@ -16,6 +16,7 @@ from autopilot.flightlog import open_flight_log
 from autopilot.loop import ControlLoop
 from autopilot.params import PARAMS, ParamError, ParamStore
 from autopilot.params.saved import ParamSaver, set_aside, start_values
+from protocols import arguments as types
 from protocols import logbudget, scheduling
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, Instance
 from protocols.kinds import ControllerKind, EstimatorMode, ExitCode, ExitReason, Kinematics, crash_reason
@@ -31,20 +32,22 @@ GIVE_UP_S = 10.0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="vtav autopilot", description="The autopilot process (MAVLink over UDP).")
+    ap = types.ArgumentParser(prog="vtav autopilot", description="The autopilot process (MAVLink over UDP).")
     ap.add_argument("--scenario", default="hover", help="scenario name or TOML file (its [autopilot] table)")
     ap.add_argument("--controller", choices=ControllerKind.names(), default=None, help="override the scenario's")
     ap.add_argument("--estimator", choices=EstimatorMode.names(), default=None, help="override the scenario's")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
-    ap.add_argument("--give-up", type=float, default=GIVE_UP_S, metavar="S",
+    ap.add_argument("--give-up", type=types.seconds(zero="never"), default=GIVE_UP_S, metavar="S",
                     help=f"lockstep: exit (code {int(ExitCode.SIMULATOR_LOST)}) after S seconds without sensor data "
                          f"once they came, as a simulator killed before its end (default {GIVE_UP_S:g}; 0: never)")
     scheduling.add_argument(ap)
-    ap.add_argument("--rate", type=float, default=None, help="control rate in Hz (default: the scenario's sensor rate)")
-    ap.add_argument("--instance", type=int, default=0)
+    ap.add_argument("--rate", type=types.control_rate_hz, default=None,
+                    help="control rate in Hz, 1 to 20000 (default: the scenario's sensor rate)")
+    ap.add_argument("--instance", type=types.instance, default=0, help="0 to 99: its ports and system id")
     ap.add_argument("--connect", default=None, help="simulator link (default udpout:127.0.0.1:4560+instance)")
     ap.add_argument("--params-file", default=None, help="persist parameters here (JSON, written atomically)")
-    ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="set a parameter")
+    ap.add_argument("--param", action="append", type=types.assignment, default=[], metavar="NAME=VALUE",
+                    help="set a parameter for this session (a finite number; repeatable)")
     ap.add_argument("--log-dir", default=None,
                     help="write autopilot.parquet/, autopilot.tlog (simulator link), gcs.tlog (GCS link) and "
                          "autopilot.json here")
@@ -84,15 +87,6 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _parse_param(text: str):
-    name, _, value = text.partition("=")
-    try:
-        v = float(value)
-    except ValueError:
-        raise ParamError(f"--param {text!r}: value must be a number") from None
-    return name.strip(), int(v) if v.is_integer() else v
-
-
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     say = (lambda s: None) if args.quiet else (lambda s: print(f"[autopilot] {s}", flush=True))
@@ -102,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         run = resolve_run_settings(path, rate_hz=args.rate, kinematics=args.kinematics)  # the runners give both
         kinematics, rate = run.kinematics, run.rate_hz
         home = parse_home(args.home) if args.home else run.home  # the runners give it; else the scenario's
-        session = dict(_parse_param(text) for text in args.param)
+        session = dict(args.param)
         if args.controller:
             cfg.controller = args.controller
             session["CTL_TYPE"] = ControllerKind(args.controller).code
@@ -139,9 +133,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"vtav autopilot: {text}", file=sys.stderr)
             return ExitCode.REFUSED
         say(f"warning: {text}")
-    log_dir = Path(args.log_dir) if args.log_dir else None
-    if log_dir:
-        log_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        log_dir = types.output_dir(args.log_dir) if args.log_dir else None
+    except types.PathRefused as e:
+        print(f"vtav autopilot: {e}", file=sys.stderr)
+        return ExitCode.REFUSED
     budget = logbudget.LogBudget(log_dir, log_settings, say) if log_dir else None  # the writers find it
     tlog = TlogWriter(str(log_dir / "autopilot.tlog")) if log_dir else None
     try:

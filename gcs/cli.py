@@ -1,8 +1,9 @@
 """`vtav gcs`: the zenoh ground station on the command line (built on gcs.client).
 
-Exit status: 0 acknowledged, 1 refused (by the vehicle or by the GCS's own check), 2 bad usage (or unusable
-secrets), 3 no vehicle (or several and no --vehicle; with --secrets also: authentication failed), 4 timeout,
-5 no reply to a secure session (not authorised for its role, or the vehicle is gone), 130 interrupted.
+Exit status: 0 acknowledged, 1 refused (by the vehicle or by the GCS's own check), 2 bad usage (a number or a
+path the command line cannot take, refused before connecting; or unusable secrets), 3 no vehicle (or several and
+no --vehicle; with --secrets also: authentication failed), 4 timeout, 5 no reply to a secure session (not
+authorised for its role, or the vehicle is gone), 130 interrupted.
 
 A secure stack (`vtav sitl --secure`) is reached with --secrets DIR (or VTAV_ZENOH_SECRETS) and --role
 (or VTAV_ZENOH_ROLE); the default endpoint is then tls/127.0.0.1:7447 (docs/security.md).
@@ -16,6 +17,7 @@ import math
 import os
 import sys
 
+from protocols import arguments as types
 from protocols.kinds import ControllerKind
 from protocols.zenoh_security import ROLES, SecretsError
 from protocols.zenoh_session import DEFAULT_CONNECT, DEFAULT_TLS_CONNECT, EndpointError
@@ -40,15 +42,15 @@ def _common() -> argparse.ArgumentParser:
                         "operator)")
     c.add_argument("--vehicle", default=S, metavar="ID",
                    help="vehicle id (optional while one vehicle is alive)")
-    c.add_argument("--timeout", type=float, default=S, metavar="S",
-                   help="reply timeout in seconds (default 3)")
+    c.add_argument("--timeout", type=types.timeout, default=S, metavar="S",
+                   help="reply timeout in seconds, above 0 (default 3)")
     c.add_argument("--json", action="store_true", default=S, help="machine-readable output")
     return c
 
 
 def build_parser() -> argparse.ArgumentParser:
     common = _common()
-    ap = argparse.ArgumentParser(prog="vtav gcs", parents=[common], description=__doc__,
+    ap = types.ArgumentParser(prog="vtav gcs", parents=[common], description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
 
@@ -58,7 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     add("list", "the vehicles alive, with their status")
     add("status", "the status of one vehicle")
     w = add("watch", "a live table of one vehicle (--count N --json: N telemetry samples as JSON lines)")
-    w.add_argument("--count", type=int, default=None, help="stop after N telemetry samples")
+    w.add_argument("--count", type=types.count, default=None,
+                   help="stop after drawing the table N times (at 10 Hz, each with the newest sample); with "
+                        "--json after N telemetry samples (N from 1; default: until Ctrl-C)")
     p = add("param", "list, get or set parameters")
     psub = p.add_subparsers(dest="op", required=True, metavar="OP")
     pl = psub.add_parser("list", parents=[common], help="all parameters with value, range and unit")
@@ -67,17 +71,20 @@ def build_parser() -> argparse.ArgumentParser:
     pg.add_argument("name")
     ps = psub.add_parser("set", parents=[common], help="set one parameter (checked here and by the vehicle)")
     ps.add_argument("name")
-    ps.add_argument("value")
+    ps.add_argument("value", type=types.param_value,
+                    help="a finite number (negative ones too: -0.5, -1e-3); the vehicle checks its range")
     sp = add("setpoint", "attitude (and height) setpoint")
-    sp.add_argument("--roll-deg", type=float, default=None)
-    sp.add_argument("--pitch-deg", type=float, default=None)
-    sp.add_argument("--height-m", type=float, default=None, help="needs height hold (HGT_HOLD_EN = 1)")
+    sp.add_argument("--roll-deg", type=types.angle_deg, default=None, help="degrees, finite")
+    sp.add_argument("--pitch-deg", type=types.angle_deg, default=None, help="degrees, finite")
+    sp.add_argument("--height-m", type=types.height_m, default=None,
+                    help="metres above home, finite; needs height hold (HGT_HOLD_EN = 1)")
     add("arm", "arm (refused, with the reason, when a pre-arm check fails)")
     d = add("disarm", "disarm (refused in the air: land first, or --force)")
     d.add_argument("--force", action="store_true", help="disarm even in the air: the rotors stop at once")
     add("land", "land where the vehicle is: descend at NAV_LAND_SPEED, then disarm (needs HGT_HOLD_EN = 1)")
     tk = add("takeoff", "take off from the ground (armed, HGT_HOLD_EN = 1) and hold a height")
-    tk.add_argument("--height-m", type=float, default=None, help="height above home (default NAV_TKO_HGT)")
+    tk.add_argument("--height-m", type=types.climb_height_m, default=None,
+                    help="metres above home, above 0 (default NAV_TKO_HGT)")
     c = add("controller", "select the attitude law")
     c.add_argument("kind", choices=ControllerKind.names())
     add("reset-adaptation", "reset the adaptive controller's state (K back to K(0))")
@@ -87,14 +94,15 @@ def build_parser() -> argparse.ArgumentParser:
     fi = fsub.add_parser("inject", parents=[common], help="inject a fault, e.g. fan_thrust fan=1 scale=0.7")
     fi.add_argument("name")
     fi.add_argument("args", nargs="*", metavar="KEY=VALUE")
-    fi.add_argument("--duration", type=float, default=None, metavar="S", help="seconds (default: until cleared)")
+    fi.add_argument("--duration", type=types.duration, default=None, metavar="S",
+                    help="seconds, above 0 (default: until cleared)")
     fc = fsub.add_parser("clear", parents=[common], help="end an active fault (default: every one)")
     fc.add_argument("name", nargs="?", default=None)
     r = add("record", "record telemetry to FILE (.csv or .jsonl)")
-    r.add_argument("file")
-    r.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="seconds (default: until Ctrl-C)")
-    r.add_argument("--count", type=int, default=None, help="stop after N samples")
+    r.add_argument("file", help="the file to write; its folder is made with its parents")
+    r.add_argument("--duration", type=types.duration, default=None, metavar="S",
+                   help="seconds, above 0 (default: until Ctrl-C)")
+    r.add_argument("--count", type=types.count, default=None, help="stop after N samples (N from 1)")
     pt = add("plot", "draw a recorded file to a PNG")
     pt.add_argument("file")
     pt.add_argument("-o", "--output", required=True, metavar="PNG")
@@ -132,17 +140,6 @@ def _fault(cl, args, as_json: bool) -> int:
     _emit(as_json, res, f"{cl.vehicle}: cleared {', '.join(res['cleared']) or 'nothing (no such fault active)'} at "
                         f"t={res['t_s']:.3f} s (step {res['step']})")
     return 0
-
-
-def parse_value(text: str) -> object:
-    """A number from the command line (int when written as one); other text is passed on to be refused."""
-    t = text.strip()
-    for conv in (int, float):
-        try:
-            return conv(t)
-        except ValueError:
-            pass
-    return t
 
 
 def _fmt(x) -> str:
@@ -188,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
         except OSError:
             pass
         return 0
-    except (EndpointError, SecretsError) as e:
+    except (EndpointError, SecretsError, types.PathRefused) as e:
         print(f"vtav gcs: {e}", file=sys.stderr)
         _emit(as_json, {"ok": False, "error": str(e)})
         return 2
@@ -206,13 +203,14 @@ def _run(args, as_json: bool) -> int:
     if args.cmd == "plot":
         from gcs.plot import plot
 
-        out = plot(args.file, args.output)
+        out = plot(args.file, types.output_file(args.output))
         _emit(as_json, {"ok": True, "png": str(out)}, f"figure: {out}")
         return 0
     if args.cmd == "record":
         from gcs.record import file_format
 
-        file_format(args.file)  # refuse a bad suffix before connecting
+        file_format(args.file)  # refuse a bad suffix, and a file that cannot be written, before connecting
+        types.output_file(args.file)
     from gcs.client import Client
 
     secrets = getattr(args, "secrets", None) or os.environ.get(SECRETS_ENV) or None
@@ -270,7 +268,7 @@ def _command(cl, args, as_json: bool) -> int:
             if not as_json:
                 _print_param(e)
             return 0
-        e = cl.set_param(args.name, parse_value(args.value))
+        e = cl.set_param(args.name, args.value)
         _emit(as_json, e, f"{cl.vehicle}: {e['name']} {_fmt(e['old'])} -> {_fmt(e['value'])}")
         return 0
     if cmd == "setpoint":

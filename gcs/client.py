@@ -11,6 +11,7 @@ import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
+from protocols import arguments
 from protocols import zenoh_keys as zk
 from protocols.kinds import CONTROLLER_KINDS
 from protocols.zenoh_security import Credential, SecretsError, describe, gcs_security, load_credential
@@ -75,6 +76,8 @@ class Client:
 
     Raises
     ------
+    ValueError
+        A timeout that is not above 0 (NaN, a negative one) or beyond ``protocols.arguments.MAX_SECONDS``.
     NotConnected
         A secure session that reaches no vehicle within ``timeout``: a wrong credential, a certificate of
         another CA, or nobody listening at ``connect``.
@@ -85,6 +88,8 @@ class Client:
     def __init__(self, connect: str | list[str] | None = None, *, vehicle: str | None = None,
                  timeout: float = 3.0, listen: str | None = None, secrets: str | os.PathLike | Credential | None = None,
                  role: str | None = None) -> None:
+        if not 0.0 < float(timeout) <= arguments.MAX_SECONDS:  # NaN too: a wait that never ends, or none at all
+            raise ValueError(f"timeout {timeout!r} is not accepted; accepted: {arguments.timeout.accepted}")
         if vehicle is not None:
             zk.check_vehicle_id(vehicle)
         self.credential: Credential | None = None

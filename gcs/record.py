@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from gcs.client import Client, GcsError
+from protocols.arguments import PathRefused, output_file
 from protocols.zenoh_keys import TELEMETRY_NAMES
 
 JSONL_SUFFIXES = (".jsonl", ".ndjson", ".json")
@@ -24,10 +25,15 @@ def file_format(path: str | Path) -> str:
 
 def record(client: Client, path: str | Path, duration: float | None = None, count: int | None = None) -> int:
     """Write telemetry samples to ``path`` for ``duration`` seconds / ``count`` samples (or until
-    interrupted); returns how many were written. The file is complete after an interruption too."""
+    interrupted); returns how many were written. The file is complete after an interruption too. Its folder is
+    made where it is not there; PathRefused (the path and why) where the file cannot be written."""
     fmt = file_format(path)
     n = 0
-    with open(path, "w", newline="", encoding="utf-8") as f:
+    try:
+        f = open(output_file(path), "w", newline="", encoding="utf-8")
+    except OSError as e:
+        raise PathRefused(f"{path}: cannot write the file: {e.strerror or e}") from None
+    with f:
         writer = None
         if fmt == "csv":
             writer = csv.DictWriter(f, fieldnames=list(TELEMETRY_NAMES), extrasaction="ignore")

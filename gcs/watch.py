@@ -86,7 +86,9 @@ def watch_json(client: Client, count: int | None, out: TextIO = sys.stdout) -> i
 
 
 def watch_table(client: Client, count: int | None, out: TextIO = sys.stdout, refresh_hz: float = 10.0) -> int:
-    """Redraw the table in place (on a terminal) at ``refresh_hz`` until ``count`` samples or interrupted."""
+    """Redraw the table in place (on a terminal) at ``refresh_hz``, ``count`` times (each with the newest
+    sample) or until interrupted; returns how many times it was drawn. (The samples come faster than the
+    redraws: a count of samples would be reached before the first one.)"""
     tty = out.isatty()
     coll = Collector(client)
     coll.start()
@@ -99,14 +101,17 @@ def watch_table(client: Client, count: int | None, out: TextIO = sys.stdout, ref
 
                 raise Timeout(f"vehicle {client.vehicle}: no telemetry for {client.timeout:g} s")
             time.sleep(0.05)
-        while count is None or coll.samples < count:
+        drawn = 0
+        while count is None or drawn < count:
+            if drawn:
+                time.sleep(1.0 / refresh_hz)
             lines = render(coll.telemetry, coll.status)
             if tty and shown:
                 out.write(f"\x1b[{shown}F\x1b[J")  # back to the table's first line, clear below
             out.write("\n".join(lines) + "\n")
             out.flush()
             shown = len(lines) if tty else 0
-            time.sleep(1.0 / refresh_hz)
+            drawn += 1
     finally:
         coll.stop()
-    return coll.samples
+    return drawn

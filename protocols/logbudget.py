@@ -25,6 +25,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from protocols import arguments
+
 MB = 1_000_000
 #: The cap of a real-time stack when none is given: a laptop's share of disk (some hours of a stack).
 DEFAULT_MAX_MB = 1024
@@ -62,17 +64,17 @@ class LogSettings:
 
 def add_arguments(ap) -> None:
     """The log options both processes take (docs/architecture.md, "Logs of a run")."""
-    ap.add_argument("--log-max-mb", type=float, default=None, metavar="MB",
+    ap.add_argument("--log-max-mb", type=arguments.megabytes_or_none, default=None, metavar="MB",
                     help=f"cap on the log directory: the oldest sealed segments are removed first (default: "
                          f"{DEFAULT_MAX_MB} in real time, none in lockstep, whose metrics need every step; 0: none)")
     ap.add_argument("--log-cap-dir", default=None, metavar="DIR",
                     help="the tree the cap covers (default: --log-dir; the containers give the logs' root)")
-    ap.add_argument("--log-min-free-mb", type=float, default=DEFAULT_MIN_FREE_MB, metavar="MB",
+    ap.add_argument("--log-min-free-mb", type=arguments.megabytes_or_zero, default=DEFAULT_MIN_FREE_MB, metavar="MB",
                     help="stop logging (never the flying) when the disk has less free space than this")
-    ap.add_argument("--log-segment-mb", type=float, default=None, metavar="MB",
+    ap.add_argument("--log-segment-mb", type=arguments.megabytes, default=None, metavar="MB",
                     help=f"seal the open part of a log at this size (default {DEFAULT_SEGMENT_MB:g}, at most a "
                          "sixteenth of the cap)")
-    ap.add_argument("--log-rate-hz", type=float, default=None, metavar="HZ",
+    ap.add_argument("--log-rate-hz", type=arguments.rate_hz, default=None, metavar="HZ",
                     help="real time only: log the steps at most this often (events are always kept: arming, "
                          "failsafes, commands, mode changes); default every step")
 

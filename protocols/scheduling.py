@@ -24,6 +24,8 @@ import os
 import sys
 import threading
 
+from protocols import arguments
+
 #: The SCHED_FIFO priority of the loops when none is given (1..99; the kernel's own threads run at 50).
 DEFAULT_PRIORITY = 10
 MAX_PRIORITY = 99
@@ -31,29 +33,10 @@ MAX_PRIORITY = 99
 SWITCH_INTERVAL_S = 0.0005
 
 
-def priority_arg(text: str) -> int:
-    """``--rt-priority``'s value: a whole number 0..99 (0: the normal scheduler)."""
-    try:
-        p = int(text)
-    except ValueError:
-        p = -1
-    if not 0 <= p <= MAX_PRIORITY:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not a priority; accepted: a whole number 1..{MAX_PRIORITY} (SCHED_FIFO), 0 for the normal "
-            "scheduler")
-    return p
-
-
-def speed_arg(text: str) -> float:
-    """``--speed F`` of a lockstep run: a finite F >= 0 (1: real time; 0: no pace, as fast as it goes)."""
-    try:
-        f = float(text)
-    except ValueError:
-        f = float("nan")
-    if not 0.0 <= f <= 1e6:
-        raise argparse.ArgumentTypeError(f"{text!r}: a speed factor from 0 to 1e6 is accepted "
-                                         "(1: real time, 0: as fast as it goes)")
-    return f
+#: ``--rt-priority``'s value: a whole number 0..99 (0: the normal scheduler); ``protocols/arguments.py``.
+priority_arg = arguments.rt_priority
+#: ``--speed F`` of a lockstep run: a finite F from 0 to 1e6 (1: real time; 0: no pace, as fast as it goes).
+speed_arg = arguments.speed
 
 
 def add_argument(ap: argparse.ArgumentParser) -> None:

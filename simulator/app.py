@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+from protocols import arguments as types
 from protocols import channels as ch
 from protocols import hil, logbudget, scheduling
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, SIM_PORT_BASE, SIMULATOR_COMPONENT_ID, Instance
@@ -435,19 +436,22 @@ def port_in_use_hint(port: int) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="vtav sim", description="The vehicle's physics process (MAVLink over UDP).")
+    ap = types.ArgumentParser(prog="vtav sim", description="The vehicle's physics process (MAVLink over UDP).")
     ap.add_argument("--scenario", default="hover", help="scenario name or TOML file (its [simulator] table)")
     ap.add_argument("--controller", choices=ControllerKind.names(), default=ControllerKind.SAC.value,
                     help="which of the scenario's durations to run")
-    ap.add_argument("--duration", type=float, default=None, help="seconds of flight after release (0: forever)")
-    ap.add_argument("--seed", type=int, default=1, help="sensor noise seed")
+    ap.add_argument("--duration", type=types.duration_or_until_stopped, default=None,
+                    help="seconds of flight after release, above 0; 0: until stopped (default: the scenario's)")
+    ap.add_argument("--seed", type=types.seed, default=1, help="sensor noise seed, 0 to 2^31 - 1")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
-    ap.add_argument("--instance", type=int, default=0, help="instance index (ports and system id offset)")
+    ap.add_argument("--instance", type=types.instance, default=0,
+                    help="instance index, 0 to 99 (ports and system id offset)")
     ap.add_argument("--listen", default=None, help="connection string (default udpin:127.0.0.1:4560+instance; "
                     "port 0: a free port, see --port-file)")
     ap.add_argument("--port-file", default=None, help="write the UDP port listened on here once bound (for port 0)")
-    ap.add_argument("--rate", type=float, default=None,
-                    help="sensor rate in Hz (the control rate); the physics rate follows when it equalled it")
+    ap.add_argument("--rate", type=types.control_rate_hz, default=None,
+                    help="sensor rate in Hz, 1 to 20000 (the control rate); the physics rate follows when it "
+                         "equalled it")
     ap.add_argument("--kinematics", choices=Kinematics.names(), default=None,
                     help="override the scenario's attitude kinematics")
     ap.add_argument("--print-run-settings", action="store_true",
@@ -457,16 +461,22 @@ def build_parser() -> argparse.ArgumentParser:
                     help="go back into the hold phase when a new autopilot session appears")
     ap.add_argument("--log-dir", default=None, help="write simulator.parquet/, simulator.tlog, simulator.json here")
     logbudget.add_arguments(ap)
-    ap.add_argument("--wait", type=float, default=0.0, help="give up after this long without an autopilot")
-    ap.add_argument("--give-up", type=float, default=10.0, help="lockstep: stop after this long without a reply")
-    ap.add_argument("--speed", type=scheduling.speed_arg, default=0.0, metavar="F",
+    ap.add_argument("--wait", type=types.duration_or_until_stopped, default=0.0, metavar="S",
+                    help=f"give up (exit code {int(ExitCode.NO_AUTOPILOT)}) after S seconds without an autopilot; "
+                         "0 (the default): wait until stopped")
+    ap.add_argument("--give-up", type=types.duration, default=10.0, metavar="S",
+                    help=f"lockstep: stop (exit code {int(ExitCode.AUTOPILOT_LOST)}) after S seconds without a "
+                         "reply, above 0 (default 10)")
+    ap.add_argument("--speed", type=types.speed, default=0.0, metavar="F",
                     help="lockstep: at most F times real time (1: a ground station sees real time; "
                          "default 0: as fast as the autopilot answers)")
     scheduling.add_argument(ap)
-    ap.add_argument("--link-loss", type=float, default=None, metavar="P",
-                    help="lose this share of the datagrams, each direction (over the scenario's [simulator.link])")
-    ap.add_argument("--link-delay-ms", type=float, default=None, metavar="D",
-                    help="delay every datagram this long, each direction (over the scenario's [simulator.link])")
+    ap.add_argument("--link-loss", type=types.loss_share, default=None, metavar="P",
+                    help="lose this share of the datagrams (0 to below 1), each direction (over the scenario's "
+                         "[simulator.link])")
+    ap.add_argument("--link-delay-ms", type=types.delay_ms, default=None, metavar="D",
+                    help="delay every datagram this long (0 to 10000 ms), each direction (over the scenario's "
+                         "[simulator.link])")
     ap.add_argument("--signing-key", default=None,
                     help="file with the MAVLink 2 signing key (32 bytes, 64 hex digits or a passphrase)")
     fault_node.add_arguments(ap)  # --zenoh, --vehicle-id, --zenoh-secrets: faults at run time
@@ -509,9 +519,11 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ValueError) as e:
         print(f"vtav sim: {e}", file=sys.stderr)
         return ExitCode.REFUSED
-    log_dir = Path(args.log_dir) if args.log_dir else None
-    if log_dir:
-        log_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        log_dir = types.output_dir(args.log_dir) if args.log_dir else None
+    except types.PathRefused as e:
+        print(f"vtav sim: {e}", file=sys.stderr)
+        return ExitCode.REFUSED
     budget = logbudget.LogBudget(log_dir, log_settings, lambda text: None if args.quiet else print(
         f"[sim] {text}", flush=True)) if log_dir else None
     listen = args.listen or inst.sim_listen()

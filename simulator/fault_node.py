@@ -21,6 +21,7 @@ import threading
 from collections.abc import Callable
 
 from protocols import zenoh_keys as zk
+from protocols.arguments import seconds
 from protocols.zenoh_session import RequestQueue, open_session
 from simulator.events import Event, Timeline
 from simulator.faults import CATALOGUE, FaultError, describe
@@ -115,8 +116,8 @@ def add_arguments(ap) -> None:
     ap.add_argument("--vehicle-id", default=None, help="zenoh vehicle id (default v<instance>, as the autopilot's)")
     ap.add_argument("--zenoh-secrets", default=None, metavar="DIR",
                     help="secure zenoh: the simulator's credential (DIR/simulator of `vtav sitl --secure`)")
-    ap.add_argument("--zenoh-wait", type=float, default=60.0, metavar="S",
-                    help="keep trying to reach the autopilot's zenoh listener this long")
+    ap.add_argument("--zenoh-wait", type=seconds(zero="one attempt"), default=60.0, metavar="S",
+                    help="keep trying to reach the autopilot's zenoh listener this long (default 60; 0: one attempt)")
 
 
 def plan(args, inst) -> tuple[str, dict | None, str] | None:

@@ -8,10 +8,12 @@ import sys
 from pathlib import Path
 
 
-def _scenario(argv: list[str]) -> int:
+def scenario_parser() -> argparse.ArgumentParser:
+    """``vtav scenario list | run | compare``."""
+    from protocols import arguments as types
     from protocols.kinds import ControllerKind, EstimatorMode, Kinematics
 
-    ap = argparse.ArgumentParser(prog="vtav scenario", description="Run the paper's scenarios in lockstep.")
+    ap = types.ArgumentParser(prog="vtav scenario", description="Run the paper's scenarios in lockstep.")
     sub = ap.add_subparsers(dest="cmd", required=True)
     sub.add_parser("list", help="the scenarios, one line each")
     for name in ("run", "compare"):
@@ -20,19 +22,28 @@ def _scenario(argv: list[str]) -> int:
         if name == "run":
             p.add_argument("--controller", choices=ControllerKind.names(), default=None)
         p.add_argument("--estimator", choices=EstimatorMode.names(), default=None)
-        p.add_argument("--rate", type=float, default=None, help="control rate in Hz (= the sensor rate)")
-        p.add_argument("--duration", type=float, default=None, help="seconds after release")
-        p.add_argument("--seed", type=int, default=1)
+        p.add_argument("--rate", type=types.control_rate_hz, default=None,
+                       help="control rate in Hz (= the sensor rate), 1 to 20000 (default: the scenario's)")
+        p.add_argument("--duration", type=types.duration, default=None,
+                       help="seconds after release, above 0 (default: the scenario's)")
+        p.add_argument("--seed", type=types.seed, default=1, help="the sensor noise seed, 0 to 2^31 - 1")
         p.add_argument("--kinematics", choices=Kinematics.names(), default=None,
                        help="override the scenario's: the paper's simplification or rigid-body quaternions")
-        p.add_argument("--link-loss", type=float, default=None, metavar="P",
-                       help="the simulator link loses this share of the datagrams, each direction (lockstep: "
-                            "resent, the run is the same)")
-        p.add_argument("--link-delay-ms", type=float, default=None, metavar="D",
+        p.add_argument("--link-loss", type=types.loss_share, default=None, metavar="P",
+                       help="the simulator link loses this share of the datagrams (0 to below 1), each direction "
+                            "(lockstep: resent, the run is the same)")
+        p.add_argument("--link-delay-ms", type=types.delay_ms, default=None, metavar="D",
                        help="the simulator link delays every datagram this long, each direction (in wall time)")
         p.add_argument("--out", default=None, help="output folder (default runs/NAME-CONTROLLER-ESTIMATOR)")
         p.add_argument("--quiet", action="store_true", help="no progress line")
-    a = ap.parse_args(argv)
+    return ap
+
+
+def _scenario(argv: list[str]) -> int:
+    from protocols.arguments import PathRefused
+    from protocols.kinds import ControllerKind
+
+    a = scenario_parser().parse_args(argv)
     from protocols.schema import ConfigError
     from vtav.runner.run import RunError, RunSpec, load_scenario, run
 
@@ -71,13 +82,14 @@ def _scenario(argv: list[str]) -> int:
             ap_res = json.loads((d / "autopilot.json").read_text())
             cols.append((f"{m['controller'].upper()}: {m['outcome']}", read_log(d / "simulator"),
                          read_log(d / "autopilot"), tuple(ap_res["trim_rad_s"])))
-        target = Path(a.out) if a.out else Path("runs")
-        target.mkdir(parents=True, exist_ok=True)
+        from protocols.arguments import output_dir
+
+        target = output_dir(a.out or "runs")
         png = plot_runs(cols, target / f"{results[0]['scenario']}-compare.png",
                         f"scenario {results[0]['scenario']}: proposed (SAC) vs PID")
         print(f"figure: {png}")
         return 0
-    except (ConfigError, FileNotFoundError, RunError) as e:
+    except (ConfigError, FileNotFoundError, RunError, PathRefused) as e:
         print(f"vtav scenario: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
@@ -96,29 +108,58 @@ def _report(m: dict) -> None:
           f"{m['cycles']} cycles in {m['wall_time_s']:.1f} s; results in {m['_out']}")
 
 
-def _log(argv: list[str]) -> int:
-    """``vtav log export RUN [--csv] [--out DIR]``: the column logs of a run as CSV."""
-    from protocols.columnlog import log_dir, read_log
+def log_parser() -> argparse.ArgumentParser:
+    """``vtav log export``."""
+    from protocols import arguments as types
 
-    ap = argparse.ArgumentParser(prog="vtav log", description="The logs of a run (NAME.parquet/ datasets).")
+    ap = types.ArgumentParser(prog="vtav log", description="The logs of a run (NAME.parquet/ datasets).")
     sub = ap.add_subparsers(dest="cmd", required=True)
     ex = sub.add_parser("export", help="write each column log of RUN as NAME.csv")
-    ex.add_argument("run", help="the run's log directory (a --log-dir or --out)")
+    ex.add_argument("run", help="the run's folder (a --log-dir or --out), or one of its logs (RUN/NAME.parquet)")
     ex.add_argument("--csv", action="store_true", default=True, help="as CSV (the only export format)")
-    ex.add_argument("--out", default=None, help="where to write (default: RUN)")
-    args = ap.parse_args(argv)
-    run = Path(args.run)
-    logs = sorted(p for p in run.glob("*.parquet") if p.is_dir()) if run.is_dir() else []
-    if not logs:
-        print(f"vtav log: no column log (NAME.parquet/) in {run}", file=sys.stderr)
+    ex.add_argument("--out", default=None,
+                    help="the folder to write to, made with its parents (default: the run's folder)")
+    return ap
+
+
+def run_logs(path: str | Path) -> tuple[list[Path], Path]:
+    """The column logs (``NAME.parquet/``) that ``path`` names, and the run's folder: a run's folder (all its
+    logs), one of its logs (``RUN/NAME.parquet``), or a log's stem (``RUN/NAME``); FileNotFoundError saying
+    what is there otherwise."""
+    from protocols.columnlog import log_dir
+
+    p = Path(path)
+    one = log_dir(p)
+    if one.is_dir() and (one / "_columns.json").exists():
+        return [one], one.parent
+    if p.is_dir():
+        logs = sorted(d for d in p.glob("*.parquet") if d.is_dir())
+        if logs:
+            return logs, p
+        raise FileNotFoundError(f"no column log (NAME.parquet/) in {p}")
+    raise FileNotFoundError(f"{p}: no such run folder or log (a run's folder or RUN/NAME.parquet is accepted)")
+
+
+def _log(argv: list[str]) -> int:
+    """``vtav log export RUN [--csv] [--out DIR]``: the column logs of a run as CSV."""
+    from protocols.arguments import PathRefused, output_dir
+    from protocols.columnlog import read_log
+
+    args = log_parser().parse_args(argv)
+    try:
+        logs, run = run_logs(args.run)
+        out = output_dir(args.out or run)
+        for d in logs:
+            name = d.name[: -len(".parquet")]
+            df = read_log(d)
+            df.to_csv(out / f"{name}.csv", index=False, float_format="%.17g")
+            print(f"{out / (name + '.csv')}: {len(df)} rows, {len(df.columns)} columns")
+    except (FileNotFoundError, PathRefused) as e:
+        print(f"vtav log: {e}", file=sys.stderr)
         return 2
-    out = Path(args.out) if args.out else run
-    out.mkdir(parents=True, exist_ok=True)
-    for d in logs:
-        name = d.name[: -len(".parquet")]
-        df = read_log(log_dir(d))
-        df.to_csv(out / f"{name}.csv", index=False, float_format="%.17g")
-        print(f"{out / (name + '.csv')}: {len(df)} rows, {len(df.columns)} columns")
+    except OSError as e:  # a write that fails where the folder could be made (the disk full)
+        print(f"vtav log: cannot write {e.filename or args.out}: {e.strerror or e}", file=sys.stderr)
+        return 2
     return 0
 
 

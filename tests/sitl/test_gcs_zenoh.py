@@ -178,8 +178,11 @@ def test_gain_change_shows_in_telemetry_and_in_the_controller(v1):
 
 def test_refused_values_leave_the_old_one(v1):
     before = param(v1, "SAC_KP")
-    for name, value, needle in (("SAC_KP", "nan", "not finite"), ("SAC_KP", "abc", "not a number"),
-                                ("SAC_KP", "1e9", "out of range"), ("SAC_KP", "-1", "out of range"),
+    for value, needle in (("nan", "'nan' is not finite"), ("abc", "'abc' is not a number"), ("-inf", "'-inf' is not"),
+                          ("1e400", "'1e400' is not finite")):  # not a number at all: refused by the command line
+        r = gcs("param", "set", "SAC_KP", value, stack=v1)
+        assert r.returncode == 2 and needle in r.stderr, (value, r.stderr)
+    for name, value, needle in (("SAC_KP", "1e9", "out of range"), ("SAC_KP", "-1", "out of range"),
                                 ("CTL_DECOUPLE", "0.5", "not a whole number"),
                                 ("SAC_KPP", "1", "unknown parameter 'SAC_KPP'; close matches: SAC_KP")):
         r = gcs("param", "set", name, value, stack=v1)

@@ -8,7 +8,9 @@ Property-based (hypothesis): ``VTAV_HYPOTHESIS_EXAMPLES`` sets the number of exa
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
+import io
 import os
 from pathlib import Path
 
@@ -206,8 +208,13 @@ def test_the_defaults_suit_each_mode_and_a_rate_in_lockstep_is_refused():
 @given(flag=st.sampled_from(["--log-max-mb", "--log-segment-mb", "--log-rate-hz", "--log-min-free-mb"]),
        value=st.floats(allow_nan=True, allow_infinity=False, width=32))
 def test_any_option_value_is_taken_or_refused_with_what_is_accepted(flag, value):
+    err = io.StringIO()
     try:
-        s = logbudget.settings_from(parse(f"{flag}={value!r}"), lockstep=False)
+        with contextlib.redirect_stderr(err):  # refused by the option's type (protocols/arguments.py), or later
+            s = logbudget.settings_from(parse(f"{flag}={value!r}"), lockstep=False)
+    except SystemExit as e:
+        assert e.code == 2 and "accepted" in err.getvalue() and flag in err.getvalue()
+        return
     except ValueError as e:
         assert "accepted" in str(e) and flag in str(e)
         return

@@ -85,7 +85,7 @@ def test_a_lockstep_speed_from_0_to_1e6_is_accepted(f):
 @given(st.one_of(st.floats(max_value=-1e-9), st.floats(min_value=1.0000001e6), st.just(float("nan")),
                  st.text().filter(lambda t: not _is_number(t))))
 def test_any_other_speed_is_refused_with_what_is_accepted(value):
-    with pytest.raises(argparse.ArgumentTypeError, match=r"a speed factor from 0 to 1e6 is accepted"):
+    with pytest.raises(argparse.ArgumentTypeError, match=r"accepted: a speed factor from 0 to 1e6 \(1: real time"):
         scheduling.speed_arg(str(value))
 
 

@@ -203,15 +203,13 @@ def test_bad_endpoints_are_refused(bad):
 # --- GCS helpers ---------------------------------------------------------------------------------------
 
 def test_cli_parses_values_and_global_options_anywhere():
-    from gcs.cli import build_parser, parse_value
+    from gcs.cli import build_parser
 
-    assert parse_value("3") == 3 and isinstance(parse_value("3"), int)
-    assert parse_value("2.5") == 2.5
-    assert math.isnan(parse_value("nan"))
-    assert parse_value("abc") == "abc"
     a = build_parser().parse_args(["--connect", "tcp/127.0.0.1:1", "param", "set", "SAC_KP", "2",
                                    "--vehicle", "v2", "--json"])
-    assert (a.connect, a.vehicle, a.json, a.name, a.value) == (["tcp/127.0.0.1:1"], "v2", True, "SAC_KP", "2")
+    assert (a.connect, a.vehicle, a.json, a.name, a.value) == (["tcp/127.0.0.1:1"], "v2", True, "SAC_KP", 2)
+    assert isinstance(a.value, int)  # as typed: an int parameter takes it; a float one takes 2.0
+    assert build_parser().parse_args(["param", "set", "SAC_KP", "-2.5"]).value == -2.5
     a = build_parser().parse_args(["setpoint", "--roll-deg", "2"])
     assert a.roll_deg == 2.0 and not hasattr(a, "connect")
 

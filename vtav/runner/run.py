@@ -8,6 +8,7 @@ and a run can have a wall-clock timeout."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import signal
@@ -20,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from autopilot import config as apconfig
+from protocols import arguments
 from protocols.columnlog import RowCounter, log_dir, read_log
 from protocols.kinds import ControllerKind, EstimatorMode, ExitCode, Kinematics
 from protocols.scenarios import resolve_scenario
@@ -89,7 +91,7 @@ def commands(spec: RunSpec, path: Path, sim_cfg: simconfig.SimConfig, controller
     the kinematics the simulator will run with (the scenario's, or the run's overrides); the autopilot is
     given the same, always."""
     py = sys.executable
-    rate = spec.rate_hz or sim_cfg.sensor_rate_hz
+    rate = sim_cfg.sensor_rate_hz if spec.rate_hz is None else spec.rate_hz  # (0 is refused, not the default)
     sim_cmd = [py, "-m", "simulator", "--scenario", str(path), "--controller", controller.value,
                "--duration", repr(duration), "--seed", str(spec.seed), "--mode", "lockstep",
                "--listen", f"udpin:127.0.0.1:{port}", "--log-dir", str(out), "--wait", "30", "--give-up", "10"]
@@ -132,11 +134,15 @@ def run(spec: RunSpec) -> dict:
     controller = ControllerKind(spec.controller or ap_cfg.controller)
     estimator = EstimatorMode(spec.estimator or ap_cfg.estimator)
     duration = spec.duration_s if spec.duration_s is not None else sim_cfg.duration_for(controller)
-    if duration <= 0:
+    if spec.duration_s is None and duration <= 0:
         raise RunError(f"scenario {path.stem} has no fixed duration; pass --duration")
+    if not (math.isfinite(duration) and 0 < duration <= arguments.MAX_SECONDS):  # a run that would never end
+        raise RunError(f"duration {duration!r} is not accepted; accepted: {arguments.duration.accepted}")
     name = path.stem
-    out = Path(spec.out or Path("runs") / f"{name}-{controller}-{estimator}")
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out = arguments.output_dir(spec.out or Path("runs") / f"{name}-{controller}-{estimator}")
+    except arguments.PathRefused as e:
+        raise RunError(str(e)) from None
     for old in ("simulator.csv", "autopilot.csv", "simulator.bin", "autopilot.bin", "simulator.tlog",
                 "autopilot.tlog", "gcs.tlog", "metrics.json", PORT_FILE):
         (out / old).unlink(missing_ok=True)

@@ -33,6 +33,7 @@ import threading
 import time
 from pathlib import Path
 
+from protocols import arguments as types
 from protocols import scheduling
 from protocols.addresses import Instance
 from protocols.kinds import ControllerKind, ExitCode
@@ -249,11 +250,12 @@ def link_args(loss: float | None, delay_ms: float | None) -> list[str]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="vtav sitl", description=__doc__)
+def build_parser() -> argparse.ArgumentParser:
+    ap = types.ArgumentParser(prog="vtav sitl", description=__doc__)
     ap.add_argument("--scenario", default="hover")
-    ap.add_argument("--duration", type=float, default=0.0, help="seconds of flight; 0 runs until Ctrl-C")
-    ap.add_argument("--instance", type=int, default=0)
+    ap.add_argument("--duration", type=types.duration_or_until_stopped, default=0.0,
+                    help="seconds of flight, above 0; 0 (the default) runs until Ctrl-C")
+    ap.add_argument("--instance", type=types.instance, default=0, help="0 to 99: its ports and system id")
     ap.add_argument("--controller", choices=ControllerKind.names(), default=None)
     ap.add_argument("--log-dir", default=None, help="default runs/sitl-<instance>")
     ap.add_argument("--gcs-link", default=None, help="MAVLink GCS link target (default udpout:127.0.0.1:14550+i)")
@@ -277,24 +279,29 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--router", default=None, metavar="ENDPOINT",
                     help="with --secure: listen nowhere, connect the vehicle to this zenoh router (vtav router, "
                          "tls/HOST:PORT), whose access control judges the ground stations")
-    ap.add_argument("--link-loss", type=float, default=None, metavar="P",
-                    help="the simulator link loses this share of the datagrams, each direction")
-    ap.add_argument("--link-delay-ms", type=float, default=None, metavar="D",
-                    help="the simulator link delays every datagram this long, each direction")
+    ap.add_argument("--link-loss", type=types.loss_share, default=None, metavar="P",
+                    help="the simulator link loses this share of the datagrams (0 to below 1), each direction")
+    ap.add_argument("--link-delay-ms", type=types.delay_ms, default=None, metavar="D",
+                    help="the simulator link delays every datagram this long (0 to 10000 ms), each direction")
     ap.add_argument("--lockstep", action="store_true",
                     help="run in lockstep (each step waits for the autopilot's reply: deterministic flight, "
                          "whatever the host does), paced at --speed times real time")
-    ap.add_argument("--speed", type=scheduling.speed_arg, default=None, metavar="F",
+    ap.add_argument("--speed", type=types.speed, default=None, metavar="F",
                     help="with --lockstep: at most F times real time (default 1; 0: as fast as it goes)")
-    ap.add_argument("--rt-priority", type=scheduling.priority_arg, default=None, metavar="P",
+    ap.add_argument("--rt-priority", type=types.rt_priority, default=None, metavar="P",
                     help=f"the loops' SCHED_FIFO priority, where permitted (default {scheduling.DEFAULT_PRIORITY}; "
                          "0: the normal scheduler)")
-    ap.add_argument("--log-max-mb", type=float, default=None, metavar="MB",
+    ap.add_argument("--log-max-mb", type=types.megabytes_or_none, default=None, metavar="MB",
                     help="cap on the log directory, the oldest segments removed first (default 1024; 0: none)")
-    ap.add_argument("--log-segment-mb", type=float, default=None, metavar="MB",
+    ap.add_argument("--log-segment-mb", type=types.megabytes, default=None, metavar="MB",
                     help="seal each log's open part at this size (default 16, at most a sixteenth of the cap)")
-    ap.add_argument("--log-rate-hz", type=float, default=None, metavar="HZ",
+    ap.add_argument("--log-rate-hz", type=types.rate_hz, default=None, metavar="HZ",
                     help="log the steps at most this often, every event kept (default: every step)")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
     a = ap.parse_args(argv)
     if a.speed is not None and not a.lockstep:
         ap.error(f"--speed {a.speed:g}: a pace is for --lockstep (real time runs at 1)")
@@ -313,8 +320,11 @@ def main(argv: list[str] | None = None) -> int:
     if why:
         print(f"vtav sitl: {why}", file=sys.stderr)
         return REFUSED
-    out = Path(a.log_dir or f"runs/sitl-{a.instance}")
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out = types.output_dir(a.log_dir or f"runs/sitl-{a.instance}")
+    except types.PathRefused as e:
+        print(f"vtav sitl: {e}", file=sys.stderr)
+        return REFUSED
     zenoh_line = "off" if a.zenoh == "off" else (a.zenoh or inst.zenoh_listen()) + "   (vtav gcs watch)"
     if a.secure:
         from protocols.zenoh_security import SecretsError, ensure_secrets

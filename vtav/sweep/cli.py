@@ -6,15 +6,17 @@ import argparse
 import sys
 from pathlib import Path
 
+from protocols import arguments as types
+
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="vtav sweep", description="Campaigns of scenario runs over axes, on Dask.")
+    ap = types.ArgumentParser(prog="vtav sweep", description="Campaigns of scenario runs over axes, on Dask.")
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run every point of a sweep file not yet in DIR/results")
     r.add_argument("file", help="the sweep file (TOML), or the name of a shipped one (robustness)")
     r.add_argument("--out", required=True, help="the campaign's folder (results in DIR/results/)")
-    r.add_argument("--workers", type=int, default=None,
-                   help="workers of the local cluster (default: one per two cores)")
+    r.add_argument("--workers", type=types.count, default=None,
+                   help="workers of the local cluster, 1 or more (default: one per two cores)")
     r.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="a running Dask scheduler (tcp://HOST:8786) instead of a local cluster")
     r.add_argument("--keep-logs", action="store_true", help="keep each run's logs in DIR/logs/KEY/")
@@ -51,8 +53,8 @@ def main(argv: list[str]) -> int:
     from vtav.sweep.plot import PlotError, plot
 
     try:
-        png = plot(df, a.x, a.y, a.metric, Path(a.output), a.map)
-    except PlotError as e:
+        png = plot(df, a.x, a.y, a.metric, types.output_file(a.output), a.map)
+    except (PlotError, types.PathRefused) as e:
         print(f"vtav sweep: {e}", file=sys.stderr)
         return 2
     print(f"figure: {png}")
@@ -63,9 +65,6 @@ def _run(a) -> int:
     from protocols.schema import ConfigError
     from vtav.sweep import points, spec
 
-    if a.workers is not None and a.workers < 1:
-        print(f"vtav sweep: --workers {a.workers} is not valid; accepted: an integer >= 1", file=sys.stderr)
-        return 2
     if a.workers is not None and a.scheduler:
         print("vtav sweep: --workers sizes the local cluster; with --scheduler the cluster has its own workers",
               file=sys.stderr)
@@ -87,7 +86,11 @@ def _run(a) -> int:
           f"{len(sweep.seeds)} seeds); {len(runs) - n_todo} already in {out}; {n_todo} to run on {where}")
     if a.dry_run or n_todo == 0:
         return 0
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        types.output_dir(out)
+    except types.PathRefused as e:
+        print(f"vtav sweep: {e}", file=sys.stderr)
+        return 2
     (out / "sweep.toml").write_text(spec.find(a.file).read_text())  # what the results were made from
     try:
         s = run_campaign(runs, out, workers=a.workers, scheduler=a.scheduler, keep_logs=a.keep_logs,
