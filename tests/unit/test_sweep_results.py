@@ -153,3 +153,28 @@ def test_retrying_errors_runs_only_the_failed_points_and_their_newest_row_is_rea
     assert len(df) == 2 and df.loc["k2", "outcome"] == "diverged" and pd.isna(df.loc["k2", "error"])
     assert results.done_keys(tmp_path, errors=False) == {"k1", "k2"}
     assert len(pd.read_parquet(results.results_dir(tmp_path))) == 3  # nothing rewritten: the old row stays
+
+
+def test_a_line_plot_draws_a_run_with_no_settling_time_as_not_settled_never_at_zero(tmp_path):
+    """A 1-D plot drew `not_settled` runs at 0.00 s, which reads as settling at once."""
+    import matplotlib.pyplot as plt
+
+    from vtav.sweep.plot import MARKER, NO_VALUE_Y, figure
+
+    rows = [ok_row("k1", 2.0, "settled", settling=6.5), ok_row("k2", 5.0, "not_settled"),
+            ok_row("k3", 20.0, "diverged"), error_row(task("k4", 50.0), "boom")]
+    results.write_batch(tmp_path, rows, SCHEMA)
+    fig = figure(results.read(tmp_path), LAG, None, "settling_time_s")
+    try:
+        ax = fig.axes[0]
+        drawn = {ln.get_label(): ln for ln in ax.lines if ln.get_marker() in MARKER.values()}
+        assert list(drawn["settled"].get_ydata()) == [6.5]
+        for outcome, x in (("not_settled", 5.0), ("diverged", 20.0), ("error", 50.0)):
+            edge = drawn[f"{outcome.replace('_', ' ')}: no settling_time_s (top edge)"]
+            assert list(edge.get_xdata()) == [x] and list(edge.get_ydata()) == [NO_VALUE_Y]
+            assert edge.get_transform() == ax.get_xaxis_transform()  # the panel's height, not a value of 0 s
+            assert edge.get_marker() == MARKER[outcome]
+        valued = [y for ln in ax.lines if ln.get_transform() != ax.get_xaxis_transform() for y in ln.get_ydata()]
+        assert 0.0 not in valued  # nothing drawn at 0 s
+    finally:
+        plt.close(fig)

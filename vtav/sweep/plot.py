@@ -1,8 +1,10 @@
 """``vtav sweep plot``: the results over one or two axes, one panel per controller. Over two axes a heat map:
 the metric as colour where the run stayed bounded (settled, or not settled by the end: then marked ``n``), a
 letter on a blank cell where it did not (``D`` diverged, ``E`` error). Over one axis: the metric against the
-axis, the outcome as the marker. Several rows in one cell (seeds, other axes) show the worst outcome and the
-median of the metric over the bounded ones."""
+axis, the outcome as the marker; a point with no value of the metric (a run that did not settle has no settling
+time, a diverged one no metric of the bounded runs) is drawn on the panel's top edge, marked by its outcome, never
+at a value (0 s would read as settling at once). Several rows in one cell (seeds, other axes) show the worst
+outcome and the median of the metric over the bounded ones."""
 
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ BOUNDED = ("settled", "not_settled")  # the runs whose metric is drawn as colour
 RANK = {"settled": 0, "not_settled": 1, "diverged": 2, "error": 3}
 LETTER = {"not_settled": "n", "diverged": "D", "error": "E"}
 MARKER = {"settled": "o", "not_settled": "s", "diverged": "x", "error": "X"}
+NO_VALUE_Y = 0.97  # where a point without a value is drawn: near the top edge, in the panel's height
 
 
 class PlotError(ValueError):
@@ -50,6 +53,19 @@ def select(df, x: str, y: str | None, map_name: str | None):
 
 
 def plot(df, x: str, y: str | None, metric: str, out: Path, map_name: str | None = None, title: str = "") -> Path:
+    """Draw the figure (:func:`figure`) to the PNG ``out`` (its folder made where it is not there)."""
+    import matplotlib.pyplot as plt
+
+    fig = figure(df, x, y, metric, map_name, title)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def figure(df, x: str, y: str | None, metric: str, map_name: str | None = None, title: str = ""):
+    """The matplotlib figure of the results: a panel per controller; PlotError when what to plot is not there."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -74,11 +90,7 @@ def plot(df, x: str, y: str | None, metric: str, out: Path, map_name: str | None
         fig.tight_layout(rect=(0, 0.04, 1, 1))
     else:
         fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return fig
 
 
 def _cell(rows, metric: str):
@@ -114,12 +126,16 @@ def _lines(ax, part, x, metric) -> None:
     pos = {v: (float(v) if numeric else i) for i, v in enumerate(xs)}
     pts = [(pos[xv], *_cell(rows, metric)) for xv, rows in part.groupby(x)]
     pts.sort()
-    ax.plot([p[0] for p in pts], [p[2] for p in pts], "-", color="0.6")
+    ax.plot([p[0] for p in pts], [p[2] for p in pts], "-", color="0.6")  # broken where there is no value
+    edge = ax.get_xaxis_transform()  # x in data, y in the panel's height: the top edge is no value
     for outcome, mk in MARKER.items():
-        sel = [p for p in pts if p[1] == outcome]
+        sel = [p for p in pts if p[1] == outcome and np.isfinite(p[2])]
         if sel:
-            vals = [p[2] if np.isfinite(p[2]) else 0.0 for p in sel]
-            ax.plot([p[0] for p in sel], vals, mk, label=outcome, markersize=7)
+            ax.plot([p[0] for p in sel], [p[2] for p in sel], mk, label=outcome, markersize=7)
+        none = [p[0] for p in pts if p[1] == outcome and not np.isfinite(p[2])]
+        if none:
+            ax.plot(none, [NO_VALUE_Y] * len(none), mk, transform=edge, clip_on=False, markersize=7,
+                    markerfacecolor="none", label=f"{outcome.replace('_', ' ')}: no {metric} (top edge)")
     if not numeric:
         ax.set_xticks(range(len(xs)), [_label(v) for v in xs], rotation=45, ha="right", fontsize=7)
     ax.set_xlabel(x)
