@@ -159,7 +159,7 @@ def test_a_line_plot_draws_a_run_with_no_settling_time_as_not_settled_never_at_z
     """A 1-D plot drew `not_settled` runs at 0.00 s, which reads as settling at once."""
     import matplotlib.pyplot as plt
 
-    from vtav.sweep.plot import MARKER, NO_VALUE_Y, figure
+    from vtav.sweep.plot import MARKER, NO_VALUE_BAND, NO_VALUE_Y, figure
 
     rows = [ok_row("k1", 2.0, "settled", settling=6.5), ok_row("k2", 5.0, "not_settled"),
             ok_row("k3", 20.0, "diverged"), error_row(task("k4", 50.0), "boom")]
@@ -170,11 +170,14 @@ def test_a_line_plot_draws_a_run_with_no_settling_time_as_not_settled_never_at_z
         drawn = {ln.get_label(): ln for ln in ax.lines if ln.get_marker() in MARKER.values()}
         assert list(drawn["settled"].get_ydata()) == [6.5]
         for outcome, x in (("not_settled", 5.0), ("diverged", 20.0), ("error", 50.0)):
-            edge = drawn[f"{outcome.replace('_', ' ')}: no settling_time_s (top edge)"]
-            assert list(edge.get_xdata()) == [x] and list(edge.get_ydata()) == [NO_VALUE_Y]
-            assert edge.get_transform() == ax.get_xaxis_transform()  # the panel's height, not a value of 0 s
-            assert edge.get_marker() == MARKER[outcome]
+            band = drawn[f"{outcome.replace('_', ' ')}: no settling_time_s"]
+            assert list(band.get_xdata()) == [x] and list(band.get_ydata()) == [NO_VALUE_Y]
+            assert band.get_transform() == ax.get_xaxis_transform()  # the panel's height, not a value of 0 s
+            assert band.get_marker() == MARKER[outcome]
         valued = [y for ln in ax.lines if ln.get_transform() != ax.get_xaxis_transform() for y in ln.get_ydata()]
         assert 0.0 not in valued  # nothing drawn at 0 s
+        lo, hi = ax.get_ylim()  # the band is above every value and every tick of the axis
+        assert all(t <= lo + (hi - lo) * NO_VALUE_BAND for t in ax.get_yticks()) and NO_VALUE_Y > NO_VALUE_BAND
+        assert "none" in [t.get_text() for t in ax.texts]
     finally:
         plt.close(fig)

@@ -2,9 +2,10 @@
 the metric as colour where the run stayed bounded (settled, or not settled by the end: then marked ``n``), a
 letter on a blank cell where it did not (``D`` diverged, ``E`` error). Over one axis: the metric against the
 axis, the outcome as the marker; a point with no value of the metric (a run that did not settle has no settling
-time, a diverged one no metric of the bounded runs) is drawn on the panel's top edge, marked by its outcome, never
-at a value (0 s would read as settling at once). Several rows in one cell (seeds, other axes) show the worst
-outcome and the median of the metric over the bounded ones."""
+time, a diverged one no metric of the bounded runs) is drawn in a band of its own at the top of the panel, above a
+dashed line and the axis' ticks, marked by its outcome, never at a value (0 s would read as settling at once).
+Several rows in one cell (seeds, other axes) show the worst outcome and the median of the metric over the bounded
+ones."""
 
 from __future__ import annotations
 
@@ -16,7 +17,8 @@ BOUNDED = ("settled", "not_settled")  # the runs whose metric is drawn as colour
 RANK = {"settled": 0, "not_settled": 1, "diverged": 2, "error": 3}
 LETTER = {"not_settled": "n", "diverged": "D", "error": "E"}
 MARKER = {"settled": "o", "not_settled": "s", "diverged": "x", "error": "X"}
-NO_VALUE_Y = 0.97  # where a point without a value is drawn: near the top edge, in the panel's height
+NO_VALUE_BAND = 0.85  # 1-D plots: the values are drawn below this share of the panel's height ...
+NO_VALUE_Y = 0.925  # ... and a point without a value in the band above it, at this height
 
 
 class PlotError(ValueError):
@@ -127,20 +129,34 @@ def _lines(ax, part, x, metric) -> None:
     pts = [(pos[xv], *_cell(rows, metric)) for xv, rows in part.groupby(x)]
     pts.sort()
     ax.plot([p[0] for p in pts], [p[2] for p in pts], "-", color="0.6")  # broken where there is no value
-    edge = ax.get_xaxis_transform()  # x in data, y in the panel's height: the top edge is no value
     for outcome, mk in MARKER.items():
         sel = [p for p in pts if p[1] == outcome and np.isfinite(p[2])]
         if sel:
             ax.plot([p[0] for p in sel], [p[2] for p in sel], mk, label=outcome, markersize=7)
-        none = [p[0] for p in pts if p[1] == outcome and not np.isfinite(p[2])]
-        if none:
-            ax.plot(none, [NO_VALUE_Y] * len(none), mk, transform=edge, clip_on=False, markersize=7,
-                    markerfacecolor="none", label=f"{outcome.replace('_', ' ')}: no {metric} (top edge)")
+    if any(not np.isfinite(p[2]) for p in pts):
+        _no_value_band(ax, pts, metric)
     if not numeric:
         ax.set_xticks(range(len(xs)), [_label(v) for v in xs], rotation=45, ha="right", fontsize=7)
     ax.set_xlabel(x)
     ax.set_ylabel(metric)
     ax.legend(fontsize=7)
+
+
+def _no_value_band(ax, pts, metric) -> None:
+    """The points without a value of the metric, in a band of their own above the values (the top of the
+    panel, over a dashed line, its only tick "none"): hollow markers of their outcome, never at a value."""
+    lo, hi = ax.get_ylim()
+    ticks = [t for t in ax.get_yticks() if lo <= t <= hi] if any(np.isfinite(p[2]) for p in pts) else []
+    ax.set_ylim(lo, lo + (hi - lo) / NO_VALUE_BAND)  # the values keep the lower part of the height
+    ax.set_yticks(ticks)
+    band = ax.get_xaxis_transform()  # x in data, y in the panel's height
+    ax.plot([0.0, 1.0], [NO_VALUE_BAND] * 2, "--", color="0.6", lw=0.8, transform=ax.transAxes)
+    ax.text(-0.015, NO_VALUE_Y, "none", transform=ax.transAxes, ha="right", va="center", fontsize=8)  # as a tick
+    for outcome, mk in MARKER.items():
+        none = [p[0] for p in pts if p[1] == outcome and not np.isfinite(p[2])]
+        if none:
+            ax.plot(none, [NO_VALUE_Y] * len(none), mk, transform=band, markersize=7, markerfacecolor="none",
+                    label=f"{outcome.replace('_', ' ')}: no {metric}")
 
 
 def _label(v) -> str:
