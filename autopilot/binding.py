@@ -24,7 +24,7 @@ from types import MappingProxyType
 from autopilot.battery import CRITICAL_ACTIONS, BatterySettings
 from autopilot.control import AttitudeController, Mixer, PidAxis, SacAxis, VehicleModel
 from autopilot.control.decoupling import reading_from_index
-from autopilot.control.holds import HeightHold, VelocityHold
+from autopilot.control.holds import V_Z_MAX, HeightHold, VelocityHold
 from autopilot.control.stability import sac_delay_limits, sac_gain_limit
 from autopilot.estimator import make_estimator
 from autopilot.failsafe import ACTIONS, FailsafeSettings
@@ -258,7 +258,8 @@ def bind(values: Mapping[str, float | int], *, rate_hz: float, delay_samples: in
                         "LND_THR_MIN <= LND_THR_CONTACT") from None
     flight = FlightSettings(detector, land_speed_m_s=float(v["NAV_LAND_SPEED"]),
                             takeoff_speed_m_s=float(v["NAV_TKO_SPEED"]), takeoff_height_m=float(v["NAV_TKO_HGT"]),
-                            cut_time_s=float(v["NAV_CUT_TIME"]), preflight_disarm_s=float(v["COM_DISARM_PRFLT"]))
+                            cut_time_s=float(v["NAV_CUT_TIME"]), preflight_disarm_s=float(v["COM_DISARM_PRFLT"]),
+                            press_v_z=-0.5 * V_Z_MAX / loop_gain if v["HGT_HOLD_EN"] > 0.5 else None)
     battery = BatterySettings(low=float(v["BAT_LOW_THR"]), critical=float(v["BAT_CRIT_THR"]),
                               action=CRITICAL_ACTIONS[int(v["BAT_CRIT_ACT"])])
     if battery.critical > battery.low:

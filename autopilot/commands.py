@@ -23,9 +23,10 @@ from protocols.kinds import CONTROLLER_KINDS
 #: The commands, and what each takes.
 KINDS: dict[str, str] = {
     "arm": "", "disarm": "force (optional: true disarms even in the air)", "reset_adaptation": "",
-    "land": "", "takeoff": "height_m (optional, above home, > 0; default NAV_TKO_HGT)",
+    "land": "", "takeoff": "height_m (optional, above home: 0 < h <= NAV_HGT_MAX; default NAV_TKO_HGT)",
     "controller": "kind: sac or pid",
-    "setpoint": "roll_rad, pitch_rad (within +-SETPOINT_MAX_TILT_RAD), height_m (needs HGT_HOLD_EN = 1)",
+    "setpoint": "roll_rad, pitch_rad (within +-SETPOINT_MAX_TILT_RAD, and below FS_ATT_MAX while FS_ATT_EN = 1), "
+                "height_m (needs HGT_HOLD_EN = 1; above home: 0 < h <= NAV_HGT_MAX)",
     "param_set": "name, value",
 }
 
@@ -68,9 +69,40 @@ def _number(v: object) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
+def shown(x: float) -> str:
+    """A number as short as ``:g`` writes it, or in full where that would change it (120.0000001 is not 120)."""
+    text = f"{x:g}"
+    return text if float(text) == x else repr(x)
+
+
+def _height(what: str, h: float, params: ParamStore) -> None:
+    """A height above home that a setpoint or a takeoff asks for, against the envelope: above the ground under
+    home (heights are above home: the ground there is 0 m) and at most the ceiling ``NAV_HGT_MAX``."""
+    ceiling = params.get("NAV_HGT_MAX")
+    if h <= 0.0:
+        low = ("at or below the ground under home" if what == "setpoint" else "not above home")
+        land = "; to land, vtav gcs land (MAV_CMD_NAV_LAND)" if what == "setpoint" else ""
+        raise CommandError(f"{what} height_m = {shown(h)} m refused: {low}; accepted: 0 < height_m <= "
+                           f"NAV_HGT_MAX = {shown(ceiling)} m{land}")
+    if h > ceiling:
+        raise CommandError(f"{what} height_m = {shown(h)} m refused: above the ceiling NAV_HGT_MAX = "
+                           f"{shown(ceiling)} m; accepted: 0 < height_m <= {shown(ceiling)} m")
+
+
+def _tilt(key: str, v: float, params: ParamStore) -> None:
+    """An attitude setpoint below the attitude limit while the attitude failsafe is on (``FS_ATT_EN``): one at or
+    beyond ``FS_ATT_MAX`` would trip it (and land the vehicle, ``FS_ACTION``)."""
+    limit = params.get("FS_ATT_MAX")
+    if params.get("FS_ATT_EN") and abs(v) >= limit:
+        raise CommandError(f"setpoint {key} = {shown(v)} rad refused: beyond the attitude limit, the attitude failsafe "
+                           f"trips at FS_ATT_MAX = {shown(limit)} rad; accepted: |{key}| < {shown(limit)} rad")
+
+
 def validate(kind: str, a: dict, params: ParamStore, height_hold: bool) -> None:
     """Raise :class:`CommandError` (or :class:`ParamError`) with the reason when ``kind(a)`` is not
-    accepted as it stands; binding the result is the step boundary's job."""
+    accepted as it stands: its values, and the vehicle's envelope (a height between the ground under home and
+    the ceiling ``NAV_HGT_MAX``, a tilt below the attitude limit); binding the result is the step boundary's job.
+    Every interface (zenoh, the MAVLink link) submits here, so each refuses the same, with this reason."""
     if kind == "param_set":
         name = a.get("name")
         if not isinstance(name, str):
@@ -85,17 +117,27 @@ def validate(kind: str, a: dict, params: ParamStore, height_hold: bool) -> None:
             v = a.get(key)
             if v is not None and not (_number(v) and abs(v) <= lim):
                 raise CommandError(f"setpoint {key} = {v!r} is not accepted; accepted: a number within +-{lim} rad")
+            if v is not None:
+                _tilt(key, v, params)
         h = a.get("height_m")
         if h is not None:
             if not _number(h):
                 raise CommandError(f"setpoint height_m = {h!r} is not accepted; accepted: a finite number")
             if not height_hold:
                 raise CommandError("setpoint height_m refused: height hold is off (set HGT_HOLD_EN = 1)")
+            _height("setpoint", h, params)
     elif kind == "takeoff":
         h = a.get("height_m")
-        if h is not None and not (_number(h) and 0.0 < h <= 10000.0):
+        if h is None:
+            default, ceiling = params.get("NAV_TKO_HGT"), params.get("NAV_HGT_MAX")
+            if default > ceiling:
+                raise CommandError(f"takeoff refused: its height NAV_TKO_HGT = {shown(default)} m is above the "
+                                   f"ceiling NAV_HGT_MAX = {shown(ceiling)} m; give a height, or lower NAV_TKO_HGT")
+        elif not _number(h):
             raise CommandError(f"takeoff height_m = {h!r} is not accepted; accepted: a number of metres above "
-                               "home, 0 < h <= 10000")
+                               "home, 0 < height_m <= NAV_HGT_MAX")
+        else:
+            _height("takeoff", h, params)
     elif kind == "disarm":
         if not isinstance(a.get("force", False), bool):
             raise CommandError(f"disarm force = {a.get('force')!r} is not accepted; accepted: true or false")

@@ -374,7 +374,7 @@ class Autopilot:
     def _flight_step(self, t_s: float, dt: float, z_up: float, vz_up: float, rates, b: Binding):
         """The land detector and the flight mode (``flight.py``) on this step; an automatic disarm."""
         nav = self.flight.step(t_s, dt, b.flight, b.trim_rad_s, armed=self.commander.armed, height_m=z_up,
-                               vz_up_m_s=vz_up, rates=rates, last_cmd=self.last_cmd)
+                               vz_up_m_s=vz_up, rates=rates, last_cmd=self.last_cmd, v_z=self.last_v[2])
         if nav.ref_height_m is not None:
             self.ref_height_m = nav.ref_height_m
         if nav.disarm:

@@ -9,7 +9,9 @@
   ``NAV_LAND_SPEED``, level, and once the detector sees ground contact cuts the thrust over
   ``NAV_CUT_TIME``; ``idle`` is armed on the ground with the rotors stopped. Arming on the ground idles;
   landed and idle for ``COM_DISARM_LAND`` after a flight, or for ``COM_DISARM_PRFLT`` after arming without a
-  takeoff (PX4's pre-flight disarm), the vehicle disarms.
+  takeoff (PX4's pre-flight disarm), the vehicle disarms. A vehicle in ``hold`` that the height hold presses
+  into the ground (pushing down with half its authority or more, :attr:`FlightSettings.press_v_z`, while it does
+  not move) is landed for the detector; it then idles and disarms as after a landing.
 - **Disarming**: a plain disarm is refused unless the detector says landed (or knows nothing yet, before the
   first sample); a forced one (``--force``, MAVLink param2 = 21196) always disarms.
 
@@ -49,6 +51,9 @@ class FlightSettings(NamedTuple):
     takeoff_height_m: float = 2.5
     cut_time_s: float = 0.5
     preflight_disarm_s: float = 10.0
+    #: the height hold's ``v_z`` (the mixer's units) at or below which it pushes down with half its authority or
+    #: more: pressing the vehicle into the ground when it does not move (None: no height hold)
+    press_v_z: float | None = None
 
 
 class FlightStep(NamedTuple):
@@ -212,28 +217,37 @@ class Flight:
 
     # --- each step ------------------------------------------------------------------------------------
     def step(self, t_s: float, dt: float, settings: FlightSettings, trim: tuple, *, armed: bool, height_m: float,
-             vz_up_m_s: float, rates: tuple[float, float, float], last_cmd: tuple) -> FlightStep:
+             vz_up_m_s: float, rates: tuple[float, float, float], last_cmd: tuple, v_z: float = 0.0) -> FlightStep:
         """One step of the core: the settings in force (``trim``: the hover speeds, for the thrust ratio of
-        ``last_cmd``), then :meth:`update`; an automatic disarm is announced here, done by the core."""
+        ``last_cmd``; ``v_z``: the last step's vertical command, whether the height hold presses down), then
+        :meth:`update`; an automatic disarm is announced here, done by the core."""
         if settings is not self.settings:
             self.configure(settings)
+        press = settings.press_v_z
         nav = self.update(t_s, dt, armed=armed, height_m=height_m, vz_up_m_s=vz_up_m_s,
-                          thrust_ratio=thrust_ratio(last_cmd, trim), rates=rates)
+                          thrust_ratio=thrust_ratio(last_cmd, trim), rates=rates,
+                          pressed=press is not None and v_z <= press)
         if nav.disarm:
             self.say(f"{when(t_s)} disarmed: {self.disarm_reason}")
         return nav
 
     def update(self, t_s: float, dt: float, *, armed: bool, height_m: float, vz_up_m_s: float,
-               thrust_ratio: float, rates: tuple[float, float, float]) -> FlightStep:
-        """Run the detector on this step's estimate and the last command, then the flight mode."""
+               thrust_ratio: float, rates: tuple[float, float, float], pressed: bool = False) -> FlightStep:
+        """Run the detector on this step's estimate and the last command, then the flight mode. ``pressed``: the
+        height hold pushes down with half its authority or more (looked at in ``hold`` only)."""
         s = self.settings
+        mode = self.mode
+        pressed = pressed and armed and mode == FlightMode.HOLD
         self.detector.update(t_s, armed=armed, vz_up_m_s=vz_up_m_s, height_m=height_m, thrust_ratio=thrust_ratio,
                              rates_rad_s=rates, free_fall=not self.ground,
-                             descending=self.mode == FlightMode.LAND)
+                             descending=mode == FlightMode.LAND, pressed=pressed)
         state = self.detector.state
-        mode = self.mode
         if not armed:
             return FlightStep(None, False, 1.0, False)
+        if pressed and self.landed:  # pressed into the ground in hold: landed, as after a landing
+            self.mode, self._scale, self._idle_since = FlightMode.IDLE, 0.0, None
+            self.say(f"pressed into the ground at {height_m:.2f} m: landed, rotors at idle")
+            return FlightStep(None, True, 0.0, False)
         if mode == FlightMode.TAKEOFF:
             self._ref = min(self._target, self._ref + s.takeoff_speed_m_s * dt)
             if self._ref >= self._target and abs(height_m - self._target) <= TAKEOFF_DONE_M:

@@ -5,17 +5,23 @@ condition has held without a break for its hysteresis time, all left at once whe
 
 - ground contact: ``|vz| <= vz_max``, height above home ``<= height_max`` (when known), collective thrust at
   most ``contact_thrust_ratio`` of hover (PX4: 30 % of the range from minimum to hover; the minimum is 0 here),
-  or any thrust while a descent is commanded (a landing that has hit the ground);
-- maybe landed: ground contact, thrust at most ``min_thrust_ratio`` of hover (PX4: 10 %) and no roll or
-  pitch rotation, ``hypot(p, q) <= rot_max`` (yaw is left out: this vehicle has no yaw control);
+  or any thrust while a descent is commanded (a landing that has hit the ground) or while the vehicle is
+  pressed into the ground (below);
+- maybe landed: ground contact, thrust at most ``min_thrust_ratio`` of hover (PX4: 10 %), or any thrust while
+  pressed, and no roll or pitch rotation, ``hypot(p, q) <= rot_max`` (yaw is left out: this vehicle has no yaw
+  control);
 - landed: maybe landed, held.
 
 Once maybe landed, the speed and rotation limits are widened by ``widen_when_landed`` (PX4: 2.5) so that
-estimator noise on the ground does not end a landing. A speed or height above the limits, or a thrust above
-``contact_thrust_ratio`` of hover (a takeoff), is in the air at once. A disarmed vehicle, and any vehicle at
-the first update (PX4 boots landed), takes the stages whose conditions hold at once; disarmed, thrust and
-rotation are not looked at. Without ground (``free_fall``: the paper's runs from 1000 m) there is no ground
-contact at all: in the air throughout.
+estimator noise on the ground does not end a landing. **Pressed** into the ground: the height hold pushes down
+with half its authority or more (``pressed``, from the flight room) and the vehicle, low, does not move. In the
+air a push that strong (1.5 m/s^2 or more) is a descent faster than ``vz_max`` within the contact time (with the
+default thresholds); standing still under it, the vehicle is held up by the ground, not by its thrust (which the
+push leaves at about 70 % of hover), so the thrust is not looked at. A speed or height above the limits, or a
+thrust above ``contact_thrust_ratio`` of hover while not pressed (a takeoff), is in the air at once. A disarmed
+vehicle, and any vehicle at the first update (PX4 boots landed), takes the stages whose conditions hold at once;
+disarmed, thrust and rotation are not looked at. Without ground (``free_fall``: the paper's runs from 1000 m)
+there is no ground contact at all: in the air throughout.
 """
 
 from __future__ import annotations
@@ -139,7 +145,7 @@ class LandDetector:
 
     def update(self, t_s: float, *, armed: bool, vz_up_m_s: float, height_m: float | None,
                thrust_ratio: float, rates_rad_s: tuple[float, float, float], free_fall: bool,
-               descending: bool = False) -> LandedState:
+               descending: bool = False, pressed: bool = False) -> LandedState:
         """Take one step and return the MAVLink landed state.
 
         Parameters
@@ -161,6 +167,9 @@ class LandDetector:
         descending : bool
             A descent is commanded (landing): when the vehicle is low and not moving, that is ground
             contact whatever the thrust (PX4's "hit ground"), so that the landing can cut the thrust.
+        pressed : bool
+            The height hold pushes down with half its authority or more: low and not moving, that is ground
+            contact and maybe landed whatever the thrust (a vehicle pressed into the ground is landed).
 
         Returns
         -------
@@ -176,8 +185,9 @@ class LandDetector:
         if armed:
             steady = math.hypot(rates_rad_s[0], rates_rad_s[1]) <= s.rot_max_rad_s * widen
             contact = self._contact.update(
-                t_s, can_touch and (descending or thrust_ratio <= s.contact_thrust_ratio), at_once)
-            maybe = self._maybe.update(t_s, contact and steady and thrust_ratio <= s.min_thrust_ratio, at_once)
+                t_s, can_touch and (descending or pressed or thrust_ratio <= s.contact_thrust_ratio), at_once)
+            maybe = self._maybe.update(t_s, contact and steady and (pressed or thrust_ratio <= s.min_thrust_ratio),
+                                       at_once)
         else:
             contact = self._contact.update(t_s, can_touch, True)
             maybe = self._maybe.update(t_s, contact, True)

@@ -231,6 +231,9 @@ PARAMS: tuple[ParamDef, ...] = (
              "Height above home of a takeoff that names none (MAV_CMD_NAV_TAKEOFF with a NaN altitude)"),
     ParamDef("NAV_CUT_TIME", "float", 0.5, 0.0, 10.0, "s",
              "Time over which a landing cuts the rotors once ground contact is detected"),
+    ParamDef("NAV_HGT_MAX", "float", 120.0, 1.0, 10000.0, "m",
+             "Ceiling: the highest height above home a height setpoint or a takeoff may ask for (higher ones are "
+             "refused, as are heights at or below the ground under home)"),
     # --- battery ---
     ParamDef("BAT_LOW_THR", "float", 0.15, 0.0, 0.5, "",
              "Low battery: a warning at or below this fraction of the capacity remaining (0.15 = 15 %; 0 = never)"),

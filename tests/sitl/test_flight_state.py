@@ -14,7 +14,7 @@ import pytest
 from pymavlink import mavutil
 
 from tests.sitl.stack import Sitl
-from tests.sitl.test_gcs_mavlink import connect, wait_for, wait_text
+from tests.sitl.test_gcs_mavlink import connect, texts, wait_for, wait_text
 
 pytestmark = pytest.mark.sitl
 
@@ -32,6 +32,16 @@ def command(c, system: int, cmd: int, *params: float, timeout: float = 2.0, trie
         if ack is not None:
             return ack
     return None
+
+
+def joined_text(c, needle: str, timeout: float = 3.0) -> bool:
+    """Whether ``needle`` is in the STATUSTEXTs seen, their chunks (50 characters each) joined in order."""
+    deadline = time.monotonic() + timeout
+    while needle not in "".join(texts(c)):
+        if time.monotonic() > deadline:
+            return False
+        wait_for(c, "STATUSTEXT", timeout=0.2)
+    return True
 
 
 def heights(sitl: Sitl, n: int = 10) -> list[float]:
@@ -83,6 +93,26 @@ def test_a_plain_disarm_in_flight_is_refused_on_both_links_and_the_vehicle_keeps
     st = hover.status()
     assert st["armed"] is True and st["landed_state"] == "in_air"
     assert all(9.0 < x < 11.0 for x in heights(hover)), "the vehicle did not keep its height"
+
+
+def test_a_height_below_the_ground_or_above_the_ceiling_is_refused_on_both_links_with_the_reason(hover):
+    ref = hover.telemetry(1)[0]["ref_height_m"]
+    r = hover.gcs("setpoint", "--height-m", "-5")
+    assert r.returncode == 1, (r.stdout, r.stderr)  # refused by the vehicle, as the CLI says refusals
+    assert "refused: setpoint height_m = -5 m refused: at or below the ground under home" in r.stderr, r.stderr
+    home_alt = hover.status()["home"][2]
+    c = connect(f"udpin:127.0.0.1:{hover.gcs_port}", wait_s=10)
+    try:  # a takeoff (its altitude above mean sea level) beyond the ceiling, over MAVLink: DENIED, and why
+        ack = command(c, hover.system, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, home_alt + 500.0)
+        assert ack is not None and ack.result == M.MAV_RESULT_DENIED
+        assert joined_text(c, "refused: above the ceiling NAV_HGT_MAX = 120 m"), texts(c)
+    finally:
+        c.close()
+    st = hover.status()
+    assert st["armed"] is True and st["landed_state"] == "in_air" and st["flight_mode"] == "hold", st
+    tel = hover.telemetry(5)
+    assert all(t["ref_height_m"] == ref for t in tel), tel  # nothing changed
+    assert all(9.0 < t["height_m"] < 11.0 for t in tel), [t["height_m"] for t in tel]
 
 
 def test_land_brings_the_hover_vehicle_down_and_it_disarms_by_itself(hover):

@@ -135,6 +135,38 @@ def test_landing_descends_cuts_the_thrust_at_touchdown_idles_and_disarms_after_t
     assert disarm_at is not None and disarm_at - t_idle == pytest.approx(2.0, abs=2 * DT)
 
 
+def test_pressed_into_the_ground_in_hold_the_vehicle_is_landed_idles_and_disarms():
+    """The height hold pushing down hard (its v_z at or below press_v_z) on a vehicle that sits on the ground:
+    landed, rotors at idle, disarmed after COM_DISARM_LAND, as after a landing. The same without the push: in the
+    air, in hold, for as long as it lasts."""
+    trim = (5.0, 5.0, 5.0)
+    pushed = (5.0 * math.sqrt(0.72),) * 3  # the thrust the push leaves: 0.72 of hover
+    settings = SETTINGS._replace(press_v_z=-1.0)
+    for v_z, pressed in ((-0.5, False), (-1.5, True)):
+        f, said = flight()
+        f.step(0.0, DT, settings, trim, armed=True, height_m=5.0, vz_up_m_s=0.0, rates=(0.0, 0.0, 0.0),
+               last_cmd=trim)  # flying, in hold
+        t = DT
+        for _ in range(300):
+            nav = f.step(t, DT, settings, trim, armed=True, height_m=0.0, vz_up_m_s=0.0, rates=(0.0, 0.0, 0.0),
+                         last_cmd=pushed, v_z=v_z)
+            t += DT
+            if f.mode == FlightMode.IDLE:
+                break
+        if not pressed:
+            assert f.mode == FlightMode.HOLD and f.landed_state == LandedState.IN_AIR
+            continue
+        assert f.mode == FlightMode.IDLE and nav.thrust_scale == 0.0 and nav.level
+        assert "pressed into the ground at 0.00 m: landed, rotors at idle" in said[-1]
+        t_idle = t
+        for _ in range(400):
+            nav = step(f, t)
+            t += DT
+            if nav.disarm:
+                break
+        assert nav.disarm and t - t_idle == pytest.approx(2.0, abs=3 * DT), "COM_DISARM_LAND after landed"
+
+
 def test_a_touchdown_that_was_not_one_gives_the_thrust_back():
     f, _ = flight()
     step(f, 0.0, h=1.0, thrust=1.0)

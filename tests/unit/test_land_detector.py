@@ -334,6 +334,27 @@ def test_a_commanded_descent_that_stops_low_is_ground_contact_whatever_the_thrus
         assert d.state == want, h
 
 
+def test_a_vehicle_pressed_into_the_ground_is_landed_whatever_the_thrust():
+    """pressed (the height hold pushes down with half its authority or more): low and still at the thrust the push
+    leaves (about 0.72 of hover) is ground contact, maybe landed and landed after the three hysteresis times; the
+    same inputs without it stay in the air (a vehicle driven into the ground, armed and in_air for ever); pressed
+    but moving, or high, is in the air."""
+    det = LandDetector()
+    run(det, [HOVER] * 5)
+    trace = run(det, [dict(GROUND, thrust_ratio=0.72, pressed=True)] * 150, k0=5)
+    s = DEFAULTS
+    t_landed = first_time(trace, DetectorState.LANDED)
+    assert t_landed is not None
+    assert t_landed - t_of(5) == pytest.approx(s.ground_contact_s + s.maybe_landed_s + s.landed_s, abs=3 * DT)
+    assert det.landed_state == LandedState.ON_GROUND
+    for kw in (dict(thrust_ratio=0.72), dict(thrust_ratio=0.72, pressed=True, vz_up_m_s=-0.5),
+               dict(thrust_ratio=0.72, pressed=True, height_m=s.height_max_m + 1.0)):
+        other = LandDetector()
+        run(other, [HOVER] * 5)
+        trace = run(other, [dict(GROUND, **kw)] * 150, k0=5)
+        assert {state for _, state, *_ in trace} == {DetectorState.IN_AIR}, kw
+
+
 def test_new_thresholds_keep_the_stage_reached():
     det = LandDetector()
     run(det, [GROUND] * 200)
