@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 
 import numpy as np
 import pytest
@@ -250,18 +251,30 @@ def test_any_value_of_a_link_key_is_taken_in_range_or_refused_by_name(key, value
 
 
 @pytest.mark.parametrize("args,needle", [
-    (["--link-loss", "1"], "--link-loss = 1.0 is not valid; accepted: a probability in [0 .. 1)"),
-    (["--link-loss", "nan"], "--link-loss = nan is not valid"),
-    (["--link-delay-ms", "-3"], "--link-delay-ms = -3.0 is not valid; accepted: milliseconds in [0 .. 10000]"),
+    (["--link-loss", "1"], "argument --link-loss: '1' is out of range; accepted: a share from 0 to below 1"),
+    (["--link-loss", "nan"], "argument --link-loss: 'nan' is not finite"),
+    (["--link-delay-ms", "-3"], "argument --link-delay-ms: '-3' is out of range; accepted: milliseconds from 0 to"),
 ])
 def test_bad_link_options_are_refused_with_what_is_accepted(args, needle, capsys, tmp_path):
-    assert main(["--scenario", "hover", *args, "--print-run-settings"]) == 2
-    assert needle in capsys.readouterr().err
+    """Refused by the options' types (protocols/arguments.py) before anything starts; what the runners give as
+    a library (RunSpec) is checked again by simulator.config.set_link_faults."""
     from vtav.runner.sitl import REFUSED
     from vtav.runner.sitl import main as sitl_main
 
-    assert sitl_main(["--log-dir", str(tmp_path / "logs"), "--zenoh", "off", *args]) == REFUSED
-    assert needle in capsys.readouterr().err and not (tmp_path / "logs").exists()
+    for run in (lambda: main(["--scenario", "hover", *args, "--print-run-settings"]),
+                lambda: sitl_main(["--log-dir", str(tmp_path / "logs"), "--zenoh", "off", *args])):
+        with pytest.raises(SystemExit) as e:
+            run()
+        assert e.value.code == REFUSED and needle in capsys.readouterr().err and not (tmp_path / "logs").exists()
+
+
+@pytest.mark.parametrize("loss,delay_ms,needle", [(1.0, None, "a probability in [0 .. 1)"),
+                                                   (math.nan, None, "--link-loss"), (None, -3.0, "[0 .. 10000]")])
+def test_the_library_refuses_the_same(loss, delay_ms, needle):
+    from protocols.schema import ConfigError
+
+    with pytest.raises(ConfigError, match=re.escape(needle)):
+        simconfig.set_link_faults(simconfig.parse({}, "x.toml"), loss=loss, delay_ms=delay_ms)
 
 
 def test_the_options_are_taken_over_the_scenario():
