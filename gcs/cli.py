@@ -77,14 +77,16 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--roll-deg", type=types.angle_deg, default=None, help="degrees, finite")
     sp.add_argument("--pitch-deg", type=types.angle_deg, default=None, help="degrees, finite")
     sp.add_argument("--height-m", type=types.height_m, default=None,
-                    help="metres above home, finite; needs height hold (HGT_HOLD_EN = 1)")
+                    help="metres above home, finite; needs height hold (HGT_HOLD_EN = 1); the vehicle takes "
+                         "0 < H <= its ceiling NAV_HGT_MAX and refuses others with the reason")
     add("arm", "arm (refused, with the reason, when a pre-arm check fails)")
     d = add("disarm", "disarm (refused in the air: land first, or --force)")
     d.add_argument("--force", action="store_true", help="disarm even in the air: the rotors stop at once")
     add("land", "land where the vehicle is: descend at NAV_LAND_SPEED, then disarm (needs HGT_HOLD_EN = 1)")
     tk = add("takeoff", "take off from the ground (armed, HGT_HOLD_EN = 1) and hold a height")
     tk.add_argument("--height-m", type=types.climb_height_m, default=None,
-                    help="metres above home, above 0 (default NAV_TKO_HGT)")
+                    help="metres above home, above 0, at most the vehicle's ceiling NAV_HGT_MAX (default "
+                         "NAV_TKO_HGT)")
     c = add("controller", "select the attitude law")
     c.add_argument("kind", choices=ControllerKind.names())
     add("reset-adaptation", "reset the adaptive controller's state (K back to K(0))")
