@@ -20,6 +20,7 @@ from protocols import arguments as types
 from protocols import logbudget, scheduling
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, Instance
 from protocols.kinds import ControllerKind, EstimatorMode, ExitCode, ExitReason, Kinematics, crash_reason
+from protocols.loop_gaps import gaps_text
 from protocols.mavlink_link import MavlinkLink, TlogWriter, load_signing_key
 from protocols.run_settings import parse_home
 from protocols.run_settings import resolve as resolve_run_settings
@@ -148,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
         return ExitCode.REFUSED
     link = MavlinkLink(args.connect or inst.sim_connect(), inst.system_id, AUTOPILOT_COMPONENT_ID,
                        accept_system=inst.system_id, tlog=tlog, signing_key=key)
-    flog = open_flight_log(log_dir, log_settings, lambda: (len(core.command_log), core.state()[1]), say) \
+    flog = open_flight_log(log_dir, log_settings, lambda: (core.command_log.total, core.state()[1]), say) \
         if log_dir else None
     loop = ControlLoop(core, link, log=flog, say=say, give_up_s=args.give_up)
     extras = start_interfaces(args, inst, core, loop, say, gcs_key)
@@ -191,7 +192,8 @@ def main(argv: list[str] | None = None) -> int:
         if flog is not None:
             flog.close()
         result = {"reason": reason, **summary(core), "rate_hz": rate, "scheduling": sched,
-                  "loop": loop.stats.snapshot(), "link": link.stats.as_dict(),
+                  "loop": loop.stats.snapshot(), "loop_gaps": loop.gaps.snapshot(),
+                  "log_rows_dropped": flog.rows_dropped if flog is not None else 0, "link": link.stats.as_dict(),
                   "interfaces": {type(x).__name__: x.stats.as_dict() for x in extras
                                  if hasattr(getattr(x, "stats", None), "as_dict")}}
         link.close()
@@ -200,7 +202,15 @@ def main(argv: list[str] | None = None) -> int:
             result["log"] = budget.snapshot()
         if log_dir:
             (log_dir / "autopilot.json").write_text(json.dumps(result, indent=2, default=str))
+        say(exit_line(result))
     return code
+
+
+def exit_line(result: dict) -> str:
+    """The loop's last word: its gaps, and what they caused (sensor timeouts, log rows dropped)."""
+    return (f"loop gaps: {gaps_text(result['loop_gaps'])}; sensor timeouts "
+            f"{result['failsafe_trips_by'].get('sensor_timeout', 0)}, log rows dropped {result['log_rows_dropped']}"
+            f", unanswered samples {result['loop']['unanswered_samples']}")
 
 
 def summary(core: Autopilot) -> dict:
@@ -208,7 +218,9 @@ def summary(core: Autopilot) -> dict:
     st = core.status()
     return {"controller": st.controller, "estimator": st.estimator, "k_limit": st.k_limit,
             "trim_rad_s": list(st.trim_rad_s), "failsafe_trips": st.failsafe_trips,
-            "commands": [list(c) for c in core.command_log], "commands_refused": st.commands_refused,
+            "failsafe_trips_by": st.failsafe_trips_by,
+            "commands": [list(c) for c in core.command_log], "commands_dropped": core.command_log.dropped,
+            "commands_refused": st.commands_refused,
             "dt_bounded_steps": st.dt_bounded, "cmd_limited_steps": st.cmd_limited, "param_notices": list(st.notices),
             "gain_bound": st.gain_bound}
 

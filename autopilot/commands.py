@@ -18,7 +18,11 @@ from dataclasses import dataclass, field
 from autopilot.binding import BindError
 from autopilot.params import ParamError, ParamStore, check_value
 from protocols import channels as ch
+from protocols.bounded_log import BoundedLog
 from protocols.kinds import CONTROLLER_KINDS
+
+#: Commands kept in the command log (the newest; every one is counted and printed at most 10 a second)
+LOG_ENTRIES = 10_000
 
 #: The commands, and what each takes.
 KINDS: dict[str, str] = {
@@ -162,7 +166,8 @@ class CommandBus:
     def __init__(self, check: Callable, apply: Callable, prepare: Callable | None = None, say=print) -> None:
         self._check, self._apply, self._prepare, self.say = check, apply, prepare, say
         self._queue: queue.SimpleQueue[Pending] = queue.SimpleQueue()
-        self.log: list[tuple] = []  # (t_s, source, kind, args, "ok" or the reason)
+        # (t_s, source, kind, args, "ok" or the reason): the newest LOG_ENTRIES, the older ones counted
+        self.log = BoundedLog(LOG_ENTRIES)
         self.refused = 0
         self._said = [0.0, 0, 0]  # rate limit of command messages: window start, count, suppressed
 

@@ -19,6 +19,7 @@ from autopilot.config import AutopilotConfig
 from autopilot.failsafe import Failsafe
 from autopilot.flight import Flight
 from autopilot.flightlog import fill_row
+from autopilot.gain_bound import OUTAGE_SETTLE_S
 from autopilot.laws import InForce
 from autopilot.params import ParamStore, check_value
 from autopilot.record import CoreStatus, Sample, StepRecord, make_record, when
@@ -99,8 +100,9 @@ class Autopilot:
 
     # --- what the rest of the autopilot reads ---------------------------------------------------------
     @property
-    def command_log(self) -> list[tuple]:
-        """Every command applied or refused: (t_s, source, kind, args, "ok" or the reason)."""
+    def command_log(self):
+        """The commands applied or refused, the newest 10,000 (a ``BoundedLog``: ``total`` counts them all):
+        (t_s, source, kind, args, "ok" or the reason)."""
         return self.bus.log
 
     @property
@@ -116,6 +118,19 @@ class Autopilot:
         """``(armed, tripped monitors, phase, battery level)`` now: cheap, for links that watch for changes."""
         return self.commander.armed, tuple(self.failsafe.names()), self.commander.phase, self.battery.level
 
+    def loop_outage(self, start_usec: int, end_usec: int) -> None:
+        """Real time: the loop was held up from the sample of ``start_usec`` to that of ``end_usec`` (a
+        backlog it is about to step through); counted as an outage when longer than the grid of delays."""
+        delay = self.laws.bound.delay
+        if end_usec - start_usec > delay.outage_hold * delay.period_us:
+            delay.outage(start_usec, end_usec)
+
+    @property
+    def bound_notices(self):
+        """What was said of the adaptive gain's bound (lowered, restored, outages): a ``BoundedLog`` whose
+        ``total`` a link compares to what it has sent."""
+        return self.laws.bound.notices
+
     def status(self) -> CoreStatus:
         """The slowly changing state, for status messages (any thread)."""
         laws, fs = self.laws, self.failsafe
@@ -124,11 +139,12 @@ class Autopilot:
             armed=self.commander.armed, phase=self.commander.phase, controller=laws.controller_kind,
             estimator=laws.estimator_mode, aligned=bool(laws.est.aligned), prearm_failure=self.prearm_failure(),
             arm_refusal=self.commander.arm_refusal, failsafe=tuple(fs.names()), failsafe_trips=fs.trips,
+            failsafe_trips_by=dict(fs.trips_by),
             sensor_timeout=fs.active["sensor_timeout"], estimator_fault=fs.active["estimator"],
             attitude_fault=fs.active["attitude"], sensor_count=self.sensor_count, gps_count=self.gps_count,
             height_hold=b.height_hold is not None, velocity_hold=b.velocity_hold is not None,
             lockstep=self.lockstep, rate_hz=self.rate_hz, kinematics=self.kinematics,
-            commands_applied=len(self.bus.log),
+            commands_applied=self.bus.log.total,
             commands_refused=self.bus.refused, dt_bounded=self.dt_bounded, cmd_limited=self.cmd_limited,
             notices=tuple(self.notices), k_max=b.k_max, k_limit=b.k_limit, trim_rad_s=b.trim_rad_s,
             run_time_s=self.run_time_s(), landed_state=self.flight.landed_state, flight_mode=self.flight.mode,
@@ -312,7 +328,10 @@ class Autopilot:
                 commander.armed and commander.phase == ch.PHASE_FLIGHT, e.gps_ok)
         if commander.phase == ch.PHASE_FLIGHT:
             innovation = None if laws.estimator_mode == EstimatorMode.TRUTH else est.innovation_check
-            for msg in self.failsafe.monitor(t_s, roll, pitch, b.failsafe, innovation, dt, self.law_cmd,
+            # a law recovering from an outage (the loop held up beyond the grid of delays, the simulator's
+            # stale-command action) saturates its rotors: that is no limit cycle
+            law_cmd = None if laws.bound.delay.since_outage_s(s.time_usec) < OUTAGE_SETTLE_S else self.law_cmd
+            for msg in self.failsafe.monitor(t_s, roll, pitch, b.failsafe, innovation, dt, law_cmd,
                                              laws.limit_cycle):
                 self.say(msg)
             if self.failsafe.any and b.failsafe.action == "land" and commander.armed:

@@ -6,6 +6,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
+from protocols.bounded_log import BoundedLog
+
 #: FS_ACTION: what a tripped monitor does (docs/parameters.md, "Failsafe actions"). ``land`` keeps the law
 #: flying, level, and lands (flight.py); while the IMU is silent no law can fly, so it descends blind at
 #: FS_DESC_THR of the hover thrust. The others are for experiments: zero thrust, the trim speeds, or the
@@ -16,6 +18,8 @@ ACTIONS = {0: "zero", 1: "trim", 2: "hold", 3: "land"}
 CLEAR_AFTER_S = 1.0
 #: The saturation monitor trips when the running share of saturated steps exceeds this.
 SATURATED_SHARE = 0.5
+#: Failsafe transitions kept (the newest); the trips are counted without bound
+EVENTS_KEPT = 1000
 NOTHING: tuple = ()  # what the monitors say on a step where nothing changed (no list made at 1 kHz)
 
 
@@ -40,8 +44,10 @@ class Failsafe:
 
     active: dict = field(default_factory=lambda: {"sensor_timeout": False, "attitude": False, "estimator": False,
                                                   "saturation": False})
-    events: list = field(default_factory=list)  # (t_s, name, entered?) for the log and telemetry
+    # (t_s, name, entered?), the newest EVENTS_KEPT (a monitor that chatters for hours is counted, not kept)
+    events: BoundedLog = field(default_factory=lambda: BoundedLog(EVENTS_KEPT))
     trips: int = 0
+    trips_by: dict = field(default_factory=dict)  # monitor -> trips so far
     saturated_share: float = 0.0  # running share of the steps whose law's rotor commands were saturated
 
     _ok_since: dict = field(default_factory=dict)  # monitor -> run time its condition was last seen clear
@@ -61,6 +67,7 @@ class Failsafe:
         self.events.append((t_s, name, tripped))
         if tripped:
             self.trips += 1
+            self.trips_by[name] = self.trips_by.get(name, 0) + 1
             detail = detail() if callable(detail) else detail  # the monitors' run every step: said only here
             return f"failsafe {name} entered at t={t_s:.3f} s{': ' + detail if detail else ''}"
         return f"failsafe {name} cleared at t={t_s:.3f} s"

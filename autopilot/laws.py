@@ -36,7 +36,8 @@ class InForce:
         self._prepared: collections.deque[Binding] = collections.deque(maxlen=8)
         self._own_change = False
         self.foreign_change = False
-        self.bound = GainBound(rate_hz, delay_samples, say)  # the bound of K in force (gain_bound.py)
+        # the bound of K in force (gain_bound.py); a hold longer than the sensor timeout is an outage
+        self.bound = GainBound(rate_hz, delay_samples, say, outage_s=b.failsafe.sensor_timeout_s)
         self.bound.apply(b, self.controller, -1.0)
         store.subscribe(self._on_param)
 

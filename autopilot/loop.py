@@ -17,6 +17,7 @@ from protocols import channels as ch
 from protocols import hil
 from protocols.addresses import SIMULATOR_COMPONENT_ID
 from protocols.kinds import Kinematics
+from protocols.loop_gaps import LoopGaps
 
 #: Real time: datagrams read at once when behind (a bound on the work of one catch-up)
 BATCH_MAX = 1000
@@ -65,10 +66,6 @@ class LoopStats:
                 "new_sessions": self.new_sessions,
                 "ended_session_datagrams": self.ended_session_datagrams}
 
-    def reset_window(self) -> None:
-        self._n = 0
-        self._sum = self._sum2 = 0.0
-
 
 class ControlLoop:
     """Reads the simulator link, drives the core, answers with HIL_ACTUATOR_CONTROLS."""
@@ -81,6 +78,7 @@ class ControlLoop:
         st = core.status()
         self.lockstep = st.lockstep
         self.stats = LoopStats(st.rate_hz)
+        self.gaps = LoopGaps()  # wall clock: reply to reply, sample to its reply (protocols/loop_gaps.py)
         self.paper_kinematics = st.kinematics == Kinematics.PAPER
         if self.paper_kinematics:
             # the unwrapped angles come in HIL_STATE; the quaternion form of the same truth is not needed
@@ -178,6 +176,7 @@ class ControlLoop:
             self.stats.new_sessions += 1
             self.say(f"a new simulator session (session {self.session} -> {sid}): a new time base")
             self.core.new_session()
+            self.gaps.restart()
             self.last_usec = None
             self.last_reply = self.last_msg = None
         self.session = sid
@@ -212,13 +211,15 @@ class ControlLoop:
         reply = hil.hil_actuator_controls_frame(self.link, t_us, controls, mode, flags)
         if self._answer:
             self.link.send_bytes(reply)
+            now = time.perf_counter()
+            self.gaps.answered(now, t0, t_us * 1e-6)
             if self.link.tlog is not None:
                 self.link.tlog.write(reply)
         else:
             self.stats.unanswered_samples += 1
+            now = time.perf_counter()
         self.last_reply = reply
         self.last_usec = t_us
-        now = time.perf_counter()
         self.stats.tick(now, now - t0)
         self._last_sensor_wall = time.monotonic()
         self.core.after_reply(self.log.row if self.log is not None else None, self._answer)
@@ -265,6 +266,10 @@ class ControlLoop:
             if more:
                 batch.append(more)
         last = max((i for i, d in enumerate(batch) if any(m._type == "HIL_SENSOR" for m in d)), default=-1)
+        if last >= 0 and self.last_usec is not None:
+            newest = next(m.time_usec for m in batch[last] if m._type == "HIL_SENSOR")
+            if newest > self.last_usec:  # held up beyond the grid of delays: the backlog is an outage
+                self.core.loop_outage(self.last_usec, newest)
         for i, d in enumerate(batch):
             self._answer = i >= last
             self.handle(d)

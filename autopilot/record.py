@@ -101,6 +101,7 @@ class CoreStatus(NamedTuple):
     arm_refusal: str | None  # why the last automatic arming was refused
     failsafe: tuple  # names of the tripped monitors
     failsafe_trips: int
+    failsafe_trips_by: dict  # monitor -> trips so far
     sensor_timeout: bool
     estimator_fault: bool
     attitude_fault: bool

@@ -32,6 +32,17 @@ def log_line(status: dict) -> str:
     return text
 
 
+def gaps_line(status: dict) -> str | None:
+    """The loop's tail: the longest gap and p99 of the loop's period, and what gaps caused so far."""
+    gaps = (status.get("loop_gaps") or {}).get("period") or {}
+    if not gaps.get("n"):
+        return None
+    at = gaps.get("max_at_s")
+    return (f"loop gaps p50 {gaps['p50_ms']:.3g} p99 {gaps['p99_ms']:.3g} p99.9 {gaps['p999_ms']:.3g} max "
+            f"{gaps['max_ms']:.4g} ms{'' if at is None else f' (t={at:.1f} s)'}  sensor timeouts "
+            f"{status.get('sensor_timeouts', 0)}  log rows dropped {status.get('log_rows_dropped', 0)}")
+
+
 def render(tel: dict | None, status: dict | None) -> list[str]:
     """The lines of the live table for the latest telemetry and status (either may be None)."""
     lines = []
@@ -42,6 +53,9 @@ def render(tel: dict | None, status: dict | None) -> list[str]:
                      f"estimator {status.get('estimator')}  failsafe {fs}  "
                      f"link {'ok' if status.get('link_ok') else 'LOST'}")
         lines.append(log_line(status))
+        gaps = gaps_line(status)
+        if gaps:
+            lines.append(gaps)
     else:
         lines.append("(no status yet)")
     if not tel:
@@ -57,8 +71,8 @@ def render(tel: dict | None, status: dict | None) -> list[str]:
         f"{'setpoint':12s}{_deg(tel.get('ref_roll_rad'))} {_deg(tel.get('ref_pitch_rad'))}   height "
         f"{_num(tel.get('height_m'))} m (setpoint {_num(ref_h) if ref_h is not None else '-'} m)",
         f"{'rate °/s':12s}{_deg(tel.get('p_rad_s'))} {_deg(tel.get('q_rad_s'))}",
-        f"{'K':12s} {_num(tel.get('k_roll'))}  {_num(tel.get('k_pitch'))}   bound "
-        f"{'active' if tel.get('k_bound_active') else 'no'}",
+        f"{'K':12s} {_num(tel.get('k_roll'))}  {_num(tel.get('k_pitch'))}   bound {_num(tel.get('k_bound'), '.4g')}"
+        f"{' (K at it)' if tel.get('k_bound_active') else ''}",
         f"{'y_a':12s} {_num(tel.get('y_a_roll'), '8.4f')}  {_num(tel.get('y_a_pitch'), '8.4f')}",
         f"{'v rad/s²':12s} {_num(tel.get('v_roll'), '8.3f')}  {_num(tel.get('v_pitch'), '8.3f')}   v_z "
         f"{_num(tel.get('v_z'), '.3f')}",

@@ -19,6 +19,7 @@ from protocols import hil, logbudget, scheduling
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, SIM_PORT_BASE, SIMULATOR_COMPONENT_ID, Instance
 from protocols.columnlog import ColumnLog
 from protocols.kinds import ControllerKind, ExitCode, ExitReason, Kinematics, SimOutcome
+from protocols.loop_gaps import LoopGaps, gaps_text
 from protocols.mavlink_link import MavlinkLink, PortInUse, TlogWriter, load_signing_key
 from simulator import config as simconfig
 from simulator import fault_node
@@ -93,13 +94,16 @@ class Simulator:
         self._link_fault: LinkFaultConfig | None = None
         self.clamp = hil.ClampCounter()
         self.counters = {"resends": 0, "late_replies": 0, "nonfinite_controls": 0, "stale_events": 0,
-                         "steps": 0, "new_sessions": 0, "realtime_slips": 0, "slipped_s": 0.0}
+                         "steps": 0, "new_sessions": 0, "realtime_slips": 0, "slipped_s": 0.0,
+                         "longest_slip_s": 0.0}
         self._cmd_usec = -1  # real time: the step the command in force answers
         self._announced_epoch = 0
         self._announce_usec: int | None = None  # announcing the phase from this step until a reply answers it
         self._last_hb = 0.0
         self._stop = False
         self._new_session = False
+        self.gaps = LoopGaps()  # the loop's wall-clock gaps: sensor datagram to the next, and to its reply
+        self._sent_usec, self._sent_at = -1, 0.0
 
     def _on_peer_change(self, addr) -> None:
         self.counters["new_sessions"] += 1
@@ -174,9 +178,17 @@ class Simulator:
         if self.fault_node is not None:
             self.fault_node.publish(what, e)
 
+    def _sent(self, t_us: int) -> None:
+        """The sensor datagram of step ``t_us`` went out: a gap of the loop's period ends."""
+        now = time.perf_counter()
+        self.gaps.tick(now, t_us * 1e-6)
+        self._sent_usec, self._sent_at = t_us, now
+
     def _answered(self, t_us: int) -> None:
         """A reply to step ``t_us``: the autopilot took a datagram from the announcing one on (each carries the
         HEARTBEAT), so it knows the phase and the session; the announcement can stop."""
+        if t_us == self._sent_usec:  # the round trip of the newest step
+            self.gaps.reply.add(time.perf_counter() - self._sent_at, t_us * 1e-6)
         if self._announce_usec is not None and t_us >= self._announce_usec:
             self._announce_usec = None
 
@@ -238,6 +250,7 @@ class Simulator:
             datagram = b"".join(frames)
             t_us = w.k * w.dt_us
             link.send_bytes(datagram)
+            self._sent(t_us)
             # off the critical path: the autopilot is computing now
             if link.tlog is not None:
                 for f in frames:
@@ -315,6 +328,7 @@ class Simulator:
         w.start()
         link = self.link
         link.send_bytes(b"".join(self._frames()))
+        self._sent(w.k * w.dt_us)
         t0 = time.monotonic()
         last_cmd_k = w.k
         stale_steps = self.cfg.stale_timeout_s / w.dt
@@ -328,6 +342,7 @@ class Simulator:
                 deadline += lag
                 self.counters["realtime_slips"] += 1
                 self.counters["slipped_s"] += lag
+                self.counters["longest_slip_s"] = max(self.counters["longest_slip_s"], lag)
                 n = self.counters["realtime_slips"]
                 if n <= 5 or n % 100 == 0:
                     self.say(f"held up for {lag:.3f} s by the host: the simulated clock slips (slips so far: {n})")
@@ -359,6 +374,7 @@ class Simulator:
                 break
             w.k += 1
             link.send_bytes(b"".join(self._frames()))
+            self._sent(w.k * w.dt_us)
             now = time.monotonic()
             if self.progress and now - t_print > 1.0:
                 t_print = now
@@ -393,7 +409,9 @@ class Simulator:
         link = self.link
         return {"outcome": outcome, "reason": reason, "sim_time_s": self.run_time_s(), "steps": self.world.k,
                 "session": self.session, "clamped_fields": self.clamp.fields, "clamped_messages": self.clamp.messages,
-                **self.counters, "link": link.stats.as_dict(), "battery": self.world.battery.summary(),
+                **self.counters, "loop_gaps": self.gaps.snapshot(), "link": link.stats.as_dict(),
+                "log_rows_dropped": self.world.log.rows_dropped if self.world.log is not None else 0,
+                "battery": self.world.battery.summary(),
                 "link_faults": link.fault_stats() if isinstance(link, FaultyLink) else None,
                 "faults": self.world.timeline.records()}
 
@@ -572,5 +590,6 @@ def main(argv: list[str] | None = None) -> int:
     sim.say(f"{outcome}: {reason}; steps {res['steps']}, resends {res['resends']}, "
             f"dropped {res['link']['dropped']}, clamped fields {res['clamped_fields']}"
             + (f", clock slips {res['realtime_slips']} ({res['slipped_s']:.2f} s)" if res["realtime_slips"] else "")
-            + faults_text(res["link_faults"]))
+            + (f", stale-command actions {res['stale_events']}" if res["stale_events"] else "")
+            + faults_text(res["link_faults"]) + f"\n[sim] loop gaps: {gaps_text(res['loop_gaps'])}")
     return code

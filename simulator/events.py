@@ -13,11 +13,14 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass, field
 
+from protocols.bounded_log import BoundedLog
 from protocols.schema import ConfigError
 from simulator.faults import BY_NAME, FaultError, check_args, lookup
 
 EVENT_KEYS = ("at_s", "until_s", "fault")
 MAX_TIME_S = 1e6
+#: Finished events kept for the summary (the newest; the older ones are counted)
+DONE_KEPT = 1000
 APPLY_TIMEOUT_S = 2.0  # a request the loop has not applied by then is withdrawn and refused
 
 
@@ -108,7 +111,7 @@ class Timeline:
         self.scheduled = sorted((Event(**{**e.__dict__, "args": dict(e.args)}) for e in events),
                                 key=lambda e: e.at_s)
         self.active: list[Event] = []
-        self.done: list[Event] = []
+        self.done = BoundedLog(DONE_KEPT)  # the newest finished events; the older ones counted
         self.changed = True  # the effects must be computed again
         self.on_change = None  # called with ("start"|"end", Event) on the loop's thread
         self._lock = threading.Lock()
@@ -201,4 +204,4 @@ class Timeline:
 
     def records(self) -> list[dict]:
         """Every event that started, in the order of its start (the simulator's summary)."""
-        return [e.record() for e in sorted(self.done + self.active, key=lambda e: (e.start_step, e.start_s))]
+        return [e.record() for e in sorted([*self.done, *self.active], key=lambda e: (e.start_step, e.start_s))]

@@ -122,12 +122,12 @@ class AttitudeController:
 
     def set_k_bound(self, k_max: float) -> None:
         """Both SAC axes bounded at ``k_max`` (``autopilot/gain_bound.py``: the binding's, a limit cycle's or
-        the loop's measured delay's): a ``K`` above it is clipped, nothing else of the state changes. Nothing
-        for the PID, which has no adaptive gain."""
+        the loop's measured delay's): a ``K`` above it is clipped and kept aside for when the bound rises again
+        (``control/sac.py``), nothing else of the state changes. Nothing for the PID, which has no adaptive
+        gain."""
         if self.kind == ControllerKind.SAC:
             for axis in (self._roll, self._pitch):
-                if axis.gains()["k_max"] != k_max:
-                    axis.set_gains(k_max=k_max)
+                axis.set_k_bound(k_max)
 
     def start_from(
         self,

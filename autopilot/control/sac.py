@@ -30,6 +30,12 @@ new ``KI`` is 0 the integral cannot absorb the change, is left as it is, and the
 Changing ``k0`` only affects :meth:`SacAxis.reset`; changing ``k_max`` below the current ``K`` clips ``K``.
 There is no integrator anti-windup (the paper has none).
 
+The bound in flight (:meth:`SacAxis.set_k_bound`: a host that holds the loop up, a limit cycle,
+``autopilot/gain_bound.py``) clips ``K`` too, and keeps the adapted ``K`` aside: when the bound rises, ``K``
+returns to the lower of the kept ``K`` and the new bound, ramped over :data:`K_RAMP_S` (the adaptation goes
+on meanwhile and may take it there sooner). In the hover's dead zone ``K`` would not adapt back up by
+itself: without the kept value the law would fly on at the bound of the worst moment.
+
 Bumpless switch from another law (:meth:`SacAxis.start_from`): the axis is reset (``K = min(k0, k_max)``, PFC
 state 0), then the integral state is back-calculated so that the next :meth:`SacAxis.update` with the given
 inputs returns the previous law's last command ``v_prev``. Step 1 uses the states before the step, so the
@@ -49,6 +55,9 @@ import math
 from typing import Any
 
 from protocols.kinds import ControllerKind
+
+#: Seconds over which K returns to its kept value when the bound in flight rises again
+K_RAMP_S = 1.0
 
 
 def check_gain(name: str, value: object, *, allow_inf: bool = False, positive: bool = False) -> float:
@@ -265,6 +274,9 @@ class SacAxis:
         "_used_k",
         "_v",
         "_bound_active",
+        "_k_kept",
+        "_ramp_to",
+        "_ramp_rate",
     )
 
     kind = ControllerKind.SAC
@@ -360,6 +372,8 @@ class SacAxis:
         self._y_pfc = 0.0
         self._k = min(self._k0, self._k_max)
         self._bound_active = self._k0 > self._k_max
+        self._k_kept = self._ramp_to = None
+        self._ramp_rate = 0.0
         self._e = self._edot = self._used_integral = self._used_y_pfc = self._y_a = self._v = 0.0
         self._used_k = self._k
 
@@ -480,6 +494,12 @@ class SacAxis:
             k_new = k + dt * (self._gamma * y_a * y_a - self._sigma * k)
         else:
             k_new = k - dt * self._sigma * k
+        if self._ramp_to is not None:  # back to the K kept aside while the bound was lower
+            r = k + dt * self._ramp_rate
+            if r >= self._ramp_to:
+                r, self._ramp_to = self._ramp_to, None
+            if r > k_new:
+                k_new = r
         if k_new > self._k_max:
             self._k = self._k_max
             self._bound_active = True
@@ -497,6 +517,32 @@ class SacAxis:
         self._used_k = k
         self._v = v
         return v
+
+    def set_k_bound(self, k_max: float) -> None:
+        """The bound of ``K`` in flight (``autopilot/gain_bound.py``). Lower than ``K``: ``K`` is clipped and
+        the adapted value kept aside. Higher: ``K`` returns to the lower of the kept value and the bound, ramped
+        over :data:`K_RAMP_S`. Nothing else of the state changes."""
+        k_max = check_gain("k_max", k_max, allow_inf=True, positive=True)
+        if k_max == self._k_max:
+            return
+        if self._k > k_max:
+            self._k_kept = self._k if self._k_kept is None else max(self._k_kept, self._k)
+            self._k = k_max
+            self._bound_active = True
+            self._ramp_to = None
+        self._k_max = k_max
+        if self._k_kept is not None and k_max > self._k:
+            target = min(self._k_kept, k_max)
+            if target > self._k:
+                self._ramp_to = target
+                self._ramp_rate = (target - self._k) / K_RAMP_S
+            if k_max >= self._k_kept:
+                self._k_kept = None
+
+    @property
+    def k_kept(self) -> float | None:
+        """The adapted ``K`` kept aside while the bound in flight clips it (None when it does not)."""
+        return self._k_kept
 
     def _set_dt(self, dt: float) -> None:
         self._dt = check_dt(dt)
@@ -520,8 +566,9 @@ class SacAxis:
         dict
             ``e`` (rad), ``edot`` (rad/s), ``integral`` (rad s) and ``y_pfc``, the states that step used,
             ``y_a``, ``k`` (the gain that step used, so ``v == -k * y_a``), ``v`` (rad/s^2),
-            ``bound_active`` (bool), ``k_max`` (the bound in force), and ``k_next``, the adapted gain the next
-            step will use. After
+            ``bound_active`` (bool), ``k_max`` (the bound in force), ``k_next``, the adapted gain the next
+            step will use, and ``k_kept``, the adapted gain kept aside while the bound in flight clips it (None
+            when it does not). After
             :meth:`reset` all are 0 except ``k = k_next = min(k0, k_max)``.
         """
         return {
@@ -535,6 +582,7 @@ class SacAxis:
             "bound_active": self._bound_active,
             "k_max": self._k_max,
             "k_next": self._k,
+            "k_kept": self._k_kept,
         }
 
 

@@ -110,6 +110,7 @@ class GcsLink:
         self._texts_sent: dict[str, float] = {}
         self._chunk_id = 0
         self._seen = self._state_now()
+        self._bound_seen = core.bound_notices.total  # the bound's notices sent as STATUSTEXT so far
         self._errors_said = 0
         self._peer_told = False
         self._backlog = 0  # datagrams decoded since the socket was last found empty
@@ -356,6 +357,12 @@ class GcsLink:
         return self.core.state()  # every tick: the four things watched, not the whole status
 
     def _watch_state(self) -> None:
+        notices = self.core.bound_notices
+        if notices.total != self._bound_seen:  # the adaptive gain's bound lowered or restored, an outage
+            new = min(notices.total - self._bound_seen, len(notices))
+            self._bound_seen = notices.total
+            for text in list(notices)[-new:][-5:]:  # the newest few: a STATUSTEXT is for a person to read
+                self.text(M.MAV_SEVERITY_WARNING, text)
         now = self._state_now()
         if now == self._seen:
             return

@@ -217,6 +217,9 @@ class ZenohNode:
             "flight_mode": str(st.flight_mode), "home": list(st.home) if st.home is not None else None,
             "mavlink": self.mavlink.status() if self.mavlink is not None else None,
             **logbudget.status_fields(getattr(loop.log, "budget", None)),  # size and cap of the logs
+            "log_rows_dropped": getattr(loop.log, "rows_dropped", 0),
+            "loop_gaps": loop.gaps.snapshot(), "sensor_timeouts": st.failsafe_trips_by.get("sensor_timeout", 0),
+            "gain_bound": st.gain_bound,
         }
 
     # --- requests ------------------------------------------------------------------------------------

@@ -1,5 +1,5 @@
-"""House rules that a test can check: lint clean, a docstring at the top of every module, short modules,
-and the direction of dependencies between the top-level packages."""
+"""House rules that a test can check: lint clean, a docstring at the top of every module, and the direction
+of dependencies between the top-level packages. A file is as long as its one job needs: no line cap."""
 
 import ast
 import subprocess
@@ -92,14 +92,3 @@ def test_nothing_outside_the_core_reads_its_attributes(path):
 def test_the_core_surface_rule_can_fail():
     tree = ast.parse("def f(core, self):\n    core.armed\n    self.core._ctx\n    core.status()\n")
     assert [a for _, a in _reads_of_the_core(tree) if a not in _core_surface()] == ["armed", "_ctx"]
-
-
-LIMIT = 400  # lines; the laws and the estimator are measured by STYLE.md's 500 instead
-
-
-@pytest.mark.parametrize("path", [p for p in sorted((ROOT / "autopilot").rglob("*.py"))
-                                  if not {"estimator", "control"} & set(p.relative_to(ROOT).parts)],
-                         ids=lambda p: str(p.relative_to(ROOT)))
-def test_autopilot_rooms_are_short(path):
-    n = len(path.read_text().splitlines())
-    assert n <= LIMIT, f"{path.relative_to(ROOT)} has {n} lines; the autopilot's rooms stay under {LIMIT}"

@@ -1,6 +1,7 @@
 """The bound of K in flight (``autopilot/gain_bound.py``): the stability limits at longer delays are the full
-search's; the holds between a real-time loop's answers are the delay measured, over a window that gives the
-bound back; the bound in force clips K and keeps the rest of the law's state; lockstep, ``SAC_K_DLY_EN = 0``
+search's; the holds between a real-time loop's answers, many of them, are the delay measured, over a window
+that gives the bound back, and one too long is an outage; the bound in force clips K, keeps it aside for when
+the bound rises and keeps the rest of the law's state; lockstep, ``SAC_K_DLY_EN = 0``
 and a loop on time leave the binding's bound alone; any sequence of answer times (they come from the
 simulator) keeps K within a bound in (0, the binding's]."""
 
@@ -14,7 +15,7 @@ from hypothesis import strategies as st
 
 from autopilot.binding import bind
 from autopilot.control.stability import sac_delay_limits, sac_gain_range
-from autopilot.gain_bound import DELAY_GRID, WINDOW_BLOCKS, LoopDelay
+from autopilot.gain_bound import DELAY_GRID, MIN_HOLDS, WINDOW_BLOCKS, LoopDelay
 from autopilot.laws import InForce
 from autopilot.params import PARAMS, ParamStore
 from protocols.kinds import Kinematics
@@ -54,35 +55,64 @@ def test_the_limits_at_longer_delays_are_the_full_searchs_and_fall_with_the_dela
         sac_delay_limits(RATE, (4, 2), *GAINS)
 
 
-def test_the_holds_between_answers_are_the_delay_and_the_window_gives_it_back():
-    d = LoopDelay(RATE, base=2)
-    t = 0
-    for step in (1, 1, 1):
-        t += step * 1000
+def _held(d: LoopDelay, t: int, hold: int, times: int) -> int:
+    """``times`` answers each held ``hold`` samples, every other one on time; the last time (us)."""
+    for _ in range(times):
+        t += hold * 1000
         d.answered(t)
-    assert d.samples == 2  # answered on time: the design delay
-    t += 30_000  # a 30 ms hold
-    d.answered(t)
-    assert d.samples == 2 + 30 - 1 and d.worst_hold == 30
-    for _ in range(WINDOW_BLOCKS * 1000 - 100):
         t += 1000
         d.answered(t)
-    assert d.samples == 31  # still within the window
-    for _ in range(1200):
+    return t
+
+
+def test_a_delay_the_loop_keeps_living_with_is_the_delay_and_the_window_gives_it_back():
+    d = LoopDelay(RATE, base=2, outage_s=0.1)
+    t = _held(d, 0, 1, 3)
+    assert d.samples == 2  # answered on time: the design delay
+    t = _held(d, t, 30, 1)  # one 30 ms hold (a log seal, say): not a delay the law lives with
+    assert d.samples == 2 and d.worst_hold == 30
+    t = _held(d, t, 30, MIN_HOLDS - 2)
+    assert d.samples == 2
+    t = _held(d, t, 30, 1)  # the tenth hold of the window: a delay of 2 + 30 - 1, on the grid at 32
+    assert d.samples == 32
+    t = _held(d, t, 5, 50)  # many shorter holds: the longest delay at least MIN_HOLDS answers had stands
+    assert d.samples == 32
+    for _ in range(WINDOW_BLOCKS * 1000 - 1700):
+        t += 1000
+        d.answered(t)
+    assert d.samples == 32  # still within the window
+    for _ in range(2000):
         t += 1000
         d.answered(t)
     assert d.samples == 2 and d.worst_hold == 30  # given back; the run's worst is kept
     d.answered(5_000)  # time went back: a new session starts a new time base, no hold measured
     d.answered(6_000)
     assert d.samples == 2
-    d.answered(2**62)  # a jump of any size (HIL_SENSOR's time is a uint64) is one hold, taken at once
-    assert d.samples == 2 + round((2**62 - 6_000) / 1000) - 1
-    d.answered(2**62 + 1000)
-    assert d.worst_hold > 10**15
+
+
+def test_a_hold_beyond_the_grid_or_the_sensor_timeout_is_an_outage_not_a_delay():
+    d = LoopDelay(RATE, base=2, outage_s=0.1)
+    assert d.outage_hold == 63  # the grid ends at a delay of 64
+    d.answered(0)
+    t = _held(d, 0, 616, 20)  # the stall of a log seal on the loop's thread, twenty times
+    assert d.samples == 2 and d.outages == 20 and d.longest_outage_s == pytest.approx(0.616)
+    assert d.worst_hold == 1  # outages are not holds
+    slow = LoopDelay(100.0, base=2, outage_s=0.1)  # at 100 Hz the sensor timeout (10 samples) comes first
+    assert slow.outage_hold == 10
+    t = 0
+    slow.answered(t)
+    for _ in range(MIN_HOLDS):
+        t += 200_000
+        slow.answered(t)
+    assert slow.samples == 2 and slow.outages == MIN_HOLDS
+    d.answered(t + 2**62)  # a jump of any size (HIL_SENSOR's time is a uint64) is an outage, taken at once
+    assert d.outages == 21 and d.samples == 2
 
 
 def test_a_loop_held_up_clips_k_to_the_limit_of_its_delay_and_keeps_the_rest_of_the_law():
+    said: list[str] = []
     laws = _laws()
+    laws.bound.say = said.append
     b = laws.binding
     limits = dict(b.delay_limits)
     assert tuple(limits) == DELAY_GRID and limits[2] == b.k_max
@@ -96,12 +126,39 @@ def test_a_loop_held_up_clips_k_to_the_limit_of_its_delay_and_keeps_the_rest_of_
     t = _answer_every(laws, 25, 1.0, t)  # held up 25 samples at a time: a delay of 26 -> the limit at 32
     assert laws.bound.in_force == limits[32] and [a.gains()["k_max"] for a in axes] == [limits[32]] * 2
     assert axes[1].k == axes[0].k == limits[32]  # both clipped (roll from K0 = 50)
+    assert axes[1].k_kept == pytest.approx(b.k_max) and axes[0].k_kept == 50.0  # kept aside
     assert axes[1].status()["integral"] == integral
-    assert laws.bound.snapshot()["delay_lowered"] >= 1 and laws.bound.snapshot()["worst_hold_samples"] == 25
-    _answer_every(laws, 200, 1.0, t)  # beyond the grid: the last limit
-    assert laws.bound.in_force == limits[64]
-    t = _answer_every(laws, 1, WINDOW_BLOCKS + 1.0, t + 200_000)
-    assert laws.bound.in_force == b.k_max  # the host stopped: the bound is back a window later
+    snap = laws.bound.snapshot()
+    assert snap["delay_lowered"] >= 1 and snap["worst_hold_samples"] == 25
+    assert any("holds the loop up" in s for s in said) and laws.bound.notices.total >= 1
+    t = _answer_every(laws, 1, WINDOW_BLOCKS + 1.0, t)
+    assert laws.bound.in_force == b.k_max  # the host stopped: the bound is back a window later, and said
+    assert laws.bound.snapshot()["delay_restored"] >= 1 and "is down to 2 samples" in said[-1]
+    for a in axes:
+        a.set_gains(dead_zone=1e9, sigma=0.0)  # no adaptation: what moves K now is the return alone
+    ks = []
+    for _ in range(1100):  # K returns to what it was, ramped over K_RAMP_S
+        for a in axes:
+            a.update(0.001, 0.0, 0.0)
+        ks.append(axes[1].k)
+    assert ks[0] < 0.1 * b.k_max and ks[499] == pytest.approx(0.5 * (limits[32] + b.k_max), rel=0.01)
+    assert axes[1].k == pytest.approx(b.k_max) and axes[0].k == pytest.approx(50.0)
+    assert axes[1].k_kept is None and all(y >= x for x, y in zip(ks, ks[1:], strict=False))
+
+
+def test_a_limit_cycle_under_the_delays_bound_expires_with_it():
+    laws = _laws()
+    b = laws.binding
+    limits = dict(b.delay_limits)
+    t = _answer_every(laws, 7, 1.0)  # a delay of 8
+    assert laws.bound.in_force == limits[8]
+    laws.limit_cycle(1.0)
+    assert laws.bound.in_force == pytest.approx(0.5 * limits[8]) and laws.bound.cycle is not None
+    _answer_every(laws, 1, WINDOW_BLOCKS + 1.0, t)
+    assert laws.bound.cycle is None and laws.bound.in_force == b.k_max  # not halved until the next arming
+    laws.limit_cycle(9.0)  # on time: a limit cycle's ceiling stands until the next arming
+    _answer_every(laws, 1, WINDOW_BLOCKS + 1.0, t + 10_000_000)
+    assert laws.bound.in_force == pytest.approx(0.5 * b.k_max)
 
 
 def test_lockstep_the_switch_off_and_an_explicit_bound_on_time_are_left_alone():
@@ -147,7 +204,8 @@ def test_a_delay_at_which_no_k_is_stable_keeps_the_last_bound_that_has_one(monke
     assert [d for d, _ in limits] == [d for d in DELAY_GRID if d < 16]
     bound = gain_bound.GainBound(RATE, 2, say=lambda s: None)
     t = 0
-    for _ in range(10):
+    bound.delay.answered(t)
+    for _ in range(gain_bound.MIN_HOLDS):
         t += 40_000  # held 40 samples at a time: beyond the last stable delay
         bound.delay.answered(t)
     assert bound.delay_ceiling(limits) == limits[-1][1] > 0.0
