@@ -27,8 +27,8 @@ from pathlib import Path
 
 from protocols.run_settings import RATE_RANGE_HZ
 
-#: The longest time any flag takes, seconds (about 31 years): beyond it a clock's arithmetic stops being exact,
-#: and a timer of the zenoh library overflows.
+#: The longest time any flag takes, seconds (about 31 years): far beyond any run, and well within what the
+#: clocks' arithmetic, the locks' timeouts (threading.TIMEOUT_MAX) and the zenoh library's timers take.
 MAX_SECONDS = 1e9
 #: The largest size any log flag takes, MB (a petabyte).
 MAX_MB = 1e9
@@ -90,7 +90,7 @@ class Number:
     def __call__(self, text: str) -> float | int:
         value = read_number(text, self.accepted)
         if self.whole:
-            value = _whole(text, value, self.accepted)
+            value = _whole(text, self.accepted)
         if value < self.lo or (self.above and value == self.lo) or value > self.hi:
             raise refused(text, "is out of range", self.accepted)
         return value
@@ -120,7 +120,7 @@ def _reading(text: str) -> tuple[float, str | None]:
     return math.nan, "is not finite" if literal else "is not finite (beyond a float's range)"
 
 
-def _whole(text: str, x: float, accepted: str) -> int:
+def _whole(text: str, accepted: str) -> int:
     """A whole number written as one (``12``, not ``12.0`` or ``1.2e1``)."""
     try:
         return int(text)

@@ -13,6 +13,7 @@ import contextlib
 import io
 import math
 import os
+import re
 
 import pytest
 from hypothesis import given, settings
@@ -180,6 +181,24 @@ def test_watch_count_n_draws_the_table_n_times(monkeypatch):
     out = io.StringIO()
     gcs.watch.watch_table(client, 3, out, refresh_hz=1000.0)
     assert out.getvalue().count("seq 41") == 3
+
+
+@pytest.mark.parametrize("kind, good, bad", [
+    (arguments.port, {"1": 1, "65535": 65535}, ("0", "65536", "80.0", "-1")),
+    (arguments.probability, {"0": 0.0, "1": 1.0, "0.25": 0.25}, ("1.0000001", "-0.1", "nan")),
+    (arguments.loss_share, {"0": 0.0, "0.999": 0.999}, ("1", "1.0")),
+    (arguments.count, {"3": 3, " 7 ": 7}, ("0", "3.0", "1e1", "-2")),
+    (arguments.seed, {"0": 0, str(2**31 - 1): 2**31 - 1}, ("-1", str(2**31), "1.5")),
+    (arguments.duration_or_until_stopped, {"0": 0.0, "1e9": 1e9}, ("-0.001", "1.1e9", "inf")),
+    (arguments.climb_height_m, {"5": 5.0}, ("0", "-1")),
+])
+def test_each_kind_takes_its_range_and_names_what_it_refuses(kind, good, bad):
+    for text, value in good.items():
+        got = kind(text)
+        assert got == value and type(got) is type(value), (text, got)
+    for text in bad:
+        with pytest.raises(argparse.ArgumentTypeError, match=f"^{re.escape(repr(text))} is .*; accepted: "):
+            kind(text)
 
 
 # --- every numeric flag ---------------------------------------------------------------------------------------
