@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import io
 import math
 import os
@@ -43,36 +44,43 @@ def refused(build, argv: list[str], *needles: str) -> str:
     return text
 
 
+# one parser of each (parsing changes nothing in it) serves every example
+@functools.cache
 def scenario():
     from vtav.cli import scenario_parser
 
     return scenario_parser()
 
 
+@functools.cache
 def sitl():
     from vtav.runner.sitl import build_parser
 
     return build_parser()
 
 
+@functools.cache
 def gcs():
     from gcs.cli import build_parser
 
     return build_parser()
 
 
+@functools.cache
 def sim():
     from simulator.app import build_parser
 
     return build_parser()
 
 
+@functools.cache
 def autopilot():
     from autopilot.app import build_parser
 
     return build_parser()
 
 
+@functools.cache
 def sweep():
     from vtav.sweep.cli import build_parser
 
