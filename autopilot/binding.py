@@ -39,6 +39,11 @@ _LIMIT_FEEDS = ("SAC_KP", "SAC_KI", "SAC_KD", "SAC_PFC_Q", "SAC_PFC_P", "SAC_KMA
                 "CTL_TRIM0..2", "CTL_DECOUPLE")
 
 
+class BindingNotReady(Exception):
+    """Real time: the binding a change needs is being made on another thread (``laws.py``); the change waits
+    for a later step boundary, the loop does not wait for the binding."""
+
+
 class BindError(ValueError):
     """A set of parameter values the loop cannot use; the message names the derived quantity, the
     parameters it comes from and what would be accepted."""

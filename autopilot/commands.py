@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from autopilot.binding import BindError
+from autopilot.binding import BindError, BindingNotReady
 from autopilot.params import ParamError, ParamStore, check_value
 from protocols import channels as ch
 from protocols.bounded_log import BoundedLog
@@ -166,6 +166,7 @@ class CommandBus:
     def __init__(self, check: Callable, apply: Callable, prepare: Callable | None = None, say=print) -> None:
         self._check, self._apply, self._prepare, self.say = check, apply, prepare, say
         self._queue: queue.SimpleQueue[Pending] = queue.SimpleQueue()
+        self._held: Pending | None = None  # the next command, waiting for its binding (real time)
         # (t_s, source, kind, args, "ok" or the reason): the newest LOG_ENTRIES, the older ones counted
         self.log = BoundedLog(LOG_ENTRIES)
         self.refused = 0
@@ -193,18 +194,24 @@ class CommandBus:
         self._queue.put(p)
 
     def empty(self) -> bool:
-        return self._queue.empty()
+        return self._held is None and self._queue.empty()
 
     def process(self, t_s: float) -> None:
         """Apply every queued command, in order, and log it."""
         while True:
-            try:
-                p = self._queue.get_nowait()
-            except queue.Empty:
-                return
+            if self._held is not None:
+                p, self._held = self._held, None
+            else:
+                try:
+                    p = self._queue.get_nowait()
+                except queue.Empty:
+                    return
             try:
                 self._check(p.kind, p.args)  # again: the state may have changed since it was queued
                 p.result = self._apply(p.kind, p.args)
+            except BindingNotReady:  # its binding is being made off the loop: it and those after it wait
+                self._held = p
+                return
             except (CommandError, ParamError, BindError) as e:
                 p.error, p.refusal = str(e), getattr(e, "kind", CommandError.VALUE)
             except Exception as e:  # a defect, not the operator's fault: refused all the same, the loop goes on

@@ -91,8 +91,9 @@ class Autopilot:
         self.dt_bounded = 0  # steps whose time step was bounded to DT_BOUNDS x the nominal period
         self.bumpless_switch: bool | None = None  # whether the last switch of law was bumpless
         # the binding in force and what is built from it: raises BindError at start when the values cannot fly
+        # (real time: a boundary never binds itself, the binder's thread does: laws.py)
         self.laws = InForce(params, rate_hz=rate_hz, delay_samples=self.delay_samples, kinematics=kinematics,
-                            say=say)
+                            say=say, defer=not lockstep)
         self.flight = Flight(self.laws.binding.flight, home, ground, say)
         self._ctx = (0, -1.0, self.laws.est.estimate(), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.ref_roll, self.ref_pitch,
                      (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)

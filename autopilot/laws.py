@@ -5,8 +5,10 @@ mixer and the estimator, changed only at a step boundary, and the bound of the a
 from __future__ import annotations
 
 import collections
+import queue
+import threading
 
-from autopilot.binding import Binding, bind
+from autopilot.binding import BindError, Binding, BindingNotReady, bind
 from autopilot.estimator import make_estimator
 from autopilot.gain_bound import GainBound
 from protocols.kinds import EstimatorMode
@@ -19,10 +21,14 @@ class InForce:
     in force and stored together, or refused with :class:`BindError` and nothing changes. A change made on
     the store by another path is bound at the next boundary or undone (:meth:`bind_foreign_change`).
     Bindings made ahead on other threads (:meth:`propose`) are kept for the boundary, which then only
-    compares values.
+    compares values. With ``defer`` (real time) a boundary never binds itself: a binding it does not find
+    made (30 to 60 ms of the stability limit's search) is made on the binder's thread, and the change waits
+    for a later boundary (:class:`BindingNotReady`); in lockstep the boundary binds, so that a run is the
+    same whatever the host does.
     """
 
-    def __init__(self, store, *, rate_hz: float, delay_samples: int, kinematics: str, say=print) -> None:
+    def __init__(self, store, *, rate_hz: float, delay_samples: int, kinematics: str, say=print,
+                 defer: bool = False) -> None:
         self.store, self.say = store, say
         self.rate_hz, self.delay_samples, self.kinematics = rate_hz, delay_samples, kinematics
         self.binding = bind(store.as_dict(), rate_hz=rate_hz, delay_samples=delay_samples, kinematics=kinematics)
@@ -34,6 +40,11 @@ class InForce:
         self.est = self._make_estimator()
         self.start_from: tuple[float, float] | None = None  # a switch of law waiting for its first step
         self._prepared: collections.deque[Binding] = collections.deque(maxlen=8)
+        self.defer = defer
+        self._refused: collections.deque[tuple[dict, BindError]] = collections.deque(maxlen=8)
+        self._jobs: queue.SimpleQueue[dict] = queue.SimpleQueue()
+        self._asked: list[dict] = []  # values handed to the binder, not bound yet
+        self._binder: threading.Thread | None = None
         self._own_change = False
         self.foreign_change = False
         # the bound of K in force (gain_bound.py); a hold longer than the sensor timeout is an outage
@@ -70,18 +81,63 @@ class InForce:
         """The binding with ``changes`` (checked values) over the values in force; :class:`BindError`."""
         values = dict(self.binding.values)
         values.update(changes)
-        for b in tuple(self._prepared):
-            if b.values == values:
-                return b
+        b = self._made(values)
+        if b is not None:
+            return b
         b = bind(values, rate_hz=self.rate_hz, delay_samples=self.delay_samples, kinematics=self.kinematics)
         self._prepared.append(b)
         return b
+
+    def _made(self, values: dict) -> Binding | None:
+        for b in tuple(self._prepared):
+            if b.values == values:
+                return b
+        return None
+
+    def at_boundary(self, changes: dict) -> Binding:
+        """The binding :meth:`propose` gives, at a step boundary: made already, or (``defer``) asked of the
+        binder's thread and :class:`BindingNotReady` until it is; :class:`BindError` when it cannot be."""
+        if not self.defer:
+            return self.propose(changes)
+        values = dict(self.binding.values)
+        values.update(changes)
+        b = self._made(values)
+        if b is not None:
+            return b
+        for v, err in tuple(self._refused):
+            if v == values:
+                raise err
+        if values not in self._asked:
+            self._asked.append(values)
+            self._jobs.put(values)
+            if self._binder is None:
+                self._binder = threading.Thread(target=self._bind_asked, name="binder", daemon=True)
+                self._binder.start()
+        raise BindingNotReady
+
+    def _bind_asked(self) -> None:
+        """The binder's thread: bind what the boundary asked for, keep the result (or the refusal) for it."""
+        while True:
+            values = self._jobs.get()
+            try:
+                self._prepared.append(bind(values, rate_hz=self.rate_hz, delay_samples=self.delay_samples,
+                                           kinematics=self.kinematics))
+            except BindError as e:
+                self._refused.append((values, e))
+            except Exception as e:  # a defect: refused all the same, with what it was
+                self._refused.append((values, BindError("the binding", (), f"{type(e).__name__}: {e}",
+                                                        "values that bind")))
+            finally:
+                try:
+                    self._asked.remove(values)
+                except ValueError:
+                    pass
 
     def set_param(self, name: str, value, *, armed: bool, last_v: tuple, held: bool) -> None:
         """Bind ``name = value`` (checked) with the rest, put it in force and store it; BindError if not."""
         if value == self.binding.values[name]:
             return
-        b = self.propose({name: value})
+        b = self.at_boundary({name: value})
         self.adopt(b, armed=armed, last_v=last_v, held=held)
         self._store({name: value})
 
@@ -125,14 +181,26 @@ class InForce:
             self.foreign_change = True
 
     def bind_foreign_change(self, *, armed: bool, last_v: tuple, held: bool) -> None:
-        """A change made on the store directly: bind it, or put the store back to the values in force."""
-        self.foreign_change = False
+        """A change made on the store directly: bind it, or put the store back to the values in force (real
+        time: at a later boundary when its binding is still being made)."""
         values = self.store.as_dict()
         try:
-            b = self.propose(values)
+            b = self.at_boundary(values)
+        except BindingNotReady:
+            return  # foreign_change stays: a later boundary binds it
+        except ValueError as e:  # BindError too
+            self._undo(values, e)
+            return
+        self.foreign_change = False
+        try:
             if armed and b.estimator_options != self.binding.estimator_options:
                 raise ValueError("the estimator's parameters can change only while disarmed")
             self.adopt(b, armed=armed, last_v=last_v, held=held)
         except ValueError as e:  # BindError too
-            self._store({name: v for name, v in self.binding.values.items() if values[name] != v})
-            self.say(f"a parameter change outside the command path was undone: {e}")
+            self._undo(values, e)
+
+    def _undo(self, values: dict, why: Exception) -> None:
+        """The store back to the values in force, and why."""
+        self.foreign_change = False
+        self._store({name: v for name, v in self.binding.values.items() if values[name] != v})
+        self.say(f"a parameter change outside the command path was undone: {why}")

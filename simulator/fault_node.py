@@ -17,6 +17,7 @@ the loop: the simulator keeps stepping whatever arrives. Under ``vtav sitl --sec
 
 from __future__ import annotations
 
+import queue
 import threading
 from collections.abc import Callable
 
@@ -49,6 +50,9 @@ class FaultNode:
                        s.declare_queryable(zk.sim_fault_key(self.vid), self._requests.callback("fault"))]
         self._thread = threading.Thread(target=self._serve, name="zenoh-faults", daemon=True)
         self._thread.start()
+        self._outbox: queue.SimpleQueue = queue.SimpleQueue()  # fault events from the loop, encoded elsewhere
+        self._publisher = threading.Thread(target=self._publish, name="zenoh-fault-events", daemon=True)
+        self._publisher.start()
 
     def _serve(self) -> None:
         for kind, query, _ in self._requests.serve(lambda: self._closing):
@@ -84,13 +88,25 @@ class FaultNode:
         return zk.ack(op=op, **req.result)
 
     def publish(self, what: str, e: Event) -> None:
-        """A fault started or ended (on the loop's thread: a put, which zenoh sends without waiting)."""
-        try:
-            self._events.put(zk.encode({"vehicle": self.vid, "event": what, **e.record()}))
-        except Exception as err:
-            self.say(f"zenoh: could not publish a fault event: {err}")
+        """A fault started or ended (on the loop's thread: its record handed to the publisher's thread, which
+        encodes and puts it; the loop does no JSON)."""
+        self._outbox.put((what, e.record()))
+
+    def _publish(self) -> None:
+        while True:
+            item = self._outbox.get()
+            if item is None:
+                return
+            what, record = item
+            try:
+                self._events.put(zk.encode({"vehicle": self.vid, "event": what, **record}))
+            except Exception as err:
+                if not self._closing:
+                    self.say(f"zenoh: could not publish a fault event: {err}")
 
     def close(self) -> None:
+        self._outbox.put(None)  # what the loop handed over goes out first
+        self._publisher.join(timeout=1.0)
         self._closing = True
         self._requests.put(None)  # wakes the serving thread (full: it sees the flag within 0.2 s)
         self._thread.join(timeout=1.0)

@@ -271,3 +271,43 @@ def test_a_diverging_law_never_puts_a_number_on_the_wire_that_cannot_be_sent(mon
         link.close()
     assert all(math.isfinite(c) and abs(c) < 3.4e38 for c in controls)
     assert core.cmd_limited == 1 and core.last_cmd[1] == 0.0
+
+
+def test_a_real_time_boundary_never_binds_itself_the_change_waits_for_the_binders_thread(monkeypatch):
+    import threading
+    import time
+
+    from autopilot import laws as laws_module
+
+    v = Vehicle(lockstep=False)
+    loop_thread = threading.get_ident()
+    bound_on: list[int] = []
+    real_bind = laws_module.bind
+
+    def slow_bind(*a, **kw):  # a cold binding: the stability limit's search takes tens of ms
+        bound_on.append(threading.get_ident())
+        time.sleep(0.05)
+        return real_bind(*a, **kw)
+
+    monkeypatch.setattr(laws_module, "bind", slow_bind)
+    first = v.core.submit("param_set", name="SAC_GAMMA", value=900.0)  # prepared on this thread at submit
+    second = v.core.submit("param_set", name="SAC_KP", value=5.5)  # prepared against the old SAC_GAMMA: a miss
+    bound_on.clear()
+    t0 = time.perf_counter()
+    v.step()
+    assert time.perf_counter() - t0 < 0.04  # the step did not wait for a binding
+    assert first.done.is_set() and first.error is None and not second.done.is_set()
+    deadline = time.monotonic() + 5
+    while not second.done.is_set():
+        assert time.monotonic() < deadline
+        v.step()
+        time.sleep(0.001)
+    assert second.error is None and v.core.params.get("SAC_KP") == 5.5 and v.core.params.get("SAC_GAMMA") == 900.0
+    assert bound_on and loop_thread not in bound_on  # bound on the binder's thread only
+    refused = v.core.submit("param_set", name="SAC_KP", value=0.0)  # refused by the binding, off the loop too
+    deadline = time.monotonic() + 5
+    while not refused.done.is_set():
+        assert time.monotonic() < deadline
+        v.step()
+        time.sleep(0.001)
+    assert refused.error and "refused" in refused.error and v.core.params.get("SAC_KP") == 5.5
