@@ -5,8 +5,9 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 DURATION ?= 0
 SCENARIO ?= hover
+SOAK_MIN ?= 60
 
-.PHONY: sitl test test-unit test-sitl test-docker bench docs lint clean
+.PHONY: sitl test test-unit test-sitl test-docker bench soak docs lint clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -36,6 +37,10 @@ bench: $(STAMP)
 	$(PY) -m bench.zenoh_roundtrip
 	$(PY) -m bench.column_logs
 	$(PY) -m bench.sweep_throughput
+
+# the hover in real time for SOAK_MIN minutes with a ground station at work, judged by its tail (vtav/runner/soak.py)
+soak: $(STAMP)
+	$(PY) -m vtav.runner.soak --duration $$(( $(SOAK_MIN) * 60 ))
 
 docs: $(STAMP)
 	$(PY) -m autopilot.params.docs
