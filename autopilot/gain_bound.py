@@ -35,8 +35,12 @@ from protocols.kinds import ControllerKind
 DELAY_GRID = (2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64)
 #: Blocks of one second of sensor time over which the holds are counted
 WINDOW_BLOCKS = 5
-#: Answers of the window held at least as long as a delay that make it a delay the loop lives with
-MIN_HOLDS = 10
+#: Answers of the window held at least as long as a delay that make it a delay the loop lives with (five a
+#: second: a host that holds the loop up 10 to 20 times a second is one; a hold now and then is not)
+MIN_HOLDS = 25
+#: Answers of the window at the delay in force that keep it in force (fewer give the bound back): without
+#: the margin the bound would go down and up at each second's boundary of a host near the mark
+KEEP_HOLDS = 8
 #: A limit cycle never lowers the bound below this
 CYCLE_FLOOR = 1.0
 #: Seconds after an outage in which the saturation monitor does not judge the law (a recovery saturates)
@@ -91,14 +95,17 @@ class LoopDelay:
         self._count()
 
     def _count(self) -> None:
-        """The delay of the window: the longest level at least MIN_HOLDS answers were held for."""
-        seen = 0
+        """The delay of the window: the longest level at least MIN_HOLDS answers were held for, or the one in
+        force while at least KEEP_HOLDS still are."""
+        seen, rise, keep = 0, self.base, self.base
         for i in range(len(self.levels) - 1, -1, -1):
             seen += sum(b[i] for b in self._blocks)
+            if keep == self.base and self.levels[i] <= self._samples and seen >= KEEP_HOLDS:
+                keep = self.levels[i]
             if seen >= MIN_HOLDS:
-                self._samples = self.levels[i]
-                return
-        self._samples = self.base
+                rise = self.levels[i]
+                break
+        self._samples = max(rise, keep)
 
     def outage(self, start_usec: int, end_usec: int) -> None:
         """No answer from the sample of ``start_usec`` to that of ``end_usec``: an outage (one that goes on,

@@ -591,5 +591,6 @@ def main(argv: list[str] | None = None) -> int:
             f"dropped {res['link']['dropped']}, clamped fields {res['clamped_fields']}"
             + (f", clock slips {res['realtime_slips']} ({res['slipped_s']:.2f} s)" if res["realtime_slips"] else "")
             + (f", stale-command actions {res['stale_events']}" if res["stale_events"] else "")
+            + (f", log rows dropped {res['log_rows_dropped']}" if res["log_rows_dropped"] else "")
             + faults_text(res["link_faults"]) + f"\n[sim] loop gaps: {gaps_text(res['loop_gaps'])}")
     return code
