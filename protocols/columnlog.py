@@ -8,7 +8,10 @@ table. It holds:
   complete, so a reader never sees half a file;
 - pending segments ``_pending-NNNNNN.bin``: full segments of raw rows waiting to be sealed;
 - the open segment ``_open.bin``: float64 rows, on the disk at least every ``flush_s`` (a crash loses at
-  most that), with its columns in ``_columns.json``.
+  most that), with its columns in ``_columns.json``;
+- ``_schema.json``, when the log declares what its columns are (:class:`Field`): the rows stay float64 to the
+  end, and a sealed segment stores each declared column as its kind (a dictionary of labels, a boolean, an
+  integer, a float whose NaN is null), with its unit and description in the field's metadata.
 
 Nothing of this is done on the caller's thread (the control loop's), which only copies its row into a ring
 in memory (:meth:`ColumnLog.write`, a microsecond). A writer thread of the log takes the rows from the ring
@@ -24,7 +27,8 @@ wait when the ring is full; a real-time one (``keep_every_row=False``) drops the
 
 A Parquet file is readable only once its footer is written, so the segment being filled cannot itself be
 Parquet if a crash is to lose at most a second: that is what ``_open.bin`` is for. :func:`read_log` reads
-the sealed segments, the pending ones and the open rows of a process that died, in order.
+the sealed segments, the pending ones and the open rows of a process that died, in order: as the float64
+rows were written (the codes), or labelled as the sealed segments store them, every part alike.
 
 The cap on a log directory and the stop on a nearly full disk are ``protocols/logbudget.py``'s: the cap
 removes the oldest sealed segments, so a capped log starts where its oldest remaining segment does. A real-
@@ -34,6 +38,7 @@ time log may be thinned (``rate_hz``) with every event row kept.
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import subprocess
@@ -41,6 +46,8 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -57,9 +64,60 @@ WRITER_PERIOD_S = 0.05
 SEAL_WAIT_S = 60.0
 SUFFIX = ".parquet"
 OPEN = "_open.bin"
+SCHEMA = "_schema.json"
 _PENDING = re.compile(r"_pending-(\d{6})\.bin$")
 _SEALED = re.compile(r"seg-(\d{6})\.parquet$")
 _FIND = object()  # ColumnLog's budget: the running budget of its directory
+
+
+#: The kinds of a :class:`Field`: how a sealed segment stores the column's float64 values.
+FLOAT, BOOL, INT, ENUM = "float", "bool", "int", "enum"
+
+
+@dataclass(frozen=True)
+class Field:
+    """What a column of a log means, and how its sealed segments store it (the rows are float64 until then).
+
+    ``kind``: :data:`FLOAT` (float64; NaN, which the rows use for "no value", is stored as null), :data:`BOOL`
+    (0 or 1, stored as a boolean), :data:`INT` (an int64), :data:`ENUM` (code i is ``labels[i]``: a dictionary
+    column of the labels, which pandas reads as a Categorical and DuckDB as text; a code beyond them is
+    labelled by its number). ``unit`` and ``description`` go into the field's metadata, and ``bits`` (an INT
+    that is a set of bits: bit i is ``bits[i]``) too.
+    """
+
+    kind: str = FLOAT
+    unit: str | None = None
+    description: str | None = None
+    labels: tuple[str, ...] | None = None
+    bits: tuple[str, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in (FLOAT, BOOL, INT, ENUM):
+            raise ValueError(f"kind {self.kind!r}: one of {FLOAT}, {BOOL}, {INT}, {ENUM}")
+        if (self.kind == ENUM) != bool(self.labels):
+            raise ValueError("labels are for an enum, and an enum has labels")
+        if self.bits is not None and self.kind != INT:
+            raise ValueError("bits are for an int")
+
+    def to_json(self) -> dict:
+        return {k: v for k, v in asdict(self).items() if v is not None}
+
+    @classmethod
+    def from_json(cls, d: dict) -> Field:
+        return cls(**{k: tuple(v) if k in ("labels", "bits") else v for k, v in d.items()})
+
+
+def write_schema(directory: Path, schema: Mapping[str, Field]) -> None:
+    (directory / SCHEMA).write_text(json.dumps({c: f.to_json() for c, f in schema.items()}, indent=1))
+
+
+def read_schema(directory: Path) -> dict[str, Field]:
+    """The declared columns of the log in ``directory`` (none: every column float64 as written)."""
+    try:
+        d = json.loads((directory / SCHEMA).read_text())
+    except FileNotFoundError:
+        return {}
+    return {c: Field.from_json(f) for c, f in d.items()}
 
 
 def log_dir(path_stem: str | Path) -> Path:
@@ -100,18 +158,26 @@ class ColumnLog:
         is dropped and counted.
     say : callable
         Where the writer and the sealer say what went wrong (a failed seal, dropped rows).
+    schema : mapping of column -> Field, optional
+        What the columns are (:class:`Field`), written to ``_schema.json`` for the sealer and applied to
+        every sealed segment; a column it does not name stays float64.
     """
 
     def __init__(self, path_stem: str | Path, columns: list[str], flush_s: float = 1.0,
                  segment_rows: int = SEGMENT_ROWS, *, budget=_FIND, rate_hz: float | None = None,
                  event_columns: tuple[str, ...] = (), events=None, keep_every_row: bool = True,
-                 ring_rows: int = RING_ROWS, say=print) -> None:
+                 ring_rows: int = RING_ROWS, say=print, schema: Mapping[str, Field] | None = None) -> None:
         self.dir = log_dir(path_stem)
         self.columns = list(columns)
+        self.schema = dict(schema or {})
+        if unknown := sorted(set(self.schema) - set(self.columns)):
+            raise ValueError(f"the schema of {self.dir} names columns it does not have: {', '.join(unknown)}")
         self.dir.mkdir(parents=True, exist_ok=True)
         for old in self.dir.glob("*"):  # a log of an earlier run in the same place
             old.unlink()
         (self.dir / "_columns.json").write_text(json.dumps(self.columns))
+        if self.schema:
+            write_schema(self.dir, self.schema)
         self.budget = budget_for(self.dir) if budget is _FIND else budget
         self.halted = self.budget is not None and self.budget.stopped is not None  # a full disk: nothing written
         self.say = say
@@ -279,7 +345,7 @@ class ColumnLog:
             left = sorted(self._pending)
         for index in left:
             try:
-                _seal_pending(self.dir, index, len(self.columns))
+                _seal_pending(self.dir, index, len(self.columns), self.schema)
                 self._sealed += 1
             except OSError as e:
                 self.say(f"sealing {self.dir / pending_name(index)} failed ({e}); its rows stay readable there")
@@ -292,7 +358,7 @@ class ColumnLog:
             self._f.close()
             rows = _read_raw(self.dir / OPEN, len(self.columns))
             if len(rows):
-                _write_segment(self.dir, self._index, self.columns, rows)
+                _write_segment(self.dir, self._index, self.columns, rows, self.schema)
                 self._sealed += 1
             os.remove(self.dir / OPEN)
             if self.budget is not None:
@@ -398,10 +464,12 @@ def _serve() -> None:
         sys.stdout.flush()
 
 
-def _seal_pending(directory: Path, index: int, ncols: int) -> None:
-    """Pending segment ``index`` as ``seg-index.parquet`` (written aside, renamed), then the pending one gone."""
+def _seal_pending(directory: Path, index: int, ncols: int, schema: Mapping[str, Field] | None = None) -> None:
+    """Pending segment ``index`` as ``seg-index.parquet`` (written aside, renamed), then the pending one gone;
+    the columns as ``schema`` has them (by default the log's ``_schema.json``)."""
     path = directory / pending_name(index)
     columns = json.loads((directory / "_columns.json").read_text())
+    schema = read_schema(directory) if schema is None else schema
     if len(columns) != ncols:
         raise ValueError(f"{directory}: {len(columns)} columns in _columns.json, {ncols} in the log")
     try:
@@ -410,7 +478,7 @@ def _seal_pending(directory: Path, index: int, ncols: int) -> None:
         return
     rows = _read_raw(path, ncols)
     if len(rows):
-        final = _write_segment(directory, index, columns, rows)
+        final = _write_segment(directory, index, columns, rows, schema)
         os.utime(final, ns=(st.st_atime_ns, st.st_mtime_ns))  # as old as its rows: the cap's order
     try:
         os.remove(path)
@@ -418,11 +486,68 @@ def _seal_pending(directory: Path, index: int, ncols: int) -> None:
         pass
 
 
-def _write_segment(directory: Path, index: int, columns: list[str], rows: np.ndarray) -> Path:
+def _label(code: float) -> str:
+    """The label of a code an enum does not declare: its number (``7``, ``2.5``), which reads back as it."""
+    return str(int(code)) if code.is_integer() else repr(code)
+
+
+def _array(values: np.ndarray, f: Field):
+    """One column of float64 rows as ``f`` stores it (nulls where the rows have NaN)."""
     import pyarrow as pa
+
+    none = np.isnan(values)
+    if f.kind == FLOAT:
+        return pa.array(values, mask=none if none.any() else None)
+    if f.kind == BOOL:
+        return pa.array(values != 0.0, mask=none)
+    if f.kind == INT:
+        bad = ~np.isfinite(values)
+        return pa.array(np.where(bad, 0.0, values).astype(np.int64), mask=bad)
+    n = len(f.labels)
+    declared = (values >= 0) & (values < n) & (values == np.floor(values))  # NaN and inf are not
+    idx = np.where(declared, values, -1.0).astype(np.int32)
+    labels = list(f.labels)
+    other = ~declared & ~none
+    if other.any():  # a code the enum does not declare keeps its number as its label
+        extra = np.unique(values[other])
+        idx[other] = n + np.searchsorted(extra, values[other])
+        labels += [_label(float(c)) for c in extra]
+    return pa.DictionaryArray.from_arrays(pa.array(idx, pa.int32(), mask=none), pa.array(labels, pa.string()))
+
+
+def _table(columns: list[str], rows: np.ndarray, schema: Mapping[str, Field]):
+    """The Arrow table of a segment's float64 rows: each declared column as its :class:`Field` says, with its
+    unit, description, labels and bits in the field's metadata and, for pandas, the units, descriptions and
+    labels as the frame's ``attrs`` (which ``pandas.read_parquet`` restores); the others as float64."""
+    import pyarrow as pa
+
+    arrays, fields = [], []
+    attrs: dict[str, dict] = {"units": {}, "descriptions": {}, "labels": {}, "bits": {}}
+    for i, c in enumerate(columns):
+        f = schema.get(c)
+        if f is None:
+            arrays.append(pa.array(rows[:, i]))
+            fields.append(pa.field(c, pa.float64()))
+            continue
+        arrays.append(_array(rows[:, i], f))
+        meta = {"kind": f.kind}
+        for key, v in (("unit", f.unit), ("description", f.description)):
+            if v is not None:
+                meta[key] = attrs[key + "s"][c] = v
+        for key, v in (("labels", f.labels), ("bits", f.bits)):
+            if v is not None:
+                attrs[key][c] = list(v)
+                meta[key] = json.dumps(list(v))
+        fields.append(pa.field(c, arrays[-1].type, metadata=meta))
+    metadata = {"PANDAS_ATTRS": json.dumps({k: v for k, v in attrs.items() if v})} if schema else None
+    return pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=metadata))
+
+
+def _write_segment(directory: Path, index: int, columns: list[str], rows: np.ndarray,
+                   schema: Mapping[str, Field] | None = None) -> Path:
     import pyarrow.parquet as pq
 
-    table = pa.table({c: rows[:, i] for i, c in enumerate(columns)})
+    table = _table(columns, rows, schema or {})
     final = directory / segment_name(index)
     tmp = directory / f".seg-{index:06d}.tmp"
     try:
@@ -459,34 +584,74 @@ def parts(directory: Path) -> list[Path]:
     return [found[i] for i in sorted(found)] + [directory / OPEN]
 
 
-def _read_part(path: Path, columns: list[str]):
-    """One part of a log as a DataFrame; a pending segment sealed meanwhile is read from its Parquet file."""
+def _number(label: str) -> float:
+    try:
+        return float(label)
+    except ValueError:  # not a label this module wrote
+        return math.nan
+
+
+def _codes(field, column) -> np.ndarray:
+    """A sealed column as the float64 values of its rows: the labels of a dictionary column as their codes
+    (the position in the field's declared ``labels``, else the number they are), nulls as NaN."""
+    import pyarrow as pa
+
+    if not pa.types.is_dictionary(field.type):
+        return column.cast(pa.float64(), safe=False).to_numpy()
+    declared = {label: float(i) for i, label in enumerate(json.loads((field.metadata or {}).get(b"labels", b"[]")))}
+    out = [np.zeros(0)]
+    for chunk in column.chunks:
+        labels = chunk.dictionary.to_pylist()
+        lookup = np.array([declared.get(label, _number(label)) for label in labels] + [math.nan])
+        out.append(lookup[chunk.indices.fill_null(len(labels)).to_numpy()])
+    return np.concatenate(out)
+
+
+def _read_part(path: Path, columns: list[str], schema: Mapping[str, Field] | None):
+    """One part of a log: as float64 rows (a DataFrame), or with ``schema`` as the Arrow table it is sealed
+    as; a pending segment sealed meanwhile is read from its Parquet file."""
     import pandas as pd
+    import pyarrow.parquet as pq
 
-    if path.suffix == SUFFIX:
-        return pd.read_parquet(path)
-    rows = _read_raw(path, len(columns))
-    m = _PENDING.fullmatch(path.name)
-    if m and not len(rows) and not path.exists():  # sealed between the listing and the reading
-        sealed = path.with_name(segment_name(int(m.group(1))))
-        if sealed.exists():
-            return pd.read_parquet(sealed)
-    return pd.DataFrame(rows, columns=columns)
+    if path.suffix != SUFFIX:
+        rows = _read_raw(path, len(columns))
+        m = _PENDING.fullmatch(path.name)
+        sealed = path.with_name(segment_name(int(m.group(1)))) if m else None
+        if len(rows) or path.exists() or sealed is None or not sealed.exists():
+            return pd.DataFrame(rows, columns=columns) if schema is None else _table(columns, rows, schema)
+        path = sealed  # sealed between the listing and the reading
+    table = pq.read_table(path)
+    if schema is not None:
+        return table
+    return pd.DataFrame({f.name: _codes(f, c) for f, c in zip(table.schema, table.columns, strict=True)})
 
 
-def read_log(path_stem: str | Path):
+def read_log(path_stem: str | Path, labels: bool = False):
     """A DataFrame of log ``path_stem`` (``run/autopilot`` or ``run/autopilot.parquet``): its segments in
-    order (sealed or pending), then the open rows of a process that did not end."""
+    order (sealed or pending), then the open rows of a process that did not end.
+
+    By default every column is float64 as the rows were written: an enumeration's codes, 0/1 for a boolean,
+    NaN where a sealed segment has null. ``labels=True`` gives every part as the sealed segments store it
+    (what ``pandas.read_parquet`` shows): Categoricals of the labels, booleans, integers, nulls, and the
+    units, descriptions and labels in the frame's ``attrs``."""
     import pandas as pd
+    import pyarrow as pa
 
     d = log_dir(path_stem)
     if not d.is_dir():
         raise FileNotFoundError(f"no log at {d} (a run writes NAME.parquet/ in its --log-dir)")
     columns = json.loads((d / "_columns.json").read_text())
-    frames = [f for f in (_read_part(p, columns) for p in parts(d)) if len(f)]
-    if not frames:
+    schema = read_schema(d) if labels else None
+    found = [f for f in (_read_part(p, columns, schema) for p in parts(d)) if len(f)]
+    if labels:
+        table = pa.concat_tables(found) if found else _table(columns, np.zeros((0, len(columns))), schema)
+        df = table.select(columns).to_pandas()
+        attrs = (table.schema.metadata or {}).get(b"PANDAS_ATTRS")
+        df.attrs = json.loads(attrs) if attrs else {}
+        return df
+    if not found:
         return pd.DataFrame({c: np.zeros(0) for c in columns})
-    return pd.concat(frames, ignore_index=True)[columns]
+    return pd.concat(found, ignore_index=True)[columns]
 
 
 class RowCounter:

@@ -23,7 +23,7 @@ from protocols.loop_gaps import LoopGaps, gaps_text
 from protocols.mavlink_link import MavlinkLink, PortInUse, TlogWriter, load_signing_key
 from simulator import config as simconfig
 from simulator import fault_node
-from simulator.config import LOG_COLUMNS, LinkFaultConfig
+from simulator.config import LOG_COLUMNS, LinkFaultConfig, log_fields
 from simulator.events import check_mode
 from simulator.link_faults import REORDER_HOLD_S, FaultyLink
 from simulator.world import StopRun, World
@@ -83,7 +83,7 @@ class Simulator:
         self.link.on_peer_change = self._on_peer_change
         # flushed often: the scenario runner reads the run's progress from it
         ls = log_settings or logbudget.LogSettings()  # thinned in real time by --log-rate-hz, EVENT_COLUMNS kept
-        log = ColumnLog(log_dir / "simulator", LOG_COLUMNS, flush_s=0.25, rate_hz=ls.rate_hz,
+        log = ColumnLog(log_dir / "simulator", LOG_COLUMNS, flush_s=0.25, rate_hz=ls.rate_hz, schema=log_fields(),
                         event_columns=EVENT_COLUMNS, keep_every_row=ls.keep_every_row, say=self.say,
                         segment_rows=ls.segment_bytes // (8 * len(LOG_COLUMNS))) if log_dir else None
         self.world = World(cfg, duration_s=cfg.duration_for(controller) if duration_s is None else duration_s,

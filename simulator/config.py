@@ -7,6 +7,8 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from protocols.channels import PHASE_NAMES
+from protocols.columnlog import BOOL, ENUM, INT, Field
 from protocols.kinds import ControllerKind, Kinematics
 from protocols.run_settings import (
     DEFAULT_KINEMATICS,
@@ -31,6 +33,38 @@ LOG_COLUMNS = (
      "rotor2_rad_s", "cmd0_rad_s", "cmd1_rad_s", "cmd2_rad_s", "tilt1_rad", "tilt2_rad", "saturated",
      "tilt_acos_r33", "battery_v", "battery_a", "battery_charge", "faults"]
 )  # faults: the active faults, bit i for simulator.faults.NAMES[i]
+
+_M, _M_S, _RAD, _RATE = Field(unit="m"), Field(unit="m/s"), Field(unit="rad"), Field(unit="rad/s")
+_LOG_FIELDS: dict[str, Field] = {
+    "t_s": Field(unit="s", description="time from release: negative in the hold (the clock of the link's "
+                                       "start_s and end_s), from 0 in flight"),
+    "phase": Field(ENUM, labels=tuple(PHASE_NAMES[i] for i in range(len(PHASE_NAMES)))),
+    "x_m": Field(unit="m", description="position, paper's frame (world z up)"), "y_m": _M, "z_m": _M,
+    "vx_m_s": Field(unit="m/s", description="velocity, paper's frame"), "vy_m_s": _M_S, "vz_m_s": _M_S,
+    "qw": Field(description="attitude quaternion (w, x, y, z), paper's frame"),
+    "qx": Field(), "qy": Field(), "qz": Field(),
+    "p_rad_s": Field(unit="rad/s", description="body rates, paper's frame"), "q_rad_s": _RATE, "r_rad_s": _RATE,
+    "roll_rad": Field(unit="rad", description="paper-frame Euler angles (unwrapped under the paper's kinematics)"),
+    "pitch_rad": _RAD, "yaw_rad": _RAD,
+    **{f"rotor{i}_rad_s": Field(unit="rad/s", description=f"rotor speed, fan {i}") for i in range(3)},
+    **{f"cmd{i}_rad_s": Field(unit="rad/s", description=f"rotor speed command applied, fan {i}") for i in range(3)},
+    **{f"tilt{i}_rad": Field(unit="rad", description=f"tilt of fan {i}") for i in (1, 2)},
+    "saturated": Field(BOOL, description="a rotor at 0 or at its largest speed"),
+    "tilt_acos_r33": Field(unit="rad", description="the body z axis's angle from the vertical"),
+    "battery_v": Field(unit="V", description="the pack's voltage under load"),
+    "battery_a": Field(unit="A"),
+    "battery_charge": Field(description="the pack's state of charge, 0 .. 1"),
+}
+
+
+def log_fields() -> dict[str, Field]:
+    """What each of :data:`LOG_COLUMNS` is, as the sealed segments store it (protocols/columnlog.py): the
+    phase as a dictionary of its labels, booleans, units and descriptions in the field metadata, and the
+    ``faults`` bits with the name of each."""
+    from simulator.faults import NAMES  # here, not above: the catalogue reads this module's limits
+
+    return {**_LOG_FIELDS, "faults": Field(INT, description="the active faults: bit i is fault bits[i]",
+                                           bits=NAMES)}
 
 
 @dataclass

@@ -69,6 +69,14 @@ def test_what_does_not_apply_is_nan_in_the_log():
     assert row[idx["battery_level"]] == 0.0  # unknown: no report yet
 
 
+def test_no_time_before_release_in_the_log():
+    row = [0.0] * len(COLUMNS)
+    fill_row(row, record(t_s=-1.0))  # the record's time before release
+    assert math.isnan(row[COLUMNS.index("t_s")])  # null in the sealed segments
+    fill_row(row, record(t_s=0.0))
+    assert row[COLUMNS.index("t_s")] == 0.0
+
+
 def test_the_record_is_frozen():
     rec = record()
     with pytest.raises(AttributeError):
