@@ -16,7 +16,17 @@ METRIC_KEYS = (
     "settling_time_s", "max_abs_roll_rad", "max_abs_pitch_rad", "final_abs_roll_rad", "final_abs_pitch_rad",
     "gain_max", "gain_final", "max_abs_rotor_delta", "saturation_fraction", "estimator_rms_error_rad",
     "cycles", "resends", "dropped_packets",
+    "failsafe_trips", "max_tilt_rad", "time_beyond_tilt_s", "max_abs_height_error_m", "landed",
 )
+#: The tilts (rad, the angle of the body's z axis from the vertical) that ``time_beyond_tilt_s`` is measured at,
+#: as its keys: ``time_beyond_tilt_s.0.1`` is the time after release spent beyond 0.1 rad.
+TILT_MARKS_RAD = ("0.01", "0.03", "0.1", "0.3", "1.0")
+#: The nested metrics and their keys (``gain_max.roll``): every other metric is one value.
+NESTED = {"gain_max": ("roll", "pitch"), "gain_final": ("roll", "pitch"), "time_beyond_tilt_s": TILT_MARKS_RAD}
+#: Every field of ``metrics.json`` as a dotted name, in the file's order.
+METRIC_FIELDS = tuple(
+    name for k in METRIC_KEYS for name in ([f"{k}.{s}" for s in NESTED[k]] if k in NESTED else [k]))
+LANDED_ON_GROUND = 1  # MAV_LANDED_STATE_ON_GROUND, as the autopilot logs its land detector's state
 
 
 def settling_time(t: np.ndarray, roll: np.ndarray, pitch: np.ndarray, tol: float = SETTLE_RAD) -> float | None:
@@ -64,8 +74,42 @@ def compute(sim, ap, sim_res: dict, ap_res: dict, *, scenario: str, controller: 
     out["resends"] = int(sim_res.get("resends", 0))
     out["dropped_packets"] = int(sim_res.get("link", {}).get("dropped", 0) + sim_res.get("nonfinite_controls", 0)
                                  + (ap_res.get("link", {}).get("dropped", 0) if ap_res else 0))
+    out.update(added_metrics(fl, apf, ap_res))
     out["outcome"], out["diverged_reason"] = outcome(out, fl, sim_res, ap_res, kinematics, rate_hz)
     return out
+
+
+def added_metrics(fl, apf, ap_res: dict) -> dict:
+    """The failsafes that tripped, the largest tilt after release and the time beyond each of
+    :data:`TILT_MARKS_RAD`, the largest error of the true height from the height held (None when the autopilot
+    holds none) and whether the land detector says landed at the end (None without the autopilot's log)."""
+    out: dict = {"failsafe_trips": int(ap_res["failsafe_trips"]) if ap_res and "failsafe_trips" in ap_res else None,
+                 "max_tilt_rad": None, "time_beyond_tilt_s": None, "max_abs_height_error_m": None, "landed": None}
+    if len(fl):
+        tilt = fl["tilt_acos_r33"].to_numpy(dtype=float)
+        t = fl["t_s"].to_numpy(dtype=float)
+        dt = np.diff(t, append=t[-1])  # each sample stands for the time to the next one
+        out["max_tilt_rad"] = float(np.nanmax(tilt)) if np.isfinite(tilt).any() else None
+        out["time_beyond_tilt_s"] = {m: round(float(dt[~(tilt <= float(m))].sum()), 6) for m in TILT_MARKS_RAD}
+    if apf is not None and len(apf):
+        state = apf["landed_state"].iloc[-1]
+        out["landed"] = bool(state == LANDED_ON_GROUND or str(state).lower() == "on_ground")
+        ref = apf["ref_height_m"].to_numpy(dtype=float)
+        if len(fl) and np.isfinite(ref).any():
+            out["max_abs_height_error_m"] = height_error(fl, apf)
+    return out
+
+
+def height_error(fl, apf) -> float | None:
+    """The largest |true height - height held| over the steps where the autopilot holds a height."""
+    ts = np.rint(fl["t_s"].to_numpy() * 1e6).astype(np.int64)
+    ta = np.rint(apf["t_s"].to_numpy() * 1e6).astype(np.int64)
+    common, i_s, i_a = np.intersect1d(ts, ta, return_indices=True)
+    if len(common) == 0:
+        return None
+    err = fl["z_m"].to_numpy(dtype=float)[i_s] - apf["ref_height_m"].to_numpy(dtype=float)[i_a]
+    err = err[np.isfinite(err)]
+    return float(np.max(np.abs(err))) if len(err) else None
 
 
 def estimator_rms(fl, apf, rate_hz: float) -> float | None:

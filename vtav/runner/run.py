@@ -69,12 +69,22 @@ def free_udp_port() -> int:
 
 
 def load_scenario(name: str):
-    """Validate both sections up front so a bad file fails before any process starts."""
+    """Validate both sections and the expectations up front so a bad file fails before any process starts."""
     path = resolve_scenario(name)
     sim_cfg = simconfig.load(path)
     ap_cfg = apconfig.load(path)
     meta = tomllib.loads(path.read_text())
+    expectations(path, meta, sim_cfg, ap_cfg)
     return path, sim_cfg, ap_cfg, meta
+
+
+def expectations(path: Path, meta: dict, sim_cfg: simconfig.SimConfig, ap_cfg: apconfig.AutopilotConfig):
+    """The scenario's ``[expect]`` (vtav.testing.expect), checked; None when it has none."""
+    from vtav.testing import expect
+
+    return expect.parse(meta.get(expect.TABLE), str(path), controller=ap_cfg.controller.value,
+                        estimator=ap_cfg.estimator.value,
+                        durations={c: sim_cfg.duration_for(ControllerKind(c)) for c in ControllerKind.names()})
 
 
 def _tail(path: Path, n: int = 8) -> str:
