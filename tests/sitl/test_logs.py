@@ -38,6 +38,39 @@ def test_tlogs_and_columnar_logs_open_in_standard_tools(tmp_path):
     assert (tmp_path / "nominal.png").stat().st_size > 10000
 
 
+def test_the_parquet_logs_of_a_run_say_what_their_codes_mean(tmp_path):
+    """The sealed logs of a lockstep run as pandas and DuckDB read them, with no help from this project:
+    phases and modes as their labels, booleans, units in the field metadata, no flight time before release."""
+    import duckdb
+    import pandas as pd
+    import pyarrow.parquet as pq
+
+    p = subprocess.run([sys.executable, "-m", "vtav.cli", "scenario", "run", "nominal", "--estimator", "truth",
+                        "--duration", "1", "--out", str(tmp_path), "--quiet"], capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 0, p.stderr
+    ap = pd.read_parquet(tmp_path / "autopilot.parquet")
+    assert len(ap) == 3000 and list(ap.columns) == COLUMNS
+    assert ap["phase"].value_counts().to_dict() == {"hold": 2000, "flight": 1000, "waiting": 0, "finished": 0}
+    assert ap.loc[ap["phase"] == "hold", "t_s"].isna().all()  # null before release, not -1
+    assert ap.loc[ap["phase"] == "flight", "t_s"].iloc[0] == 0.0 and ap["t_s"].notna().sum() == 1000
+    assert set(ap["controller"]) == {"sac"} and set(ap["landed_state"]) == {"in_air"}  # 1000 m up
+    assert ap["armed"].dtype == bool and not ap["armed"].iloc[0] and ap["armed"].iloc[-1]
+    assert ap.attrs["units"]["est_roll_rad"] == "rad" and ap.attrs["units"]["compute_us"] == "us"
+    field = pq.read_schema(tmp_path / "autopilot.parquet" / "seg-000000.parquet").field("battery_v")
+    assert field.metadata[b"unit"] == b"V"
+    sim = pd.read_parquet(tmp_path / "simulator.parquet")
+    assert set(sim["phase"]) == {"hold", "flight"} and sim["saturated"].dtype == bool
+    hold = sim.loc[sim["phase"] == "hold", "t_s"]  # the simulator's clock: seconds to release in the hold
+    assert hold.iloc[0] == pytest.approx(-2.0) and hold.iloc[-1] == pytest.approx(-0.001)
+    got = duckdb.sql(f"SELECT phase, count(*), count(t_s) FROM '{tmp_path}/autopilot.parquet/*.parquet' "
+                     "GROUP BY phase ORDER BY phase").fetchall()
+    assert got == [("flight", 1000, 1000), ("hold", 2000, 0)]
+    codes = read_log(tmp_path / "autopilot")  # the runner's reading: the codes, as the metrics compare them
+    assert set(codes["phase"]) == {1.0, 2.0} and codes["t_s"].isna().sum() == 2000
+    assert json.loads((tmp_path / "metrics.json").read_text())["outcome"] == "settled"
+
+
 def test_a_bad_scenario_file_names_file_key_value_and_accepted(tmp_path):
     bad = tmp_path / "bad.toml"
     text = (Path(__file__).resolve().parents[2] / "vtav" / "scenarios" / "nominal.toml").read_text()
