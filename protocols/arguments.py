@@ -158,6 +158,37 @@ instance = Number(f"an instance from 0 to {INSTANCE_MAX}", lo=0, hi=INSTANCE_MAX
 #: The noise seed of a run (numpy's generators take any whole number from 0; the sweep files take these).
 seed = Number(f"a whole number from 0 to {SEED_MAX} (2^31 - 1)", lo=0, hi=SEED_MAX, whole=True)
 #: A probability, 0 and 1 included.
+#: The most seeds a seed list may name (``--seeds``).
+SEEDS_MAX = 10000
+SEEDS_ACCEPTED = (f"seeds from 0 to {SEED_MAX} as N, A-B (A to B, both included) or a comma list of those "
+                  f"(1-5,9), at most {SEEDS_MAX} in all")
+
+
+def seeds(text: str) -> tuple[int, ...]:
+    """A list of seeds: ``7``, ``1-20`` or ``1-5,9,12``; each seed once, in the order written."""
+    out: dict[int, None] = {}
+    for part in str(text).split(","):
+        lo_text, dash, hi_text = part.strip().partition("-")
+        lo = _seed_in(lo_text, text)
+        hi = _seed_in(hi_text, text) if dash else lo
+        if hi < lo:
+            raise refused(text, f"has a range {part.strip()!r} that runs backwards", SEEDS_ACCEPTED)
+        if hi - lo + 1 + len(out) > SEEDS_MAX:
+            raise refused(text, "names too many seeds", SEEDS_ACCEPTED)
+        out.update(dict.fromkeys(range(lo, hi + 1)))
+    return tuple(out)
+
+
+def _seed_in(part: str, text: str) -> int:
+    part = part.strip()
+    if not part.isdigit():
+        raise refused(text, f"has {part!r}, not a seed", SEEDS_ACCEPTED)
+    v = int(part)
+    if v > SEED_MAX:
+        raise refused(text, "is out of range", SEEDS_ACCEPTED)
+    return v
+
+
 probability = Number("a probability from 0 to 1", lo=0.0, hi=1.0)
 #: The share of datagrams a link loses: all of them would be no link, so below 1.
 loss_share = Number("a share from 0 to below 1 (each datagram is lost with this probability)", lo=0.0,

@@ -1,4 +1,4 @@
-"""``vtav``: the one entry point (sim, autopilot, scenario, sweep, sitl, gcs, log, router)."""
+"""``vtav``: the one entry point (sim, autopilot, scenario, test, sweep, sitl, gcs, log, router)."""
 
 from __future__ import annotations
 
@@ -167,12 +167,13 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     cmds = {"sim": "the physics process", "autopilot": "the autopilot process",
             "scenario": "run the paper's scenarios (list, run, compare)",
+            "test": "run the scenario files' [expect] and judge them (exit 1 when any is not met; JUnit)",
             "sweep": "campaigns of runs over axes, locally or on a Dask cluster (run, plot, table)",
             "sitl": "the full stack in real time, hovering", "gcs": "the zenoh ground station",
             "log": "the logs of a run (export as CSV)",
             "router": "a zenoh router with the rules of a secure stack"}
     if not argv or argv[0] in ("-h", "--help") or argv[0] not in cmds:
-        print("usage: vtav {sim,autopilot,scenario,sweep,sitl,gcs,log,router} ...\n")
+        print("usage: vtav {sim,autopilot,scenario,test,sweep,sitl,gcs,log,router} ...\n")
         for k, v in cmds.items():
             print(f"  {k:10s} {v}")
         return 0 if (argv and argv[0] in ("-h", "--help")) else 2
@@ -187,6 +188,10 @@ def main(argv: list[str] | None = None) -> int:
         return ap_main(rest)
     if cmd == "scenario":
         return _scenario(rest)
+    if cmd == "test":
+        from vtav.testing.cli import main as test_main
+
+        return test_main(rest)
     if cmd == "sweep":
         from vtav.sweep.cli import main as sweep_main
 

@@ -116,7 +116,7 @@ def run_campaign(points: list[Point], out: Path, *, workers: int | None = None, 
         futures = {client.submit(run_point, p.task(), logs, key=f"vtav-run-{p.key}", pure=False): p for p in todo}
         for fut in as_completed(futures):
             p = futures.pop(fut)
-            row = _row(fut, p)
+            row = result_row(fut, p)
             batch.append(row)
             summary.ran += 1
             summary.errors += row["error"] is not None
@@ -136,7 +136,7 @@ def run_campaign(points: list[Point], out: Path, *, workers: int | None = None, 
     return summary
 
 
-def _row(fut, p: Point) -> dict:
+def result_row(fut, p: Point) -> dict:
     """The result of a finished future, or the ``error`` row saying why there is none."""
     from distributed import KilledWorker
 

@@ -60,6 +60,7 @@ def resolve(sweep: Sweep) -> list[Point]:
     try:
         path = resolve_scenario(sweep.scenario)
         base = tomllib.loads(path.read_text())
+        base.pop("expect", None)  # what the tests expect of a run does not change the run, nor its key
     except (FileNotFoundError, OSError) as e:
         raise ConfigError(sweep.source, "scenario", sweep.scenario, f"a scenario that exists ({e})") from None
     except tomllib.TOMLDecodeError as e:

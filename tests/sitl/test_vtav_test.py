@@ -1,0 +1,86 @@
+"""``vtav test`` through the real processes on the sweep engine: a folder of two user scenarios (the nominal
+case cut short), one meeting its expectations over two seeds and one failing on purpose, gives exit 1, a JUnit
+file a JUnit parser reads (a testcase per run and the pass rate, the failure naming the condition and the value
+measured) and the failing run's artifacts only; a bad [expect] is refused with exit 2 before anything runs."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from protocols.scenarios import scenario_dir
+
+pytestmark = pytest.mark.sitl
+TIMEOUT_S = 300.0
+
+
+def nominal(hold_s: float, duration_s: float, estimator: str) -> str:
+    text = (scenario_dir() / "nominal.toml").read_text().split("\n# What `vtav test` checks")[0]
+    text = text.replace("hold_s = 2.0", f"hold_s = {hold_s}").replace(
+        "duration_s = { sac = 10.0, pid = 10.0 }", f"duration_s = {{ sac = {duration_s}, pid = {duration_s} }}")
+    return text.replace('estimator = "truth"', f'estimator = "{estimator}"')
+
+
+PASSING = nominal(1.0, 1.0, "imu") + """
+[expect]
+claim = "the nominal case's first second"
+pass_rate = { min = 1.0 }
+max_tilt_rad = { max = 0.3 }
+"gain_max.roll" = { min = 1.0 }
+failsafe_trips = 0
+"""
+FAILING = nominal(0.2, 0.7, "truth") + """
+[expect]
+max_tilt_rad = { max = 1.0 }
+settling_time_s = { max = 0.1 }     # measured 0.27 s: fails on purpose
+"""
+
+
+def vtav_test(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "vtav.cli", "test", *args], capture_output=True, text=True,
+                          timeout=TIMEOUT_S)
+
+
+def test_a_passing_and_a_failing_scenario(tmp_path):
+    junitparser = pytest.importorskip("junitparser")
+    folder = tmp_path / "scenarios"
+    folder.mkdir()
+    (folder / "first-second.toml").write_text(PASSING)
+    (folder / "too-fast.toml").write_text(FAILING)
+    xml, art = tmp_path / "report" / "junit.xml", tmp_path / "artifacts"
+    r = vtav_test(str(folder), "--seeds", "1-2", "--workers", "1", "--junit", str(xml), "--artifacts", str(art))
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "FAIL   too-fast[sac-truth]" in r.stdout and "PASS   first-second[sac-imu]" in r.stdout
+    assert "pass rate 2/2 = 1.00" in r.stdout and "does not depend on the seed" in r.stdout
+    assert "settling_time_s <= 0.1: measured" not in r.stdout  # the table shows it as a row of its own
+    doc = junitparser.JUnitXml.fromfile(str(xml))
+    suites = {s.name: s for s in doc}
+    assert set(suites) == {"first-second", "too-fast"}
+    names = sorted(tc.name for tc in suites["first-second"])
+    assert names == ["first-second[sac-imu-1]", "first-second[sac-imu-2]", "first-second[sac-imu] pass_rate"]
+    assert all(tc.is_passed for tc in suites["first-second"])
+    (failing,) = list(suites["too-fast"])
+    assert failing.name == "too-fast[sac-truth-1]"
+    failure = failing.result[0]
+    assert isinstance(failure, junitparser.Failure)
+    assert failure.text.startswith("settling_time_s <= 0.1: measured 0.2")  # 0.267 s
+    assert "max_tilt_rad" not in failure.text  # met
+    kept = sorted(p.name for p in art.iterdir())
+    assert kept == ["too-fast-sac-truth-1"]
+    files = {p.name for p in (art / kept[0]).iterdir()}
+    assert {"metrics.json", "simulator.parquet", "autopilot.parquet", "simulator.log", "autopilot.log",
+            "too-fast.png", "too-fast.toml"} <= files
+
+
+def test_a_bad_expect_is_refused_with_exit_2_and_its_key(tmp_path):
+    (tmp_path / "bad.toml").write_text(FAILING.replace("settling_time_s = {", "setling_time_s = {"))
+    r = vtav_test(str(tmp_path), "--workers", "1")
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "expect.setling_time_s" in r.stderr and "did you mean 'settling_time_s'?" in r.stderr
+    assert str(tmp_path / "bad.toml") in r.stderr
+    hover = (scenario_dir() / "hover.toml").read_text() + '\n[expect]\noutcome = "settled"\n'
+    (tmp_path / "bad.toml").write_text(hover)
+    r = vtav_test(str(tmp_path / "bad.toml"))
+    assert r.returncode == 2 and "flies until stopped" in r.stderr, r.stderr
