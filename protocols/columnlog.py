@@ -460,8 +460,11 @@ def _serve() -> None:
             answer = {"index": job["index"]}
         except Exception as e:  # said to the parent, which keeps the pending rows readable
             answer = {"error": f"{type(e).__name__}: {e}"}
-        sys.stdout.write(json.dumps(answer) + "\n")
-        sys.stdout.flush()
+        try:
+            sys.stdout.write(json.dumps(answer) + "\n")
+            sys.stdout.flush()
+        except BrokenPipeError:  # the parent has gone (it ended, or was killed): so does the sealer
+            return
 
 
 def _seal_pending(directory: Path, index: int, ncols: int, schema: Mapping[str, Field] | None = None) -> None:

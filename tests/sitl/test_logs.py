@@ -16,6 +16,19 @@ from vtav.runner.run import RunSpec, run
 pytestmark = pytest.mark.sitl
 
 
+def tree_bytes(root: Path) -> int:
+    """Bytes in the files under ``root`` now; a file renamed or removed while it is listed (a log's open
+    part becoming pending, a segment the cap removes) is left out."""
+    total = 0
+    for p in root.rglob("*"):
+        try:
+            if p.is_file():
+                total += p.stat().st_size
+        except FileNotFoundError:
+            pass
+    return total
+
+
 def mavlogdump(path: Path, kind: str) -> list[str]:
     exe = shutil.which("mavlogdump.py", path=str(Path(sys.executable).parent)) or "mavlogdump.py"
     p = subprocess.run([sys.executable, exe, "--types", kind, str(path)], capture_output=True, text=True, timeout=120)
@@ -232,7 +245,7 @@ def test_a_real_time_run_stays_under_a_small_cap_and_a_sigterm_ends_it_within_th
         t0 = time.monotonic()
         while time.monotonic() - t0 < 8.0:  # some 4 MB of logs through a 1.5 MB cap
             assert sim.poll() is None and ap.poll() is None
-            sizes.append(sum(p.stat().st_size for p in tmp_path.rglob("*") if p.is_file()))
+            sizes.append(tree_bytes(tmp_path))
             time.sleep(0.1)
         assert max(sizes) <= cap, f"the logs grew to {max(sizes)} bytes under a cap of {cap:g}"
         for p in (ap, sim):
