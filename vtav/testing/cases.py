@@ -8,6 +8,7 @@ from __future__ import annotations
 import fnmatch
 import hashlib
 import json
+import os
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -20,7 +21,7 @@ from vtav.sweep.points import Point, project_version
 from vtav.sweep.spec import DEFAULT_TIMEOUT_S
 from vtav.testing.expect import Case
 
-STAGING = ".runs"  # the artifacts folder's sub-folder where runs land before they are judged
+STAGING = ".runs"  # the artifacts folder's sub-folder (and the pid) where runs land before they are judged
 
 
 @dataclass(frozen=True)
@@ -162,7 +163,7 @@ def execute(todo: list[Run], *, workers: int | None, scheduler: str | None, arti
 
     staging = None
     if artifacts is not None:
-        staging = artifacts.resolve() / STAGING
+        staging = artifacts.resolve() / f"{STAGING}-{os.getpid()}"  # its own: two invocations may share DIR
         staging.mkdir(parents=True, exist_ok=True)
     client, cluster = client_for(workers, scheduler)
     results: dict[str, Result] = {}
