@@ -17,7 +17,9 @@ from protocols.bounded_log import BoundedLog
 from protocols.schema import ConfigError
 from simulator.faults import BY_NAME, FaultError, check_args, lookup
 
-EVENT_KEYS = ("at_s", "until_s", "fault")
+EVENT_KEYS = ("at_s", "until_s", "fault", "id")
+#: An event's ``id``: a name a sweep axis can give it by (``simulator.events.fan1.scale``)
+ID_ACCEPTED = "a name of letters, digits, _ and -, starting with a letter, unique among the events"
 MAX_TIME_S = 1e6
 #: Finished events kept for the summary (the newest; the older ones are counted)
 DONE_KEPT = 1000
@@ -38,6 +40,7 @@ class Event:
     end_s: float | None = None
     end_step: int | None = None
     ended_by: str | None = None  # "until", "clear", "end of run"
+    id: str | None = None  # the scenario's name of it, if it gave one
 
     def record(self) -> dict:
         return {"fault": self.fault, "args": dict(self.args), "source": self.source, "at_s": self.at_s,
@@ -57,10 +60,15 @@ def parse_events(data: object, source: str, prefix: str = "simulator.events") ->
     if not isinstance(data, list):
         raise ConfigError(source, prefix, data, "an array of tables ([[simulator.events]])")
     out = []
+    ids: set[str] = set()
     for i, t in enumerate(data):
         key = f"{prefix}[{i}]"
         if not isinstance(t, dict):
             raise ConfigError(source, key, t, "a table with at_s, fault and the fault's arguments")
+        if "id" in t:
+            if not valid_id(t["id"]) or t["id"] in ids:
+                raise ConfigError(source, f"{key}.id", t["id"], ID_ACCEPTED)
+            ids.add(t["id"])
         try:
             fault = lookup(t.get("fault", "<missing>"), f"{key}.fault")
             at_s = _time(t.get("at_s", "<missing>"), f"{key}.at_s")
@@ -70,8 +78,14 @@ def parse_events(data: object, source: str, prefix: str = "simulator.events") ->
             args = check_args(fault, {k: v for k, v in t.items() if k not in EVENT_KEYS}, key)
         except FaultError as e:
             raise ConfigError(source, e.key, e.value, e.accepted) from None
-        out.append(Event(fault.name, args, at_s, until_s))
+        out.append(Event(fault.name, args, at_s, until_s, id=t.get("id")))
     return tuple(out)
+
+
+def valid_id(v: object) -> bool:
+    """Whether ``v`` can be an event's ``id``: a name a dotted sweep key can hold (no dots, no brackets)."""
+    return isinstance(v, str) and v[:1].isascii() and v[:1].isalpha() and all(
+        c.isascii() and (c.isalnum() or c in "_-") for c in v)
 
 
 def _time(v: object, key: str) -> float:

@@ -148,3 +148,27 @@ def test_any_document_is_either_a_sweep_or_a_config_error(top, axes):
     for r in runs:
         json.dumps(r.task())  # a task is plain data
         tomllib.loads(r.scenario_text)
+
+
+def test_an_axis_names_an_event_by_its_id_on_a_grid_and_sampled():
+    runs = points.resolve(spec.load("fan-failure"))
+    doc = [tomllib.loads(r.scenario_text)["simulator"]["events"][0] for r in runs]
+    assert {(d["scale"], d["fan"], d["at_s"]) for d in doc} >= {(0.3, 0, 5.0), (1.0, 2, 5.0), (0.5, 1, 0.5)}
+    assert all(d["id"] == "fan1" and d["fault"] == "fan_thrust" for d in doc)
+    assert len(runs) == (8 * 3 + 8 * 4) * 2 and len({r.key for r in runs}) == len(runs) - 8 * 2  # fan 1 at 5 s twice
+    lhs = parse('scenario = "fan-failure"\nsampling = "latin-hypercube"\nsamples = 4\n'
+                '[axes]\n"simulator.events.fan1.at_s" = { range = [1.0, 9.0] }\n')
+    at = [tomllib.loads(r.scenario_text)["simulator"]["events"][0]["at_s"] for r in points.resolve(lhs)]
+    assert len(at) == 4 * 2 and all(1.0 <= t <= 9.0 for t in at)
+
+
+@pytest.mark.parametrize("axis, value, accepted", [
+    ("simulator.events.fan2.scale", "0.5", "the id of one of simulator.events (the scenario's: fan1)"),
+    ("simulator.events.scale", "0.5", "by its id (simulator.events.ID.scale)"),
+    ("simulator.events.fan1.scale", "2.5", "a number in [0 .. 2]"),
+    ("simulator.events.fan1.fan", "3", "an integer in [0 .. 2]"),
+])
+def test_an_event_axis_that_names_no_event_or_a_bad_value_is_refused(axis, value, accepted):
+    with pytest.raises(ConfigError) as e:
+        points.resolve(parse(f'scenario = "fan-failure"\n[axes]\n"{axis}" = [{value}]\n'))
+    assert e.value.key == f'axes."{axis}"' and accepted in e.value.accepted, str(e.value)

@@ -95,7 +95,8 @@ def _runs(sweep: Sweep, m: Map, inputs: dict, base: dict, name: str, version: st
         sim_cfg = simconfig.parse(data.get("simulator"), label)
         ap_cfg = apconfig.parse(data.get("autopilot"), label)
     except ConfigError as e:
-        culprit = next((k for k in settings if e.key == k or e.key.startswith(k + ".") or k.startswith(e.key + ".")),
+        ekey = _by_id(e.key, data)
+        culprit = next((k for k in settings if ekey == k or ekey.startswith(k + ".") or k.startswith(ekey + ".")),
                        None)
         if culprit is None:
             raise ConfigError(sweep.source, "scenario", sweep.scenario, str(e)) from None
@@ -136,12 +137,37 @@ def _put(data: dict, key: str, value: Any, sweep: Sweep, m: Map) -> None:
     parts = key.split(".")
     t = data
     for i, p in enumerate(parts[:-1]):
-        nxt = t.setdefault(p, {})
-        if not isinstance(nxt, dict):
+        if isinstance(t, list):  # an array of tables ([[simulator.events]]): the one whose id is p
+            nxt = next((x for x in t if isinstance(x, dict) and x.get("id") == p), None)
+            if nxt is None:
+                ids = [x["id"] for x in t if isinstance(x, dict) and "id" in x]
+                raise ConfigError(sweep.source, _where(sweep, m, key), value,
+                                  f"the id of one of {'.'.join(parts[:i])} (the scenario's: "
+                                  f"{', '.join(ids) if ids else 'none has an id'})")
+        else:
+            nxt = t.setdefault(p, {})
+        if isinstance(nxt, list) and i + 1 == len(parts) - 1:
+            raise ConfigError(sweep.source, _where(sweep, m, key), value,
+                              f"a key of one of {'.'.join(parts[:i + 1])}, by its id "
+                              f"({'.'.join(parts[:i + 1])}.ID.{parts[-1]})")
+        if not isinstance(nxt, dict | list):
             raise ConfigError(sweep.source, _where(sweep, m, key), value,
                               f"a key inside a table ({'.'.join(parts[:i + 1])} is a value in the scenario)")
         t = nxt
     t[parts[-1]] = value
+
+
+def _by_id(key: str, data: dict) -> str:
+    """``simulator.events[0].scale`` as a sweep names it when that event has an id: ``simulator.events.fan1.scale``."""
+    head, sep, rest = key.partition("[")
+    index, close, tail = rest.partition("]")
+    t: object = data
+    for p in head.split("."):
+        t = t.get(p) if isinstance(t, dict) else None
+    if not (sep and close and index.isdigit() and isinstance(t, list) and int(index) < len(t)):
+        return key
+    el = t[int(index)]
+    return f"{head}.{el['id']}{tail}" if isinstance(el, dict) and "id" in el else key
 
 
 def _text(v: Any) -> str:
