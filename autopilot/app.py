@@ -17,7 +17,7 @@ from autopilot.loop import ControlLoop
 from autopilot.params import PARAMS, ParamError, ParamStore
 from autopilot.params.saved import ParamSaver, set_aside, start_values
 from protocols import arguments as types
-from protocols import logbudget, scheduling
+from protocols import logbudget, scheduling, thread_cpu
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, Instance
 from protocols.kinds import ControllerKind, EstimatorMode, ExitCode, ExitReason, Kinematics, crash_reason
 from protocols.loop_gaps import gaps_text
@@ -172,6 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     sched = scheduling.for_mode(args.mode, args.rt_priority)  # the loop's thread: the links' threads stay normal
     if args.mode == "realtime":
         say(f"real time: the loop runs under {sched}")
+    cpu_before = thread_cpu.snapshot()  # each thread's CPU over the loop's run: what the helpers cost it
     try:
         loop.run()
         reason = ExitReason.SIMULATOR_FINISHED if loop.sim_finished else ExitReason.STOPPED_BY_SIGNAL
@@ -183,6 +184,7 @@ def main(argv: list[str] | None = None) -> int:
         code = ExitCode.CRASHED
         raise
     finally:
+        threads = thread_cpu.usage(cpu_before, thread_cpu.snapshot(), loop.stats.cycles)  # all still running
         saver.close()
         for x in extras:
             try:
@@ -195,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
                   "loop": loop.stats.snapshot(), "loop_gaps": loop.gaps.snapshot(),
                   "log_rows_dropped": flog.rows_dropped if flog is not None else 0, "link": link.stats.as_dict(),
                   "interfaces": {type(x).__name__: x.stats.as_dict() for x in extras
-                                 if hasattr(getattr(x, "stats", None), "as_dict")}}
+                                 if hasattr(getattr(x, "stats", None), "as_dict")}, "threads": threads}
         link.close()
         if budget is not None:
             budget.close()

@@ -58,11 +58,12 @@ class GapHistogram:
         return self.longest_s
 
     def snapshot(self) -> dict:
-        """p50, p99, p99.9, the longest (milliseconds) and when it came (simulated seconds), the count."""
+        """The mean, p50, p99, p99.9, the longest (milliseconds) and when it came (simulated seconds), the count."""
         def ms(x: float | None) -> float | None:
             return None if x is None else round(x * 1e3, 4)
 
-        return {"n": self.n, "p50_ms": ms(self.quantile(0.5)), "p99_ms": ms(self.quantile(0.99)),
+        return {"n": self.n, "mean_ms": ms(self.total_s / self.n if self.n else None),
+                "p50_ms": ms(self.quantile(0.5)), "p99_ms": ms(self.quantile(0.99)),
                 "p999_ms": ms(self.quantile(0.999)), "max_ms": ms(self.longest_s if self.n else None),
                 "max_at_s": None if self.longest_at_s is None else round(self.longest_at_s, 4)}
 
@@ -97,12 +98,13 @@ class LoopGaps:
 
 
 def gaps_text(snap: dict) -> str:
-    """One line of a :meth:`LoopGaps.snapshot` for an exit line: ``period p50 1.00 p99 1.12 ... ms``."""
+    """One line of a :meth:`LoopGaps.snapshot` for an exit line: ``period mean 1.00 p50 1.00 p99 1.12 ... ms``."""
     def part(name: str, h: dict) -> str:
         if not h.get("n"):
             return f"{name} -"
         at = f" at sensor time {h['max_at_s']:.3f} s" if h.get("max_at_s") is not None else ""
-        return (f"{name} p50 {h['p50_ms']:.3g} p99 {h['p99_ms']:.3g} p99.9 {h['p999_ms']:.3g} "
+        mean = f"mean {h['mean_ms']:.3g} " if h.get("mean_ms") is not None else ""
+        return (f"{name} {mean}p50 {h['p50_ms']:.3g} p99 {h['p99_ms']:.3g} p99.9 {h['p999_ms']:.3g} "
                 f"max {h['max_ms']:.4g} ms{at}")
 
     return f"{part('period', snap['period'])}; {part('reply', snap['reply'])}"

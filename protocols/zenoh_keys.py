@@ -148,7 +148,7 @@ STATUS_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("log_rows_dropped", "", "real time: flight-log rows dropped because the log's writer fell behind (never the "
                              "loop); 0 in lockstep, which waits for it"),
     ("loop_gaps", "", "the control loop's wall-clock gaps: period (reply to reply) and reply (sample to its "
-                      "reply), each {n, p50_ms, p99_ms, p999_ms, max_ms, max_at_s} (protocols/loop_gaps.py)"),
+                      "reply), each {n, mean_ms, p50_ms, p99_ms, p999_ms, max_ms, max_at_s} (protocols/loop_gaps.py)"),
     ("sensor_timeouts", "", "sensor-timeout failsafe trips so far (an outage of the simulator's samples)"),
     ("gain_bound", "", "the bound of the adaptive gain K: k_bound in force, the measured delay, how often the "
                        "delay lowered it and the lowest bound (null fields for the PID)"),

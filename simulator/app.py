@@ -15,7 +15,7 @@ from pathlib import Path
 
 from protocols import arguments as types
 from protocols import channels as ch
-from protocols import hil, logbudget, scheduling
+from protocols import hil, logbudget, scheduling, thread_cpu
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, SIM_PORT_BASE, SIMULATOR_COMPONENT_ID, Instance
 from protocols.columnlog import ColumnLog
 from protocols.kinds import ControllerKind, ExitCode, ExitReason, Kinematics, SimOutcome
@@ -567,6 +567,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, _stop)
     outcome, reason, code = SimOutcome.COMPLETED, f"ran {sim.duration_s:g} s", ExitCode.OK
     sched = scheduling.for_mode(args.mode, args.rt_priority)  # this thread only: the zenoh node's stays normal
+    cpu_before = thread_cpu.snapshot()  # each thread's CPU over the loop's run: what the helpers cost it
     try:
         if args.mode == "lockstep":
             sim.run_lockstep(args.wait, args.give_up, args.speed)
@@ -580,7 +581,9 @@ def main(argv: list[str] | None = None) -> int:
         reason, code = e.reason, e.code
         sim.say(f"run ended: {e.reason}")
     finally:
+        cpu_after = thread_cpu.snapshot()
         res = dict(sim.result(outcome, reason), scheduling=sched)
+        res["threads"] = thread_cpu.usage(cpu_before, cpu_after, res["steps"])
         sim.close()
         if budget is not None:
             budget.close()
