@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -17,12 +16,12 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from tests.sitl.dask_cluster import dask_cluster
 from vtav.sweep.results import DETERMINISTIC, results_dir
 from vtav.sweep.task import RUN_PREFIX, SCRATCH_ENV, clean_stale
 
 pytestmark = pytest.mark.sitl
 
-DASK = str(Path(sys.executable).parent / "dask")
 LAG, GAMMA = "simulator.actuators.lag_rad_s", "autopilot.params.SAC_GAMMA"
 SWEEP = f"""
 scenario = "unmodeled"
@@ -38,12 +37,6 @@ timeout_s = 120
 "{GAMMA}" = [300.0, 1000.0]
 """
 RUN_TIMEOUT_S = 240.0
-
-
-def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def sweep(*args: str, timeout: float = RUN_TIMEOUT_S) -> subprocess.CompletedProcess:
@@ -85,35 +78,11 @@ def sweep_file(tmp_path_factory) -> Path:
 def cluster(tmp_path_factory):
     """A scheduler and two one-thread workers on loopback; a task whose worker dies fails at once (no retry),
     so that the test of a killed worker sees KilledWorker."""
-    port = free_tcp_port()
-    address = f"tcp://127.0.0.1:{port}"
     logs = tmp_path_factory.mktemp("dask")
     scratch = logs / "scratch"  # the workers' run folders
     env = dict(os.environ, DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES="0", **{SCRATCH_ENV: str(scratch)})
-    procs = [subprocess.Popen([DASK, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                              env=env, stdout=open(logs / "scheduler.log", "w"), stderr=subprocess.STDOUT,
-                              start_new_session=True)]
-    for i in range(2):
-        procs.append(subprocess.Popen([DASK, "worker", address, "--host", "127.0.0.1", "--nthreads", "1",
-                                       "--nworkers", "1", "--no-dashboard", "--death-timeout", "60",
-                                       "--local-directory", str(logs / f"w{i}")], env=env,
-                                      stdout=open(logs / f"worker{i}.log", "w"), stderr=subprocess.STDOUT,
-                                      start_new_session=True))
-    from distributed import Client
-
-    try:
-        with Client(address, timeout="60s") as c:
-            c.wait_for_workers(2, timeout=60)
+    with dask_cluster(logs, 2, env) as address:
         yield address, scratch
-    finally:
-        for p in procs:
-            os.killpg(p.pid, signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
 
 
 @pytest.fixture(scope="module")

@@ -1,23 +1,28 @@
 """``vtav test`` through the real processes on the sweep engine: a folder of two user scenarios (the nominal
 case cut short), one meeting its expectations over two seeds and one failing on purpose, gives exit 1, a JUnit
 file a JUnit parser reads (a testcase per run and the pass rate, the failure naming the condition and the value
-measured) and the failing run's artifacts only; a bad [expect] is refused with exit 2 before anything runs."""
+measured) and the failing run's artifacts only; the failing one on a Dask cluster started here gives the same
+verdict, and a run that cannot run (a control rate the autopilot refuses) is exit 3 and a JUnit <error>; a bad
+[expect] is refused with exit 2 before anything runs."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from protocols.scenarios import scenario_dir
+from tests.sitl.dask_cluster import dask_cluster
 
 pytestmark = pytest.mark.sitl
 TIMEOUT_S = 300.0
 
 
-def nominal(hold_s: float, duration_s: float, estimator: str) -> str:
+def nominal(hold_s: float, duration_s: float, estimator: str, rate_hz: int = 1000) -> str:
     text = (scenario_dir() / "nominal.toml").read_text().split("\n# What `vtav test` checks")[0]
+    text = text.replace("sensor_rate_hz = 1000", f"sensor_rate_hz = {rate_hz}")
     text = text.replace("hold_s = 2.0", f"hold_s = {hold_s}").replace(
         "duration_s = { sac = 10.0, pid = 10.0 }", f"duration_s = {{ sac = {duration_s}, pid = {duration_s} }}")
     return text.replace('estimator = "truth"', f'estimator = "{estimator}"')
@@ -36,6 +41,10 @@ FAILING = nominal(0.2, 0.7, "truth") + """
 max_tilt_rad = { max = 1.0 }
 settling_time_s = { max = 0.1 }     # measured 0.27 s: fails on purpose
 """
+UNRUNNABLE = nominal(0.2, 0.5, "truth", rate_hz=20) + """
+[expect]
+outcome = "settled"
+"""
 
 
 def vtav_test(*args: str) -> subprocess.CompletedProcess:
@@ -43,18 +52,42 @@ def vtav_test(*args: str) -> subprocess.CompletedProcess:
                           timeout=TIMEOUT_S)
 
 
-def test_a_passing_and_a_failing_scenario(tmp_path):
-    junitparser = pytest.importorskip("junitparser")
-    folder = tmp_path / "scenarios"
-    folder.mkdir()
+def two_scenarios(folder: Path) -> Path:
+    folder.mkdir(parents=True)
     (folder / "first-second.toml").write_text(PASSING)
     (folder / "too-fast.toml").write_text(FAILING)
-    xml, art = tmp_path / "report" / "junit.xml", tmp_path / "artifacts"
+    return folder
+
+
+@pytest.fixture(scope="module")
+def local(tmp_path_factory):
+    """The two scenarios on a local cluster of one worker: the folder, the JUnit file, the artifacts, the result."""
+    tmp = tmp_path_factory.mktemp("local")
+    folder = two_scenarios(tmp / "scenarios")
+    xml, art = tmp / "report" / "junit.xml", tmp / "artifacts"
     r = vtav_test(str(folder), "--seeds", "1-2", "--workers", "1", "--junit", str(xml), "--artifacts", str(art))
+    return folder, xml, art, r
+
+
+def verdicts(xml: Path) -> dict[str, str]:
+    """testcase name -> passed, failure (with its text) or error."""
+    import junitparser
+
+    out = {}
+    for suite in junitparser.JUnitXml.fromfile(str(xml)):
+        for tc in suite:
+            res = tc.result
+            out[tc.name] = "passed" if not res else f"{type(res[0]).__name__}: {res[0].text or ''}"
+    return out
+
+
+def test_a_passing_and_a_failing_scenario(local):
+    junitparser = pytest.importorskip("junitparser")
+    folder, xml, art, r = local
     assert r.returncode == 1, r.stdout + r.stderr
     assert "FAIL   too-fast[sac-truth]" in r.stdout and "PASS   first-second[sac-imu]" in r.stdout
     assert "pass rate 2/2 = 1.00" in r.stdout and "does not depend on the seed" in r.stdout
-    assert "settling_time_s <= 0.1: measured" not in r.stdout  # the table shows it as a row of its own
+    assert "claim: the nominal case's first second" in r.stdout
     doc = junitparser.JUnitXml.fromfile(str(xml))
     suites = {s.name: s for s in doc}
     assert set(suites) == {"first-second", "too-fast"}
@@ -84,3 +117,26 @@ def test_a_bad_expect_is_refused_with_exit_2_and_its_key(tmp_path):
     (tmp_path / "bad.toml").write_text(hover)
     r = vtav_test(str(tmp_path / "bad.toml"))
     assert r.returncode == 2 and "flies until stopped" in r.stderr, r.stderr
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    """A Dask scheduler and one one-thread worker on loopback."""
+    with dask_cluster(tmp_path_factory.mktemp("dask"), 1) as address:
+        yield address
+
+
+def test_a_dask_cluster_gives_the_same_verdicts_and_a_run_that_cannot_run_is_an_error(local, cluster, tmp_path):
+    pytest.importorskip("junitparser")
+    folder = tmp_path / "scenarios"
+    folder.mkdir()
+    (folder / "too-fast.toml").write_text(FAILING)  # the failing one: its verdict says the most
+    (folder / "slow-loop.toml").write_text(UNRUNNABLE)
+    xml = tmp_path / "junit.xml"
+    r = vtav_test(str(folder), "--seeds", "1-2", "--scheduler", cluster, "--junit", str(xml))
+    assert r.returncode == 3, r.stdout + r.stderr  # could not run wins over not met: the verdict is incomplete
+    here, there = verdicts(xml), verdicts(local[1])
+    assert here.pop("slow-loop[sac-truth-1]").startswith("Error: ")
+    assert here == {k: v for k, v in there.items() if k.startswith("too-fast")}
+    assert here["too-fast[sac-truth-1]"].startswith("Failure: settling_time_s <= 0.1: measured 0.2")
+    assert "ERROR  slow-loop[sac-truth]" in r.stdout and "could not run" in r.stdout

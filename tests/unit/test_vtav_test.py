@@ -140,3 +140,19 @@ def test_shipped_names_and_folders_resolve(tmp_path):
     (tmp_path / "sub" / "a.toml").write_text("")
     assert cases.scenario_files([str(tmp_path)]) == [tmp_path / "sub" / "a.toml"]
     assert Path(cases.scenario_files([])[0]).parent == scenario_dir()
+
+
+def test_the_ci_jobs_in_the_docs_are_yaml_whose_vtav_test_line_parses():
+    yaml = pytest.importorskip("yaml")
+    text = (Path(__file__).parents[2] / "docs" / "testing.md").read_text()
+    blocks = [b.split("```", 1)[0] for b in text.split("```yaml\n")[1:]]
+    assert len(blocks) == 2
+    github, gitlab = (yaml.safe_load(b) for b in blocks)
+    steps = [s.get("run", "") for s in github["jobs"]["vtav-test"]["steps"]]
+    lines = {"github": [s for s in steps if s], "gitlab": gitlab["vtav-test"]["script"]}
+    assert gitlab["vtav-test"]["artifacts"]["reports"]["junit"] == "reports/vtav.xml"
+    for ci, cmds in lines.items():
+        assert any("pip install" in c for c in cmds), ci
+        (test,) = [c for c in cmds if c.startswith("vtav test")]
+        a = parser().parse_args(test.split()[2:])
+        assert a.junit == "reports/vtav.xml" and a.artifacts == "failed-runs" and a.paths == ["scenarios"], ci

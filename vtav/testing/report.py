@@ -112,6 +112,7 @@ def table(found: Found, results: list[Result], cut: bool) -> str:
             vals = [_fmt(measured(r.row, c.metric)) for r in v.judged]
             bad = any(c.unmet(r.row) for r in v.judged)
             shown = ", ".join(dict.fromkeys(vals)) if len(vals) <= 3 else f"{vals[0]} .. ({len(vals)} runs)"
+            shown = shown or "- (no run ran)"
             lines.append(f"         {'x' if bad else ' '} {c.text():{width}s}  measured {shown}")
         for r in v.errors:
             lines.append(f"         ! {r.run.name} could not run: {r.error.splitlines()[0]}")
