@@ -11,6 +11,8 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from vtav.runner.metrics import TILT_MARKS_RAD
+
 S, F, I = pa.string(), pa.float64(), pa.int64()
 #: The columns of every row after the axes, with their types.
 COLUMNS = {
@@ -20,6 +22,8 @@ COLUMNS = {
     "max_abs_rotor_delta": F, "saturation_fraction": F, "estimator_rms_error_rad": F, "control_rate_hz": F,
     "sim_time_s": F, "schema": I, "cycles": I, "resends": I, "dropped_packets": I, "wall_time_s": F, "run_wall_s": F,
     "host": S,
+    "failsafe_trips": I, "max_tilt_rad": F, **{f"time_beyond_tilt_s.{t}": F for t in TILT_MARKS_RAD},
+    "max_abs_height_error_m": F, "landed": pa.bool_(),
 }
 #: The columns that do not depend on the machine or its load: the same for the same inputs, anywhere.
 DETERMINISTIC = (
@@ -27,6 +31,8 @@ DETERMINISTIC = (
     "max_abs_roll_rad", "max_abs_pitch_rad", "final_abs_roll_rad", "final_abs_pitch_rad", "gain_max.roll",
     "gain_max.pitch", "gain_final.roll", "gain_final.pitch", "max_abs_rotor_delta", "saturation_fraction",
     "estimator_rms_error_rad", "control_rate_hz", "sim_time_s", "schema",
+    "failsafe_trips", "max_tilt_rad", *(f"time_beyond_tilt_s.{t}" for t in TILT_MARKS_RAD), "max_abs_height_error_m",
+    "landed",
 )
 #: Outcomes a row can have: the runner's three, and ``error`` for a run that produced no metrics.
 OUTCOMES = ("settled", "not_settled", "diverged", "error")
