@@ -55,13 +55,25 @@ class LoopStats:
         self._csum += compute_s
         self.compute_max_us = max(self.compute_max_us, compute_s * 1e6)
 
+    def raw(self) -> tuple:
+        """The counters telemetry reads, as they are now: a tuple the loop's thread hands over (a copy of seven
+        numbers), turned into figures by :meth:`summary` on the reader's thread."""
+        return (self.cycles, self._n, self._sum, self._sum2, self._csum, self.compute_max_us, self.late_samples)
+
+    @staticmethod
+    def summary(raw: tuple) -> tuple:
+        """``(cycles, period mean s, jitter s, compute mean us, compute max us, late samples)`` of a :meth:`raw`."""
+        cycles, n, total, total2, csum, cmax, late = raw
+        n = max(n, 1)
+        mean = total / n
+        return (cycles, mean, math.sqrt(max(total2 / n - mean * mean, 0.0)), csum / max(cycles, 1) * 1e6, cmax,
+                late)
+
     def snapshot(self) -> dict:
-        n = max(self._n, 1)
-        mean = self._sum / n
-        var = max(self._sum2 / n - mean * mean, 0.0)
-        return {"cycles": self.cycles, "period_mean_s": mean, "jitter_s": math.sqrt(var),
-                "compute_mean_us": self._csum / max(self.cycles, 1) * 1e6, "compute_max_us": self.compute_max_us,
-                "late_samples": self.late_samples, "resends_answered": self.resends_answered,
+        cycles, mean, jitter, compute_mean_us, compute_max_us, late = self.summary(self.raw())
+        return {"cycles": cycles, "period_mean_s": mean, "jitter_s": jitter,
+                "compute_mean_us": compute_mean_us, "compute_max_us": compute_max_us,
+                "late_samples": late, "resends_answered": self.resends_answered,
                 "stale_samples": self.stale_samples, "unanswered_samples": self.unanswered_samples,
                 "new_sessions": self.new_sessions,
                 "ended_session_datagrams": self.ended_session_datagrams}

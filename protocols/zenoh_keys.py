@@ -15,6 +15,8 @@ import re
 from collections.abc import Mapping
 from typing import Any
 
+import orjson
+
 from protocols.channels import SETPOINT_MAX_TILT_RAD  # the autopilot refuses setpoints beyond this
 from protocols.kinds import CONTROLLER_KINDS  # the kinds of the controller command
 from protocols.param_values import ParamValueError, check_param
@@ -254,9 +256,18 @@ def _finite(x: Any) -> Any:
 
 
 def encode(message: Mapping[str, Any]) -> bytes:
-    """UTF-8 JSON of ``message`` with ``"schema": 1`` first; non-finite floats become ``null``."""
-    body = {"schema": SCHEMA_VERSION}
-    body.update({k: v for k, v in message.items() if k != "schema"})
+    """UTF-8 JSON of ``message`` with ``"schema": 1`` first; non-finite floats become ``null``.
+
+    orjson writes it (about 20 times faster than the standard library: this is what a telemetry sample costs the
+    publisher's thread, with the interpreter's lock held); what orjson does not take (a key that is not a string,
+    an integer beyond 64 bits, a float subclass such as numpy's) goes through the standard library, as before.
+    """
+    body = {"schema": SCHEMA_VERSION, **message}
+    body["schema"] = SCHEMA_VERSION  # first, whatever the message said
+    try:
+        return orjson.dumps(body)  # NaN and the infinities as null
+    except TypeError:  # orjson.JSONEncodeError
+        pass
     try:
         text = json.dumps(body, separators=(",", ":"), allow_nan=False)
     except ValueError:  # a NaN or infinity somewhere: write it as null

@@ -1,18 +1,22 @@
 """The autopilot's zenoh side: telemetry and status streams, liveliness, and parameter/command/setpoint
 queryables, all off the control loop's thread and all through the core's one validated command path.
 
-The loop thread only runs :meth:`ZenohNode._on_step`: a counter, and at the telemetry rate a copy of a
-few numbers into a one-slot mailbox. A publisher thread encodes and publishes; a request thread serves
-the queries (zenoh's own threads only enqueue them). See docs/protocol.md.
+The loop thread only runs :meth:`ZenohNode._on_step`: a counter, and at the telemetry rate a hand-over into a
+one-slot mailbox: the step's record (made anyway, and immutable), the loop's counters (seven numbers) and the
+wall time. The publisher thread makes every field of the message from them, encodes it (orjson, in
+``zenoh_keys.encode``) and publishes; a request thread serves the queries (zenoh's own threads only enqueue
+them). See docs/protocol.md; ``make bench`` (bench/loop_gaps.py) measures what it costs the loop.
 """
 
 from __future__ import annotations
 
 import itertools
+import queue
 import threading
 import time
 
 from autopilot.land_detector import LandedState
+from autopilot.loop import LoopStats
 from protocols import channels as ch
 from protocols import logbudget
 from protocols import zenoh_keys as zk
@@ -22,20 +26,27 @@ REQUEST_QUEUE = 64  # requests waiting beyond this are refused as busy
 LOG_REFUSALS = 50  # refusals logged one by one, then every 100th
 
 
-def telemetry_snapshot(core, loop) -> dict:
-    """The telemetry fields of the core's latest record (no schema/vehicle/seq), in the paper's frame.
+_LANDED_NAMES = {int(s): s.name.lower() for s in LandedState}
 
-    Called on the loop thread at the telemetry rate; plain float copies only.
-    """
-    rec = core.latest
-    ls = loop.stats.snapshot()
+
+def telemetry_snapshot(core, loop) -> dict:
+    """The telemetry fields of the core's latest record now (no schema/vehicle/seq), in the paper's frame."""
+    return telemetry_fields(core.latest, loop.stats.raw(), time.time())
+
+
+def telemetry_fields(rec, loop_raw: tuple, wall_time_s: float) -> dict:
+    """The telemetry fields (no schema/vehicle/seq) of a step's record ``rec`` (``StepRecord``), the loop's counters
+    as they were then (``LoopStats.raw``) and the wall time then; on the publisher's thread."""
+    cycles, period_s, jitter_s, compute_us, compute_max_us, late = LoopStats.summary(loop_raw)
     c0, c1, c2 = rec.cmd
+    landed = _LANDED_NAMES.get(rec.landed_state)
     return {
-        "wall_time_s": time.time(), "time_usec": rec.time_usec, "t_s": rec.t_s,
+        "wall_time_s": wall_time_s, "time_usec": rec.time_usec, "t_s": rec.t_s,
         "armed": rec.armed, "controller": rec.controller,
         "roll_rad": rec.roll, "pitch_rad": rec.pitch, "yaw_rad": rec.yaw,
         "p_rad_s": rec.p, "q_rad_s": rec.q, "r_rad_s": rec.r,
-        "height_m": rec.height_m, "landed_state": LandedState(rec.landed_state).name.lower(),
+        "height_m": rec.height_m,
+        "landed_state": landed if landed is not None else LandedState(rec.landed_state).name.lower(),
         "flight_mode": str(rec.flight_mode),
         "ref_roll_rad": rec.ref_roll, "ref_pitch_rad": rec.ref_pitch,
         "ctl_ref_roll_rad": rec.ctl_ref_roll, "ctl_ref_pitch_rad": rec.ctl_ref_pitch,
@@ -46,11 +57,29 @@ def telemetry_snapshot(core, loop) -> dict:
         "v_roll": rec.v_roll, "v_pitch": rec.v_pitch, "v_z": rec.v_z,
         "cmd0_rad_s": c0, "cmd1_rad_s": c1, "cmd2_rad_s": c2,
         "est_err_rad": rec.est_err, "tilt_std_rad": rec.tilt_std,
-        "loop_cycles": ls["cycles"], "loop_period_s": ls["period_mean_s"], "loop_jitter_s": ls["jitter_s"],
-        "loop_compute_us": ls["compute_mean_us"], "loop_compute_max_us": ls["compute_max_us"],
-        "loop_late": ls["late_samples"],
+        "loop_cycles": cycles, "loop_period_s": period_s, "loop_jitter_s": jitter_s,
+        "loop_compute_us": compute_us, "loop_compute_max_us": compute_max_us, "loop_late": late,
         **rec.battery._asdict(),  # battery_v, battery_a, ...: named as the telemetry fields
     }
+
+
+class TelemetryStats:
+    """What the publisher did with the samples the loop handed over (``autopilot.json``, ``interfaces``)."""
+
+    __slots__ = ("offered", "published", "python_s", "python_max_s")
+
+    def __init__(self) -> None:
+        self.offered = 0  # handed over by the loop (its thread is the only writer)
+        self.published = 0
+        self.python_s = 0.0  # the publisher's Python per sample, from the hand-over to the put: the lock held
+        self.python_max_s = 0.0
+
+    def as_dict(self) -> dict:
+        n = max(self.published, 1)
+        return {"telemetry_offered": self.offered, "telemetry_published": self.published,
+                "telemetry_superseded": max(self.offered - self.published, 0),
+                "publish_python_us_mean": round(self.python_s / n * 1e6, 2),
+                "publish_python_us_max": round(self.python_max_s * 1e6, 1)}
 
 
 class ZenohNode:
@@ -92,8 +121,10 @@ class ZenohNode:
         self._tel_seq = 0
         self._count = 0
         self._every = 1
-        self._slot: dict | None = None
-        self._wake = threading.Event()
+        self._slot: tuple | None = None  # (record, loop counters, wall time): the loop's hand-over
+        self._wake = queue.SimpleQueue()  # a token per hand-over while the publisher is not already woken
+        self._woken = False
+        self.stats = TelemetryStats()
         self._requests = RequestQueue(REQUEST_QUEUE, zk.refusal("busy: too many requests waiting; try again"))
         self._json = zenoh.Encoding.APPLICATION_JSON
         self._set_rate()
@@ -148,16 +179,21 @@ class ZenohNode:
         self._count += 1
         if self._count >= self._every:
             self._count = 0
-            try:
-                self._slot = telemetry_snapshot(core, self.loop)
+            try:  # references and seven numbers: every field is made on the publisher's thread
+                self._slot = (core.latest, self.loop.stats.raw(), time.time())
+                self.stats.offered += 1
+                if not self._woken:
+                    self._woken = True
+                    self._wake.put(None)
             except Exception as e:  # telemetry must never stop the loop
-                self.snapshot_errors += 1
-                if self.snapshot_errors == 1:
-                    self.say(f"zenoh: telemetry snapshot failed ({type(e).__name__}: {e}); skipping samples")
-            else:
-                self._wake.set()
+                self._snapshot_failed(e)
         if self._prev_hook is not None:
             self._prev_hook(core)
+
+    def _snapshot_failed(self, e: Exception) -> None:
+        self.snapshot_errors += 1
+        if self.snapshot_errors == 1:
+            self.say(f"zenoh: telemetry snapshot failed ({type(e).__name__}: {e}); skipping samples")
 
     def _on_param(self, name: str, old, new) -> None:
         if name == "TEL_RATE_HZ":
@@ -174,6 +210,8 @@ class ZenohNode:
     # --- the publisher thread ----------------------------------------------------------------------
     def _publish(self) -> None:
         next_status = time.monotonic()
+        wait = self._wake.get
+        stats = self.stats
         while not self._closing:
             now = time.monotonic()
             if now >= next_status:
@@ -183,16 +221,28 @@ class ZenohNode:
                     if not self._closing:
                         self.say(f"zenoh: status not published: {e}")
                 next_status = now + 1.0 / max(self.params.get("TEL_STATUS_HZ"), 0.1)
-            if not self._wake.wait(timeout=max(0.0, min(next_status - now, 0.1))):
+            try:
+                wait(timeout=max(0.0, min(next_status - now, 0.1)))
+            except queue.Empty:
                 continue
-            self._wake.clear()
-            snap, self._slot = self._slot, None
-            if snap is None or self._closing:
+            self._woken = False  # before the slot is taken: a hand-over after this wakes the thread again
+            handed, self._slot = self._slot, None
+            if handed is None or self._closing:
+                continue
+            t0 = time.perf_counter()
+            try:
+                data = zk.encode({"vehicle": self.vid, "seq": self._tel_seq + 1, **telemetry_fields(*handed)})
+            except Exception as e:
+                self._snapshot_failed(e)
                 continue
             self._tel_seq += 1
-            msg = {"vehicle": self.vid, "seq": self._tel_seq, **snap}
+            used = time.perf_counter() - t0
+            stats.python_s += used
+            if used > stats.python_max_s:
+                stats.python_max_s = used
             try:
-                self._tel_pub.put(zk.encode(msg))
+                self._tel_pub.put(data)
+                stats.published += 1
             except Exception as e:
                 if not self._closing:
                     self.say(f"zenoh: telemetry not published: {e}")
@@ -306,7 +356,7 @@ class ZenohNode:
             self._token.undeclare()
         except Exception:
             pass
-        self._wake.set()
+        self._wake.put(None)
         for t in self._threads:
             t.join(timeout=3.0)
         try:

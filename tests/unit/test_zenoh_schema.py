@@ -317,6 +317,38 @@ def test_node_snapshot_has_every_telemetry_field(node):
     assert snap["k_roll"] == core.params.get("SAC_K0")
 
 
+def test_node_publishes_what_the_loop_handed_over(node):
+    """The loop's thread hands over the record and the loop's counters; the publisher makes the whole message."""
+    from gcs.client import Client
+
+    n, core, loop, ep = node
+    core.params.set("TEL_RATE_HZ", 1000)  # a sample at every step
+    got = []
+    with Client(ep, vehicle="vunit", timeout=3.0) as c:
+        sub = c.session.declare_subscriber(zk.telemetry_key("vunit"),
+                                           lambda sample: got.append(zk.decode(sample.payload.to_bytes())))
+        deadline = time.monotonic() + 10
+        while len(got) < 5 and time.monotonic() < deadline:  # until the subscription has reached the node
+            n._on_step(core)
+            time.sleep(0.005)
+        sub.undeclare()
+    from autopilot.links.zenoh_node import telemetry_snapshot
+
+    assert len(got) >= 5
+    now = zk.decode(zk.encode(telemetry_snapshot(core, loop)))  # no step in between: the same record and counters
+    for msg in got:
+        assert set(msg) == set(zk.TELEMETRY_NAMES) and msg["vehicle"] == "vunit"
+        assert {k: v for k, v in msg.items() if k not in ("vehicle", "seq", "wall_time_s")} == \
+            {k: v for k, v in now.items() if k != "wall_time_s"}
+        assert msg["k_roll"] == core.params.get("SAC_K0") and abs(msg["wall_time_s"] - time.time()) < 60
+    assert [m["seq"] for m in got] == sorted({m["seq"] for m in got})
+    st = n.stats.as_dict()
+    assert st["telemetry_offered"] >= st["telemetry_published"] >= len(got)
+    assert st["telemetry_superseded"] == st["telemetry_offered"] - st["telemetry_published"]
+    assert 0 < st["publish_python_us_mean"] <= st["publish_python_us_max"]
+    assert n.snapshot_errors == 0
+
+
 def test_node_telemetry_rate_follows_the_parameter(node):
     n, core, _, _ = node
     assert n._every == 20  # 1000 Hz / TEL_RATE_HZ 50
