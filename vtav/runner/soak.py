@@ -35,6 +35,8 @@ from protocols.logbudget import MB
 WARMUP_S = 300.0
 #: Largest growth of a process's memory after the warm-up
 MAX_GROWTH = 0.05
+#: How long the ground station waits for the vehicle's and the simulator's services to answer at first
+READY_S = 60.0
 
 
 def rss_mb(pid: int) -> float | None:
@@ -101,6 +103,18 @@ class Operator:
         from gcs.client import Client, Refused
 
         cred = {"secrets": self.secrets, "role": "operator"} if self.secrets else {}
+        deadline = time.monotonic() + READY_S  # both services up (the simulator's joins the autopilot's later)
+        while not self.stop.is_set():
+            try:
+                with Client(self.endpoint, vehicle=self.vehicle, timeout=2.0, **cred) as c:
+                    c.status()
+                    c.faults()
+                break
+            except Exception as e:
+                if time.monotonic() > deadline:
+                    self.failed.append(f"not up within {READY_S:g} s: {type(e).__name__}: {e}")
+                    return
+                self.stop.wait(1.0)
         k = 0
         while not self.stop.wait(self.every_s if k else 0.0):
             try:
