@@ -32,7 +32,7 @@ test-docker: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m bench.lockstep
-	$(PY) -m bench.telemetry_jitter
+	$(PY) -m bench.loop_gaps
 	$(PY) -m bench.param_binding
 	$(PY) -m bench.zenoh_roundtrip
 	$(PY) -m bench.column_logs

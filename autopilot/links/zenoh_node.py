@@ -64,22 +64,25 @@ def telemetry_fields(rec, loop_raw: tuple, wall_time_s: float) -> dict:
 
 
 class TelemetryStats:
-    """What the publisher did with the samples the loop handed over (``autopilot.json``, ``interfaces``)."""
+    """What the publisher did with the samples the loop handed over (``autopilot.json``, ``interfaces``), and
+    the CPU its Python takes per sample (making the fields and encoding them, the interpreter's lock held; the
+    put releases it), measured on every ``EVERY``-th sample (a thread's CPU clock is a system call)."""
 
-    __slots__ = ("offered", "published", "python_s", "python_max_s")
+    EVERY = 16
+    __slots__ = ("offered", "published", "python_s", "python_max_s", "measured")
 
     def __init__(self) -> None:
         self.offered = 0  # handed over by the loop (its thread is the only writer)
         self.published = 0
-        self.python_s = 0.0  # the publisher's Python per sample, from the hand-over to the put: the lock held
+        self.python_s = 0.0
         self.python_max_s = 0.0
+        self.measured = 0
 
     def as_dict(self) -> dict:
-        n = max(self.published, 1)
         return {"telemetry_offered": self.offered, "telemetry_published": self.published,
                 "telemetry_superseded": max(self.offered - self.published, 0),
-                "publish_python_us_mean": round(self.python_s / n * 1e6, 2),
-                "publish_python_us_max": round(self.python_max_s * 1e6, 1)}
+                "publish_python_us_mean": round(self.python_s / max(self.measured, 1) * 1e6, 2),
+                "publish_python_us_max": round(self.python_max_s * 1e6, 2)}
 
 
 class ZenohNode:
@@ -229,17 +232,20 @@ class ZenohNode:
             handed, self._slot = self._slot, None
             if handed is None or self._closing:
                 continue
-            t0 = time.perf_counter()
+            measure = self._tel_seq % stats.EVERY == 0
+            c0 = time.thread_time() if measure else 0.0
             try:
                 data = zk.encode({"vehicle": self.vid, "seq": self._tel_seq + 1, **telemetry_fields(*handed)})
             except Exception as e:
                 self._snapshot_failed(e)
                 continue
             self._tel_seq += 1
-            used = time.perf_counter() - t0
-            stats.python_s += used
-            if used > stats.python_max_s:
-                stats.python_max_s = used
+            if measure:
+                used = time.thread_time() - c0
+                stats.python_s += used
+                stats.measured += 1
+                if used > stats.python_max_s:
+                    stats.python_max_s = used
             try:
                 self._tel_pub.put(data)
                 stats.published += 1

@@ -345,7 +345,7 @@ def test_node_publishes_what_the_loop_handed_over(node):
     st = n.stats.as_dict()
     assert st["telemetry_offered"] >= st["telemetry_published"] >= len(got)
     assert st["telemetry_superseded"] == st["telemetry_offered"] - st["telemetry_published"]
-    assert 0 < st["publish_python_us_mean"] <= st["publish_python_us_max"]
+    assert 0 <= st["publish_python_us_mean"] <= st["publish_python_us_max"]
     assert n.snapshot_errors == 0
 
 
