@@ -60,8 +60,9 @@ SEGMENT_ROWS = 60_000
 RING_ROWS = 8192
 #: The writer thread takes the ring's rows to the disk at least this often (seconds).
 WRITER_PERIOD_S = 0.05
-#: How long the end of a log waits for the sealer to finish its pending segments before sealing them itself.
-SEAL_WAIT_S = 60.0
+#: How long the end of a log waits for the sealer to finish its pending segments before sealing them itself
+#: (a 16 MB segment takes the sealer under a second; a process asked to stop must stop within seconds)
+SEAL_WAIT_S = 10.0
 SUFFIX = ".parquet"
 OPEN = "_open.bin"
 SCHEMA = "_schema.json"
