@@ -274,7 +274,7 @@ def test_down_stops_everything(stack):
     out = run(["docker", "run", "--rm", "-v", f"{vol}:/data", "-v", f"{PROJECT}_vtav-secrets:/secrets:ro",
                "--entrypoint", "python", stack.env["VTAV_IMAGE"], "-c", script], timeout=60).stdout
     kept = json.loads(out)
-    assert kept["secrets"] == ["ca.pem", "cert.pem", "credential.json", "key.pem"], kept  # the volume keeps them
+    assert kept["secrets"] == ["ca.pem", "cert.pem", "credential.json", "key.pem", "mavlink-signing.txt"], kept  # kept
     assert kept["ap"] and kept["sim"], kept  # closed by SIGTERM: the logs sealed and the results written
     if stack.kp_set:
         assert math.isclose(kept["kp"], KP_NEW), kept
