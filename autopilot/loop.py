@@ -278,7 +278,7 @@ class ControlLoop:
             if more:
                 batch.append(more)
         last = max((i for i, d in enumerate(batch) if any(m._type == "HIL_SENSOR" for m in d)), default=-1)
-        if last >= 0 and self.last_usec is not None:
+        if len(batch) > 1 and last >= 0 and self.last_usec is not None:  # only a backlog can hide an outage
             newest = next(m.time_usec for m in batch[last] if m._type == "HIL_SENSOR")
             if newest > self.last_usec:  # held up beyond the grid of delays: the backlog is an outage
                 self.core.loop_outage(self.last_usec, newest)
