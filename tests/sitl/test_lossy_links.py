@@ -15,10 +15,10 @@ import pandas as pd
 import pytest
 
 from protocols.channels import PHASE_FLIGHT
-from protocols.columnlog import read_log
+from protocols.columnlog import RowCounter, read_log
 from protocols.scheduling import permitted as may_use_sched_fifo
 from simulator.app import FINISH_COPIES, finish_copies
-from simulator.config import LinkFaultConfig
+from simulator.config import LOG_COLUMNS, LinkFaultConfig
 from tests.sitl.peers import free_udp_port, start_autopilot, start_sim, write_scenario
 from vtav.runner.run import RunSpec, run
 
@@ -122,7 +122,9 @@ def test_realtime_hover_through_vtav_sitl_with_loss_and_delay(tmp_path):
     # of the samples waiting; how many depends on the host); the simulator read every answer, but for the last
     # few sent after its end
     assert sim["link_faults"]["send"]["datagrams"] >= sim["steps"] == 33000
-    assert ap["link"]["datagrams_in"] == sim["link"]["datagrams_out"]
+    # the autopilot ends at the first copy of the end's announcement: the copies behind it may go unread
+    copies = finish_copies(LinkFaultConfig(loss=0.1, delay_ms=2.0))
+    assert 0 <= sim["link"]["datagrams_out"] - ap["link"]["datagrams_in"] < copies, (ap["link"], sim["link"])
     loop = ap["loop"]
     assert loop["cycles"] - loop["unanswered_samples"] <= ap["link"]["datagrams_out"]
     assert 0 <= ap["link"]["datagrams_out"] - sim["link_faults"]["receive"]["datagrams"] <= 10, (ap["link"], sim)
@@ -176,11 +178,11 @@ def test_a_restarted_simulator_is_a_new_session_and_its_run_is_stepped_whole(tmp
     first = start_sim(long_run, port, tmp_path / "first")
     second = None
     try:
-        rows = tmp_path / "first" / "simulator.parquet" / "_open.bin"
+        rows = RowCounter(tmp_path / "first" / "simulator", len(LOG_COLUMNS))
         deadline = time.monotonic() + 30
-        while (not rows.exists() or rows.stat().st_size < 300 * 8 * 28) and time.monotonic() < deadline:
+        while (rows.rows() or 0) < 300 and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert rows.exists() and rows.stat().st_size >= 300 * 8 * 28, "the first simulator did not run"
+        assert (rows.rows() or 0) >= 300, "the first simulator did not run"
         first.kill()
         first.wait(timeout=10)
         second = start_sim(short_run, port, tmp_path / "second")
@@ -198,4 +200,4 @@ def test_a_restarted_simulator_is_a_new_session_and_its_run_is_stepped_whole(tmp
     assert sim["steps"] == 500 and sim["resends"] == 0 and sim["session"] > 0
     log = read_log(tmp_path / "ap" / "autopilot")
     assert list(log["time_usec"].iloc[-500:]) == [k * 1000 for k in range(1, 501)]  # the new run, whole
-    assert len(log) > 800  # after the first run's steps
+    assert len(log) >= 800  # after the first run's steps (at least 300: the autopilot answers each before its row)
