@@ -81,7 +81,6 @@ class Flight:
                  ground: bool = True, say=print) -> None:
         self.settings = settings
         self.home = tuple(home) if home is not None else None
-        self.home_given = home is not None
         self.ground = ground
         self.say = say
         self.detector = LandDetector(settings.detector)
@@ -295,7 +294,3 @@ class Flight:
         if b.velocity_hold is not None and aided and ref_roll == 0.0 and ref_pitch == 0.0:
             ref_roll, ref_pitch = b.velocity_hold.update(dt, ref_roll, ref_pitch, yaw, vel[0], vel[1])
         return ref_roll, ref_pitch, v_z, ref_height_m
-
-    def status(self) -> dict:
-        return {"mode": self.mode.value, "landed_state": self.landed_state.name.lower(), "home": self.home,
-                "home_given": self.home_given}

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import enum
 import math
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 TIME_SLACK_S = 1e-9  #: slack on the hysteresis times (s), so that sampled 0.1 + 0.2 meets a 0.3 s delay
 
@@ -222,8 +222,3 @@ class LandDetector:
     def disarm_due(self) -> bool:
         """Armed and landed, after having been in the air, for ``disarm_delay_s``: time to disarm."""
         return self._disarm_due
-
-    def status(self) -> dict[str, Any]:
-        """Snapshot of the last step: ``state``, ``landed_state``, ``disarm_due``, ``flown`` (since arming)."""
-        return {"state": self._state, "landed_state": self.landed_state, "disarm_due": self._disarm_due,
-                "flown": self._flown}

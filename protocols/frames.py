@@ -32,10 +32,6 @@ def quat_paper_to_ned(w: float, x: float, y: float, z: float) -> tuple[float, fl
     return w, x, -y, -z
 
 
-def quat_ned_to_paper(w: float, x: float, y: float, z: float) -> tuple[float, float, float, float]:
-    return w, x, -y, -z
-
-
 def euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
     """ZYX Euler angles to the body->world quaternion (w, x, y, z); valid in either frame pair."""
     cr, sr = math.cos(roll / 2), math.sin(roll / 2)

@@ -577,11 +577,6 @@ class AttitudeEkf:
             return quat_to_dcm(*self._s[0:4])
         return euler_to_dcm(*self._e)
 
-    def _euler(self) -> tuple[float, float, float]:
-        if self._rigid:
-            return quat_to_euler(*self._s[0:4])
-        return tuple(self._e)
-
     def _covariance_step(self) -> None:
         """Propagate P over the accumulated interval, then the low-rate updates and the GPS history."""
         acc = self._acc

@@ -209,22 +209,6 @@ class GcsLink:
         self.streams.tick(now)
         return busy
 
-    # --- the streams' intervals (autopilot/links/gcs_rates.py) -----------------------------------
-    def default_interval(self, mid: int) -> float | None:
-        return self.streams.default_interval(mid)
-
-    def interval(self, mid: int) -> float | None:
-        """The interval of a stream in s (None: off), after SET_MESSAGE_INTERVAL and the minimum."""
-        return self.streams.interval(mid)
-
-    def interval_us(self, mid: int) -> int:
-        """As MESSAGE_INTERVAL reports it: -1 disabled, 0 not available, else the interval in us."""
-        return self.streams.interval_us(mid)
-
-    def set_interval(self, mid: int, interval_us: float) -> int:
-        """MAV_CMD_SET_MESSAGE_INTERVAL: -1 disables, 0 restores the default, > 0 is the interval in us."""
-        return self.streams.set_interval(mid, interval_us)
-
     # --- receiving -------------------------------------------------------------------------------
     def _read(self) -> bool:
         """Decode what is waiting, within the tick's budget; True when more is left waiting.

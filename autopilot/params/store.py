@@ -158,10 +158,6 @@ class ParamStore:
             )
         return self._apply(overrides, source=source, notify=True)
 
-    def reset_defaults(self) -> None:
-        """Set every parameter back to its declared default."""
-        self._apply({p.name: p.default for p in self._table}, source="defaults", notify=True)
-
     def subscribe(self, callback: Observer) -> Callable[[], None]:
         """Call ``callback(name, old, new)`` after each change of a value; returns an unsubscribe function.
 

@@ -72,10 +72,6 @@ class Sweep:
     maps: tuple[Map, ...]
     description: str = ""
 
-    def axis_keys(self) -> list[str]:
-        """Every axis key of every map, in the order of the file, once each."""
-        return list(dict.fromkeys(a.key for m in self.maps for a in m.axes))
-
     def points(self) -> list[tuple[str, dict]]:
         """(map name, {axis key: value}) of every point, before controllers and seeds multiply them."""
         out = []
