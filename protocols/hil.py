@@ -194,10 +194,9 @@ def hil_state_frame(link, t_usec, euler_ned, rates_frd, lat_deg, lon_deg, alt_m,
     f = link.frame(90, _X_STATE, _STATE.pack(
         t_usec, euler_ned[0], euler_ned[1], euler_ned[2], rates_frd[0], rates_frd[1], rates_frd[2],
         int(lat_deg * 1e7), int(lon_deg * 1e7), int(alt_m * 1000.0), vx, vy, vz, ax, ay, az))
-    if f is None:
-        f = link.pack(mavlink.MAVLink_hil_state_message(
-            t_usec, euler_ned[0], euler_ned[1], euler_ned[2], rates_frd[0], rates_frd[1], rates_frd[2],
-            int(lat_deg * 1e7), int(lon_deg * 1e7), int(alt_m * 1000.0), vx, vy, vz, ax, ay, az))
+    if f is None:  # the clamps were counted above
+        f = link.pack(hil_state(t_usec, euler_ned, rates_frd, lat_deg, lon_deg, alt_m, vel_ned, acc_frd,
+                                ClampCounter()))
     return f
 
 
@@ -211,9 +210,9 @@ def hil_state_quaternion_frame(link, t_usec, quat_ned, rates_frd, lat_deg, lon_d
     args = (t_usec, quat_ned[0], quat_ned[1], quat_ned[2], quat_ned[3], rates_frd[0], rates_frd[1], rates_frd[2],
             int(lat_deg * 1e7), int(lon_deg * 1e7), int(alt_m * 1000.0), vx, vy, vz, speed, speed, ax, ay, az)
     f = link.frame(115, _X_STATE_Q, _STATE_Q.pack(*args))
-    if f is None:
-        f = link.pack(mavlink.MAVLink_hil_state_quaternion_message(
-            args[0], list(args[1:5]), *args[5:]))
+    if f is None:  # the clamps were counted above
+        f = link.pack(hil_state_quaternion(t_usec, quat_ned, rates_frd, lat_deg, lon_deg, alt_m, vel_ned, acc_frd,
+                                           ClampCounter()))
     return f
 
 
