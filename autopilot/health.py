@@ -7,7 +7,8 @@ sample is younger than ``--max-age`` (the simulator is talking to us), and the c
 went up since the write about ``--window`` seconds earlier (each cycle answers one sensor sample). The file
 keeps the recent (time, cycles) pairs itself, so the checker needs no state of its own.
 
-This module imports only the standard library: the checker runs every few seconds in the container.
+This module imports only the standard library and ``protocols.files`` (itself standard library only): the
+checker runs every few seconds in the container.
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ import threading
 import time
 from pathlib import Path
 
+from protocols.files import write_atomic
+
 HISTORY = 10  # (time, cycles) pairs kept in the file: 10 s at the default period
 
 
@@ -29,12 +32,6 @@ def snapshot(loop, core) -> dict:
     age = None if last is None else max(0.0, time.monotonic() - last)
     rec = core.latest
     return {"cycles": int(loop.stats.cycles), "armed": rec.armed, "phase": int(rec.phase), "last_sensor_age_s": age}
-
-
-def write_atomic(path: Path, data: dict) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data))
-    os.replace(tmp, path)
 
 
 class HealthWriter:
@@ -56,7 +53,7 @@ class HealthWriter:
         self.history = (self.history + [[now, data["cycles"]]])[-HISTORY:]
         data.update({"time": now, "pid": os.getpid(), "history": self.history})
         try:
-            write_atomic(self.path, data)
+            write_atomic(self.path, json.dumps(data), mode=0o666, durable=False)  # as open() makes a file
         except OSError:
             pass  # a full disk must not stop the autopilot; the checker sees the file go stale
 

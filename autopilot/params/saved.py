@@ -21,8 +21,6 @@ moved aside the same way.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -32,6 +30,7 @@ from typing import Any
 
 from autopilot.params.store import ParamError, ParamStore, check_value
 from autopilot.params.table import BY_NAME, PARAMS, RETIRED
+from protocols.files import write_atomic
 
 FORMAT = "vtav-param-changes/1"
 
@@ -59,34 +58,6 @@ class StartValues:
     changes: dict[str, float | int]
     rejected: list[Rejected] = field(default_factory=list)
     converted: bool = False  # the file was of the earlier whole-table form
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically (temporary file in the same folder, fsync, rename)."""
-    folder = path.parent
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    try:  # make the rename itself durable; not possible on every platform
-        dir_fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(dir_fd)
-    except OSError:
-        pass
-    finally:
-        os.close(dir_fd)
 
 
 def rejected_path(path: Path) -> Path:
