@@ -225,8 +225,8 @@ class ControlLoop:
             self.link.send_bytes(reply)
             now = time.perf_counter()
             self.gaps.answered(now, t0, t_us * 1e-6)
-            if self.link.tlog is not None:
-                self.link.tlog.write(reply)
+            if self.link.tlog is not None:  # without a tlog, no call on the step's path
+                self.link.log_sent((reply,))
         else:
             self.stats.unanswered_samples += 1
             now = time.perf_counter()

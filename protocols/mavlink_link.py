@@ -377,13 +377,22 @@ class MavlinkLink:
 
     def send(self, *msgs) -> bytes:
         """Pack the messages into one datagram and send it to the peer; returns the datagram."""
-        frames = [self.pack(m) for m in msgs]
+        return self.send_frames([self.pack(m) for m in msgs])
+
+    def send_frames(self, frames: list[bytes]) -> bytes:
+        """Send the frames in one datagram, then record them (:meth:`log_sent`); returns the datagram."""
         data = b"".join(frames)
         self.send_bytes(data)
+        self.log_sent(frames)
+        return data
+
+    def log_sent(self, frames: Iterable[bytes]) -> None:
+        """Write frames sent to the tlog, one record each, when one is open. A caller that measures the send
+        (the loop's answer, the simulator's sample) sends with :meth:`send_bytes` and records after its
+        measure; :meth:`send_bytes` alone records nothing (resends, and what link faults delay)."""
         if self.tlog is not None:
             for f in frames:
                 self.tlog.write(f)
-        return data
 
     def send_bytes(self, data: bytes) -> bool:
         if self.peer is None:

@@ -251,10 +251,7 @@ class Simulator:
             t_us = w.k * w.dt_us
             link.send_bytes(datagram)
             self._sent(t_us)
-            # off the critical path: the autopilot is computing now
-            if link.tlog is not None:
-                for f in frames:
-                    link.tlog.write(f)
+            link.log_sent(frames)  # off the critical path: the autopilot is computing now
             if pending is not None:
                 w.log_row(pending)
                 pending = None

@@ -275,10 +275,7 @@ class GcsLink:
         """Send each message in its own datagram (recorded in the tlog, received ones are by the link)."""
         link = self.link
         for msg in msgs:
-            frame = link.pack(msg)
-            link.send_bytes(frame)
-            if link.tlog is not None:
-                link.tlog.write(frame)
+            link.send_frames([link.pack(msg)])
 
     def text(self, severity: int, text: str, key: str | None = None) -> None:
         """STATUSTEXT to the ground station; with ``key``, the same key at most every TEXT_MIN_GAP_S."""
