@@ -21,6 +21,8 @@ from protocols.run_settings import (
 from protocols.run_settings import parse as parse_run_settings
 from protocols.schema import ConfigError, Section, read_section
 from simulator.battery import BatteryConfig
+from simulator.events import parse_events
+from simulator.faults import LINK_MAX_MS, NAMES
 from simulator.sensors import SensorConfig
 from simulator.vehicle import VehicleParams
 
@@ -61,8 +63,6 @@ def log_fields() -> dict[str, Field]:
     """What each of :data:`LOG_COLUMNS` is, as the sealed segments store it (protocols/columnlog.py): the
     phase as a dictionary of its labels, booleans, units and descriptions in the field metadata, and the
     ``faults`` bits with the name of each."""
-    from simulator.faults import NAMES  # here, not above: the catalogue reads this module's limits
-
     return {**_LOG_FIELDS, "faults": Field(INT, description="the active faults: bit i is fault bits[i]",
                                            bits=NAMES)}
 
@@ -110,7 +110,6 @@ class LinkFaultConfig:
 
 #: probability keys of [simulator.link] that cannot be 1 (nothing would get through)
 LINK_BELOW_ONE = ("loss", "corrupt")
-LINK_MAX_MS = 10000.0
 
 
 @dataclass
@@ -250,8 +249,6 @@ def parse(data: dict | None, source: str) -> SimConfig:
     c.link = parse_link(s.sub("link"))
     c.battery = parse_battery(s.sub("battery"))
     c.lockstep_timeout_s = s.number("lockstep_timeout_s", c.lockstep_timeout_s, 0.001, 10.0)
-    from simulator.events import parse_events  # the events' module checks against the fault catalogue
-
     s.used.add("events")
     c.events = parse_events(s.data.get("events"), source)
     s.finish()

@@ -15,7 +15,8 @@ import math
 import numbers
 from dataclasses import dataclass
 
-from simulator.config import LINK_MAX_MS
+#: the longest delay of the simulator's link, ms: ``[simulator.link]``, ``--link-delay-ms`` and the link fault
+LINK_MAX_MS = 10000.0
 
 
 class FaultError(ValueError):
