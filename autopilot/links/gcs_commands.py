@@ -20,7 +20,7 @@ from autopilot.commands import CommandError
 from autopilot.flight import FORCE_DISARM_MAGIC
 
 if TYPE_CHECKING:
-    from autopilot.links.gcs_link import GcsLink
+    from autopilot.links.gcs_port import GcsPort
     from autopilot.links.gcs_rates import StreamRates
 
 M = mavlink
@@ -34,7 +34,7 @@ UNSIGNED_FORCE_REFUSED = ("forced disarm needs a signed link: in flight, on a se
 class Commands:
     """The commands of one link."""
 
-    def __init__(self, link: GcsLink, streams: StreamRates) -> None:
+    def __init__(self, link: GcsPort, streams: StreamRates) -> None:
         self.link = link
         self.streams = streams
 

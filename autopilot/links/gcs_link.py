@@ -8,8 +8,9 @@ answers and refuses is in docs/protocol.md (section MAVLink).
 This module is the shell: the thread and its bounded tick, the dispatch of what is received, STATUSTEXT,
 and what may reach the core from the link. Each microservice is its own room with its own state, composed
 by :class:`GcsLink`: heartbeat and streams (autopilot/links/gcs_rates.py), parameters (gcs_params.py),
-commands (gcs_commands.py), attitude setpoints (gcs_setpoints.py), modes and offboard (gcs_modes.py); the
-messages are built by gcs_streams.py and gcs_position.py. With a ``tlog`` path, every frame sent and every
+commands (gcs_commands.py), attitude setpoints (gcs_setpoints.py), modes and offboard (gcs_modes.py), each
+typed against the port it may use of this shell (gcs_port.py), not against this class; the messages are built
+by gcs_streams.py and gcs_position.py. With a ``tlog`` path, every frame sent and every
 frame accepted is recorded there in the .tlog format (``gcs.tlog`` in the log dir), readable by
 ``mavlogdump.py`` and MAVExplorer.
 

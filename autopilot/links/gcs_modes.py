@@ -27,7 +27,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from protocols.kinds import FlightMode
 
 if TYPE_CHECKING:
-    from autopilot.links.gcs_link import GcsLink
+    from autopilot.links.gcs_port import GcsPort
 
 M = mavlink
 
@@ -75,7 +75,7 @@ def _byte(x) -> int:
 class Modes:
     """DO_SET_MODE and the offboard state of one link."""
 
-    def __init__(self, link: GcsLink) -> None:
+    def __init__(self, link: GcsPort) -> None:
         self.link = link
         self.offboard = False
         self.last_setpoint: float | None = None  # time.monotonic() of the last SET_ATTITUDE_TARGET

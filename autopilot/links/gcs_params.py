@@ -42,7 +42,7 @@ from autopilot.links import gcs_streams as gs
 from autopilot.params import ParamError, check_value
 
 if TYPE_CHECKING:
-    from autopilot.links.gcs_link import GcsLink
+    from autopilot.links.gcs_port import GcsPort
 
 M = mavlink
 
@@ -114,7 +114,7 @@ def set_value(param_type: int, raw: bytes) -> float | int:
 class ParamProtocol:
     """The parameter protocol of one link; call :meth:`close` to stop listening to the store's changes."""
 
-    def __init__(self, core, link: GcsLink) -> None:
+    def __init__(self, core, link: GcsPort) -> None:
         self.core = core
         self.link = link
         self._queue: list[int] = []  # indices of a PARAM_REQUEST_LIST still to send

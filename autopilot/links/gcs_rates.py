@@ -19,7 +19,7 @@ from autopilot.links import gcs_position as gp
 from autopilot.links import gcs_streams as gs
 
 if TYPE_CHECKING:
-    from autopilot.links.gcs_link import GcsLink
+    from autopilot.links.gcs_port import GcsPort
 
 M = mavlink
 
@@ -51,7 +51,7 @@ MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 class StreamRates:
     """The streams of one link: their intervals, the one-shot requests, and what is due when."""
 
-    def __init__(self, core, loop, link: GcsLink) -> None:
+    def __init__(self, core, loop, link: GcsPort) -> None:
         self.core = core
         self.loop = loop
         self.link = link

@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from protocols.frames import quat_to_euler
 
 if TYPE_CHECKING:
-    from autopilot.links.gcs_link import GcsLink
+    from autopilot.links.gcs_port import GcsPort
 
 M = mavlink
 
@@ -23,7 +23,7 @@ M = mavlink
 class Setpoints:
     """The attitude setpoints of one link."""
 
-    def __init__(self, link: GcsLink) -> None:
+    def __init__(self, link: GcsPort) -> None:
         self.link = link
         self._next: tuple[float, float] | None = None  # (roll, pitch) rad, waiting to be submitted
         self._last: tuple[float, float] | None = None  # the last one submitted
