@@ -7,7 +7,7 @@ DURATION ?= 0
 SCENARIO ?= hover
 SOAK_MIN ?= 60
 
-.PHONY: sitl test test-unit test-sitl test-docker bench soak docs lint clean
+.PHONY: sitl test test-unit test-sitl test-docker golden bench soak docs lint clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -29,6 +29,11 @@ test-sitl: $(STAMP)
 
 test-docker: $(STAMP)
 	$(PY) -m pytest -m docker -q tests/compose
+
+# rewrite the golden files (tests/golden/*.json) from what the code does now and print what changed
+# (docs/testing.md, "Golden tests": only for a change meant to alter behaviour, its commit says why)
+golden: $(STAMP)
+	$(PY) -m tests.golden.regenerate
 
 bench: $(STAMP)
 	$(PY) -m bench.lockstep
