@@ -6,6 +6,7 @@ STAMP := $(VENV)/.installed
 DURATION ?= 0
 SCENARIO ?= hover
 SOAK_MIN ?= 60
+TEST_WORKERS ?= 2
 
 .PHONY: sitl test test-unit test-sitl test-docker golden bench soak docs lint clean
 
@@ -18,8 +19,13 @@ $(STAMP): pyproject.toml
 sitl: $(STAMP)
 	$(VENV)/bin/vtav sitl --scenario $(SCENARIO) --duration $(DURATION)
 
+# the tests on TEST_WORKERS workers (a test file stays on one), then those judged by a real-time loop's tail
+# alone; both halves run, and the first failure's status is the result
 test: $(STAMP)
-	$(PY) -m pytest -m "not docker" -q
+	@rc=0; \
+	$(PY) -m pytest -m "not docker and not serial" -q -n $(TEST_WORKERS) --dist loadfile || rc=$$?; \
+	$(PY) -m pytest -m "serial and not docker" -q || { [ $$rc -ne 0 ] || rc=$$?; }; \
+	exit $$rc
 
 test-unit: $(STAMP)
 	$(PY) -m pytest -m unit -q
