@@ -43,6 +43,7 @@ golden: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m bench.lockstep
+	$(PY) -m bench.stage_budget
 	$(PY) -m bench.loop_gaps
 	$(PY) -m bench.param_binding
 	$(PY) -m bench.zenoh_roundtrip
