@@ -21,8 +21,9 @@ from autopilot.flight import Flight
 from autopilot.flightlog import fill_row
 from autopilot.gain_bound import OUTAGE_SETTLE_S
 from autopilot.laws import InForce
+from autopilot.messages import LAW_FLOWN, LAW_OFF, LawOutput, PaperEstimate, References, Sample, StepContext
 from autopilot.params import ParamStore, check_value
-from autopilot.record import CoreStatus, Sample, StepRecord, make_record, when
+from autopilot.record import CoreStatus, StepRecord, make_record, when
 from protocols import channels as ch
 from protocols.frames import euler_ned_to_paper, vec_ned_to_paper
 from protocols.kinds import ControllerKind, EstimatorMode, FlightMode, Kinematics
@@ -95,8 +96,11 @@ class Autopilot:
         self.laws = InForce(params, rate_hz=rate_hz, delay_samples=self.delay_samples, kinematics=kinematics,
                             say=say, defer=not lockstep)
         self.flight = Flight(self.laws.binding.flight, home, ground, say)
-        self._ctx = (0, -1.0, self.laws.est.estimate(), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.ref_roll, self.ref_pitch,
-                     (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+        # what the last step left for its record (at start: the state before the first)
+        self._ctx = StepContext(0, -1.0, PaperEstimate(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0), 0.0, True,
+                                                       self.laws.est.estimate()),
+                                References(self.ref_roll, self.ref_pitch, 0.0, None), LawOutput(0.0, 0.0, 0.0, LAW_OFF),
+                                (0.0, 0.0, 0.0), 0.0)
         self.latest: StepRecord = self._record()
 
     # --- what the rest of the autopilot reads ---------------------------------------------------------
@@ -304,11 +308,11 @@ class Autopilot:
         self.process_commands(t_s)
         laws = self.laws
         b, est, controller = laws.binding, laws.est, laws.controller
-        f = s.fields
+        f = s.fields_updated
         if f & IMU_FIELDS == IMU_FIELDS:  # a silent IMU repeats its last reading: not used
             self.imu_usec = s.time_usec
             est.update_imu(s.time_usec * 1e-6, s.gyro, s.accel, s.mag if f & ch.SENSOR_MAG else None,
-                           s.baro_alt_m if f & ch.SENSOR_PRESSURE_ALT else None)
+                           s.pressure_alt_m if f & ch.SENSOR_PRESSURE_ALT else None)
         waited = (s.time_usec - self.imu_usec) * 1e-6 if self.imu_usec is not None else 0.0
         self.sensor_timeout(waited > b.failsafe.sensor_timeout_s, t_s, waited)  # in sensor time
         if commander.on_sample(t_s, self.sensor_count, b.auto_arm):
@@ -367,8 +371,10 @@ class Autopilot:
         if commander.phase == ch.PHASE_FLIGHT and (rest := self.flight.track_rest(cmd)) is not None:
             est.set_held(rest)  # standing on the ground: a still vehicle the estimator may take as such
         controls = ch.rotor_controls(cmd)
-        self._ctx = (s.time_usec, t_s, e, roll, pitch, yaw, p_rate, q_rate, r_rate, ref_roll, ref_pitch,
-                     (v_roll, v_pitch, v_z), cmd, time.perf_counter() - t0)
+        self._ctx = StepContext(s.time_usec, t_s,
+                                PaperEstimate(roll, pitch, yaw, p_rate, q_rate, r_rate, vel, z_up, e.gps_ok, e),
+                                References(ref_roll, ref_pitch, v_z, nav), LawOutput(v_roll, v_pitch, v_z, LAW_FLOWN),
+                                cmd, time.perf_counter() - t0)
         return controls
 
     def after_reply(self, row=None, answered: bool = True) -> StepRecord:
@@ -376,7 +382,7 @@ class Autopilot:
         step, the delay the answers show (``gain_bound.py``), the record (:attr:`latest`; ``row`` filled)."""
         self.laws.est.post_step()
         if answered:
-            self.laws.answered(self._ctx[0], self._ctx[1])
+            self.laws.answered(self._ctx.time_usec, self._ctx.t_s)
         rec = self._record()
         self.latest = rec
         if row is not None:

@@ -24,6 +24,7 @@ import math
 from typing import NamedTuple
 
 from autopilot.land_detector import DetectorState, LandDetector, LandDetectorSettings, LandedState
+from autopilot.messages import FlightStep
 from autopilot.record import when
 from protocols.geo import ne_from_geodetic
 from protocols.kinds import FlightMode
@@ -54,15 +55,6 @@ class FlightSettings(NamedTuple):
     #: the height hold's ``v_z`` (the mixer's units) at or below which it pushes down with half its authority or
     #: more: pressing the vehicle into the ground when it does not move (None: no height hold)
     press_v_z: float | None = None
-
-
-class FlightStep(NamedTuple):
-    """What the core takes from :meth:`Flight.update` for one step."""
-
-    ref_height_m: float | None  # the height reference (None: the operator's, unchanged)
-    level: bool  # fly level (landing): the attitude references are zero
-    thrust_scale: float  # factor on the rotor speeds (1 in flight; down to 0 at touchdown)
-    disarm: bool  # landed long enough after a flight, or armed on the ground too long: disarm now
 
 
 class Flight:

@@ -12,7 +12,7 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.core import Autopilot, Sample
+from autopilot.core import Autopilot
 from protocols import channels as ch
 from protocols import hil
 from protocols.addresses import SIMULATOR_COMPONENT_ID
@@ -213,9 +213,8 @@ class ControlLoop:
 
     def _step(self, m) -> None:
         t0 = time.perf_counter()
-        r = hil.read_sensor(m)
-        t_us = r.time_usec
-        s = Sample(t_us, r.gyro, r.accel, r.mag, r.pressure_alt_m, r.fields_updated)
+        s = hil.read_sensor(m)  # the sample (autopilot.messages.Sample), as the step takes it
+        t_us = s.time_usec
         self._stall_reported = False
         controls = self.core.step(s)
         mode, flags = self.core.mode_flags()

@@ -1,5 +1,5 @@
-"""What goes into the core and what it tells the rest of the autopilot: a sensor sample in, one frozen
-record per step out, and a status on demand.
+"""What the core tells the rest of the autopilot: one frozen record per step, and a status on demand (what
+travels between the stages of the step, the sample in among them, is ``messages.py``).
 
 :class:`StepRecord` is made once per step, after the reply to the simulator, and kept as the core's
 ``latest``: the flight log, the zenoh telemetry, the MAVLink streams and the health file all read it (as a
@@ -10,30 +10,16 @@ uORB topic in PX4); nobody reads the core's attributes. :class:`CoreStatus` is w
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import NamedTuple
 
 from autopilot.battery import BatteryRecord
-from protocols.channels import SENSOR_ALL
+from autopilot.messages import StepContext
 from protocols.frames import euler_ned_to_paper
 
 
 def when(t_s: float) -> str:
     """A step's time in messages: since release, or before it."""
     return "before release:" if t_s < 0 else f"t={t_s:.3f} s"
-
-
-@dataclass
-class Sample:
-    """One HIL_SENSOR step as the core takes it in (MAVLink frames: body FRD, NED); ``fields``: its
-    ``fields_updated`` (``channels.SENSOR_*``: the IMU, magnetometer and barometer are used only when new)."""
-
-    time_usec: int
-    gyro: tuple
-    accel: tuple
-    mag: tuple
-    baro_alt_m: float
-    fields: int = SENSOR_ALL
 
 
 class StepRecord(NamedTuple):
@@ -128,13 +114,15 @@ class CoreStatus(NamedTuple):
     gain_bound: dict  # the bound of K in force and the delay measured (``gain_bound.GainBound.snapshot``)
 
 
-def make_record(ctx: tuple, law_status: dict, truth: tuple | None, *, phase: int, armed: bool, failsafe: bool,
-                controller: str, estimator: str, ref: tuple, flight, battery: BatteryRecord,
+def make_record(ctx: StepContext, law_status: dict, truth: tuple | None, *, phase: int, armed: bool,
+                failsafe: bool, controller: str, estimator: str, ref: tuple, flight, battery: BatteryRecord,
                 gps: tuple | None = None, gps_count: int = 0) -> StepRecord:
-    """The step's record from what the core's step kept (``ctx``), the law's status, the truth (NED/FRD, or
-    None), the operator's references ``(roll, pitch, height or None)``, the flight state and the last GPS
-    fix received (``(lat_deg, lon_deg, alt_m, vel_ned)`` or None) with the count of fixes."""
-    (t_us, t_s, e, roll, pitch, yaw, p_rate, q_rate, r_rate, ref_roll, ref_pitch, v, cmd, compute_s) = ctx
+    """The step's record from what the core's step left (``ctx``: its estimate, references, law output and
+    rotor command), the law's status (y_a, K and the bound of K in force now, after the reply), the truth
+    (NED/FRD, or None), the operator's references ``(roll, pitch, height or None)``, the flight state and the
+    last GPS fix received (``(lat_deg, lon_deg, alt_m, vel_ned)`` or None) with the count of fixes."""
+    est, law, e = ctx.est, ctx.law, ctx.est.ned
+    roll, pitch = est.roll, est.pitch
     sr, sp = law_status["roll"], law_status["pitch"]
     if truth is not None:
         tr, tp, _ = euler_ned_to_paper(*truth[0:3])
@@ -142,15 +130,15 @@ def make_record(ctx: tuple, law_status: dict, truth: tuple | None, *, phase: int
     else:
         tr = tp = err = None
     return StepRecord(
-        time_usec=t_us, t_s=t_s, phase=phase, armed=armed, failsafe=failsafe, controller=controller,
-        estimator=estimator, roll=roll, pitch=pitch, yaw=yaw, p=p_rate, q=q_rate, r=r_rate,
+        time_usec=ctx.time_usec, t_s=ctx.t_s, phase=phase, armed=armed, failsafe=failsafe, controller=controller,
+        estimator=estimator, roll=roll, pitch=pitch, yaw=est.yaw, p=est.p, q=est.q, r=est.r,
         height_m=-e.pos_ned[2] + 0.0, tilt_std=float(e.tilt_std), aligned=bool(e.aligned),
         attitude_ned=(e.roll, e.pitch, e.yaw), rates_frd=(e.p, e.q, e.r), quaternion_ned=tuple(e.quaternion),
         truth_roll=tr, truth_pitch=tp, est_err=err, ref_roll=ref[0], ref_pitch=ref[1],
-        ctl_ref_roll=ref_roll, ctl_ref_pitch=ref_pitch, ref_height_m=ref[2],
+        ctl_ref_roll=ctx.ref.ref_roll, ctl_ref_pitch=ctx.ref.ref_pitch, ref_height_m=ref[2],
         y_a_roll=sr.get("y_a"), y_a_pitch=sp.get("y_a"), k_roll=sr.get("k"), k_pitch=sp.get("k"),
         k_bound_active=bool(sr.get("bound_active") or sp.get("bound_active")), k_bound=sr.get("k_max"),
-        v_roll=v[0], v_pitch=v[1], v_z=v[2], cmd=cmd, compute_us=compute_s * 1e6,
+        v_roll=law.v_roll, v_pitch=law.v_pitch, v_z=law.v_z, cmd=ctx.cmd, compute_us=ctx.compute_s * 1e6,
         landed_state=flight.landed_state, flight_mode=flight.mode, battery=battery,
         pos_ned=tuple(float(x) + 0.0 for x in e.pos_ned), vel_ned=tuple(float(x) + 0.0 for x in e.vel_ned),
         home=flight.home, gps=gps, gps_count=gps_count)

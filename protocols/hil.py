@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from protocols.channels import N_CONTROLS
+from protocols.channels import N_CONTROLS, SENSOR_ALL
 from protocols.frames import quat_to_euler
 
 INT8_MAX = 127
@@ -258,19 +258,20 @@ def _int32(v: float, clamp: ClampCounter) -> int:
 
 # --- readers: what arrives, in SI units ----------------------------------------------------------------------
 class SensorReading(NamedTuple):
-    """A HIL_SENSOR: time (us, the simulation clock), body FRD accel (m/s^2), gyro (rad/s), mag (gauss),
-    absolute pressure (hPa), pressure altitude (m), temperature (degC), and which of them are new
-    (``fields_updated``, the ``channels.SENSOR_*`` bits: a sensor that dropped out repeats its last reading
-    with its bits cleared)."""
+    """A HIL_SENSOR: time (us, the simulation clock), body FRD gyro (rad/s), accel (m/s^2), mag (gauss),
+    pressure altitude (m), which of them are new (``fields_updated``, the ``channels.SENSOR_*`` bits: a sensor
+    that dropped out repeats its last reading with its bits cleared), absolute pressure (hPa) and temperature
+    (degC). The autopilot's step takes it as it is (``autopilot.messages.Sample``): what the estimator uses
+    first, in the order it takes them (``update_imu(t, gyro, accel, mag, baro_alt)``)."""
 
     time_usec: int
-    accel: tuple
     gyro: tuple
+    accel: tuple
     mag: tuple
-    abs_pressure_hpa: float
     pressure_alt_m: float
-    temperature_c: float
-    fields_updated: int = 0
+    fields_updated: int = SENSOR_ALL
+    abs_pressure_hpa: float = math.nan
+    temperature_c: float = math.nan
 
 
 class GpsFix(NamedTuple):
@@ -307,8 +308,8 @@ class BatteryReading(NamedTuple):
 
 
 def read_sensor(m) -> SensorReading:
-    return SensorReading(m.time_usec, (m.xacc, m.yacc, m.zacc), (m.xgyro, m.ygyro, m.zgyro),
-                         (m.xmag, m.ymag, m.zmag), m.abs_pressure, m.pressure_alt, m.temperature, m.fields_updated)
+    return SensorReading(m.time_usec, (m.xgyro, m.ygyro, m.zgyro), (m.xacc, m.yacc, m.zacc),
+                         (m.xmag, m.ymag, m.zmag), m.pressure_alt, m.fields_updated, m.abs_pressure, m.temperature)
 
 
 def read_gps(m) -> GpsFix:

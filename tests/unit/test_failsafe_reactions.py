@@ -9,7 +9,7 @@ import math
 import pytest
 
 from autopilot.failsafe import CLEAR_AFTER_S
-from autopilot.record import Sample
+from autopilot.messages import Sample
 from protocols import channels as ch
 from protocols.kinds import FlightMode
 from tests.unit.test_core_commands import Vehicle
