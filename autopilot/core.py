@@ -21,7 +21,18 @@ from autopilot.flight import Flight
 from autopilot.flightlog import fill_row
 from autopilot.gain_bound import OUTAGE_SETTLE_S
 from autopilot.laws import InForce
-from autopilot.messages import LAW_FLOWN, LAW_OFF, LawOutput, PaperEstimate, References, Sample, StepContext
+from autopilot.messages import (
+    LAW_FLOWN,
+    LAW_OFF,
+    LAW_REFUSED,
+    FlightStep,
+    LawOutput,
+    PaperEstimate,
+    References,
+    RotorCommand,
+    Sample,
+    StepContext,
+)
 from autopilot.params import ParamStore, check_value
 from autopilot.record import CoreStatus, StepRecord, make_record, when
 from protocols import channels as ch
@@ -290,10 +301,32 @@ class Autopilot:
         if msg := self.failsafe.check_sensors(tripped, t_s, waited_s):
             self.say(msg)
 
-    # --- the step --------------------------------------------------------------------------------------
+    # --- the step: one sample through the stages, in PX4's order (docs/architecture.md) ------------------
     def step(self, s: Sample) -> list[float]:
-        """One control step on one sensor sample; returns the 16 controls (``after_reply`` does the rest)."""
+        """One control step on one sensor sample; returns the 16 controls (``after_reply`` does the rest).
+        The stages in their order, each taking messages and returning one (``messages.py``)."""
         t0 = time.perf_counter()
+        t_s, dt = self._timing(s)  # the step's time since release, its time step
+        self.process_commands(t_s)  # the commands queued since the last step (commands.py)
+        b = self.laws.binding
+        self._estimator_input(s)  # a new IMU sample into the estimator (estimator/)
+        self._sensor_watch(s.time_usec, t_s, b)  # the sensor timeout, in sensor time (failsafe.py)
+        self._arming(t_s, b)  # arming at release and automatic arming (commander.py)
+        est = self._estimate(t_s)  # PaperEstimate (protocols/frames.py)
+        nav = self._flight_step(t_s, dt, est, b)  # FlightStep: land detector, flight mode (flight.py)
+        ref = self._outer_loops(dt, est, nav, b)  # References: height and velocity holds (control/holds.py)
+        self._failsafe_monitors(s.time_usec, t_s, dt, est, b)  # MonitorReport acted on (failsafe.py)
+        law = self._attitude_law(t_s, dt, est, ref, nav)  # LawOutput (control/sac.py, control/pid.py)
+        rotors = self._mix_and_limit(law, nav, b)  # RotorCommand (control/decoupling.py, failsafe.py)
+        self.last_v, self.last_cmd, self.law_cmd = (law.v_roll, law.v_pitch, law.v_z), rotors.cmd, rotors.law_cmd
+        self._track_rest(rotors.cmd)  # standing on the ground after this command (flight.py)
+        controls = ch.rotor_controls(rotors.cmd)
+        self._ctx = StepContext(s.time_usec, t_s, est, ref, law, rotors.cmd, time.perf_counter() - t0)
+        return controls
+
+    def _timing(self, s: Sample) -> tuple[float, float]:
+        """``(t_s, dt)``: the sample's time since release (-1 before it; release is the first flight sample)
+        and the laws' time step, from the sample times, bounded to DT_BOUNDS x the nominal period (counted)."""
         nominal, last = 1.0 / self.rate_hz, self.last_sensor_usec
         dt = nominal if last is None or s.time_usec <= last else (s.time_usec - last) * 1e-6
         if not DT_BOUNDS[0] * nominal <= dt <= DT_BOUNDS[1] * nominal:
@@ -301,81 +334,133 @@ class Autopilot:
             self.dt_bounded += 1
         self.last_sensor_usec = s.time_usec
         self.sensor_count += 1
-        commander = self.commander
-        if commander.phase == ch.PHASE_FLIGHT and self.release_usec is None:
+        if self.commander.phase == ch.PHASE_FLIGHT and self.release_usec is None:
             self.release_usec = s.time_usec
         t_s = (s.time_usec - self.release_usec) * 1e-6 if self.release_usec is not None else -1.0
-        self.process_commands(t_s)
-        laws = self.laws
-        b, est, controller = laws.binding, laws.est, laws.controller
+        return t_s, dt
+
+    def _estimator_input(self, s: Sample) -> None:
+        """The sample into the estimator when its IMU readings are new (a silent IMU repeats its last reading:
+        not used); the magnetometer and the barometer when theirs are."""
         f = s.fields_updated
-        if f & IMU_FIELDS == IMU_FIELDS:  # a silent IMU repeats its last reading: not used
+        if f & IMU_FIELDS == IMU_FIELDS:
             self.imu_usec = s.time_usec
-            est.update_imu(s.time_usec * 1e-6, s.gyro, s.accel, s.mag if f & ch.SENSOR_MAG else None,
-                           s.pressure_alt_m if f & ch.SENSOR_PRESSURE_ALT else None)
-        waited = (s.time_usec - self.imu_usec) * 1e-6 if self.imu_usec is not None else 0.0
-        self.sensor_timeout(waited > b.failsafe.sensor_timeout_s, t_s, waited)  # in sensor time
-        if commander.on_sample(t_s, self.sensor_count, b.auto_arm):
+            self.laws.est.update_imu(s.time_usec * 1e-6, s.gyro, s.accel, s.mag if f & ch.SENSOR_MAG else None,
+                                     s.pressure_alt_m if f & ch.SENSOR_PRESSURE_ALT else None)
+
+    def _sensor_watch(self, time_usec: int, t_s: float, b: Binding) -> None:
+        """The sensor timeout failsafe, in sensor time: no new IMU sample for ``FS_SENS_TO``."""
+        waited = (time_usec - self.imu_usec) * 1e-6 if self.imu_usec is not None else 0.0
+        self.sensor_timeout(waited > b.failsafe.sensor_timeout_s, t_s, waited)
+
+    def _arming(self, t_s: float, b: Binding) -> None:
+        """Arming at release and automatic arming (``commander.py``), once the sample has been taken in."""
+        if self.commander.on_sample(t_s, self.sensor_count, b.auto_arm):
             self._on_armed()
-        e = est.estimate()
+
+    def _estimate(self, t_s: float) -> PaperEstimate:
+        """The estimator's estimate (NED / body FRD) in the paper's frame, for the laws; a change of its GPS
+        aiding is said."""
+        e = self.laws.est.estimate()
         if e.gps_ok != self.gps_ok and self.gps_count:
             self.gps_ok = e.gps_ok
             self.say(f"{when(t_s)} GPS {GPS_NOTICES[e.gps_ok]}")
-        # MAVLink (NED/FRD) -> the paper's frame for the control laws
         roll, pitch, yaw = euler_ned_to_paper(e.roll, e.pitch, e.yaw)
         p_rate, q_rate, r_rate = vec_ned_to_paper(e.p, e.q, e.r)
         vel, z_up = vec_ned_to_paper(*e.vel_ned), -e.pos_ned[2] + 0.0  # (no negative zero in telemetry)
-        nav = self._flight_step(t_s, dt, z_up, vel[2], (p_rate, q_rate, r_rate), b)
+        return PaperEstimate(roll, pitch, yaw, p_rate, q_rate, r_rate, vel, z_up, e.gps_ok, e)
+
+    def _flight_step(self, t_s: float, dt: float, est: PaperEstimate, b: Binding) -> FlightStep:
+        """The land detector and the flight mode (``flight.py``) on this step; an automatic disarm."""
+        nav = self.flight.step(t_s, dt, b.flight, b.trim_rad_s, armed=self.commander.armed, height_m=est.z_up,
+                               vz_up_m_s=est.vel[2], rates=(est.p, est.q, est.r), last_cmd=self.last_cmd,
+                               v_z=self.last_v[2])
+        if nav.ref_height_m is not None:
+            self.ref_height_m = nav.ref_height_m
+        if nav.disarm:
+            self.commander.disarm_command()  # automatic arming stays off, as after an operator's disarm
+            self.flight.on_disarmed()
+        return nav
+
+    def _outer_loops(self, dt: float, est: PaperEstimate, nav: FlightStep, b: Binding) -> References:
+        """The attitude references: the operator's, or level while landing; then the height hold (``v_z``)
+        and the velocity hold (the attitude references) where the binding has them (``control/holds.py``)."""
         ref_roll, ref_pitch, v_z = (0.0, 0.0, 0.0) if nav.level else (self.ref_roll, self.ref_pitch, 0.0)
         if b.height_hold is not None or b.velocity_hold is not None:
+            commander = self.commander
             ref_roll, ref_pitch, v_z, self.ref_height_m = self.flight.outer_loops(
-                dt, b, ref_roll, ref_pitch, self.ref_height_m, yaw, z_up, vel,
-                commander.armed and commander.phase == ch.PHASE_FLIGHT, e.gps_ok)
-        if commander.phase == ch.PHASE_FLIGHT:
-            innovation = None if laws.estimator_mode == EstimatorMode.TRUTH else est.innovation_check
-            # a law recovering from an outage (the loop held up beyond the grid of delays, the simulator's
-            # stale-command action) saturates its rotors: that is no limit cycle
-            law_cmd = None if laws.bound.delay.since_outage_s(s.time_usec) < OUTAGE_SETTLE_S else self.law_cmd
-            for msg in self.failsafe.monitor(t_s, roll, pitch, b.failsafe, innovation, dt, law_cmd,
-                                             laws.limit_cycle):
+                dt, b, ref_roll, ref_pitch, self.ref_height_m, est.yaw, est.z_up, est.vel,
+                commander.armed and commander.phase == ch.PHASE_FLIGHT, est.gps_ok)
+        return References(ref_roll, ref_pitch, v_z, nav)
+
+    def _failsafe_monitors(self, time_usec: int, t_s: float, dt: float, est: PaperEstimate, b: Binding) -> None:
+        """In flight: the attitude, estimator and saturation monitors (``failsafe.py``); a limit cycle halves
+        the bound of K (``gain_bound.py``); a tripped monitor under ``FS_ACTION`` = land lands (``flight.py``)."""
+        if self.commander.phase != ch.PHASE_FLIGHT:
+            return
+        laws = self.laws
+        innovation = None if laws.estimator_mode == EstimatorMode.TRUTH else laws.est.innovation_check
+        # a law recovering from an outage (the loop held up beyond the grid of delays, the simulator's
+        # stale-command action) saturates its rotors: that is no limit cycle
+        law_cmd = None if laws.bound.delay.since_outage_s(time_usec) < OUTAGE_SETTLE_S else self.law_cmd
+        for msg in self.failsafe.monitor(t_s, est.roll, est.pitch, b.failsafe, innovation, dt, law_cmd,
+                                         laws.limit_cycle):
+            self.say(msg)
+        if self.failsafe.any and b.failsafe.action == "land" and self.commander.armed:
+            self.flight.failsafe_land(height_hold=b.height_hold is not None, height_now=est.z_up,
+                                      ref_height_m=self.ref_height_m, descent_scale=b.failsafe.descent_scale)
+
+    def _attitude_law(self, t_s: float, dt: float, est: PaperEstimate, ref: References,
+                      nav: FlightStep) -> LawOutput:
+        """The attitude law in force, per axis (Kumon et al., Section 3; ``control/sac.py``): the error
+        ``e = y - r``, the in-the-loop filter ``F(s) = KP + KI/s + KD s``, the PFC ``G_PFC = q/(s + p)``, the
+        augmented output ``y_a = F(s) e + G_PFC v``, the command ``v = -K y_a`` and the adaptive gain
+        ``dK/dt = gamma y_a^2 - sigma K`` (or the comparison PID, ``control/pid.py``); a switch of law starts
+        bumpless where the mathematics allows. Only armed and with thrust (not idle on the ground). A
+        non-finite estimate is refused (the estimator failsafe; the law keeps its state)."""
+        laws = self.laws
+        if not (self.commander.armed and nav.thrust_scale > 0.0):
+            return LawOutput(0.0, 0.0, 0.0, LAW_OFF)
+        controller = laws.controller
+        try:
+            if laws.start_from is not None:  # a switch of law: bumpless where the mathematics allows
+                self.bumpless_switch = controller.start_from(
+                    *laws.start_from, est.roll, est.pitch, est.p, est.q, ref.ref_roll, ref.ref_pitch, dt=dt)
+                laws.start_from = None
+            v_roll, v_pitch = controller.update(dt, est.roll, est.pitch, est.p, est.q, ref.ref_roll, ref.ref_pitch)
+        except ValueError as err:  # a non-finite estimate: the law refuses it and keeps its state
+            if msg := self.failsafe.set("estimator", True, t_s, str(err)[:120]):
                 self.say(msg)
-            if self.failsafe.any and b.failsafe.action == "land" and commander.armed:
-                self.flight.failsafe_land(height_hold=b.height_hold is not None, height_now=z_up,
-                                          ref_height_m=self.ref_height_m, descent_scale=b.failsafe.descent_scale)
-        if commander.armed and nav.thrust_scale > 0.0:
-            try:
-                if laws.start_from is not None:  # a switch of law: bumpless where the mathematics allows
-                    self.bumpless_switch = controller.start_from(
-                        *laws.start_from, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch, dt=dt)
-                    laws.start_from = None
-                v_roll, v_pitch = controller.update(dt, roll, pitch, p_rate, q_rate, ref_roll, ref_pitch)
-                cmd = self.law_cmd = laws.mixer.mix(v_roll, v_pitch, v_z)
-            except ValueError as err:  # a non-finite estimate: the law refuses it and keeps its state
-                if msg := self.failsafe.set("estimator", True, t_s, str(err)[:120]):
-                    self.say(msg)
-                v_roll = v_pitch = 0.0
-                cmd = self.last_cmd
-            if self.failsafe.any:
-                cmd = self.failsafe.output(b.failsafe, cmd, b.trim_rad_s, self.last_cmd)
-            if not (-CMD_LIMIT_RAD_S < cmd[0] < CMD_LIMIT_RAD_S and -CMD_LIMIT_RAD_S < cmd[1] < CMD_LIMIT_RAD_S
-                    and -CMD_LIMIT_RAD_S < cmd[2] < CMD_LIMIT_RAD_S):  # also false for NaN
-                cmd = tuple(min(max(c, -CMD_LIMIT_RAD_S), CMD_LIMIT_RAD_S) if c == c else 0.0 for c in cmd)
-                self.cmd_limited += 1
-            if nav.thrust_scale < 1.0 and not self.failsafe.active["sensor_timeout"]:  # a landing's cut
-                cmd = tuple(c * nav.thrust_scale for c in cmd)
-        else:  # disarmed, or idle on the ground (the laws wait for a takeoff)
-            v_roll = v_pitch = v_z = 0.0
-            cmd, self.law_cmd = (0.0, 0.0, 0.0), None
-        self.last_v = (v_roll, v_pitch, v_z)
-        self.last_cmd = cmd
-        if commander.phase == ch.PHASE_FLIGHT and (rest := self.flight.track_rest(cmd)) is not None:
-            est.set_held(rest)  # standing on the ground: a still vehicle the estimator may take as such
-        controls = ch.rotor_controls(cmd)
-        self._ctx = StepContext(s.time_usec, t_s,
-                                PaperEstimate(roll, pitch, yaw, p_rate, q_rate, r_rate, vel, z_up, e.gps_ok, e),
-                                References(ref_roll, ref_pitch, v_z, nav), LawOutput(v_roll, v_pitch, v_z, LAW_FLOWN),
-                                cmd, time.perf_counter() - t0)
-        return controls
+            return LawOutput(0.0, 0.0, ref.v_z, LAW_REFUSED)
+        return LawOutput(v_roll, v_pitch, ref.v_z, LAW_FLOWN)
+
+    def _mix_and_limit(self, law: LawOutput, nav: FlightStep, b: Binding) -> RotorCommand:
+        """The rotor speeds: the mixer's ``delta_omega = D v`` over trim (Section 2.2, Appendix A;
+        ``control/decoupling.py``), the failsafe output while a monitor is tripped, the limit CMD_LIMIT_RAD_S
+        (NaN to 0, counted), and a landing's cut of the thrust."""
+        if law.outcome == LAW_OFF:  # disarmed, or idle on the ground (the laws wait for a takeoff)
+            return RotorCommand((0.0, 0.0, 0.0), None)
+        law_cmd = self.law_cmd
+        if law.outcome == LAW_FLOWN:
+            cmd = law_cmd = self.laws.mixer.mix(law.v_roll, law.v_pitch, law.v_z)
+        else:  # the law refused the estimate: the last command holds
+            cmd = self.last_cmd
+        failsafe = self.failsafe
+        if failsafe.any:
+            cmd = failsafe.output(b.failsafe, cmd, b.trim_rad_s, self.last_cmd)
+        if not (-CMD_LIMIT_RAD_S < cmd[0] < CMD_LIMIT_RAD_S and -CMD_LIMIT_RAD_S < cmd[1] < CMD_LIMIT_RAD_S
+                and -CMD_LIMIT_RAD_S < cmd[2] < CMD_LIMIT_RAD_S):  # also false for NaN
+            cmd = tuple(min(max(c, -CMD_LIMIT_RAD_S), CMD_LIMIT_RAD_S) if c == c else 0.0 for c in cmd)
+            self.cmd_limited += 1
+        if nav.thrust_scale < 1.0 and not failsafe.active["sensor_timeout"]:  # a landing's cut
+            cmd = tuple(c * nav.thrust_scale for c in cmd)
+        return RotorCommand(cmd, law_cmd)
+
+    def _track_rest(self, cmd: tuple) -> None:
+        """In flight, whether the vehicle stands on the ground with the rotors stopped after this command: a
+        still vehicle the estimator may take as such (``flight.py``)."""
+        if self.commander.phase == ch.PHASE_FLIGHT and (rest := self.flight.track_rest(cmd)) is not None:
+            self.laws.est.set_held(rest)
 
     def after_reply(self, row=None, answered: bool = True) -> StepRecord:
         """After the reply (or, ``answered`` False, none: real time, behind): the estimator's deferred covariance
@@ -396,17 +481,6 @@ class Autopilot:
                            controller=laws.controller_kind, estimator=laws.estimator_mode,
                            ref=(self.ref_roll, self.ref_pitch, self.ref_height_m), flight=self.flight,
                            battery=self.battery.record, gps=self.gps_fix, gps_count=self.gps_count)
-
-    def _flight_step(self, t_s: float, dt: float, z_up: float, vz_up: float, rates, b: Binding):
-        """The land detector and the flight mode (``flight.py``) on this step; an automatic disarm."""
-        nav = self.flight.step(t_s, dt, b.flight, b.trim_rad_s, armed=self.commander.armed, height_m=z_up,
-                               vz_up_m_s=vz_up, rates=rates, last_cmd=self.last_cmd, v_z=self.last_v[2])
-        if nav.ref_height_m is not None:
-            self.ref_height_m = nav.ref_height_m
-        if nav.disarm:
-            self.commander.disarm_command()  # automatic arming stays off, as after an operator's disarm
-            self.flight.on_disarmed()
-        return nav
 
     # --- what the loop sends ---------------------------------------------------------------------------
     def run_time_s(self) -> float:
