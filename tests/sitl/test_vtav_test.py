@@ -140,3 +140,74 @@ def test_a_dask_cluster_gives_the_same_verdicts_and_a_run_that_cannot_run_is_an_
     assert here == {k: v for k, v in there.items() if k.startswith("too-fast")}
     assert here["too-fast[sac-truth-1]"].startswith("Failure: settling_time_s <= 0.1: measured 0.2")
     assert "ERROR  slow-loop[sac-truth]" in r.stdout and "could not run" in r.stdout
+
+
+def ci_jobs() -> dict[str, dict]:
+    """The two CI jobs of docs/testing.md, read from its YAML blocks as a CI system would: name -> job."""
+    import re
+
+    import yaml
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "testing.md").read_text()
+    docs = [yaml.safe_load(b) for b in re.findall(r"```yaml\n(.*?)```", text, flags=re.S)]
+    github = next(d for d in docs if "jobs" in d)
+    gitlab = next(d for d in docs if "vtav-test" in d)
+    return {"github": github["jobs"]["vtav-test"], "gitlab": gitlab["vtav-test"]}
+
+
+def offline_install(venv: Path) -> Path:
+    """What the jobs' pip line does, offline: a fresh virtual environment that sees this one's packages (a
+    .pth file: the dependencies are those already installed here) and the stack installed into it from the
+    working tree with ``pip install --no-deps`` (a real install, not an editable one: the package's data, the
+    shipped scenarios, must be in it). Returns its bin/."""
+    import site
+    import sysconfig
+
+    root = Path(__file__).resolve().parents[2]
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
+    purelib = Path(subprocess.run([str(venv / "bin" / "python"), "-c", "import sysconfig; "
+                                   "print(sysconfig.get_paths()['purelib'])"], capture_output=True, text=True,
+                                  check=True).stdout.strip())
+    ours = [p for p in {sysconfig.get_paths()["purelib"], *site.getsitepackages()} if Path(p).is_dir()]
+    (purelib / "zz-the-test-environment.pth").write_text("\n".join(sorted(ours)) + "\n")
+    # (this environment's pip and build backend, setuptools, do the install into the new one)
+    p = subprocess.run([sys.executable, "-m", "pip", "--python", str(venv / "bin" / "python"), "install", "--quiet",
+                        "--no-deps", "--no-build-isolation", "--no-index", str(root)],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    return venv / "bin"
+
+
+def test_the_ci_jobs_of_the_docs_run_as_written(tmp_path):
+    """The GitHub Actions job's commands, taken from docs/testing.md, run on a team's folder of two scenarios
+    (one failing on purpose) with the stack installed offline: exit 1, the JUnit report where the job's
+    report step looks for it, the failing run's artifacts where its upload step looks; the GitLab job runs the
+    same commands and collects the same paths."""
+    junitparser = pytest.importorskip("junitparser")
+    jobs = ci_jobs()
+    steps = jobs["github"]["steps"]
+    commands = [s["run"] for s in steps if "run" in s]
+    assert commands == jobs["gitlab"]["script"], "the two jobs run the same commands"
+    install, test = commands
+    assert install.startswith("python -m pip install ") and test.startswith("vtav test scenarios ")
+    bin_dir = offline_install(tmp_path / "ci-venv")
+    work = tmp_path / "checkout"
+    two_scenarios(work / "scenarios")
+    env = {k: v for k, v in __import__("os").environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    env["PATH"] = f"{bin_dir}:{env.get('PATH', '')}"
+    r = subprocess.run(test, shell=True, cwd=work, env=env, capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert r.returncode == 1, r.stdout + r.stderr  # the job fails: one expectation is not met
+    upload = next(s for s in steps if s.get("uses", "").startswith("actions/upload-artifact"))["with"]["path"]
+    report = next(s for s in steps if "junit-report" in s.get("uses", ""))["with"]["report_paths"]
+    assert jobs["gitlab"]["artifacts"]["reports"]["junit"] == report
+    assert jobs["gitlab"]["artifacts"]["paths"] == [upload + "/"]
+    doc = junitparser.JUnitXml.fromfile(str(work / report))
+    cases = {tc.name: tc for suite in doc for tc in suite}
+    assert sum(1 for n in cases if n.startswith("first-second[sac-imu-")) == 5  # --seeds 1-5
+    assert all(cases[f"first-second[sac-imu-{k}]"].is_passed for k in range(1, 6))
+    assert cases["too-fast[sac-truth-1]"].result[0].text.startswith("settling_time_s <= 0.1: measured")
+    assert sorted(p.name for p in (work / upload).iterdir()) == ["too-fast-sac-truth-1"]
+    # what ran is the stack installed in the job's environment, not this working tree
+    where = subprocess.run([str(bin_dir / "python"), "-c", "import simulator, vtav; print(simulator.__file__, "
+                            "vtav.__file__)"], cwd=work, env=env, capture_output=True, text=True, check=True).stdout
+    assert all(f.startswith(str(tmp_path / "ci-venv")) for f in where.split()), where
