@@ -69,6 +69,7 @@ class Timer:
         self.calls = [0] * len(STAGES)
         self.stack: list[list[int]] = []  # per call in progress: [its callees' inclusive ns, its callees' calls]
         self.overhead_ns = 0  # a wrapper's cost as its caller sees it, outside the callee's own measurement
+        self.inner_ns = 0  # and inside it (the call through the wrapper, half a clock read): its own stage's
         self.missing: list[str] = []  # what could not be wrapped
         self.undone: list[tuple] = []  # (target, name, original or None) of every wrapper, for undo()
 
@@ -85,7 +86,7 @@ class Timer:
             finally:
                 dt = ns() - t0
                 stack.pop()
-                acc[i] += dt - frame[0] - frame[1] * self.overhead_ns
+                acc[i] += dt - frame[0] - frame[1] * self.overhead_ns - self.inner_ns
                 calls[i] += 1
                 if stack:
                     parent = stack[-1]
@@ -95,13 +96,14 @@ class Timer:
         timed.__wrapped__ = fn
         return timed
 
-    def patch(self, obj, name: str, stage: tuple[str, str]) -> bool:
+    def patch(self, obj, name: str, stage: tuple[str, str], optional: bool = False) -> bool:
         """``obj.name`` wrapped: on that object (an instance, or a module for its functions), or on its class when
         the instance takes no attribute (slots; this process only, undone by :meth:`undo`). False when there is
         no such attribute (a refactor moved it): its time goes to the caller's stage, and the table says so."""
         fn = getattr(obj, name, None)
         if fn is None:
-            self.missing.append(f"{type(obj).__name__}.{name}")
+            if not optional:
+                self.missing.append(f"{type(obj).__name__}.{name}")
             return False
         own = getattr(obj, "__dict__", {}).get(name)  # a module's function, or an instance's own attribute
         try:
@@ -133,12 +135,14 @@ class Timer:
         return out
 
     def calibrate(self, n: int = 20000) -> None:
-        """The cost of one wrapped call to its caller, beyond what the callee measures of itself."""
+        """The cost of one wrapped call to its caller, beyond what the callee measures of itself, and what the
+        callee measures of an empty function (the wrapper's share inside its own measurement)."""
         def noop():
             return None
 
         inner = self.wrap(noop, STAGES[0])
-        best = None
+        best = best_inner = None
+        self.inner_ns = 0
         for _ in range(5):
             self.take()
             frame = [0, 0]
@@ -151,7 +155,8 @@ class Timer:
             own = self.take()[INDEX[STAGES[0]]]  # what the callee measured of itself
             per = (total - own) / n
             best = per if best is None else min(best, per)
-        self.overhead_ns = int(best)
+            best_inner = own / n if best_inner is None else min(best_inner, own / n)
+        self.overhead_ns, self.inner_ns = int(best), int(best_inner)
         self.take()
         self.calls = [0] * len(STAGES)
 
@@ -273,6 +278,16 @@ def instrument(b, timer: Timer) -> None:
     timer.patch(core.failsafe, "monitor", (A, "failsafes"))
     timer.patch(core.failsafe, "output", (A, "failsafes"))
     timer.patch(core, "on_battery", (A, "battery monitor"))
+    # the core's step as stages of its own (the pipeline of core.py, where the tree has it)
+    for name, stage in (("_timing", "step's own (frames, dt, branches)"),
+                        ("_estimator_input", "estimator update_* and estimate()"),
+                        ("_sensor_watch", "failsafes"), ("_failsafe_monitors", "failsafes"),
+                        ("_arming", "commands, commander"),
+                        ("_estimate", "step's own (frames, dt, branches)"),
+                        ("_outer_loops", "flight state, land detector, outer loops"),
+                        ("_track_rest", "flight state, land detector, outer loops"),
+                        ("_attitude_law", "attitude law"), ("_mix_and_limit", "mixer")):
+        timer.patch(core, name, (A, stage), optional=True)
     for name in ("step", "on_gps", "on_truth"):
         timer.patch(core, name, (A, "step's own (frames, dt, branches)"))
     timer.patch(channels, "rotor_controls", (A, "encode and send (controls, frame)"))
@@ -313,8 +328,8 @@ def one_round(estimator: str, flight_s: float, directory: Path) -> dict:
     ok_t = kept(stages.sum(axis=1))
     return {"ap_us": plain[ok, 0].mean() / 1e3, "sim_us": plain[ok, 1].mean() / 1e3,
             "stage_us": stages[ok_t].mean(axis=0) / 1e3, "steps": int(ok.sum()), "dropped": int((~ok).sum()),
-            "dropped_timed": int((~ok_t).sum()), "overhead_ns": timer.overhead_ns, "missing": timer.missing,
-            "load": os.getloadavg()[0]}
+            "dropped_timed": int((~ok_t).sum()), "overhead_ns": timer.overhead_ns, "inner_ns": timer.inner_ns,
+            "missing": timer.missing, "load": os.getloadavg()[0]}
 
 
 def median_round(rounds: list[dict]) -> dict:
@@ -333,7 +348,8 @@ def table(estimator: str, r: dict, rt_us: float, raw_us: float) -> str:
     without wrappers (the wrappers' residue spread in proportion), and that against the pymavlink round trip."""
     per = r["stage_us"]
     lines = [f"--- nominal sac/{estimator}: {r['steps']} steps in flight a pass ({r['dropped']} dropped, "
-             f"{r['dropped_timed']} wrapped); a wrapper costs its caller {r['overhead_ns']} ns, taken out",
+             f"{r['dropped_timed']} wrapped); a wrapper costs its caller {r['overhead_ns']} ns and its own stage "
+             f"{r['inner_ns']} ns a call, taken out",
              "rounds (autopilot us, simulator us without wrappers; load): "
              + "; ".join(f"{a:.1f}, {b:.1f}; {ld:.2f}" for a, b, ld in r["rounds"]),
              f"round trips (medians of this run): pymavlink peers {rt_us:.1f} us, raw UDP {raw_us:.1f} us",
