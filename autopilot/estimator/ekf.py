@@ -60,6 +60,13 @@ def quat_to_dcm(w: float, x: float, y: float, z: float) -> np.ndarray:
     ))
 
 
+def _dcm_quat(w: float, x: float, y: float, z: float) -> tuple:
+    """The elements of :func:`quat_to_dcm`, row by row, as floats."""
+    return (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
+            2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
+            2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
+
+
 def euler_to_dcm(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """Body->world rotation matrix R = Rz(yaw) Ry(pitch) Rx(roll)."""
     cr, sr = math.cos(roll), math.sin(roll)
@@ -217,6 +224,14 @@ class AttitudeEkf:
             qd[12:15] = accel_bias_rw**2
         self._qd = qd
         self._eye = np.eye(n)
+        # the covariance step's arrays, made once and filled in place (the per-step path allocates none):
+        # the transition matrix (its identity part never changes, the blocks it sets are all rewritten each
+        # step), the product Phi P, and the process noise of the interval
+        self._Phi = np.eye(n)
+        self._PhiP = np.empty((n, n))
+        self._qdT = np.empty(n)
+        self._h_mag = np.zeros(n)  # the magnetometer's row of H
+        self._outer = np.empty((n, n))  # K h^T P of a scalar update
         self._align_min_s = float(align_min_s)
         self._align_tilt_std = float(align_tilt_std)
         self._align_yaw_std = float(align_yaw_std)
@@ -591,16 +606,30 @@ class AttitudeEkf:
             qw, qx, qy, qz = s[0:4]
             k = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
             s[0:4] = [qw * k, qx * k, qy * k, qz * k]
-        R = self._dcm()
-        Phi = self._eye.copy()
+        Phi = self._Phi
         if self._rigid:
-            # d(dtheta)/dt = -R dbg ; d(dv)/dt = -[R f]x dtheta - R dba
-            Sv = _skew(*dvw)
-            Phi[3:6, 0:3] = -Sv
-            Phi[6:9, 0:3] = -0.5 * T * Sv
-            Phi[0:3, 9:12] = -T * R
+            # d(dtheta)/dt = -R dbg ; d(dv)/dt = -[R f]x dtheta - R dba. Written element by element, with the
+            # same operations (and signed zeros) as -[dvw]x, -0.5 T [dvw]x and -T R on arrays, so P is the same
+            # to the bit as built from temporary arrays
+            r = _dcm_quat(s[0], s[1], s[2], s[3])
+            x, y, z = dvw
+            c = -0.5 * T
+            Phi[3, 0], Phi[3, 1], Phi[3, 2] = -0.0, z, -y
+            Phi[4, 0], Phi[4, 1], Phi[4, 2] = -z, -0.0, x
+            Phi[5, 0], Phi[5, 1], Phi[5, 2] = y, -x, -0.0
+            Phi[6, 0], Phi[6, 1], Phi[6, 2] = c * 0.0, c * -z, c * y
+            Phi[7, 0], Phi[7, 1], Phi[7, 2] = c * z, c * 0.0, c * -x
+            Phi[8, 0], Phi[8, 1], Phi[8, 2] = c * -y, c * x, c * 0.0
+            m = -T
+            Phi[0, 9], Phi[0, 10], Phi[0, 11] = m * r[0], m * r[1], m * r[2]
+            Phi[1, 9], Phi[1, 10], Phi[1, 11] = m * r[3], m * r[4], m * r[5]
+            Phi[2, 9], Phi[2, 10], Phi[2, 11] = m * r[6], m * r[7], m * r[8]
+            R = None  # as an array only where one is needed (held, accelerometer bias)
+            if self._held or self._accel_bias:
+                R = np.array(r).reshape(3, 3)
         else:
             # d(de)/dt = -dbg ; d(dv)/dt = d(R(e) f)/de de - R dba
+            R = self._dcm()
             roll, pitch, _ = self._e
             cr, sr = math.cos(roll), math.sin(roll)
             J = np.empty((3, 3))
@@ -615,9 +644,10 @@ class AttitudeEkf:
         if self._accel_bias:
             Phi[3:6, 12:15] = -T * R
             Phi[6:9, 12:15] = -0.5 * T * T * R
-        P = Phi @ self._P @ Phi.T
-        P.flat[:: self._n + 1] += self._qd * T
-        self._P = P
+        P = self._P
+        np.matmul(Phi, P, out=self._PhiP)
+        np.matmul(self._PhiP, Phi.T, out=P)  # Phi P Phi^T, in place (P is the filter's own array)
+        P.flat[:: self._n + 1] += np.multiply(self._qd, T, out=self._qdT)
         self._steps += 1
         if self._held and T > 0.0:
             self._fuse_held(R, T, dvb, dth)
@@ -640,10 +670,12 @@ class AttitudeEkf:
         self._update_stds()
 
     def _update_stds(self) -> None:
-        d = np.diag(self._P)
-        self._tilt_std = math.sqrt(max(d[0] + d[1], 0.0))
-        self._yaw_std = math.sqrt(max(d[2], 0.0))
-        self._bias_std = math.sqrt(max(float(d[9:12].max()), 0.0))
+        P = self._P
+        self._tilt_std = math.sqrt(max(P.item(0, 0) + P.item(1, 1), 0.0))
+        self._yaw_std = math.sqrt(max(P.item(2, 2), 0.0))
+        b9, b10, b11 = P.item(9, 9), P.item(10, 10), P.item(11, 11)
+        big = max(b9, b10, b11) if b9 == b9 and b10 == b10 and b11 == b11 else math.nan  # NaN wins, as in numpy
+        self._bias_std = math.sqrt(max(big, 0.0))
         if not self._aligned and self._init:
             self._aligned = (
                 self._t - self._t0 >= self._align_min_s
@@ -707,11 +739,11 @@ class AttitudeEkf:
             return
         ce, se = math.cos(dec), math.sin(dec)
         y = ce * mwy - se * mwx
-        hw = np.array((mwz * ce, mwz * se, -(mwx * ce + mwy * se)))
-        h = np.zeros(self._n)
+        h = self._h_mag  # zero but for its first three, written here
         if self._rigid:
-            h[0:3] = hw
+            h[0], h[1], h[2] = mwz * ce, mwz * se, -(mwx * ce + mwy * se)
         else:
+            hw = np.array((mwz * ce, mwz * se, -(mwx * ce + mwy * se)))
             h[0:3] = hw @ self._psi(R)  # Euler-angle errors to the world rotation error
         sig = max(self._mag_std / math.sqrt(count), 5e-4)  # gauss; floor for averaging over a rotation
         if self._fuse_scalar(h, y, sig * sig, "mag"):
@@ -767,7 +799,7 @@ class AttitudeEkf:
         if ratio > self._gate:
             return False
         K = Ph / S
-        self._P = P - np.outer(K, Ph)
+        np.subtract(P, np.multiply.outer(K, Ph, out=self._outer), out=P)  # P - K Ph^T, in place
         self._inject(K * nu)
         return True
 
