@@ -8,8 +8,9 @@ against the declared thresholds (``BAT_*``), and the low-battery failsafe.
   an estimate from the voltage.
 - **Warning**: every change of level is said: on the console, and as STATUSTEXT on the ground-station link
   (warning for low, critical for critical, emergency for empty).
-- **Critical action** (``BAT_CRIT_ACT``): 1 = land where the vehicle is, 0 = warn only. The landing is the
-  operator's land command (``vtav gcs land``) through the one command path, with source ``battery``, on the
+- **Critical action** (``BAT_CRIT_ACT``): 1 = land where the vehicle is, 0 = warn only. The monitor returns the
+  decision; the core submits it as the operator's land command (``vtav gcs land``) through the one command
+  path, with source ``battery`` (applied at the next step boundary), on the
   first report at the critical level (or empty) that finds the vehicle armed and flying (holding or taking
   off). It needs the height hold, as any landing does: without it, it is refused and the reason is in the
   command log. It is asked for once: an operator may fly on (a height setpoint ends a landing), and the
@@ -92,13 +93,11 @@ class BatteryMonitor:
 
     Parameters
     ----------
-    submit : callable
-        ``submit(kind, source=...)``: the core's command path (the critical action submits ``land``).
     say : callable
     """
 
-    def __init__(self, submit: Callable, say: Callable[[str], None] = print) -> None:
-        self.submit, self.say = submit, say
+    def __init__(self, say: Callable[[str], None] = print) -> None:
+        self.say = say
         self.record = UNKNOWN
         self._acted = False  # the critical action was taken in this episode at the critical level
 
@@ -106,9 +105,11 @@ class BatteryMonitor:
     def level(self) -> BatteryLevel:
         return self.record.battery_level
 
-    def update(self, reading: BatteryReading, s: BatterySettings, armed: bool, mode: FlightMode, t_s: float) -> None:
+    def update(self, reading: BatteryReading, s: BatterySettings, armed: bool, mode: FlightMode,
+               t_s: float) -> str | None:
         """A report of the pack (``armed`` and in flight ``mode`` now): its level, said when it changes; the
-        critical action when it is due."""
+        critical action when it is due (``'land'``, once per episode at the critical level: the core submits
+        it), else None."""
         level = judge(reading, s)
         prev = self.record.battery_level
         wh = None if reading.energy_j is None else reading.energy_j / 3600.0
@@ -122,7 +123,8 @@ class BatteryMonitor:
             self.say(f"{when} {describe(self.record)}" + (": landing" if due else ""))
         if due:
             self._acted = True
-            self.submit("land", source="battery")
+            return "land"
+        return None
 
     def arming_refusal(self) -> str | None:
         """The pre-arm check of the battery: why arming is refused now, or None."""

@@ -1,6 +1,7 @@
 """The commander: pre-arm checks, arming and disarming, and the simulator's phases as the autopilot follows
 them (waiting, hold, flight). It decides whether the vehicle is armed; the core does the rest (it resets
-the attitude law when the commander arms).
+the attitude law when the commander arms). It calls nothing back: the core hands it the first failing pre-arm
+check (``Autopilot.prearm_failure``) when it arms, and asks it on each sample which arming is due.
 
 Arming rules (``docs/parameters.md``): the scenario's ``arm = "release"`` arms at release, on the first
 flight sample; ``COM_AUTO_ARM = 1`` (``arm = "auto"``) arms as soon as the pre-arm checks pass, checked
@@ -9,8 +10,6 @@ arm command.
 """
 
 from __future__ import annotations
-
-from collections.abc import Callable
 
 from autopilot.commands import CommandError
 from autopilot.record import when
@@ -57,13 +56,10 @@ class Commander:
     ----------
     arm_rule : {'release', 'auto', 'manual'}
         The scenario's ``arm``.
-    prearm : callable
-        ``prearm() -> str | None``: the first failing pre-arm check, named, or None.
     """
 
-    def __init__(self, arm_rule: str, prearm: Callable[[], str | None], say=print) -> None:
+    def __init__(self, arm_rule: str, say=print) -> None:
         self.arm_rule = arm_rule
-        self.prearm = prearm
         self.say = say
         self.armed = False
         self.phase = ch.PHASE_WAITING
@@ -72,9 +68,9 @@ class Commander:
         self._arm_pending = False
 
     # --- commands -----------------------------------------------------------------------------------
-    def arm_command(self) -> bool:
-        """Arm now; :class:`CommandError` with the failing check. Returns True when it newly armed."""
-        reason = self.prearm()
+    def arm_command(self, reason: str | None) -> bool:
+        """Arm now, ``reason`` being the first failing pre-arm check (None: all pass); :class:`CommandError`
+        with it. Returns True when it newly armed."""
         if reason:
             raise CommandError(f"arming refused: {reason}",
                                CommandError.VALUE if reason == NO_TRUTH else CommandError.NOT_YET)
@@ -91,9 +87,9 @@ class Commander:
         self.armed = True
         return True
 
-    def try_arm(self, why: str, t_s: float) -> bool:
-        """Arm if the pre-arm checks pass, else say why (once per reason). True when it newly armed."""
-        reason = self.prearm()
+    def try_arm(self, why: str, t_s: float, reason: str | None) -> bool:
+        """Arm if the pre-arm checks pass (``reason``: the first failing one, or None), else say why (once per
+        reason). True when it newly armed."""
         if reason is None:
             new = self._arm()
             self.arm_refusal = None
@@ -117,13 +113,13 @@ class Commander:
                                  and not self.operator_disarmed)
         return prev
 
-    def on_sample(self, t_s: float, sensor_count: int, auto_arm: bool) -> bool:
-        """Arming at release (on the first flight sample, once it has been taken in) and automatic arming.
-        True when it newly armed."""
-        armed = False
+    def on_sample(self, sensor_count: int, auto_arm: bool) -> str | None:
+        """The arming due on this sample, for :meth:`try_arm`: ``'release'`` (the first flight sample, once it
+        has been taken in), ``'auto'`` (automatic arming, every AUTO_ARM_EVERY samples), or None. (A release
+        refused is not tried again as automatic arming on the same sample: the checks would say the same.)"""
         if self._arm_pending:
             self._arm_pending = False
-            armed = self.try_arm("release", t_s)
+            return "release"
         if auto_arm and not self.armed and not self.operator_disarmed and sensor_count % AUTO_ARM_EVERY == 0:
-            armed = self.try_arm("auto", t_s) or armed
-        return armed
+            return "auto"
+        return None

@@ -83,9 +83,9 @@ class Autopilot:
         self.kinematics = kinematics
         self.say = say
         self.bus = CommandBus(self._check, self._apply, self._prepare, say)
-        self.commander = Commander(cfg.arm, self.prearm_failure, say)
+        self.commander = Commander(cfg.arm, say)
         self.failsafe = Failsafe()
-        self.battery = BatteryMonitor(self.submit, say)  # its critical action lands through the command path
+        self.battery = BatteryMonitor(say)  # its critical action lands through the command path (on_battery)
         self.notices: list[str] = []  # start-up warnings (saved parameters set aside), for the links
         self.truth = None  # (roll, pitch, yaw, p, q, r) NED/FRD, when the simulator sends it
         self.ref_roll = cfg.reference_roll_rad  # the operator's reference, paper's frame
@@ -210,7 +210,7 @@ class Autopilot:
         if kind == "param_set":
             return self._set_param(a["name"], a["value"])
         if kind == "arm":
-            if self.commander.arm_command():
+            if self.commander.arm_command(self.prearm_failure()):
                 self._on_armed()
             return True
         if kind == "disarm":
@@ -289,9 +289,11 @@ class Autopilot:
         self.laws.est.update_truth(t_s, *euler_ned, *rates_frd, vel_ned=vel_ned, pos_ned=pos)
 
     def on_battery(self, reading) -> None:
-        """A BATTERY_STATUS (``hil.BatteryReading``) judged by ``battery.py``: the warning, the critical action."""
-        self.battery.update(reading, self.laws.binding.battery, self.commander.armed, self.flight.mode,
-                            self.run_time_s())
+        """A BATTERY_STATUS (``hil.BatteryReading``) judged by ``battery.py``: the warning, and the critical
+        action, a land submitted through the command path (applied at the next step boundary)."""
+        if self.battery.update(reading, self.laws.binding.battery, self.commander.armed, self.flight.mode,
+                               self.run_time_s()) == "land":
+            self.submit("land", source="battery")
 
     def new_session(self) -> None:
         """A new simulator session (a new session id in its HEARTBEAT): the next sample starts a new time base."""
@@ -354,8 +356,11 @@ class Autopilot:
         self.sensor_timeout(waited > b.failsafe.sensor_timeout_s, t_s, waited)
 
     def _arming(self, t_s: float, b: Binding) -> None:
-        """Arming at release and automatic arming (``commander.py``), once the sample has been taken in."""
-        if self.commander.on_sample(t_s, self.sensor_count, b.auto_arm):
+        """Arming at release and automatic arming (``commander.py``), once the sample has been taken in: the
+        commander says which is due, the pre-arm checks are made then."""
+        commander = self.commander
+        why = commander.on_sample(self.sensor_count, b.auto_arm)
+        if why is not None and commander.try_arm(why, t_s, self.prearm_failure()):
             self._on_armed()
 
     def _estimate(self, t_s: float) -> PaperEstimate:
@@ -403,8 +408,10 @@ class Autopilot:
         # a law recovering from an outage (the loop held up beyond the grid of delays, the simulator's
         # stale-command action) saturates its rotors: that is no limit cycle
         law_cmd = None if laws.bound.delay.since_outage_s(time_usec) < OUTAGE_SETTLE_S else self.law_cmd
-        for msg in self.failsafe.monitor(t_s, est.roll, est.pitch, b.failsafe, innovation, dt, law_cmd,
-                                         laws.limit_cycle):
+        report = self.failsafe.monitor(t_s, est.roll, est.pitch, b.failsafe, innovation, dt, law_cmd)
+        if report.limit_cycle:  # the bound of K halved (said), before the monitors' messages
+            laws.limit_cycle(t_s)
+        for msg in report.said:
             self.say(msg)
         if self.failsafe.any and b.failsafe.action == "land" and self.commander.armed:
             self.flight.failsafe_land(height_hold=b.height_hold is not None, height_now=est.z_up,

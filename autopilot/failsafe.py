@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
+from autopilot.messages import QUIET, MonitorReport
 from protocols.bounded_log import BoundedLog
 
 #: FS_ACTION: what a tripped monitor does (docs/parameters.md, "Failsafe actions"). ``land`` keeps the law
@@ -20,7 +21,6 @@ CLEAR_AFTER_S = 1.0
 SATURATED_SHARE = 0.5
 #: Failsafe transitions kept (the newest); the trips are counted without bound
 EVENTS_KEPT = 1000
-NOTHING: tuple = ()  # what the monitors say on a step where nothing changed (no list made at 1 kHz)
 
 
 class FailsafeSettings(NamedTuple):
@@ -91,8 +91,7 @@ class Failsafe:
     def check_sensors(self, tripped: bool, t_s: float, waited_s: float) -> str | None:
         return self.set("sensor_timeout", tripped, t_s, lambda: f"no new IMU data for {waited_s:.3f} s")
 
-    def check_saturation(self, t_s: float, dt: float, law_cmd: tuple | None, fs: FailsafeSettings,
-                         on_limit_cycle=None) -> str | None:
+    def check_saturation(self, t_s: float, dt: float, law_cmd: tuple | None, fs: FailsafeSettings) -> MonitorReport:
         """A law in a limit cycle: its rotor commands (``law_cmd``, the last step's before any failsafe
         output; None when no law flew it) saturated, a rotor at or below 0 or one at or beyond
         ``omega_max_rad_s`` while another is not, in more than SATURATED_SHARE of a running share with time
@@ -100,8 +99,9 @@ class Failsafe:
         a limit cycle). An adaptive law whose gain has run to
         a bound set for less delay than the loop has (a command delay, a host that holds the loop up)
         chatters between the rotors' limits so, and its mean thrust climbs. Each time the share passes the
-        mark, ``on_limit_cycle(t_s)`` is called (the core lowers the gain's bound) and the share starts
-        again from 0; the monitor clears CLEAR_AFTER_S after the last such trip."""
+        mark, the report says ``limit_cycle`` (the core lowers the gain's bound) and the share starts again
+        from 0; the monitor clears CLEAR_AFTER_S after the last such trip. The report's ``said``: the message
+        of a change (QUIET: nothing changed, no limit cycle)."""
         w = fs.omega_max_rad_s
         lo, hi = (min(law_cmd), max(law_cmd)) if law_cmd is not None else (1.0, 0.0)
         sat = lo <= 0.0 or (hi >= w and lo < w)
@@ -112,19 +112,21 @@ class Failsafe:
         msg = self.set("saturation", tripped, t_s,
                        lambda: f"rotor commands saturated in {share:.0%} of the last {fs.saturation_time_s:g} s",
                        CLEAR_AFTER_S)
-        if tripped and on_limit_cycle is not None:
-            on_limit_cycle(t_s)
-        return msg
+        if msg is None and not tripped:
+            return QUIET
+        return MonitorReport((msg,) if msg else (), tripped)
 
     def monitor(self, t_s: float, roll: float, pitch: float, fs: FailsafeSettings, innovation,
-                dt: float = 0.0, law_cmd: tuple | None = None, on_limit_cycle=None):
+                dt: float = 0.0, law_cmd: tuple | None = None) -> MonitorReport:
         """The in-flight monitors the settings turn on (``innovation``: a callable giving the estimator's
-        largest normalised innovation, or None for an estimator without one; ``law_cmd`` and
-        ``on_limit_cycle``: :meth:`check_saturation`'s); the messages of changes."""
+        largest normalised innovation, or None for an estimator without one; ``law_cmd``:
+        :meth:`check_saturation`'s): the messages of changes, and a limit cycle, for the core to act on."""
         a = self.check_attitude(t_s, roll, pitch, fs.attitude_max_rad) if fs.attitude else None
         e = self.check_estimator(t_s, innovation(), fs.estimator_max) if fs.estimator and innovation else None
-        s = self.check_saturation(t_s, dt, law_cmd, fs, on_limit_cycle) if fs.saturation else None
-        return NOTHING if a is None and e is None and s is None else [m for m in (a, e, s) if m]
+        s = self.check_saturation(t_s, dt, law_cmd, fs) if fs.saturation else QUIET
+        if a is None and e is None:
+            return s
+        return MonitorReport([m for m in (a, e, *s.said) if m], s.limit_cycle)
 
     def output(self, fs: FailsafeSettings, cmd: tuple, trim: tuple, last: tuple) -> tuple:
         """The rotor commands while a monitor is tripped (``cmd``: the law's): zero thrust, trim thrust, the

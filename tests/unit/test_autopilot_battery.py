@@ -63,9 +63,21 @@ class Submitted(list):
         self.append((kind, source))
 
 
+class Monitor(BatteryMonitor):
+    """The monitor as the core drives it: the critical action it returns is submitted."""
+
+    def __init__(self, submit, say) -> None:
+        super().__init__(say)
+        self.submit = submit
+
+    def update(self, *args):
+        if (action := super().update(*args)) is not None:
+            self.submit(action, source="battery")
+
+
 def monitor():
     said, submitted = [], Submitted()
-    return BatteryMonitor(submitted, said.append), said, submitted
+    return Monitor(submitted, said.append), said, submitted
 
 
 def test_low_warns_and_critical_lands_once_in_the_air():

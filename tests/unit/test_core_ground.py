@@ -52,11 +52,11 @@ def test_arming_is_refused_while_a_failsafe_is_active_and_allowed_once_it_clears
     why = core.prearm_failure()
     assert why is not None and why.startswith("failsafe: estimator active")
     with pytest.raises(CommandError) as e:
-        core.commander.arm_command()
+        core.commander.arm_command(core.prearm_failure())
     assert "arming refused: failsafe: estimator active" in str(e.value) and e.value.kind == CommandError.NOT_YET
     assert not core.commander.armed
     core.failsafe.set("estimator", False, 1.0)
-    assert core.prearm_failure() is None and core.commander.arm_command()
+    assert core.prearm_failure() is None and core.commander.arm_command(core.prearm_failure())
 
 
 def test_the_estimator_is_told_the_vehicle_stands_still_while_landed_with_the_rotors_stopped():

@@ -25,8 +25,8 @@ def _fly(fs: Failsafe, cmds, t0: float = 0.0, on_limit_cycle=None) -> tuple[floa
     """Feed one command per step; returns the end time and the times the monitor tripped."""
     trips, t = [], t0
     for c in cmds:
-        fs.check_saturation(t, DT, c, FS, lambda t_s: trips.append(t_s) if on_limit_cycle is None
-                            else on_limit_cycle(t_s))
+        if fs.check_saturation(t, DT, c, FS).limit_cycle:  # as the core acts on it
+            trips.append(t) if on_limit_cycle is None else on_limit_cycle(t)
         t += DT
     return t, trips
 

@@ -7,8 +7,9 @@ import math
 
 import pytest
 
+from autopilot import commander
 from autopilot.battery import UNKNOWN, BatteryRecord
-from autopilot.commander import AUTO_ARM_EVERY, Commander
+from autopilot.commander import AUTO_ARM_EVERY
 from autopilot.commands import CommandError
 from autopilot.control.holds import V_Z_MAX, HeightHold, VelocityHold
 from autopilot.failsafe import CLEAR_AFTER_S, Failsafe, FailsafeSettings
@@ -89,6 +90,21 @@ class Checks:
 
     def __call__(self) -> str | None:
         return self.reason
+
+
+class Commander(commander.Commander):
+    """The commander as the core drives it: the pre-arm checks handed in when it arms."""
+
+    def __init__(self, rule: str, checks: Checks, say) -> None:
+        super().__init__(rule, say)
+        self.checks = checks
+
+    def arm_command(self) -> bool:
+        return super().arm_command(self.checks())
+
+    def on_sample(self, t_s: float, sensor_count: int, auto_arm: bool) -> bool:
+        why = super().on_sample(sensor_count, auto_arm)
+        return why is not None and self.try_arm(why, t_s, self.checks())
 
 
 @pytest.mark.parametrize("rule, auto, arms_at_release", [("release", False, True), ("manual", False, False),
