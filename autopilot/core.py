@@ -1,8 +1,11 @@
 """The autopilot's step: inputs in (a sensor sample, GPS, truth, battery, the simulator's phase), one record out.
 
-estimate -> outer loops (``control/holds.py``) -> attitude law -> mixer -> failsafe output -> controls. The
-rooms around it: the binding and laws in force (``binding.py``, ``laws.py``), the commands (``commands.py``),
-the commander (``commander.py``), the failsafe monitors (``failsafe.py``), the battery (``battery.py``). Consumers read
+:meth:`Autopilot.step` is the list of its stages, each taking messages and returning one (``messages.py``):
+timing, commands, estimator input, sensor watch, arming, estimate -> flight step (``flight.py``) -> outer loops
+(``control/holds.py``) -> failsafe monitors -> attitude law -> mixer and limits -> controls
+(``docs/architecture.md``, "One sample, stage by stage"). The rooms around it return decisions the step acts
+on: the binding and laws in force (``binding.py``, ``laws.py``), the commands (``commands.py``), the commander
+(``commander.py``), the failsafe monitors (``failsafe.py``), the battery (``battery.py``). Consumers read
 :attr:`Autopilot.latest` (a :class:`~autopilot.record.StepRecord`) and :meth:`Autopilot.status`, never the
 core's attributes. No sockets, no clocks of its own.
 """
