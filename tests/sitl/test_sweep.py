@@ -186,7 +186,7 @@ def test_failing_points_are_error_rows_and_nothing_is_left_behind(cluster, tmp_p
                 os.kill(pid, signal.SIGKILL)
                 killed.add("run")
             elif duration == "32.0" and "worker" not in killed:
-                os.kill(_parent(pid), signal.SIGKILL)  # the worker that runs it
+                os.kill(_worker(pid), signal.SIGKILL)
                 killed.add("worker")
         time.sleep(0.2)
     out, err = cli.communicate(timeout=120)
@@ -215,3 +215,11 @@ def test_failing_points_are_error_rows_and_nothing_is_left_behind(cluster, tmp_p
 
 def _parent(pid: int) -> int:
     return int((Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[1])
+
+
+def _worker(pid: int) -> int:
+    """The worker that runs the process ``pid``: its parent, or its warm server's (vtav.runner.warm)."""
+    parent = _parent(pid)
+    if b"vtav.runner.warm" in (Path("/proc") / str(parent) / "cmdline").read_bytes().split(b"\0"):
+        return _parent(parent)
+    return parent

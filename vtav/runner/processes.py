@@ -21,9 +21,24 @@ def _die_with_parent() -> None:
         _libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
 
 
+#: what may start a process instead of ``Popen`` (``vtav.runner.warm.start`` once warm starts are on): called
+#: with the command and the ``Popen`` keywords, it returns a ``Popen``-like process, or None to start it cold
+_starter = None
+
+
+def set_starter(starter) -> None:
+    global _starter
+    _starter = starter
+
+
 def start_in_group(cmd: list[str], **popen_kw) -> subprocess.Popen:
     """``Popen`` in a new session (its own process group, so :func:`stop_all` reaches anything it starts)
-    that is killed when its parent dies."""
+    that is killed when its parent dies; started warm (forked by ``vtav.runner.warm``'s server, the same
+    contract) when warm starts are on and the server can take it."""
+    if _starter is not None:
+        p = _starter(cmd, popen_kw)
+        if p is not None:
+            return p
     p = subprocess.Popen(cmd, start_new_session=True, preexec_fn=_die_with_parent, **popen_kw)
     p.own_group = True
     return p

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from protocols.schema import ConfigError
+from vtav.runner import warm
 from vtav.runner.run import RunError, RunSpec, run
 
 SCRATCH_ENV = "VTAV_SWEEP_SCRATCH"  # where a worker makes its runs' folders (default: the system's temp folder)
@@ -47,8 +48,9 @@ def _alive(pid: int) -> bool:
 
 def _prepare_worker() -> None:
     """Done once per worker process: one thread for numerical libraries (a run is two busy processes already),
-    a writable numba cache when the installed one is not (a cluster's read-only image), and the scratch folders
-    of workers that died mid-run removed."""
+    a writable numba cache when the installed one is not (a cluster's read-only image), the scratch folders
+    of workers that died mid-run removed, and warm starts on (``vtav.runner.warm``: one pre-imported server
+    per worker, started with its first run, forks each run's processes; ``VTAV_WARM_STARTS=0``: cold)."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     clean_stale(scratch_dir())
     if "NUMBA_CACHE_DIR" not in os.environ:
@@ -58,6 +60,8 @@ def _prepare_worker() -> None:
             cache = Path(tempfile.gettempdir()) / f"vtav-numba-{os.getuid()}"
             cache.mkdir(exist_ok=True)
             os.environ["NUMBA_CACHE_DIR"] = str(cache)
+    if warm.wanted():
+        warm.enable()
 
 
 _prepared = False
