@@ -85,12 +85,14 @@ def stack(scenario: str, estimator: str, duration: float) -> dict:
             "compute_mean_us": ap["loop"]["compute_mean_us"], "outcome": m["outcome"]}
 
 
-def host_note() -> str | None:
-    """A warning when the host is oversubscribed: busy-polling peers then wait on the scheduler, not the link."""
-    load, cores = os.getloadavg()[0], os.cpu_count() or 1
+def host_note(load: float | None = None) -> str | None:
+    """A warning when the host is (``load``: was) oversubscribed: busy-polling peers then wait on the
+    scheduler, not the link."""
+    load = os.getloadavg()[0] if load is None else load
+    cores = os.cpu_count() or 1
     if load <= cores:
         return None
-    return (f"the host is oversubscribed (load {load:.2f} on {cores} cores): busy-polling processes wait for a "
+    return (f"the host was oversubscribed (load up to {load:.2f} on {cores} cores): busy-polling processes wait for a "
             f"core, and each figure is the scheduler's as much as the code's; the ratios of one run still compare "
             f"what ran under the same load")
 
@@ -164,9 +166,12 @@ def main() -> int:
         print(s.line("cycles/s") + f"\n{'':34s} = {c / 1000.0:5.2f}x real time at 1 kHz; "
               f"{ratio:4.2f} of pymavlink (target >= {TARGET:.2f}{short}), {c / raw.median:4.2f} of raw; "
               f"autopilot compute {s.median_extra('compute_mean_us'):.1f} us/step (without after_reply)")
-    if note := host_note():
+    loads = [v for s in (raw, pym, *r["stacks"].values()) for v in s.loads]
+    if note := host_note(max(loads)):
         print(note)
-    print("target met" if ok else "target NOT met")
+        print("target not judged: the ceilings were measured on an oversubscribed host")
+    else:
+        print("target met" if ok else "target NOT met")
     return 0
 
 

@@ -134,16 +134,18 @@ class Timer:
             self.acc[i] = 0
         return out
 
-    def calibrate(self, n: int = 20000) -> None:
+    def calibrate(self, n: int = 200, batches: int = 300) -> None:
         """The cost of one wrapped call to its caller, beyond what the callee measures of itself, and what the
-        callee measures of an empty function (the wrapper's share inside its own measurement)."""
+        callee measures of an empty function (the wrapper's share inside its own measurement): the least of
+        many short batches, those the host did not interrupt (a loaded host would otherwise have the wrappers
+        cost more than they do, and the stages less)."""
         def noop():
             return None
 
         inner = self.wrap(noop, STAGES[0])
         best = best_inner = None
         self.inner_ns = 0
-        for _ in range(5):
+        for _ in range(batches):
             self.take()
             frame = [0, 0]
             self.stack.append(frame)
@@ -344,8 +346,8 @@ def median_round(rounds: list[dict]) -> dict:
 
 
 def table(estimator: str, r: dict, rt_us: float, raw_us: float) -> str:
-    """Per stage: its wrapped time, its share of its process's wrapped sum, that share of the step measured
-    without wrappers (the wrappers' residue spread in proportion), and that against the pymavlink round trip."""
+    """Per stage: its time (the wrappers' own cost taken out), its share of its process's step, and its time
+    against the pymavlink round trip; then each process's step, wrapped and without wrappers."""
     per = r["stage_us"]
     lines = [f"--- nominal sac/{estimator}: {r['steps']} steps in flight a pass ({r['dropped']} dropped, "
              f"{r['dropped_timed']} wrapped); a wrapper costs its caller {r['overhead_ns']} ns and its own stage "
@@ -354,16 +356,15 @@ def table(estimator: str, r: dict, rt_us: float, raw_us: float) -> str:
              + "; ".join(f"{a:.1f}, {b:.1f}; {ld:.2f}" for a, b, ld in r["rounds"]),
              f"round trips (medians of this run): pymavlink peers {rt_us:.1f} us, raw UDP {raw_us:.1f} us",
              *([f"not wrapped (their time is their caller's): {', '.join(r['missing'])}"] if r["missing"] else []),
-             f"    {'stage':42s} {'wrapped':>8s} {'share':>6s} {'us':>7s} {'/rt':>6s}"]
+             f"    {'stage':42s} {'us':>7s} {'share':>6s} {'/rt':>6s}"]
     for proc, whole in (("autopilot", r["ap_us"]), ("simulator", r["sim_us"])):
         idx = [i for i, s in enumerate(STAGES) if s[0] == proc]
         wrapped = sum(per[i] for i in idx)
         for i in sorted(idx, key=lambda i: -per[i]):
-            share = per[i] / wrapped
-            lines.append(f"{proc[:3]} {STAGES[i][1]:42s} {per[i]:8.2f} {share:6.1%} {share * whole:7.2f} "
-                         f"{share * whole / rt_us:6.3f}")
-        lines.append(f"{proc[:3]} {'whole step (wrapped sum / without wrappers)':42s} {wrapped:8.2f} {1:6.1%} "
-                     f"{whole:7.2f} {whole / rt_us:6.3f}  <- CPU per sample / round trip, target <= 0.4")
+            lines.append(f"{proc[:3]} {STAGES[i][1]:42s} {per[i]:7.2f} {per[i] / wrapped:6.1%} {per[i] / rt_us:6.3f}")
+        lines.append(f"{proc[:3]} {'the step, the stages summed':42s} {wrapped:7.2f} {1:6.1%} {wrapped / rt_us:6.3f}")
+        lines.append(f"{proc[:3]} {'the step without wrappers (median round)':42s} {whole:7.2f} {'':6s} "
+                     f"{whole / rt_us:6.3f}  <- CPU per sample / round trip, target <= 0.4")
     return "\n".join(lines)
 
 
