@@ -7,12 +7,15 @@ them), with real column logs (``protocols/columnlog.py``) behind both. Only the 
 they cost is the raw ping-pong of ``bench/lockstep.py``, measured here too with the pymavlink ceiling.
 
 Each stage is timed by a wrapper (``time.perf_counter_ns``) put around the functions and methods that make
-it up, on the instances of this bench only (no production module is changed): a stage's time is exclusive
-(what its wrapped callees take is theirs), a wrapper's own cost seen by its caller is calibrated and taken
-out, and what no wrapper covers is the process's "own" row. The whole step is measured again without any
-wrapper, and the table says how far the wrapped sum is from it. Times are per sample in flight (the hold
-before release is left out), from the steps the host did not interrupt (a step more than 3x the median is
-dropped: on a loaded host a preemption would land on whichever stage was running)."""
+it up, on the objects of this bench (or, for slotted ones, their class, in this process only; no production
+module is changed): a stage's time is exclusive (what its wrapped callees take is theirs), a wrapper's own
+cost (seen by its caller, and inside its own measurement) is calibrated on an empty function and taken out,
+and what no wrapper covers is the "own" row of the core's step, of the loop or of the simulator. The whole
+step is measured again without any wrapper and the table gives both: on a loaded host the calibration (the
+least of short batches) takes out less than the wrappers cost there, and the stages' sum is the larger.
+Times are per sample in flight (the hold before release is left out), from the steps the host did not
+interrupt (a step more than 3x the median is dropped: a preemption would land on whichever stage was
+running)."""
 
 from __future__ import annotations
 
