@@ -149,8 +149,9 @@ def test_a_warm_run_is_the_cold_run_bit_for_bit(tmp_path, monkeypatch):
         out = tmp_path / name
         run(RunSpec("hover", duration_s=1.0, out=out, progress=False, figure=False))
         metrics = json.loads((out / "metrics.json").read_text())
+        files = sorted(str(f.relative_to(out)) for f in out.rglob("*"))
         return read_log(out / "simulator"), read_log(out / "autopilot"), \
-            {k: v for k, v in metrics.items() if k not in METRICS_VOLATILE}
+            {k: v for k, v in metrics.items() if k not in METRICS_VOLATILE}, files
 
     with monkeypatch.context() as m:
         m.setattr(warm, "_enabled", 0)  # cold, whatever this process turned on before
@@ -164,3 +165,4 @@ def test_a_warm_run_is_the_cold_run_bit_for_bit(tmp_path, monkeypatch):
     _same_bits(cold[0], hot[0], SIM_KEPT)
     _same_bits(cold[1], hot[1], AP_KEPT)
     assert cold[2] == hot[2]
+    assert cold[3] == hot[3]  # the same files (none left unwritten by a process that ends without finalizing)

@@ -184,6 +184,7 @@ def _run_main(module: str) -> int:
         import atexit
 
         atexit._run_exitfuncs()
+        _flush_open_files()
     except BaseException:  # noqa: BLE001
         traceback.print_exc()
     if interrupted:  # an uncaught KeyboardInterrupt ends a fresh interpreter by SIGINT
@@ -204,6 +205,19 @@ def _warm_kernels() -> None:
     from simulator.world import World
 
     World(simconfig.load(resolve_scenario("hover")), duration_s=1.0, seed=0, log=None, say=lambda _: None)
+
+
+def _flush_open_files() -> None:
+    """Every file still open for writing flushed, as the interpreter's finalization would when it drops them
+    (``os._exit`` skips it: that is most of a cold process's second at its end)."""
+    import gc
+    import io
+
+    for o in gc.get_objects():
+        if isinstance(o, io.IOBase):
+            with contextlib.suppress(Exception):
+                if not o.closed and o.writable():
+                    o.flush()
 
 
 def serve(fd: int) -> int:
@@ -462,7 +476,7 @@ def start(cmd: list[str], popen_kw: dict) -> WarmProcess | None:
         p = _server_for(env).start(cmd[2], cmd[3:], env, cwd, out, err, cmd)
         started += 1
         return p
-    except WarmError as e:
+    except (WarmError, OSError) as e:
         print(f"vtav: a warm start failed ({e}); starting {cmd[2]} cold", file=sys.stderr)
         return None
 
