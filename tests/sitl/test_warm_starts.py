@@ -153,6 +153,7 @@ def test_a_warm_run_is_the_cold_run_bit_for_bit(tmp_path, monkeypatch):
         return read_log(out / "simulator"), read_log(out / "autopilot"), \
             {k: v for k, v in metrics.items() if k not in METRICS_VOLATILE}, files
 
+    was = warm.active()
     with monkeypatch.context() as m:
         m.setattr(warm, "_enabled", 0)  # cold, whatever this process turned on before
         before = warm.started
@@ -161,7 +162,7 @@ def test_a_warm_run_is_the_cold_run_bit_for_bit(tmp_path, monkeypatch):
     with warm.warm_starts():
         hot = fly("warm")
     assert warm.started == before + 2, "the run did not start warm"
-    assert not warm.active()
+    assert warm.active() == was  # as it was before the ``with`` (on for the session under VTAV_WARM_STARTS=1)
     _same_bits(cold[0], hot[0], SIM_KEPT)
     _same_bits(cold[1], hot[1], AP_KEPT)
     assert cold[2] == hot[2]
