@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -30,9 +30,9 @@ MAX_DT_S = 0.05  # a longer gap between IMU samples is propagated as this much
 _HIST_LEN = 64  # covariance steps of (t, v, p) kept to fuse GPS samples stamped in the past
 
 
-@dataclass(frozen=True, slots=True)
-class Estimate:
-    """One attitude / rate estimate; angles in rad (ZYX, NED / FRD), rates in rad/s (body FRD)."""
+class Estimate(NamedTuple):
+    """One attitude / rate estimate; angles in rad (ZYX, NED / FRD), rates in rad/s (body FRD). Made at every
+    step: a named tuple (a frozen dataclass costs several times as much to make)."""
 
     roll: float
     pitch: float
