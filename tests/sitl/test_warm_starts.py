@@ -167,3 +167,25 @@ def test_a_warm_run_is_the_cold_run_bit_for_bit(tmp_path, monkeypatch):
     _same_bits(cold[1], hot[1], AP_KEPT)
     assert cold[2] == hot[2]
     assert cold[3] == hot[3]  # the same files (none left unwritten by a process that ends without finalizing)
+
+
+def test_what_the_server_cannot_take_starts_cold(monkeypatch, capsys, tmp_path):
+    monkeypatch.setattr(warm, "_enabled", 1)
+    monkeypatch.setattr(warm, "_server", None)
+    monkeypatch.setattr(warm, "_broken", None)
+    sim = [sys.executable, "-m", "simulator", "--help"]
+    assert warm.start([sys.executable, "-m", "gcs"], {}) is None  # not a module it serves
+    assert warm.start(sim, {"stdout": subprocess.PIPE}) is None  # a pipe: not an fd it can be given (nor DEVNULL)
+    assert warm.start(sim, {"stdin": subprocess.DEVNULL}) is None  # a keyword it does not know
+
+    def refuse(env):
+        raise warm.WarmError("no server here")
+
+    monkeypatch.setattr(warm, "WarmServer", refuse)
+    with open(tmp_path / "out.log", "w") as out:
+        assert warm.start(sim, {"stdout": out}) is None
+    assert "no server here" in capsys.readouterr().err
+    assert warm._broken and warm.start(sim, {}) is None  # not tried again
+    monkeypatch.setattr(processes, "_starter", warm.start)
+    p = processes.start_in_group(sim, stdout=subprocess.DEVNULL)  # cold: a Popen
+    assert isinstance(p, subprocess.Popen) and p.wait(60) == 0

@@ -229,8 +229,8 @@ def serve(fd: int) -> int:
     env_before = dict(os.environ)
     for name in PRELOAD:
         __import__(name)
-    import_env = {k: v for k, v in os.environ.items() if env_before.get(k) != v}
     _warm_kernels()
+    import_env = {k: v for k, v in os.environ.items() if env_before.get(k) != v}
     n = threads()
     if n != 1:
         _send(ctl, {"error": f"the warm server has {n} threads after its imports; it forks only as one"})
@@ -434,6 +434,7 @@ _state_lock = threading.Lock()
 _server: WarmServer | None = None
 _enabled = 0
 started = 0  # processes started warm by this process (the tests check that a run really was)
+_broken: str | None = None  # why the server would not start (then every run starts cold, said once)
 
 
 def _fd(f, default: int) -> int | None:
@@ -449,19 +450,23 @@ def _fd(f, default: int) -> int | None:
 
 
 def _server_for(env: dict) -> WarmServer:
-    global _server
+    global _server, _broken
     with _state_lock:
         if _server is not None and (_server.env != env or not _server.alive()):
             _server.close()  # a run with another environment: imports may read it, so another server
             _server = None
         if _server is None:
-            _server = WarmServer(env)
+            try:
+                _server = WarmServer(env)
+            except (WarmError, OSError) as e:  # it will not start: this process's runs start cold from now on
+                _broken = str(e)
+                raise
         return _server
 
 
 def start(cmd: list[str], popen_kw: dict) -> WarmProcess | None:
     """``cmd`` started warm when warm starts are on and the server can take it; None: start it cold."""
-    if not _enabled or len(cmd) < 3 or cmd[0] != sys.executable or cmd[1] != "-m" or cmd[2] not in MODULES:
+    if not _enabled or _broken or len(cmd) < 3 or cmd[0] != sys.executable or cmd[1] != "-m" or cmd[2] not in MODULES:
         return None
     if set(popen_kw) - {"stdout", "stderr", "env", "cwd"}:
         return None
@@ -484,7 +489,8 @@ def start(cmd: list[str], popen_kw: dict) -> WarmProcess | None:
 def wanted() -> bool:
     """Warm starts where they are on by default (a sweep's and ``vtav test``'s workers), unless
     ``VTAV_WARM_STARTS=0`` asks every run to start its processes cold."""
-    return os.environ.get(ENV, "1").strip().lower() not in ("0", "off", "no", "false")
+    return sys.platform.startswith("linux") and \
+        os.environ.get(ENV, "1").strip().lower() not in ("0", "off", "no", "false")
 
 
 def enable() -> None:
