@@ -28,6 +28,8 @@ from autopilot.messages import (
     LAW_FLOWN,
     LAW_OFF,
     LAW_REFUSED,
+    NO_LAW,
+    STOPPED,
     FlightStep,
     LawOutput,
     PaperEstimate,
@@ -113,7 +115,7 @@ class Autopilot:
         # what the last step left for its record (at start: the state before the first)
         self._ctx = StepContext(0, -1.0, PaperEstimate(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0), 0.0, True,
                                                        self.laws.est.estimate()),
-                                References(self.ref_roll, self.ref_pitch, 0.0, None), LawOutput(0.0, 0.0, 0.0, LAW_OFF),
+                                References(self.ref_roll, self.ref_pitch, 0.0, None), NO_LAW,
                                 (0.0, 0.0, 0.0), 0.0)
         self.latest: StepRecord = self._record()
 
@@ -430,7 +432,7 @@ class Autopilot:
         non-finite estimate is refused (the estimator failsafe; the law keeps its state)."""
         laws = self.laws
         if not (self.commander.armed and nav.thrust_scale > 0.0):
-            return LawOutput(0.0, 0.0, 0.0, LAW_OFF)
+            return NO_LAW
         controller = laws.controller
         try:
             if laws.start_from is not None:  # a switch of law: bumpless where the mathematics allows
@@ -449,7 +451,7 @@ class Autopilot:
         ``control/decoupling.py``), the failsafe output while a monitor is tripped, the limit CMD_LIMIT_RAD_S
         (NaN to 0, counted), and a landing's cut of the thrust."""
         if law.outcome == LAW_OFF:  # disarmed, or idle on the ground (the laws wait for a takeoff)
-            return RotorCommand((0.0, 0.0, 0.0), None)
+            return STOPPED
         law_cmd = self.law_cmd
         if law.outcome == LAW_FLOWN:
             cmd = law_cmd = self.laws.mixer.mix(law.v_roll, law.v_pitch, law.v_z)

@@ -86,6 +86,10 @@ class LawOutput(NamedTuple):
     outcome: str  # LAW_FLOWN, LAW_REFUSED or LAW_OFF
 
 
+#: The law's output while no law flies (made once)
+NO_LAW = LawOutput(0.0, 0.0, 0.0, LAW_OFF)
+
+
 class RotorCommand(NamedTuple):
     """The rotor speeds sent (rad/s, fans 0..2: the mixer's ``delta_omega = D v`` over trim, then the failsafe
     output, the limit and a landing's cut) and the law's own before the failsafe output, which the saturation
@@ -93,6 +97,10 @@ class RotorCommand(NamedTuple):
 
     cmd: tuple  # (w0, w1, w2) rad/s
     law_cmd: tuple | None  # the mixer's, of the last step a law flew (None: no law flew it)
+
+
+#: The rotors stopped, no law flying (made once)
+STOPPED = RotorCommand((0.0, 0.0, 0.0), None)
 
 
 class StepContext(NamedTuple):

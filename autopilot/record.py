@@ -122,6 +122,7 @@ def make_record(ctx: StepContext, law_status: dict, truth: tuple | None, *, phas
     (NED/FRD, or None), the operator's references ``(roll, pitch, height or None)``, the flight state and the
     last GPS fix received (``(lat_deg, lon_deg, alt_m, vel_ned)`` or None) with the count of fixes."""
     est, law, e = ctx.est, ctx.law, ctx.est.ned
+    pos, vel = e.pos_ned, e.vel_ned  # (no negative zero in telemetry: + 0.0)
     roll, pitch = est.roll, est.pitch
     sr, sp = law_status["roll"], law_status["pitch"]
     if truth is not None:
@@ -140,5 +141,6 @@ def make_record(ctx: StepContext, law_status: dict, truth: tuple | None, *, phas
         k_bound_active=bool(sr.get("bound_active") or sp.get("bound_active")), k_bound=sr.get("k_max"),
         v_roll=law.v_roll, v_pitch=law.v_pitch, v_z=law.v_z, cmd=ctx.cmd, compute_us=ctx.compute_s * 1e6,
         landed_state=flight.landed_state, flight_mode=flight.mode, battery=battery,
-        pos_ned=tuple(float(x) + 0.0 for x in e.pos_ned), vel_ned=tuple(float(x) + 0.0 for x in e.vel_ned),
+        pos_ned=(float(pos[0]) + 0.0, float(pos[1]) + 0.0, float(pos[2]) + 0.0),
+        vel_ned=(float(vel[0]) + 0.0, float(vel[1]) + 0.0, float(vel[2]) + 0.0),
         home=flight.home, gps=gps, gps_count=gps_count)
