@@ -209,12 +209,14 @@ def _warm_kernels() -> None:
 
 def _flush_open_files() -> None:
     """Every file still open for writing flushed, as the interpreter's finalization would when it drops them
-    (``os._exit`` skips it: that is most of a cold process's second at its end)."""
+    (``os._exit`` skips it: that is most of a cold process's second at its end). The server's objects are
+    frozen (``gc.freeze``): only what the child made is looked at."""
     import gc
     import io
 
+    buffered = (io.TextIOWrapper, io.BufferedWriter, io.BufferedRandom)  # concrete: io.IOBase's ABC check is slow
     for o in gc.get_objects():
-        if isinstance(o, io.IOBase):
+        if isinstance(o, buffered):
             with contextlib.suppress(Exception):
                 if not o.closed and o.writable():
                     o.flush()
@@ -235,6 +237,10 @@ def serve(fd: int) -> int:
     if n != 1:
         _send(ctl, {"error": f"the warm server has {n} threads after its imports; it forks only as one"})
         return 1
+    import gc
+
+    gc.collect()
+    gc.freeze()  # what the imports made: shared with the children, never traversed (nor copied) by their GC
     wake_r, wake_w = os.pipe()
     os.set_blocking(wake_r, False)
     os.set_blocking(wake_w, False)
