@@ -48,6 +48,7 @@ bench: $(STAMP)
 	$(PY) -m bench.param_binding
 	$(PY) -m bench.zenoh_roundtrip
 	$(PY) -m bench.column_logs
+	$(PY) -m bench.warm_start
 	$(PY) -m bench.sweep_throughput
 
 # the hover in real time for SOAK_MIN minutes with a ground station at work, judged by its tail (vtav/runner/soak.py)
