@@ -20,9 +20,10 @@ sitl: $(STAMP)
 	$(VENV)/bin/vtav sitl --scenario $(SCENARIO) --duration $(DURATION)
 
 # the tests on TEST_WORKERS workers (a test file stays on one), then those judged by a real-time loop's tail
-# alone; both halves run, and the first failure's status is the result
+# alone; both halves run, and the first failure's status is the result. The runs a test process flies itself
+# start warm (vtav/runner/warm.py; VTAV_WARM_STARTS=0: cold)
 test: $(STAMP)
-	@rc=0; \
+	@rc=0; export VTAV_WARM_STARTS=$${VTAV_WARM_STARTS:-1}; \
 	$(PY) -m pytest -m "not docker and not serial" -q -n $(TEST_WORKERS) --dist loadfile || rc=$$?; \
 	$(PY) -m pytest -m "serial and not docker" -q || { [ $$rc -ne 0 ] || rc=$$?; }; \
 	exit $$rc
