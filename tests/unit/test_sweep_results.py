@@ -181,3 +181,22 @@ def test_a_line_plot_draws_a_run_with_no_settling_time_as_not_settled_never_at_z
         assert "none" in [t.get_text() for t in ax.texts]
     finally:
         plt.close(fig)
+
+
+def test_a_run_two_maps_share_is_in_the_plot_and_table_of_each(tmp_path):
+    """The same run reached by two maps ran once and its row names one of them: read for each map, the other
+    gets a copy with its own map and axis values, and a run no map reaches is not invented."""
+    from types import SimpleNamespace as P
+
+    lag_only = [ok_row("shared", 2.0, "settled", settling=1.0), ok_row("k2", 20.0, "diverged")]
+    for r in lag_only:
+        r["map"] = "lag"
+    results.write_batch(tmp_path, lag_only, SCHEMA)
+    runs = [P(key="shared", map="lag", inputs={LAG: 2.0}), P(key="k2", map="lag", inputs={LAG: 20.0}),
+            P(key="shared", map="alpha", inputs={ALPHA: (0.5, 0.5, 0.5)}), P(key="never", map="alpha", inputs={})]
+    df = results.with_shared_runs(results.read(tmp_path), runs)
+    assert sorted(zip(df["map"], df["key"], strict=True)) == [("alpha", "shared"), ("lag", "k2"), ("lag", "shared")]
+    copy = df[df["map"] == "alpha"].iloc[0]
+    assert copy["outcome"] == "settled" and copy["settling_time_s"] == 1.0
+    assert json.loads(copy[ALPHA]) == [0.5, 0.5, 0.5] and pd.isna(copy[LAG])
+    assert "alpha" in table(df) and "lag" in table(df)

@@ -45,6 +45,16 @@ def main(argv: list[str]) -> int:
         print(f"vtav sweep: no results in {a.dir} (expected {results.results_dir(Path(a.dir))}/)", file=sys.stderr)
         return 2
     df = results.read(Path(a.dir))
+    campaign = Path(a.dir) / "sweep.toml"  # what the results were made from: the maps that share a run
+    if campaign.exists():
+        from protocols.schema import ConfigError
+        from vtav.sweep import points, spec
+
+        try:
+            df = results.with_shared_runs(df, points.resolve(spec.load(campaign)))
+        except (ConfigError, OSError) as e:
+            print(f"vtav sweep: {campaign} no longer resolves ({e}); runs two maps share show in one only",
+                  file=sys.stderr)
     if a.cmd == "table":
         from vtav.sweep.table import table
 
@@ -80,10 +90,13 @@ def _run(a) -> int:
 
     out = Path(a.out)
     done = results.done_keys(out, errors=not a.retry_errors)
-    n_todo = len({p.key for p in runs} - done)
+    distinct = {p.key for p in runs}
+    n_todo = len(distinct - done)
     where = a.scheduler or f"a local cluster of {a.workers or local_workers()} workers"
+    shared = f" ({len(runs) - len(distinct)} shared by two maps, run once)" if len(distinct) < len(runs) else ""
     print(f"{a.file}: {len(runs)} runs ({len(sweep.points())} points x {len(sweep.controllers)} controllers x "
-          f"{len(sweep.seeds)} seeds); {len(runs) - n_todo} already in {out}; {n_todo} to run on {where}")
+          f"{len(sweep.seeds)} seeds), {len(distinct)} distinct{shared}; {len(distinct) - n_todo} already in "
+          f"{out}; {n_todo} to run on {where}")
     if a.dry_run or n_todo == 0:
         return 0
     try:

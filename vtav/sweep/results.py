@@ -113,3 +113,30 @@ def done_keys(out: Path, errors: bool = True) -> set[str]:
         newest.update(zip(t.column("key").to_pylist(), (e is not None for e in t.column("error").to_pylist()),
                           strict=True))
     return {k for k, failed in newest.items() if errors or not failed}
+
+
+def with_shared_runs(df, runs):
+    """The rows of ``df`` (from :func:`read`) for every map of the campaign whose ``runs`` (``points.resolve``)
+    reach them: a run that two maps share ran once, and its row names one map and that map's axes; each other
+    map that holds it gets a copy with its own map name and axis values, so that its plot and table are whole."""
+    import pandas as pd
+
+    from vtav.sweep.task import encode
+
+    if df.empty:
+        return df
+    have = set(zip(df["key"], df["map"], strict=True))
+    axes = sorted({k for p in runs for k in p.inputs})
+    by_key = df.set_index("key")
+    extra = []
+    for p in runs:
+        if (p.key, p.map) in have or p.key not in by_key.index:
+            continue
+        row = by_key.loc[p.key].to_dict()
+        row.update({k: None for k in axes if k in row})
+        row.update({k: encode(v) for k, v in p.inputs.items()}, key=p.key, map=p.map)
+        extra.append(row)
+        have.add((p.key, p.map))
+    if not extra:
+        return df
+    return pd.concat([df, pd.DataFrame(extra, columns=df.columns)], ignore_index=True)
