@@ -133,6 +133,9 @@ def test_operator_changes_survive_a_restart_and_a_restart_always_flies(sitl):
             assert c.status()["controller"] == "pid" and c.status()["param_notices"] == []
     finally:
         assert again.stop() == 0, again.output()
+    # the start line names the law in force (the saved CTL_TYPE), not the scenario's
+    started = (again.log_dir / "autopilot.log").read_text(errors="replace")  # the second run's
+    assert "pid controller, " in started and "sac controller, " not in started, started[:2000]
 
 
 def test_saved_entries_that_cannot_be_used_are_set_aside_and_said(tmp_path):
