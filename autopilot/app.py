@@ -166,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     # the law and the estimator in force: a saved CTL_TYPE or EST_TYPE may differ from the scenario's
-    say(f"{core.controller_kind} controller, {core.laws.estimator_mode} estimator, {rate:g} Hz {args.mode}, "
+    say(f"{core.controller_kind} controller, {core.status().estimator} estimator, {rate:g} Hz {args.mode}, "
         f"K bound {_k_bound_text(core)}; simulator link {link.url}")
     code = ExitCode.OK
     reason = ExitReason.STOPPED
