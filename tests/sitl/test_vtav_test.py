@@ -7,6 +7,8 @@ verdict, and a run that cannot run (a control rate the autopilot refuses) is exi
 
 from __future__ import annotations
 
+import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -171,8 +173,11 @@ def offline_install(venv: Path) -> Path:
     ours = [p for p in {sysconfig.get_paths()["purelib"], *site.getsitepackages()} if Path(p).is_dir()]
     (purelib / "zz-the-test-environment.pth").write_text("\n".join(sorted(ours)) + "\n")
     # (this environment's pip and build backend, setuptools, do the install into the new one)
+    src = venv.parent / "source"  # built from a copy: a build leaves its build/ and egg-info where it ran
+    shutil.copytree(root, src, ignore=shutil.ignore_patterns(".venv", ".git", "runs", "build", "*.egg-info",
+                                                             "__pycache__", ".pytest_cache", ".hypothesis"))
     p = subprocess.run([sys.executable, "-m", "pip", "--python", str(venv / "bin" / "python"), "install", "--quiet",
-                        "--no-deps", "--no-build-isolation", "--no-index", str(root)],
+                        "--no-deps", "--no-build-isolation", "--no-index", str(src)],
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stdout + p.stderr
     return venv / "bin"
@@ -193,7 +198,7 @@ def test_the_ci_jobs_of_the_docs_run_as_written(tmp_path):
     bin_dir = offline_install(tmp_path / "ci-venv")
     work = tmp_path / "checkout"
     two_scenarios(work / "scenarios")
-    env = {k: v for k, v in __import__("os").environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
     env["PATH"] = f"{bin_dir}:{env.get('PATH', '')}"
     r = subprocess.run(test, shell=True, cwd=work, env=env, capture_output=True, text=True, timeout=TIMEOUT_S)
     assert r.returncode == 1, r.stdout + r.stderr  # the job fails: one expectation is not met

@@ -14,7 +14,7 @@ _PR_SET_PDEATHSIG = 1
 _libc = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """In the child, before exec: SIGKILL when the thread that started it ends (a runner killed, a Dask worker
     that died): a run never outlives what was running it."""
     if _libc is not None:
@@ -39,7 +39,7 @@ def start_in_group(cmd: list[str], **popen_kw) -> subprocess.Popen:
         p = _starter(cmd, popen_kw)
         if p is not None:
             return p
-    p = subprocess.Popen(cmd, start_new_session=True, preexec_fn=_die_with_parent, **popen_kw)
+    p = subprocess.Popen(cmd, start_new_session=True, preexec_fn=die_with_parent, **popen_kw)
     p.own_group = True
     return p
 

@@ -48,7 +48,6 @@ PID_WAIT_S = 10.0  # a request's fork
 CMDLINE_ROOM = 16384  # bytes of the server's command line, which each child rewrites to its own
 ENV = "VTAV_WARM_STARTS"  # "0": no warm starts where they are the default (see :func:`wanted`)
 _MSG = 1 << 20  # the largest message (a request: its argv and environment)
-_PR_SET_PDEATHSIG = 1
 #: set by a fresh interpreter, not default: Python's own SIGINT handler, SIGPIPE and SIGXFSZ ignored
 _PYTHON_SIGNALS = {signal.SIGINT: signal.default_int_handler, signal.SIGPIPE: signal.SIG_IGN,
                    signal.SIGXFSZ: signal.SIG_IGN}
@@ -119,8 +118,9 @@ def _child(req: dict, out_fd: int, err_fd: int, close: list[int], server_pid: in
     code = 1
     try:
         os.setsid()
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        from vtav.runner.processes import die_with_parent
+
+        die_with_parent()  # SIGKILL when the server ends
         if os.getppid() != server_pid:  # the server died before the prctl
             os._exit(1)
         os.write(started, b"s")
