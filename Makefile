@@ -23,10 +23,10 @@ sitl: $(STAMP)
 # alone; both halves run, and the first failure's status is the result. The runs a test process flies itself
 # start warm (vtav/runner/warm.py; VTAV_WARM_STARTS=0: cold)
 test: $(STAMP)
-	@rc=0; export VTAV_WARM_STARTS=$${VTAV_WARM_STARTS:-1}; \
-	$(PY) -m pytest -m "not docker and not serial" -q -n $(TEST_WORKERS) --dist loadfile || rc=$$?; \
-	$(PY) -m pytest -m "serial and not docker" -q || { [ $$rc -ne 0 ] || rc=$$?; }; \
-	exit $$rc
+	@export VTAV_WARM_STARTS=$${VTAV_WARM_STARTS:-1}; first=0; second=0; \
+	$(PY) -m pytest -m "not docker and not serial" -q -n $(TEST_WORKERS) --dist loadfile || first=$$?; \
+	$(PY) -m pytest -m "serial and not docker" -q || second=$$?; \
+	[ $$first -ne 0 ] && exit $$first; exit $$second
 
 test-unit: $(STAMP)
 	$(PY) -m pytest -m unit -q
