@@ -25,7 +25,7 @@ from autopilot.battery import CRITICAL_ACTIONS, BatterySettings
 from autopilot.control import AttitudeController, Mixer, PidAxis, SacAxis, VehicleModel
 from autopilot.control.decoupling import reading_from_index
 from autopilot.control.holds import V_Z_MAX, HeightHold, VelocityHold
-from autopilot.control.stability import sac_delay_limits, sac_gain_limit
+from autopilot.control.limits_process import IN_PROCESS
 from autopilot.estimator import make_estimator
 from autopilot.failsafe import ACTIONS, FailsafeSettings
 from autopilot.flight import FlightSettings
@@ -139,23 +139,23 @@ class Binding:
 
 
 def stability_limit(values: Mapping[str, float | int], rate_hz: float, delay_samples: int,
-                    loop_gain: float) -> float:
-    """The discrete stability limit of ``K`` for these values (cached); raises ValueError when the
-    computation itself refuses its inputs."""
-    return sac_gain_limit(float(rate_hz), int(delay_samples), float(loop_gain), *_loop_gains(values))
+                    loop_gain: float, limits=IN_PROCESS) -> float:
+    """The discrete stability limit of ``K`` for these values (cached), computed by ``limits``
+    (``control/limits_process.py``); raises ValueError when the computation itself refuses its inputs."""
+    return limits.gain_limit(float(rate_hz), int(delay_samples), float(loop_gain), *_loop_gains(values))
 
 
 def delay_limits(values: Mapping[str, float | int], rate_hz: float, base: int,
-                 loop_gain: float) -> tuple[tuple[int, float], ...]:
+                 loop_gain: float, limits=IN_PROCESS) -> tuple[tuple[int, float], ...]:
     """``((delay, bound), ...)`` for a real-time binding (``base`` > 0, ``SAC_K_DLY_EN`` on): the stability
     limit at each delay of ``gain_bound.DELAY_GRID`` from ``base`` on, times ``SAC_KMAX_MRG``, up to the last
     delay at which some K is stable; () otherwise. Raises ValueError when the computation refuses its inputs."""
     if base <= 0 or values["SAC_K_DLY_EN"] < 0.5:
         return ()
     grid = (base, *(d for d in DELAY_GRID if d > base))
-    limits = sac_delay_limits(float(rate_hz), grid, float(loop_gain), *_loop_gains(values))
+    found = limits.delay_limits(float(rate_hz), grid, float(loop_gain), *_loop_gains(values))
     margin = float(values["SAC_KMAX_MRG"])  # a delay at which no K is stable keeps the last bound that has one
-    return tuple((d, margin * k) for d, k in zip(grid, limits, strict=True) if k > 0.0)
+    return tuple((d, margin * k) for d, k in zip(grid, found, strict=True) if k > 0.0)
 
 
 def _loop_gains(v: Mapping[str, float | int]) -> tuple[float, ...]:
@@ -191,7 +191,7 @@ def _kind(values: Mapping, name: str, kinds):
 
 
 def bind(values: Mapping[str, float | int], *, rate_hz: float, delay_samples: int = 0,
-         kinematics: str = Kinematics.QUATERNION) -> Binding:
+         kinematics: str = Kinematics.QUATERNION, limits=IN_PROCESS) -> Binding:
     """Bind a complete set of (individually checked) parameter values, or raise :class:`BindError`.
 
     Parameters
@@ -204,6 +204,9 @@ def bind(values: Mapping[str, float | int], *, rate_hz: float, delay_samples: in
         Whole samples of command delay (0 in lockstep, 1 in real time).
     kinematics : {'quaternion', 'paper'}
         The estimator's kinematics.
+    limits
+        What computes the stability limits of ``K``: this thread (``IN_PROCESS``) or a child process
+        (``control/limits_process.ProcessLimits``: the same values, without holding the interpreter's lock).
     """
     v = MappingProxyType(dict(values))
     controller = _kind(v, "CTL_TYPE", ControllerKind)
@@ -228,9 +231,9 @@ def bind(values: Mapping[str, float | int], *, rate_hz: float, delay_samples: in
         PidAxis(**pid)
     except ValueError as e:
         raise BindError("the PID law", ("PID_KP", "PID_KI", "PID_KD"), str(e), "finite gains >= 0") from None
-    sac, sac_error, k_limit = _bind_sac(v, rate_hz, delay_samples, loop_gain)
+    sac, sac_error, k_limit = _bind_sac(v, rate_hz, delay_samples, loop_gain, limits)
     try:
-        by_delay = delay_limits(v, rate_hz, delay_samples, loop_gain) if sac is not None else ()
+        by_delay = delay_limits(v, rate_hz, delay_samples, loop_gain, limits) if sac is not None else ()
     except (ValueError, ArithmeticError) as e:
         raise BindError("the bound of K at longer delays", _LIMIT_FEEDS, str(e), "SAC_K_DLY_EN = 0") from None
     if controller == ControllerKind.SAC and sac is None:
@@ -280,10 +283,10 @@ def bind(values: Mapping[str, float | int], *, rate_hz: float, delay_samples: in
                    status_hz=float(v["TEL_STATUS_HZ"]), delay_limits=by_delay)
 
 
-def _bind_sac(v: Mapping, rate_hz: float, delay: int, loop_gain: float):
+def _bind_sac(v: Mapping, rate_hz: float, delay: int, loop_gain: float, limits):
     """``(gains, error, k_limit)``: the SAC gains with the bound in force, or None and the reason."""
     try:
-        limit = stability_limit(v, rate_hz, delay, loop_gain)
+        limit = stability_limit(v, rate_hz, delay, loop_gain, limits)
     except (ValueError, ArithmeticError, OverflowError) as e:
         limit, why = 0.0, f"the stability limit could not be computed ({e})"
     else:

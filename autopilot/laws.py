@@ -9,6 +9,7 @@ import queue
 import threading
 
 from autopilot.binding import BindError, Binding, BindingNotReady, bind
+from autopilot.control.limits_process import IN_PROCESS, ProcessLimits
 from autopilot.estimator import make_estimator
 from autopilot.gain_bound import GainBound
 from protocols.kinds import EstimatorMode
@@ -24,13 +25,16 @@ class InForce:
     compares values. With ``defer`` (real time) a boundary never binds itself: a binding it does not find
     made (30 to 60 ms of the stability limit's search) is made on the binder's thread, and the change waits
     for a later boundary (:class:`BindingNotReady`); in lockstep the boundary binds, so that a run is the
-    same whatever the host does.
+    same whatever the host does. In real time the stability limits of a binding are searched in a child
+    process (``control/limits_process.py``): the thread that binds (the zenoh or MAVLink thread preparing a
+    set, the binder's) waits for them without the interpreter's lock, so the loop is not held up.
     """
 
     def __init__(self, store, *, rate_hz: float, delay_samples: int, kinematics: str, say=print,
                  defer: bool = False) -> None:
         self.store, self.say = store, say
         self.rate_hz, self.delay_samples, self.kinematics = rate_hz, delay_samples, kinematics
+        self.limits = ProcessLimits(say) if defer else IN_PROCESS
         self.binding = bind(store.as_dict(), rate_hz=rate_hz, delay_samples=delay_samples, kinematics=kinematics)
         b = self.binding
         self.controller = b.make_controller(b.controller)
@@ -84,7 +88,8 @@ class InForce:
         b = self._made(values)
         if b is not None:
             return b
-        b = bind(values, rate_hz=self.rate_hz, delay_samples=self.delay_samples, kinematics=self.kinematics)
+        b = bind(values, rate_hz=self.rate_hz, delay_samples=self.delay_samples, kinematics=self.kinematics,
+                 limits=self.limits)
         self._prepared.append(b)
         return b
 
@@ -121,7 +126,7 @@ class InForce:
             values = self._jobs.get()
             try:
                 self._prepared.append(bind(values, rate_hz=self.rate_hz, delay_samples=self.delay_samples,
-                                           kinematics=self.kinematics))
+                                           kinematics=self.kinematics, limits=self.limits))
             except BindError as e:
                 self._refused.append((values, e))
             except Exception as e:  # a defect: refused all the same, with what it was

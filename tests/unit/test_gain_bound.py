@@ -194,13 +194,15 @@ def test_any_answer_times_keep_k_within_a_bound_no_larger_than_the_bindings(time
     assert bind(laws.binding.values, rate_hz=RATE, delay_samples=2).k_max == top  # the binding is untouched
 
 
-def test_a_delay_at_which_no_k_is_stable_keeps_the_last_bound_that_has_one(monkeypatch):
+def test_a_delay_at_which_no_k_is_stable_keeps_the_last_bound_that_has_one():
     from autopilot import binding, gain_bound
 
-    monkeypatch.setattr(binding, "sac_delay_limits", lambda rate, grid, *g: tuple(
-        100.0 / d if d < 16 else 0.0 for d in grid))
+    class NoneBeyond16:  # what computes the limits (control/limits_process.py): none stable from 16 on
+        def delay_limits(self, rate, grid, *g):
+            return tuple(100.0 / d if d < 16 else 0.0 for d in grid)
+
     values = ParamStore(PARAMS).as_dict()
-    limits = binding.delay_limits(values, RATE, 2, 7.72)
+    limits = binding.delay_limits(values, RATE, 2, 7.72, NoneBeyond16())
     assert [d for d, _ in limits] == [d for d in DELAY_GRID if d < 16]
     bound = gain_bound.GainBound(RATE, 2, say=lambda s: None)
     t = 0
