@@ -1,5 +1,5 @@
 """The simulator process: the shell around its world (``simulator/world.py``): the MAVLink link to the
-autopilot (with its faults, ``simulator/link_faults.py``), the lockstep and real-time clocks, the session
+autopilot (with its faults, ``simulator/faults/link.py``), the lockstep and real-time clocks, the session
 signalled in its HEARTBEAT, the run's report."""
 
 from __future__ import annotations
@@ -22,10 +22,10 @@ from protocols.kinds import ControllerKind, ExitCode, ExitReason, Kinematics, Si
 from protocols.loop_gaps import LoopGaps, gaps_text
 from protocols.mavlink_link import MavlinkLink, PortInUse, TlogWriter, load_signing_key
 from simulator import config as simconfig
-from simulator import fault_node
 from simulator.config import LOG_COLUMNS, LinkFaultConfig, log_fields
-from simulator.events import check_mode
-from simulator.link_faults import REORDER_HOLD_S, FaultyLink
+from simulator.faults import service as fault_node
+from simulator.faults.link import REORDER_HOLD_S, FaultyLink
+from simulator.faults.timeline import check_mode
 from simulator.world import StopRun, World
 
 __all__ = ["EVENT_COLUMNS", "LOG_COLUMNS", "Simulator", "StopRun", "main"]
@@ -90,7 +90,7 @@ class Simulator:
                            seed=seed, log=log, say=self.say)
         self.duration_s = self.world.duration_s
         self.world.timeline.on_change = self._fault_changed
-        self.fault_node = None  # simulator/fault_node.py, when the simulator is on zenoh
+        self.fault_node = None  # simulator/faults/service.py, when the simulator is on zenoh
         self._link_fault: LinkFaultConfig | None = None
         self.clamp = hil.ClampCounter()
         self.counters = {"resends": 0, "late_replies": 0, "nonfinite_controls": 0, "stale_events": 0,
@@ -129,7 +129,7 @@ class Simulator:
         What each frame was built from stays in ``self.last_build`` so that a signed link can sign a resend
         afresh (the same bytes again would be refused as a replay)."""
         w, link = self.world, self.link
-        w.fault_boundary()  # the faults' starts and ends at this step (simulator/events.py)
+        w.fault_boundary()  # the faults' starts and ends at this step (simulator/faults/timeline.py)
         if self._link_fault is not None:
             link.faults_on = True
         elif self._fault_window:
@@ -160,7 +160,7 @@ class Simulator:
         return [fn(link, *args) for fn, args in build]
 
     def _fault_changed(self, what: str, e) -> None:
-        """A fault started or ended (simulator/events.py): said and logged by the world; here what the shell
+        """A fault started or ended (simulator/faults/timeline.py): said and logged by the world; here what the shell
         owns: the link's faults, a pause of the process, the zenoh event."""
         self.world._fault_changed(what, e)
         if e.fault == "link":

@@ -21,8 +21,8 @@ from protocols.run_settings import (
 from protocols.run_settings import parse as parse_run_settings
 from protocols.schema import ConfigError, Section, read_section
 from simulator.battery import BatteryConfig
-from simulator.events import parse_events
-from simulator.faults import LINK_MAX_MS, NAMES
+from simulator.faults.catalogue import LINK_MAX_MS, NAMES
+from simulator.faults.timeline import parse_events
 from simulator.sensors import SensorConfig
 from simulator.vehicle import VehicleParams
 
@@ -34,7 +34,7 @@ LOG_COLUMNS = (
      "p_rad_s", "q_rad_s", "r_rad_s", "roll_rad", "pitch_rad", "yaw_rad", "rotor0_rad_s", "rotor1_rad_s",
      "rotor2_rad_s", "cmd0_rad_s", "cmd1_rad_s", "cmd2_rad_s", "tilt1_rad", "tilt2_rad", "saturated",
      "tilt_acos_r33", "battery_v", "battery_a", "battery_charge", "faults"]
-)  # faults: the active faults, bit i for simulator.faults.NAMES[i]
+)  # faults: the active faults, bit i for simulator.faults.catalogue.NAMES[i]
 
 _M, _M_S, _RAD, _RATE = Field(unit="m"), Field(unit="m/s"), Field(unit="rad"), Field(unit="rad/s")
 _LOG_FIELDS: dict[str, Field] = {
@@ -80,7 +80,7 @@ class InitialState:
 @dataclass
 class LinkFaultConfig:
     """The ``[simulator.link]`` table: faults of the simulator's side of its link, for each direction
-    (``simulator/link_faults.py`` applies them). Probabilities are per datagram; all 0 is a clean link.
+    (``simulator/faults/link.py`` applies them). Probabilities are per datagram; all 0 is a clean link.
     ``start_s``/``end_s`` (seconds from release, negative in the hold; None: from the start, to the end)
     bound when the faults apply."""
 
@@ -134,7 +134,7 @@ class SimConfig:
     battery: BatteryConfig = field(default_factory=BatteryConfig)
     lockstep_timeout_s: float = 0.05
     max_angle_rad: float = 1e4
-    events: tuple = ()  # [[simulator.events]]: simulator.events.Event, checked against simulator/faults.py
+    events: tuple = ()  # [[simulator.events]]: faults.timeline.Event, checked against faults/catalogue.py
     faults_at_run_time: bool = False  # a ground station may inject faults (the simulator is on zenoh)
     delay_steps: int = 0  # [simulator.actuators]: each command applied this many sensor steps late
     source: str = "<defaults>"

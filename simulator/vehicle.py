@@ -10,7 +10,7 @@ body rates p,q,r (10:13), Euler angles roll,pitch,yaw (13:16, only under the pap
 unwrapped), rotor speeds (16:19, the lag states). Input ``u`` (float64[8]): commanded rotor speeds
 (0:3, rad/s, unclamped), tilt of fans 1 and 2 (3:5, rad), additive rotor-speed disturbance (5:8).
 Parameters ``p`` (``VehicleParams.as_array``) are the plant's truth; the last three, ``P_TAU``, are an external
-body torque (N m, paper's body frame), zero unless a fault (``simulator/faults.py``) puts one there.
+body torque (N m, paper's body frame), zero unless a fault (``simulator/faults/catalogue.py``) puts one there.
 """
 
 from __future__ import annotations

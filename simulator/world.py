@@ -24,8 +24,8 @@ from protocols.kinds import ExitCode, Kinematics
 from simulator import config as simconfig
 from simulator.battery import Battery, BatteryState, air_density
 from simulator.config import LOG_COLUMNS
-from simulator.events import Event, Timeline
-from simulator.fault_effects import FaultEffects
+from simulator.faults.effects import FaultEffects
+from simulator.faults.timeline import Event, Timeline
 from simulator.integrate import advance
 from simulator.sensors import NO_CONTACT, SensorSuite, isa, truth_euler_paper
 from simulator.vehicle import EULER, P_LAG, POS, QUAT, RATES, ROTOR, VEL, initial_state, rotor_speeds

@@ -20,7 +20,7 @@ import time
 import pytest
 
 from protocols import zenoh_keys as zk
-from simulator.faults import NAMES
+from simulator.faults.catalogue import NAMES
 from tests.sitl import stack
 
 pytestmark = pytest.mark.sitl

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from protocols.columnlog import read_log
-from simulator.faults import BITS, BY_NAME
+from simulator.faults.catalogue import BITS, BY_NAME
 from vtav.runner.run import RunSpec, run
 
 pytestmark = [pytest.mark.sitl]

@@ -1,5 +1,5 @@
 """The fault catalogue, the scenario files' [[simulator.events]], the ground station's fault requests and what
-the faults do to the world (simulator/faults.py, events.py, fault_effects.py)."""
+the faults do to the world (simulator/faults/: catalogue.py, timeline.py, effects.py)."""
 
 import threading
 
@@ -12,9 +12,9 @@ from protocols import channels as ch
 from protocols import zenoh_keys as zk
 from protocols.schema import ConfigError
 from simulator import config as simconfig
-from simulator.events import Timeline, check_mode, parse_events
-from simulator.fault_effects import DROPOUT_FIELDS, FaultEffects, envelope
-from simulator.faults import BY_NAME, CATALOGUE, NAMES, FaultError, markdown_table
+from simulator.faults.catalogue import BY_NAME, CATALOGUE, NAMES, FaultError, markdown_table
+from simulator.faults.effects import DROPOUT_FIELDS, FaultEffects, envelope
+from simulator.faults.timeline import Timeline, check_mode, parse_events
 from simulator.vehicle import P_ALPHA, P_TAU, VehicleParams
 
 EVERY_FAULT = {"fan_thrust": {"fan": 1, "scale": 0.7}, "fan_stuck": {"fan": 0}, "tilt_offset":

@@ -1,4 +1,4 @@
-"""The simulator's link faults as a pure model (``simulator/link_faults.py``) and their configuration: what each
+"""The simulator's link faults as a pure model (``simulator/faults/link.py``) and their configuration: what each
 fault does to a datagram, that the counts add up, that a datagram's fate is its index and the seed, that a
 corrupted frame always fails its CRC, and that bad scenario values and options are refused by name.
 
@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from simulator import config as simconfig
 from simulator.app import FINISH_COPIES, finish_copies, main
 from simulator.config import LinkFaultConfig
-from simulator.link_faults import N_DRAWS, REORDER_HOLD_S, FaultPath, corrupt, frame_payloads, streams
+from simulator.faults.link import N_DRAWS, REORDER_HOLD_S, FaultPath, corrupt, frame_payloads, streams
 
 pytestmark = pytest.mark.unit
 

@@ -32,7 +32,7 @@ from protocols.columnlog import (
 )
 from protocols.kinds import ControllerKind
 from simulator.config import LOG_COLUMNS, log_fields
-from simulator.faults import BITS
+from simulator.faults.catalogue import BITS
 
 pytestmark = pytest.mark.unit
 

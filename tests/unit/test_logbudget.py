@@ -27,7 +27,7 @@ from protocols.logbudget import LogBudget, LogSettings
 from protocols.mavlink_link import TlogWriter
 from simulator.app import EVENT_COLUMNS as SIM_EVENT_COLUMNS
 from simulator.config import LOG_COLUMNS
-from simulator.faults import BITS
+from simulator.faults.catalogue import BITS
 
 pytestmark = pytest.mark.unit
 

@@ -3,7 +3,7 @@
 The simulator opens a session of its own, a zenoh *client* of the autopilot's listener (it listens nowhere),
 with the vehicle's id, and serves under ``vtav/<id>/sim/`` (``protocols/zenoh_keys.py``):
 
-* ``sim/faults``: the catalogue (``simulator/faults.py``), the active faults and the mode;
+* ``sim/faults``: the catalogue (``simulator/faults/catalogue.py``), the active faults and the mode;
 * ``sim/fault``: ``inject`` and ``clear``, checked in full here (an unknown fault or argument is refused with
   what is accepted), then applied by the loop at its next step boundary and only then acknowledged, with the
   step and the run time it took effect at;
@@ -24,8 +24,8 @@ from collections.abc import Callable
 from protocols import zenoh_keys as zk
 from protocols.arguments import seconds
 from protocols.zenoh_session import RequestQueue, open_session
-from simulator.events import Event, Timeline
-from simulator.faults import CATALOGUE, FaultError, describe
+from simulator.faults.catalogue import CATALOGUE, FaultError, describe
+from simulator.faults.timeline import Event, Timeline
 
 REQUEST_QUEUE = 16
 

@@ -1,5 +1,5 @@
 """The fault catalogue: every fault the simulator can inject, its arguments with their ranges and units, and
-what it does. One declaration serves the scenario files' ``[[simulator.events]]`` (``simulator/events.py``),
+what it does. One declaration serves the scenario files' ``[[simulator.events]]`` (``simulator/faults/timeline.py``),
 the ground station's ``vtav gcs fault`` (its arguments are checked here, by the simulator), and the docs
 (``docs/simulator.md`` lists the same table: :func:`markdown_table` writes it).
 

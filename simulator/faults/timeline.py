@@ -1,9 +1,9 @@
 """The faults' timeline: the scenario's ``[[simulator.events]]`` and the faults a ground station injects, started
-and ended at step boundaries, with the record of each (``simulator/faults.py`` is the catalogue).
+and ended at step boundaries, with the record of each (``simulator/faults/catalogue.py`` is the catalogue).
 
 A scenario event is a table with ``at_s`` (seconds from release), an optional ``until_s`` (absent: to the end of
 the run), ``fault`` and the fault's arguments, checked with the file's other keys. A ground station's request
-(``simulator/fault_node.py``) is checked in full on arrival, queued, and applied by the simulator's loop at its
+(``simulator/faults/service.py``) is checked in full on arrival, queued, and applied by the simulator's loop at its
 next step boundary (:meth:`Timeline.boundary`), which is when it is acknowledged: in lockstep an injected fault
 takes effect at a step the log names. Everything here runs on the loop's thread except :meth:`Timeline.submit`.
 """
@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 from protocols.bounded_log import BoundedLog
 from protocols.schema import ConfigError
-from simulator.faults import BY_NAME, FaultError, check_args, lookup
+from simulator.faults.catalogue import BY_NAME, FaultError, check_args, lookup
 
 EVENT_KEYS = ("at_s", "until_s", "fault", "id")
 #: An event's ``id``: a name a sweep axis can give it by (``simulator.events.fan1.scale``)

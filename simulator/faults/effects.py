@@ -1,4 +1,4 @@
-"""What the active faults (``simulator/events.py``) do to the world: the plant's truth (a fan's thrust, the lag,
+"""What the active faults (``timeline.py``) do to the world: the plant's truth (a fan's thrust, the lag,
 an external torque), the commands that reach the actuators (a stuck fan, a tilt servo's zero), and what the
 sensors report (biases, a stuck or noisier gyro, a silent IMU, a disturbed magnetometer, a drifting barometer,
 a lost or jumping GPS). The world calls it at each step; with no fault active it does nothing at all.
@@ -16,7 +16,7 @@ import numpy as np
 
 from protocols import channels as ch
 from protocols.geo import geodetic_from_ne
-from simulator.faults import BITS
+from simulator.faults.catalogue import BITS
 from simulator.sensors import isa
 from simulator.vehicle import P_ALPHA, P_LAG, P_TAU, ROTOR
 
@@ -25,7 +25,7 @@ DROPOUT_FIELDS = ch.SENSOR_ALL & ~IMU_BITS
 
 
 def fault_stream(seed: int) -> np.random.Generator:
-    """The faults' random stream: the third child of the run's seed (``simulator/link_faults.streams`` has the
+    """The faults' random stream: the third child of the run's seed (``simulator/faults/link.streams`` has the
     first two)."""
     return np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])
 
