@@ -365,7 +365,7 @@ def start_interfaces(args, inst, core, loop, say, key) -> list:
             raise SystemExit(2)
     if args.gcs_link != "off":
         try:
-            from autopilot.links.gcs_link import GcsLink
+            from autopilot.links.mavlink_gcs.link import GcsLink
         except ImportError:
             GcsLink = None
         if GcsLink is not None:

@@ -119,7 +119,7 @@ class ZenohNode:
         self.snapshot_errors = 0
         self._status_seqs = itertools.count(1)
         self.last_refusal: str | None = None
-        self.mavlink = None  # the MAVLink GCS link (autopilot/links/gcs_link.py), for the status; None: off
+        self.mavlink = None  # the MAVLink GCS link (autopilot/links/mavlink_gcs/link.py), for the status; None: off
         self._closing = False
         self._tel_seq = 0
         self._count = 0

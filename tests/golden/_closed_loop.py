@@ -8,7 +8,7 @@ step k, the reply to them, the log row of step k-1, the integration); its frames
 the process shell are left out: the 1 Hz HEARTBEAT (the phase is announced at each change, as in lockstep),
 resends, the session id (fixed). The autopilot side is built as ``autopilot/app.py`` builds it (the scenario's
 parameters with the run's controller and estimator as session values). A ground station, when asked for, is
-the real :class:`~autopilot.links.gcs_link.GcsLink` on a loopback socket, ticked from here (not its thread)
+the real :class:`~autopilot.links.mavlink_gcs.link.GcsLink` on a loopback socket, ticked from here (not its thread)
 at fixed steps, so what reaches the core and when is the same on every run.
 """
 
@@ -205,7 +205,7 @@ class Bench:
         self.gcs_got: list[dict] = []
         self.gcs_said: list[str] = []  # the link's own words (its port, its counters): not compared
         if ep.gcs:
-            from autopilot.links.gcs_link import GcsLink
+            from autopilot.links.mavlink_gcs.link import GcsLink
 
             self.gcs_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.gcs_sock.bind(("127.0.0.1", 0))

@@ -25,7 +25,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from autopilot.links import gcs_streams as gs
+from autopilot.links.mavlink_gcs import streams as gs
 from autopilot.params import PARAMS
 from protocols.frames import euler_to_quat, quat_to_euler
 
@@ -187,7 +187,7 @@ def test_in_process_link_answers_even_when_the_loop_does_not_apply(monkeypatch):
     beyond the outstanding bound are refused at once, and all are answered; then a stand-in loop applies."""
     from autopilot import config as apconfig
     from autopilot.core import Autopilot
-    from autopilot.links import gcs_link
+    from autopilot.links.mavlink_gcs import link as gcs_link
     from autopilot.params import ParamStore
     from protocols.scenarios import resolve_scenario
 

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from autopilot.links import gcs_streams as gs
+from autopilot.links.mavlink_gcs import streams as gs
 from autopilot.params import BY_NAME
 from tests.sitl.test_flight_state import PY, Sitl
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from autopilot.links.gcs_link import SUBMIT_RATE_HZ
+from autopilot.links.mavlink_gcs.link import SUBMIT_RATE_HZ
 from autopilot.params import PARAMS
 from autopilot.params.saved import FORMAT
 from protocols.addresses import Instance

@@ -17,8 +17,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.battery import UNKNOWN, BatteryMonitor, BatteryRecord, BatterySettings, describe, judge
 from autopilot.binding import BindError, bind
-from autopilot.links import gcs_streams as gs
-from autopilot.links.gcs_link import BATTERY_SEVERITY
+from autopilot.links.mavlink_gcs import streams as gs
+from autopilot.links.mavlink_gcs.link import BATTERY_SEVERITY
 from autopilot.params import PARAMS, ParamStore
 from protocols import hil
 from protocols.kinds import BatteryLevel, FlightMode

@@ -1,17 +1,17 @@
 """The rooms of the MAVLink ground-station link use of the link only what their port declares
-(autopilot/links/gcs_port.py), and the link fills the whole port."""
+(autopilot/links/mavlink_gcs/port.py), and the link fills the whole port."""
 
 import ast
 from pathlib import Path
 
 import pytest
 
-from autopilot.links import gcs_port
-from autopilot.links.gcs_link import GcsLink
+from autopilot.links.mavlink_gcs import port as gcs_port
+from autopilot.links.mavlink_gcs.link import GcsLink
 
 pytestmark = pytest.mark.unit
-LINKS = Path(__file__).resolve().parents[2] / "autopilot" / "links"
-ROOMS = ("gcs_commands", "gcs_modes", "gcs_params", "gcs_rates", "gcs_setpoints")
+LINKS = Path(__file__).resolve().parents[2] / "autopilot" / "links" / "mavlink_gcs"
+ROOMS = ("commands", "modes", "params", "rates", "setpoints")
 
 
 def members(proto) -> set[str]:
@@ -43,13 +43,13 @@ def test_a_room_uses_only_its_port(room):
     siblings = {"modes": members(gcs_port.ModesPort), "setpoints": members(gcs_port.SetpointsPort)}
     for use in sorted(uses(ast.parse((LINKS / f"{room}.py").read_text()))):
         first, _, then = use.partition(".")
-        assert first in port, f"{room} uses link.{first}, which autopilot/links/gcs_port.py does not declare"
+        assert first in port, f"{room} uses link.{first}, which autopilot/links/mavlink_gcs/port.py does not declare"
         if then and first in siblings:
             assert then in siblings[first], f"{room} uses link.{use}, not in the port of that room"
 
 
 def test_the_link_fills_the_port():
-    tree = ast.parse((LINKS / "gcs_link.py").read_text())
+    tree = ast.parse((LINKS / "link.py").read_text())
     cls = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "GcsLink")
     init = next(f for f in cls.body if isinstance(f, ast.FunctionDef) and f.name == "__init__")
     assigned = {t.attr for node in ast.walk(init) if isinstance(node, ast.Assign) for t in node.targets

@@ -1,5 +1,5 @@
-"""The MAVLink link's position messages (autopilot/links/gcs_position.py) and its modes
-(autopilot/links/gcs_modes.py): units and fields of each message, what is sent before home and for a
+"""The MAVLink link's position messages (autopilot/links/mavlink_gcs/position.py) and its modes
+(autopilot/links/mavlink_gcs/modes.py): units and fields of each message, what is sent before home and for a
 non-finite estimate, the HEARTBEAT's custom_mode as MAVSDK and MAVProxy decode it, and MAV_CMD_DO_SET_MODE
 with the offboard loss timeout, for any parameters a ground station may send."""
 
@@ -14,9 +14,9 @@ from hypothesis import strategies as st
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.links import gcs_modes as gm
-from autopilot.links import gcs_position as gp
-from autopilot.links import gcs_streams as gs
+from autopilot.links.mavlink_gcs import modes as gm
+from autopilot.links.mavlink_gcs import position as gp
+from autopilot.links.mavlink_gcs import streams as gs
 from protocols.kinds import FlightMode
 from tests.unit.test_record import record
 

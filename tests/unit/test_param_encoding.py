@@ -1,4 +1,4 @@
-"""The parameter encoding of the MAVLink ground-station link (autopilot/links/gcs_params.py, gcs_streams.py):
+"""The parameter encoding of the MAVLink ground-station link (autopilot/links/mavlink_gcs/: params.py, streams.py):
 every PARAM_VALUE is REAL32 with the value itself; a PARAM_SET of an integer is read right C-cast or bytewise
 (every integer from -2**23 to 2**23 - 1, for every integer type it fits); the value field is taken from the
 frame as it travelled; and the parameter room answers every refusal with PARAM_ERROR and its code before
@@ -18,8 +18,8 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 from pymavlink.generator.mavcrc import x25crc
 
-from autopilot.links import gcs_params as gp
-from autopilot.links import gcs_streams as gs
+from autopilot.links.mavlink_gcs import params as gp
+from autopilot.links.mavlink_gcs import streams as gs
 from autopilot.params import PARAMS, ParamStore
 from protocols.mavlink_link import LinkStats
 

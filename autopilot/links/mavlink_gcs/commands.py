@@ -3,9 +3,9 @@ answered by one COMMAND_ACK. Arm and disarm (param2 = 21196 forces a disarm in t
 link of a secure vehicle, ``--mavlink-unsigned``: there it is a plain disarm, refused in flight), land and takeoff
 go through the core's one command path and are acknowledged when applied at a step boundary, or refused
 with the reason as STATUSTEXT (a disarm in the air: DENIED); MAV_CMD_DO_SET_MODE is answered by the modes
-(autopilot/links/gcs_modes.py), a takeoff or landing asked as a mode going the way of its command; the
+(autopilot/links/mavlink_gcs/modes.py), a takeoff or landing asked as a mode going the way of its command; the
 message-interval, home-position and
-request-message commands are answered by the streams (autopilot/links/gcs_rates.py); anything else is
+request-message commands are answered by the streams (autopilot/links/mavlink_gcs/rates.py); anything else is
 UNSUPPORTED.
 """
 
@@ -20,8 +20,8 @@ from autopilot.commands import CommandError
 from autopilot.flight import FORCE_DISARM_MAGIC
 
 if TYPE_CHECKING:
-    from autopilot.links.gcs_port import GcsPort
-    from autopilot.links.gcs_rates import StreamRates
+    from autopilot.links.mavlink_gcs.port import GcsPort
+    from autopilot.links.mavlink_gcs.rates import StreamRates
 
 M = mavlink
 

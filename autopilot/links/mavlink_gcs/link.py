@@ -7,10 +7,10 @@ answers and refuses is in docs/protocol.md (section MAVLink).
 
 This module is the shell: the thread and its bounded tick, the dispatch of what is received, STATUSTEXT,
 and what may reach the core from the link. Each microservice is its own room with its own state, composed
-by :class:`GcsLink`: heartbeat and streams (autopilot/links/gcs_rates.py), parameters (gcs_params.py),
-commands (gcs_commands.py), attitude setpoints (gcs_setpoints.py), modes and offboard (gcs_modes.py), each
-typed against the port it may use of this shell (gcs_port.py), not against this class; the messages are built
-by gcs_streams.py and gcs_position.py. With a ``tlog`` path, every frame sent and every
+by :class:`GcsLink`: heartbeat and streams (rates.py), parameters (params.py),
+commands (commands.py), attitude setpoints (setpoints.py), modes and offboard (modes.py), each
+typed against the port it may use of this shell (port.py), not against this class; the messages are built
+by streams.py and position.py. With a ``tlog`` path, every frame sent and every
 frame accepted is recorded there in the .tlog format (``gcs.tlog`` in the log dir), readable by
 ``mavlogdump.py`` and MAVExplorer.
 
@@ -32,12 +32,12 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.battery import describe
-from autopilot.links import gcs_streams as gs
-from autopilot.links.gcs_commands import Commands
-from autopilot.links.gcs_modes import Modes
-from autopilot.links.gcs_params import ParamProtocol
-from autopilot.links.gcs_rates import StreamRates
-from autopilot.links.gcs_setpoints import Setpoints
+from autopilot.links.mavlink_gcs import streams as gs
+from autopilot.links.mavlink_gcs.commands import Commands
+from autopilot.links.mavlink_gcs.modes import Modes
+from autopilot.links.mavlink_gcs.params import ParamProtocol
+from autopilot.links.mavlink_gcs.rates import StreamRates
+from autopilot.links.mavlink_gcs.setpoints import Setpoints
 from protocols.addresses import AUTOPILOT_COMPONENT_ID
 from protocols.kinds import BatteryLevel
 from protocols.mavlink_link import UDP_MAX, MavlinkLink, TlogWriter
@@ -88,7 +88,7 @@ class GcsLink:
         self.system_id = system_id
         self.component_id = component_id
         # a secure vehicle (secure zenoh) whose link runs unsigned only because --mavlink-unsigned asked: a forced
-        # disarm in flight over it is refused (autopilot/links/gcs_commands.py)
+        # disarm in flight over it is refused (autopilot/links/mavlink_gcs/commands.py)
         self.secure = secure
         self.unsigned_asked = unsigned_asked and signing_key is None
         self.link = MavlinkLink(url, system_id, component_id, signing_key=signing_key)

@@ -27,7 +27,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from protocols.kinds import FlightMode
 
 if TYPE_CHECKING:
-    from autopilot.links.gcs_port import GcsPort
+    from autopilot.links.mavlink_gcs.port import GcsPort
 
 M = mavlink
 

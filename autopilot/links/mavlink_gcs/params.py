@@ -3,7 +3,7 @@ few PARAM_VALUEs per tick), PARAM_REQUEST_READ, PARAM_SET through the core's one
 for every refusal, and the echo of every change, whoever made it (zenoh, the CLI, this link).
 
 Encoding. Every PARAM_VALUE is MAV_PARAM_TYPE_REAL32, an ``int`` parameter as its whole value
-(autopilot/links/gcs_streams.py). A PARAM_SET is read by its ``param_type``: REAL32 carries the value as a
+(autopilot/links/mavlink_gcs/streams.py). A PARAM_SET is read by its ``param_type``: REAL32 carries the value as a
 float; an integer type (INT8 .. UINT32) carries an integer either C-cast (the integer as a float) or
 bytewise (its bytes in the float field), and :func:`set_value` tells them apart by the float's exponent
 bits (see there), so that every integer from -2**23 to 2**23 - 1 is read right in either encoding. A
@@ -38,11 +38,11 @@ from typing import TYPE_CHECKING
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.commands import CommandError
-from autopilot.links import gcs_streams as gs
+from autopilot.links.mavlink_gcs import streams as gs
 from autopilot.params import ParamError, check_value
 
 if TYPE_CHECKING:
-    from autopilot.links.gcs_port import GcsPort
+    from autopilot.links.mavlink_gcs.port import GcsPort
 
 M = mavlink
 
@@ -81,7 +81,7 @@ def raw_value(m) -> bytes:
 def set_value(param_type: int, raw: bytes) -> float | int:
     """The number a PARAM_SET's 4-byte value field carries, read by its ``param_type``.
 
-    REAL32: the float, as its shortest decimal (:func:`gcs_streams.from_wire_float`). An integer type:
+    REAL32: the float, as its shortest decimal (:func:`streams.from_wire_float`). An integer type:
     bytewise when the field, taken as a float32, is a positive subnormal number, an infinity or a NaN
     (exponent bits all 0 with a non-zero value and no sign, or all 1), else C-cast. The two encodings then
     never meet for integers from -2**23 to 2**23 - 1: bytewise, 1 .. 2**23 - 1 are positive subnormals and

@@ -1,6 +1,6 @@
-"""The port of the MAVLink ground-station link's rooms: what a room (``gcs_rates``, ``gcs_params``,
-``gcs_commands``, ``gcs_setpoints``, ``gcs_modes``) may use of the shell that composes it
-(``autopilot/links/gcs_link.py``), and of a sibling room through it.
+"""The port of the MAVLink ground-station link's rooms: what a room (``rates``, ``params``,
+``commands``, ``setpoints``, ``modes``) may use of the shell that composes it
+(``autopilot/links/mavlink_gcs/link.py``), and of a sibling room through it.
 
 The rooms type against these Protocols, never against ``GcsLink``: no room imports the link, not even for its
 type hints, so the package has no import circle. ``GcsLink`` is what fills the port at run time (a test's
@@ -18,7 +18,7 @@ if TYPE_CHECKING:
 
 
 class ModesPort(Protocol):
-    """What the other rooms use of the modes room (``gcs_modes.Modes``)."""
+    """What the other rooms use of the modes room (``modes.Modes``)."""
 
     offboard: bool
 
@@ -29,7 +29,7 @@ class ModesPort(Protocol):
 
 
 class SetpointsPort(Protocol):
-    """What the other rooms use of the setpoints room (``gcs_setpoints.Setpoints``)."""
+    """What the other rooms use of the setpoints room (``setpoints.Setpoints``)."""
 
     def level(self) -> None: ...
 

@@ -14,7 +14,7 @@ import math
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.flight import thrust_ratio
-from autopilot.links.gcs_streams import to_float32
+from autopilot.links.mavlink_gcs.streams import to_float32
 from protocols.geo import geodetic_from_ne
 from protocols.kinds import FlightMode
 

@@ -2,7 +2,7 @@
 (their defaults, SET_MESSAGE_INTERVAL, GET_MESSAGE_INTERVAL), the one-shot requests (REQUEST_MESSAGE and
 the older REQUEST_AUTOPILOT_CAPABILITIES), and the scheduler that sends what is due on each tick.
 
-The messages are built by autopilot/links/gcs_streams.py (status, attitude, outputs) and gcs_position.py
+The messages are built by streams.py (status, attitude, outputs) and position.py
 (position, home, landed state) from the core's status and its latest record. HOME_POSITION is also sent
 whenever home changes, and answers MAV_CMD_GET_HOME_POSITION.
 """
@@ -15,11 +15,11 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.links import gcs_position as gp
-from autopilot.links import gcs_streams as gs
+from autopilot.links.mavlink_gcs import position as gp
+from autopilot.links.mavlink_gcs import streams as gs
 
 if TYPE_CHECKING:
-    from autopilot.links.gcs_port import GcsPort
+    from autopilot.links.mavlink_gcs.port import GcsPort
 
 M = mavlink
 

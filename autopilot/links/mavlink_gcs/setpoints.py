@@ -1,7 +1,7 @@
 """The attitude setpoints of the MAVLink ground-station link: SET_ATTITUDE_TARGET (its attitude; rates
 and thrust are not used by this vehicle) to the core's one command path in the paper's frame. At most one
 setpoint is in flight; a newer one replaces a waiting one, and a repeat is not resent. Each one with an
-attitude feeds the offboard stream's watch (autopilot/links/gcs_modes.py), which flies level through
+attitude feeds the offboard stream's watch (autopilot/links/mavlink_gcs/modes.py), which flies level through
 :meth:`Setpoints.level` when the stream is lost.
 """
 
@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from protocols.frames import quat_to_euler
 
 if TYPE_CHECKING:
-    from autopilot.links.gcs_port import GcsPort
+    from autopilot.links.mavlink_gcs.port import GcsPort
 
 M = mavlink
 

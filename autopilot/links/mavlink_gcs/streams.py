@@ -14,7 +14,7 @@ from importlib import metadata
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.battery import GROUNDING
-from autopilot.links.gcs_modes import custom_mode
+from autopilot.links.mavlink_gcs.modes import custom_mode
 from protocols import channels as ch
 from protocols import hil
 from protocols.frames import euler_to_quat
@@ -28,7 +28,7 @@ MAV_AUTOPILOT = hil.AUTOPILOT_MAV_AUTOPILOT
 #: Every parameter travels as MAV_PARAM_TYPE_REAL32, the integer ones as whole floats (a float32 holds every
 #: integer up to 2**24 exactly): the one encoding every client decodes alike, whatever autopilot it takes
 #: the vehicle for. PARAM_ENCODE_C_CAST stays declared: for a float it is the same bytes as bytewise, and
-#: a PARAM_SET of an integer type is read right C-cast (and bytewise too: autopilot/links/gcs_params.py).
+#: a PARAM_SET of an integer type is read right C-cast (and bytewise too: autopilot/links/mavlink_gcs/params.py).
 CAPABILITIES = (
     M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
     | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT  # the deprecated name of the same encoding, for older tools
@@ -41,7 +41,7 @@ FIRMWARE_VERSION_TYPE_DEV = 0
 # --- PWM display mapping of the rotor outputs ---------------------------------------------------------
 PWM_MIN, PWM_MAX, PWM_MID = 1000, 2000, 1500
 
-# custom_mode of HEARTBEAT: PX4's layout of the vehicle's mode, the phase in bits 8-15 (gcs_modes.py says why)
+# custom_mode of HEARTBEAT: PX4's layout of the vehicle's mode, the phase in bits 8-15 (modes.py says why)
 
 INT32_MAX = 2**31 - 1
 FLOAT32_MAX = 3.4028234663852886e38
