@@ -10,11 +10,11 @@ import sys
 from pathlib import Path
 
 from autopilot import config as apconfig
-from autopilot.binding import bind
 from autopilot.core import REALTIME_DELAY_SAMPLES, Autopilot
 from autopilot.flightlog import open_flight_log
 from autopilot.loop import ControlLoop
 from autopilot.params import PARAMS, ParamError, ParamStore
+from autopilot.params.binding import bind
 from autopilot.params.saved import ParamSaver, set_aside, start_values
 from protocols import arguments as types
 from protocols import logbudget, scheduling, thread_cpu

@@ -15,8 +15,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from autopilot.binding import BindError, BindingNotReady
 from autopilot.params import ParamError, ParamStore, check_value
+from autopilot.params.binding import BindError, BindingNotReady
 from protocols import channels as ch
 from protocols.bounded_log import BoundedLog
 from protocols.kinds import CONTROLLER_KINDS

@@ -4,7 +4,7 @@
 timing, commands, estimator input, sensor watch, arming, estimate -> flight step (``flight.py``) -> outer loops
 (``control/holds.py``) -> failsafe monitors -> attitude law -> mixer and limits -> controls
 (``docs/architecture.md``, "One sample, stage by stage"). The rooms around it return decisions the step acts
-on: the binding and laws in force (``binding.py``, ``laws.py``), the commands (``commands.py``), the commander
+on: the binding and laws in force (``params/binding.py``, ``laws.py``), the commands (``commands.py``), the commander
 (``commander.py``), the failsafe monitors (``failsafe.py``), the battery (``battery.py``). Consumers read
 :attr:`Autopilot.latest` (a :class:`~autopilot.record.StepRecord`) and :meth:`Autopilot.status`, never the
 core's attributes. No sockets, no clocks of its own.
@@ -15,7 +15,6 @@ from __future__ import annotations
 import time
 
 from autopilot.battery import BatteryMonitor
-from autopilot.binding import BindError, Binding
 from autopilot.commander import Commander, failsafe_refusal, prearm_checks
 from autopilot.commands import CommandBus, CommandError, Pending, validate
 from autopilot.config import AutopilotConfig
@@ -39,6 +38,7 @@ from autopilot.messages import (
     StepContext,
 )
 from autopilot.params import ParamStore, check_value
+from autopilot.params.binding import BindError, Binding
 from autopilot.record import CoreStatus, StepRecord, make_record, when
 from protocols import channels as ch
 from protocols.frames import euler_ned_to_paper, vec_ned_to_paper
@@ -171,7 +171,7 @@ class Autopilot:
             run_time_s=self.run_time_s(), landed_state=self.flight.landed_state, flight_mode=self.flight.mode,
             home=self.flight.home, battery=self.battery.record, gain_bound=self.laws.bound.snapshot())
 
-    # --- the parameter binding (binding.py) -----------------------------------------------------------
+    # --- the parameter binding (params/binding.py) -----------------------------------------------------------
     def _set_param(self, name: str, value) -> float | int:
         """Check, bind and apply one parameter value; the store and the binding change together or not."""
         value = check_value(self.params.definition(name), value)

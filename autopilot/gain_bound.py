@@ -1,7 +1,7 @@
 """The bound of the adaptive gain K in force on both SAC axes: the lowest of three ceilings.
 
 - **The binding's**: ``SAC_K_MAX``, or ``SAC_KMAX_MRG`` times the discrete stability limit at the design
-  delay (``autopilot/binding.py``).
+  delay (``autopilot/params/binding.py``).
 - **A limit cycle's**: each trip of the saturation monitor (``FS_SAT_EN``, ``autopilot/failsafe.py``)
   halves the bound in force, never below 1, until the next arming, takeoff or release (:meth:`reset`). A
   ceiling set while the measured delay's bound was in force expires with that bound.

@@ -1,4 +1,4 @@
-"""The laws in force: the binding in force (``binding.py``) and what is built from it, the attitude law, the
+"""The laws in force: the binding in force (``params/binding.py``) and what is built from it, the attitude law, the
 mixer and the estimator, changed only at a step boundary, and the bound of the adaptive gain in flight
 (``gain_bound.py``)."""
 
@@ -8,10 +8,10 @@ import collections
 import queue
 import threading
 
-from autopilot.binding import BindError, Binding, BindingNotReady, bind
 from autopilot.control.limits_process import IN_PROCESS, ProcessLimits
 from autopilot.estimator import make_estimator
 from autopilot.gain_bound import GainBound
+from autopilot.params.binding import BindError, Binding, BindingNotReady, bind
 from protocols.kinds import EstimatorMode
 
 

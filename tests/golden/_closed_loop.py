@@ -27,11 +27,11 @@ from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot import config as apconfig
-from autopilot.binding import bind
 from autopilot.core import Autopilot
 from autopilot.flightlog import COLUMNS as AP_COLUMNS
 from autopilot.loop import ControlLoop
 from autopilot.params import PARAMS, ParamStore
+from autopilot.params.binding import bind
 from autopilot.params.saved import start_values
 from protocols import channels as ch
 from protocols import hil

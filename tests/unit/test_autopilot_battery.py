@@ -16,10 +16,10 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.battery import UNKNOWN, BatteryMonitor, BatteryRecord, BatterySettings, describe, judge
-from autopilot.binding import BindError, bind
 from autopilot.links.mavlink_gcs import streams as gs
 from autopilot.links.mavlink_gcs.link import BATTERY_SEVERITY
 from autopilot.params import PARAMS, ParamStore
+from autopilot.params.binding import BindError, bind
 from protocols import hil
 from protocols.kinds import BatteryLevel, FlightMode
 from protocols.mavlink_link import LinkStats

@@ -20,10 +20,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from autopilot.binding import bind
 from autopilot.control import AttitudeController, PidAxis, SacAxis
 from autopilot.control.sac import START_ABS_TOL, START_REL_TOL
 from autopilot.params import ParamStore
+from autopilot.params.binding import bind
 from autopilot.params.table import BY_NAME
 
 pytestmark = pytest.mark.unit

@@ -9,8 +9,6 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from autopilot import binding
-from autopilot.binding import bind
 from autopilot.control import (
     PID_DEFAULTS,
     SAC_DEFAULTS,
@@ -23,7 +21,8 @@ from autopilot.control import (
     sac_loop_matrices,
     spectral_radius,
 )
-from autopilot.params import ParamStore
+from autopilot.params import ParamStore, binding
+from autopilot.params.binding import bind
 
 pytestmark = pytest.mark.unit
 

@@ -14,9 +14,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from autopilot import config as apconfig
-from autopilot.binding import BindError, bind
 from autopilot.core import DT_BOUNDS, Autopilot, Sample
 from autopilot.params import BY_NAME, PARAMS, ParamStore
+from autopilot.params.binding import BindError, bind
 from protocols import channels as ch
 from protocols.scenarios import resolve_scenario
 

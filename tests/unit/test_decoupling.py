@@ -7,9 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from autopilot import binding
 from autopilot.control import Mixer, VehicleModel, decoupling_matrix, input_matrix, m_matrix
-from autopilot.params import ParamStore
+from autopilot.params import ParamStore, binding
 
 pytestmark = pytest.mark.unit
 

@@ -13,11 +13,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from autopilot.binding import bind
 from autopilot.control.stability import sac_delay_limits, sac_gain_range
 from autopilot.gain_bound import DELAY_GRID, MIN_HOLDS, WINDOW_BLOCKS, LoopDelay
 from autopilot.laws import InForce
 from autopilot.params import PARAMS, ParamStore
+from autopilot.params.binding import bind
 from protocols.kinds import Kinematics
 
 pytestmark = pytest.mark.unit
@@ -195,7 +195,8 @@ def test_any_answer_times_keep_k_within_a_bound_no_larger_than_the_bindings(time
 
 
 def test_a_delay_at_which_no_k_is_stable_keeps_the_last_bound_that_has_one():
-    from autopilot import binding, gain_bound
+    from autopilot import gain_bound
+    from autopilot.params import binding
 
     class NoneBeyond16:  # what computes the limits (control/limits_process.py): none stable from 16 on
         def delay_limits(self, rate, grid, *g):

@@ -11,10 +11,10 @@ import time
 
 import pytest
 
-from autopilot.binding import BindError, bind
 from autopilot.control.limits_process import IN_PROCESS, ProcessLimits
 from autopilot.laws import InForce
 from autopilot.params import PARAMS, ParamStore
+from autopilot.params.binding import BindError, bind
 from protocols.kinds import Kinematics
 
 pytestmark = pytest.mark.unit

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from autopilot.binding import bind
 from autopilot.params import PARAMS, ParamError, ParamStore
+from autopilot.params.binding import bind
 from autopilot.params.saved import FORMAT, ParamSaver, rejected_path, set_aside, start_values
 
 pytestmark = pytest.mark.unit
