@@ -31,7 +31,9 @@ def check_endpoint(endpoint: object) -> str:
     return endpoint
 
 
-def _endpoints(value: str | Iterable[str] | None) -> list[str]:
+def endpoints_of(value: str | Iterable[str] | None) -> list[str]:
+    """The checked endpoints of an option's value: one, a comma-separated list, or a list of either (None: none);
+    EndpointError names the one that is not accepted."""
     if value is None:
         return []
     items = [value] if isinstance(value, str) else list(value) if isinstance(value, list | tuple) else [value]
@@ -67,7 +69,7 @@ def is_loopback(endpoint: str) -> bool:
 
 def not_loopback(*endpoints: str | Iterable[str] | None) -> list[str]:
     """The endpoints among ``endpoints`` (each one, a comma-separated list or an iterable) that leave the machine."""
-    return [e for group in endpoints for e in _endpoints(group) if not is_loopback(e)]
+    return [e for group in endpoints for e in endpoints_of(group) if not is_loopback(e)]
 
 
 def config_dict(*, listen: str | Iterable[str] | None = None, connect: str | Iterable[str] | None = None,
@@ -83,7 +85,7 @@ def config_dict(*, listen: str | Iterable[str] | None = None, connect: str | Ite
     if mode not in ("peer", "client", "router"):
         raise EndpointError(f"zenoh mode {mode!r} is not accepted; accepted: peer, client, router")
     cfg: dict[str, Any] = {"mode": mode, "scouting": {"multicast": {"enabled": bool(multicast)}}}
-    lst, con = _endpoints(listen), _endpoints(connect)
+    lst, con = endpoints_of(listen), endpoints_of(connect)
     if lst:
         cfg["listen"] = {"endpoints": lst}
     if con:

@@ -199,7 +199,7 @@ def zenoh_refusal(a: argparse.Namespace) -> str | None:
     if not a.secure and (a.secrets or a.secrets_host):
         return "--secrets and --secrets-host are for a secure stack: add --secure"
     try:
-        endpoints = zs._endpoints(a.zenoh) if a.zenoh else []
+        endpoints = zs.endpoints_of(a.zenoh) if a.zenoh else []
         wide = zs.not_loopback(endpoints)
     except zs.EndpointError as e:
         return str(e)
