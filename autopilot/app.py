@@ -125,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     lockstep = args.mode == "lockstep"
     core = Autopilot(cfg, params, rate, lockstep=lockstep, kinematics=kinematics, home=home,
                      ground=run.ground and not args.no_ground, say=say)
+    say = core.tell  # from here on each line said is an event too (autopilot/events.py)
     for text in notices:
         core.add_notice(text)
     problem = check_rate(core, rate)

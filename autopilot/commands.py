@@ -170,6 +170,7 @@ class CommandBus:
         # (t_s, source, kind, args, "ok" or the reason): the newest LOG_ENTRIES, the older ones counted
         self.log = BoundedLog(LOG_ENTRIES)
         self.refused = 0
+        self.source: str | None = None  # the source of the command being applied (None between commands)
         self._said = [0.0, 0, 0]  # rate limit of command messages: window start, count, suppressed
 
     def submit(self, kind: str, /, source: str = "local", **args) -> Pending:
@@ -208,6 +209,7 @@ class CommandBus:
                     return
             try:
                 self._check(p.kind, p.args)  # again: the state may have changed since it was queued
+                self.source = p.source
                 p.result = self._apply(p.kind, p.args)
             except BindingNotReady:  # its binding is being made off the loop: it and those after it wait
                 self._held = p
@@ -217,6 +219,8 @@ class CommandBus:
             except Exception as e:  # a defect, not the operator's fault: refused all the same, the loop goes on
                 p.error = f"internal error while applying {p.kind}: {type(e).__name__}: {e}"
                 p.refusal = CommandError.VALUE
+            finally:
+                self.source = None
             if p.error is not None:
                 self.refused += 1
             self.log.append((t_s, p.source, p.kind, dict(p.args), p.error or "ok"))

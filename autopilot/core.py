@@ -15,9 +15,11 @@ from __future__ import annotations
 import time
 
 from autopilot.battery import BatteryMonitor
+from autopilot.battery import describe as describe_battery
 from autopilot.commander import Commander, failsafe_refusal, prearm_checks
 from autopilot.commands import CommandBus, CommandError, Pending, validate
 from autopilot.config import AutopilotConfig
+from autopilot.events import Events
 from autopilot.failsafe import Failsafe
 from autopilot.flight import Flight
 from autopilot.flightlog import fill_row
@@ -86,10 +88,12 @@ class Autopilot:
         self.lockstep = lockstep
         self.delay_samples = 0 if lockstep else REALTIME_DELAY_SAMPLES
         self.kinematics = kinematics
-        self.say = say
+        # what happens, for observers (events.py): each line said is a text event too
+        self.events = Events()
+        self.say = say = self.events.teller(say)
         self.bus = CommandBus(self._check, self._apply, self._prepare, say)
         self.commander = Commander(cfg.arm, say)
-        self.failsafe = Failsafe()
+        self.failsafe = Failsafe(on_change=self._failsafe_event)
         self.battery = BatteryMonitor(say)  # its critical action lands through the command path (on_battery)
         self.notices: list[str] = []  # start-up warnings (saved parameters set aside), for the links
         self.truth = None  # (roll, pitch, yaw, p, q, r) NED/FRD, when the simulator sends it
@@ -112,6 +116,9 @@ class Autopilot:
         self.laws = InForce(params, rate_hz=rate_hz, delay_samples=self.delay_samples, kinematics=kinematics,
                             say=say, defer=not lockstep)
         self.flight = Flight(self.laws.binding.flight, home, ground, say)
+        self.laws.bound.on_change = self._k_bound_event
+        self._mode_seen = self.flight.mode  # the flight mode last told as an event
+        params.subscribe(self._param_event)
         # what the last step left for its record (at start: the state before the first)
         self._ctx = StepContext(0, -1.0, PaperEstimate(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0), 0.0, True,
                                                        self.laws.est.estimate()),
@@ -130,6 +137,20 @@ class Autopilot:
     def controller_kind(self) -> str:
         """The attitude law in force, 'sac' or 'pid'."""
         return self.laws.controller_kind
+
+    def tell(self, text: str) -> None:
+        """Say a line of the autopilot's output (the loop's and the links' too): printed, and a text event."""
+        self.say(text)
+
+    def subscribe_events(self, sink) -> object:
+        """Call ``sink(kind, fields)`` on every event from now on, on the thread where it happens (the loop's
+        among them: the sink must only hand it over); returns the unsubscribe function (``events.py``)."""
+        return self.events.subscribe(sink)
+
+    def event_clock(self) -> tuple[int | None, float]:
+        """``(time_usec, t_s)`` of the step now: its sensor time (None before the first sample) and the time
+        since release (-1 before it), for an event's time stamps."""
+        return self.last_sensor_usec, self.run_time_s()
 
     def add_notice(self, text: str) -> None:
         """A start-up warning for the links to pass on (saved parameters set aside)."""
@@ -216,14 +237,17 @@ class Autopilot:
             return self._set_param(a["name"], a["value"])
         if kind == "arm":
             if self.commander.arm_command(self.prearm_failure()):
-                self._on_armed()
+                self._on_armed(f"{self.bus.source} command")
             return True
         if kind == "disarm":
             refusal = self.flight.disarm_refusal(bool(a.get("force"))) if self.commander.armed else None
             if refusal:
                 raise CommandError(refusal, CommandError.STATE)
+            was = self.commander.armed
             self.commander.disarm_command()
             self.flight.on_disarmed()
+            if was:
+                self._armed_event(False, f"{self.bus.source} command{' (forced)' if a.get('force') else ''}")
             return True
         if kind in ("land", "takeoff"):
             return self._nav_command(kind, a)
@@ -254,7 +278,8 @@ class Autopilot:
                               self.truth is not None, self.gps_count, self.laws.est)
                 or failsafe_refusal(self.failsafe) or self.battery.arming_refusal())
 
-    def _on_armed(self) -> None:
+    def _on_armed(self, why: str) -> None:
+        self._armed_event(True, why)
         self.laws.start_from = None
         self.laws.reset_law()
         self.flight.on_armed(held=self.commander.phase == ch.PHASE_HOLD)
@@ -272,9 +297,13 @@ class Autopilot:
 
     # --- inputs ------------------------------------------------------------------------------------------
     def on_phase(self, phase: int, t_s: float) -> None:
+        was_armed = self.commander.armed
         prev = self.commander.on_phase(phase, self.laws.binding.auto_arm)
         if prev is None:
             return
+        self.events.emit("phase", old=ch.PHASE_NAMES.get(prev, str(prev)), new=ch.PHASE_NAMES.get(phase, str(phase)))
+        if was_armed and not self.commander.armed:
+            self._armed_event(False, "held again by the simulator (a new session)")
         if phase in (ch.PHASE_HOLD, ch.PHASE_FLIGHT):
             self.laws.est.set_held(phase == ch.PHASE_HOLD)
             self.flight.resting = False  # (flight: until the land detector and the rotors say so)
@@ -296,8 +325,13 @@ class Autopilot:
     def on_battery(self, reading) -> None:
         """A BATTERY_STATUS (``hil.BatteryReading``) judged by ``battery.py``: the warning, and the critical
         action, a land submitted through the command path (applied at the next step boundary)."""
-        if self.battery.update(reading, self.laws.binding.battery, self.commander.armed, self.flight.mode,
-                               self.run_time_s()) == "land":
+        before = self.battery.level
+        action = self.battery.update(reading, self.laws.binding.battery, self.commander.armed, self.flight.mode,
+                                     self.run_time_s())
+        if self.battery.level != before:
+            self.events.emit("battery", old=str(before), new=str(self.battery.level),
+                             text=describe_battery(self.battery.record))
+        if action == "land":
             self.submit("land", source="battery")
 
     def new_session(self) -> None:
@@ -366,7 +400,7 @@ class Autopilot:
         commander = self.commander
         why = commander.on_sample(self.sensor_count, b.auto_arm)
         if why is not None and commander.try_arm(why, t_s, self.prearm_failure()):
-            self._on_armed()
+            self._on_armed(why)
 
     def _estimate(self, t_s: float) -> PaperEstimate:
         """The estimator's estimate (NED / body FRD) in the paper's frame, for the laws; a change of its GPS
@@ -390,6 +424,7 @@ class Autopilot:
         if nav.disarm:
             self.commander.disarm_command()  # automatic arming stays off, as after an operator's disarm
             self.flight.on_disarmed()
+            self._armed_event(False, self.flight.disarm_reason)
         return nav
 
     def _outer_loops(self, dt: float, est: PaperEstimate, nav: FlightStep, b: Binding) -> References:
@@ -484,7 +519,24 @@ class Autopilot:
         self.latest = rec
         if row is not None:
             fill_row(row, rec)
+        if rec.flight_mode is not self._mode_seen:  # changed by a command, the flight step or a failsafe
+            self.events.emit("mode", old=str(self._mode_seen), new=str(rec.flight_mode))
+            self._mode_seen = rec.flight_mode
         return rec
+
+    # --- events for observers (events.py): made only where something changed ---------------------------
+    def _armed_event(self, armed: bool, why: str) -> None:
+        self.events.emit("arming", armed=armed, why=why)
+
+    def _param_event(self, name: str, old, new) -> None:
+        self.events.emit("param", name=name, old=old, new=new, source=self.bus.source or "store")
+
+    def _failsafe_event(self, name: str, entered: bool, t_s: float, message: str) -> None:
+        self.events.emit("failsafe", monitor=name, entered=entered, action=self.laws.binding.failsafe.action,
+                         detail=message)
+
+    def _k_bound_event(self, old, new, lowered: bool, why: str) -> None:
+        self.events.emit("k_bound", old=old, new=new, lowered=lowered, why=why)
 
     def _record(self) -> StepRecord:
         laws = self.laws

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -49,6 +50,8 @@ class Failsafe:
     trips: int = 0
     trips_by: dict = field(default_factory=dict)  # monitor -> trips so far
     saturated_share: float = 0.0  # running share of the steps whose law's rotor commands were saturated
+    # called on every change, ``on_change(name, entered, t_s, message)`` (the core's event for observers)
+    on_change: Callable[[str, bool, float, str], None] | None = None
 
     _ok_since: dict = field(default_factory=dict)  # monitor -> run time its condition was last seen clear
 
@@ -69,8 +72,12 @@ class Failsafe:
             self.trips += 1
             self.trips_by[name] = self.trips_by.get(name, 0) + 1
             detail = detail() if callable(detail) else detail  # the monitors' run every step: said only here
-            return f"failsafe {name} entered at t={t_s:.3f} s{': ' + detail if detail else ''}"
-        return f"failsafe {name} cleared at t={t_s:.3f} s"
+            msg = f"failsafe {name} entered at t={t_s:.3f} s{': ' + detail if detail else ''}"
+        else:
+            msg = f"failsafe {name} cleared at t={t_s:.3f} s"
+        if self.on_change is not None:
+            self.on_change(name, tripped, t_s, msg)
+        return msg
 
     @property
     def any(self) -> bool:

@@ -145,6 +145,13 @@ class GainBound:
         self.lowest = math.inf
         self.notices = BoundedLog(NOTICES_KEPT)  # what was said of the bound, for the ground-station links
         self._outages_said = 0
+        # called when the bound is lowered or restored, ``on_change(old, new, lowered, why)`` (the core's
+        # event for observers)
+        self.on_change: Callable[[float | None, float | None, bool, str], None] | None = None
+
+    def _changed(self, old: float | None, new: float | None, lowered: bool, why: str) -> None:
+        if self.on_change is not None:
+            self.on_change(old, new, lowered, why)
 
     def _notice(self, text: str) -> None:
         self.notices.append(text)
@@ -166,6 +173,7 @@ class GainBound:
         self._notice(f"{when(t_s)} limit cycle: the adaptive gain's bound halved, {old:.4g} -> {self.cycle:.4g} "
                      f"(K roll {ks[0]:.4g}, pitch {ks[1]:.4g})"
                      + (f"; it expires with the delay's bound ({self.delay.samples} samples)" if under_delay else ""))
+        self._changed(old, self.cycle, True, "limit cycle")
 
     def delay_ceiling(self, limits: tuple[tuple[int, float], ...]) -> float:
         """The bound the measured delay allows under ``limits`` (inf when there are none)."""
@@ -191,7 +199,9 @@ class GainBound:
             self.in_force = None
             return
         by_delay = self.delay_ceiling(binding.delay_limits)
+        expired = False
         if self._cycle_delay is not None and self.delay.samples < self._cycle_delay:
+            expired = True
             self._notice(f"{when(t_s)} the limit cycle's ceiling {self.cycle:.4g}, set under a delay of "
                          f"{self._cycle_delay} samples, expires with it (delay now {self.delay.samples})")
             self.cycle = self._cycle_delay = None
@@ -201,6 +211,8 @@ class GainBound:
             return
         old, self.in_force = self.in_force, bound
         controller.set_k_bound(bound)
+        if expired and old is not None and bound > old and by_delay == old_delay:
+            self._changed(old, bound, False, "the limit cycle's ceiling expired with its delay")
         if old is None or by_delay == old_delay:
             return
         if by_delay < old_delay and bound < old:
@@ -208,10 +220,12 @@ class GainBound:
             self.lowest = min(self.lowest, bound)
             self._notice(f"{when(t_s)} the host holds the loop up: a delay of {self.delay.samples} samples, the "
                          f"adaptive gain's bound {old:.4g} -> {bound:.4g}")
+            self._changed(old, bound, True, f"the loop's measured delay, {self.delay.samples} samples")
         elif by_delay > old_delay and bound > old:
             self.delay_restored += 1
             self._notice(f"{when(t_s)} the loop's delay is down to {self.delay.samples} samples: the adaptive "
                          f"gain's bound {old:.4g} -> {bound:.4g} (K returns to its adapted value, ramped)")
+            self._changed(old, bound, False, f"the loop's measured delay down to {self.delay.samples} samples")
 
     def snapshot(self) -> dict:
         """For the result file and the status: the bound in force, the delay, how often it moved, outages."""

@@ -14,6 +14,7 @@ from typing import NamedTuple
 
 from autopilot.battery import BatteryRecord
 from autopilot.messages import StepContext
+from protocols import channels as ch
 from protocols.frames import euler_ned_to_paper
 
 
@@ -73,6 +74,7 @@ class StepRecord(NamedTuple):
     home: tuple | None = None  # (lat_deg, lon_deg, alt_m) of the local frame's origin; None before the first fix
     gps: tuple | None = None  # the last HIL_GPS received: (lat_deg, lon_deg, alt_m, vel_ned m/s); None before one
     gps_count: int = 0  # HIL_GPS fixes received
+    tilt_cmd: tuple = ch.TILTS_HELD_RAD  # the tilts commanded of fans 1 and 2 (rad): the laws hold them at 0
 
 
 class CoreStatus(NamedTuple):

@@ -17,7 +17,9 @@ import math
 import os
 import sys
 
+from gcs.view import ViewerMissing
 from protocols import arguments as types
+from protocols.addresses import Instance
 from protocols.kinds import ControllerKind
 from protocols.zenoh_security import ROLES, SecretsError
 from protocols.zenoh_session import DEFAULT_CONNECT, DEFAULT_TLS_CONNECT, EndpointError
@@ -63,6 +65,25 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--count", type=types.count, default=None,
                    help="stop after drawing the table N times (at 10 Hz, each with the newest sample); with "
                         "--json after N telemetry samples (N from 1; default: until Ctrl-C)")
+    ev = add("events", "the autopilot's events as they happen: its output lines, parameter changes, arming, "
+                       "the flight mode, failsafes, the bound of K (--json: as JSON lines)")
+    ev.add_argument("--count", type=types.count, default=None, help="stop after N events (N from 1; default: "
+                                                                   "until Ctrl-C)")
+    ev.add_argument("--duration", type=types.duration, default=None, metavar="S",
+                    help="seconds, above 0 (default: until Ctrl-C)")
+    vw = add("view", "a live view of the vehicle (or of all, side by side) in Rerun: the body in 3D, the plots, "
+                     "the events (needs the viewer extra: pip install '.[view]')")
+    vw.add_argument("--all", action="store_true", help="every vehicle alive, each added as it appears")
+    vw.add_argument("--web", action="store_true",
+                    help="serve Rerun's web viewer on 127.0.0.1 (ports 9090+I and 9876+I) and print its address")
+    vw.add_argument("--save", default=None, metavar="FILE.rrd",
+                    help="record the same to FILE.rrd (complete however the command ends); without --web: "
+                         "only that, no viewer")
+    vw.add_argument("--duration", type=types.duration, default=None, metavar="S",
+                    help="seconds, above 0 (default: until Ctrl-C)")
+    vw.add_argument("--instance", type=types.instance, default=0, metavar="I",
+                    help="the instance the viewer's ports derive from (default 0), so that two stacks' viewers "
+                         "do not collide; it also picks the default --connect, where that instance listens")
     p = add("param", "list, get or set parameters")
     psub = p.add_subparsers(dest="op", required=True, metavar="OP")
     pl = psub.add_parser("list", parents=[common], help="all parameters with value, range and unit")
@@ -109,6 +130,23 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("file")
     pt.add_argument("-o", "--output", required=True, metavar="PNG")
     return ap
+
+
+def _view_checks(args) -> None:
+    """``vtav gcs view``'s usage checked before anything connects: --vehicle or --all, the viewer extra
+    installed (ViewerMissing), a --save that is a writable .rrd file (PathRefused)."""
+    from gcs.view import require
+
+    if args.all and getattr(args, "vehicle", None):
+        raise types.PathRefused("--all and --vehicle contradict each other; give one of them")
+    require("rerun")
+    if args.save is not None:
+        from pathlib import Path
+
+        if Path(args.save).suffix.lower() != ".rrd":
+            raise types.PathRefused(f"--save {args.save}: suffix {Path(args.save).suffix or '(none)'!r} is not "
+                                    "accepted; accepted: .rrd")
+        args.save = types.output_file(args.save)
 
 
 def _fault(cl, args, as_json: bool) -> int:
@@ -187,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
         except OSError:
             pass
         return 0
-    except (EndpointError, SecretsError, types.PathRefused) as e:
+    except (EndpointError, SecretsError, types.PathRefused, ViewerMissing) as e:
         print(f"vtav gcs: {e}", file=sys.stderr)
         _emit(as_json, {"ok": False, "error": str(e)})
         return 2
@@ -213,6 +251,8 @@ def _run(args, as_json: bool) -> int:
 
         file_format(args.file)  # refuse a bad suffix, and a file that cannot be written, before connecting
         types.output_file(args.file)
+    if args.cmd == "view":
+        _view_checks(args)
     from gcs.client import Client
 
     secrets = getattr(args, "secrets", None) or os.environ.get(SECRETS_ENV) or None
@@ -220,6 +260,8 @@ def _run(args, as_json: bool) -> int:
     if role is not None and secrets is None:
         raise SecretsError(f"--role {role} needs the credentials: give --secrets DIR (or ${SECRETS_ENV})")
     connect = getattr(args, "connect", None) or [DEFAULT_TLS_CONNECT if secrets else DEFAULT_CONNECT]
+    if args.cmd == "view" and not getattr(args, "connect", None):
+        connect = [Instance(args.instance).zenoh_listen(tls=bool(secrets))]
     with Client(connect, vehicle=getattr(args, "vehicle", None), timeout=getattr(args, "timeout", 3.0),
                 secrets=secrets, role=role) as cl:
         return _command(cl, args, as_json)
@@ -254,6 +296,24 @@ def _command(cl, args, as_json: bool) -> int:
         from gcs.watch import watch_json, watch_table
 
         (watch_json if as_json else watch_table)(cl, args.count)
+        return 0
+    if cmd == "events":
+        from gcs.events import print_events
+
+        print_events(cl, args.count, args.duration, as_json)
+        return 0
+    if cmd == "view":
+        from gcs.view.live import ViewError, view
+
+        try:
+            shown = view(cl, all_vehicles=args.all, web=args.web, save=args.save, duration=args.duration,
+                         instance=Instance(args.instance), say=lambda s: print(s, flush=True))
+        except ViewError as e:
+            print(f"vtav gcs view: {e}", file=sys.stderr)
+            _emit(as_json, {"ok": False, "error": str(e)})
+            return 2
+        _emit(as_json, {"ok": True, **shown}, f"shown: {', '.join(shown['vehicles']) or 'no vehicle'}; telemetry "
+              f"{shown['telemetry']}, events {shown['events']}, simulator events {shown['sim_events']}")
         return 0
     if cmd == "param":
         if args.op == "list":

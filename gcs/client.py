@@ -323,11 +323,22 @@ class Client:
         """
         yield from self._stream(zk.telemetry_key(self.vehicle), count, duration, first_timeout)
 
+    def events(self, count: int | None = None, duration: float | None = None,
+               vehicle: str | None = None) -> Iterator[dict]:
+        """The autopilot's events (``vtav/<id>/events``, decoded and checked by ``zenoh_keys.decode_event``) as they
+        happen, until ``count`` or ``duration`` (or forever); events may be minutes apart, so no silence ends it.
+        A payload that is not an event is skipped. ``vehicle="*"``: every vehicle's."""
+        key = zk.any_vehicle_key(zk.EVENTS) if vehicle == "*" else zk.events_key(vehicle or self.vehicle)
+        yield from self._stream(key, count, duration, None, decode=zk.decode_event, silence_ok=True)
+
     def status_stream(self, count: int | None = None, duration: float | None = None) -> Iterator[dict]:
         """Status samples as they are published (TEL_STATUS_HZ)."""
         yield from self._stream(zk.status_key(self.vehicle), count, duration, None)
 
-    def _stream(self, key: str, count, duration, first_timeout) -> Iterator[dict]:
+    def _stream(self, key: str, count, duration, first_timeout, decode=zk.decode,
+                silence_ok: bool = False) -> Iterator[dict]:
+        """What comes on ``key``, decoded by ``decode`` (payloads it refuses are skipped); Timeout after
+        ``first_timeout`` (default: the client's) without a sample, unless ``silence_ok``."""
         q: queue.Queue = queue.Queue(maxsize=10000)
 
         def on_sample(sample) -> None:
@@ -343,13 +354,15 @@ class Client:
             wait = self.timeout if first_timeout is None else first_timeout
             while (count is None or n < count) and time.monotonic() < end:
                 try:
-                    data = q.get(timeout=max(0.0, min(wait, end - time.monotonic())))
+                    data = q.get(timeout=max(0.0, min(0.2 if silence_ok else wait, end - time.monotonic())))
                 except queue.Empty:
                     if time.monotonic() >= end:
                         break
+                    if silence_ok:
+                        continue
                     raise Timeout(f"{key}: no sample for {wait:g} s") from None
                 try:
-                    msg = zk.decode(data, key)
+                    msg = decode(data, key)
                 except zk.PayloadError:
                     continue  # not ours to judge; skip it
                 n += 1

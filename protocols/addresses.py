@@ -13,6 +13,8 @@ GCS_SYSTEM_ID = 255  # the usual ground-station system id
 SIM_PORT_BASE = 4560  # simulator <-> autopilot (the simulator listens, the autopilot connects)
 GCS_MAVLINK_PORT_BASE = 14550  # autopilot -> MAVLink ground station (QGroundControl, MAVProxy)
 ZENOH_PORT_BASE = 7447  # autopilot's zenoh peer listens here
+VIEWER_WEB_PORT_BASE = 9090  # `vtav gcs view --web`: Rerun's web viewer (HTTP), as Rerun's own default
+VIEWER_RELAY_PORT_BASE = 9876  # ... and the Rerun relay (gRPC) the viewer reads the recording from
 
 
 @dataclass(frozen=True)
@@ -45,6 +47,14 @@ class Instance:
     @property
     def zenoh_port(self) -> int:
         return ZENOH_PORT_BASE + self.index
+
+    @property
+    def viewer_web_port(self) -> int:
+        return VIEWER_WEB_PORT_BASE + self.index
+
+    @property
+    def viewer_relay_port(self) -> int:
+        return VIEWER_RELAY_PORT_BASE + self.index
 
     def sim_listen(self, host: str = "127.0.0.1") -> str:
         """Connection string on which the simulator listens."""

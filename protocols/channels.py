@@ -14,6 +14,7 @@ FAN_CHANNELS = (0, 1, 2)  # fan 0 (front), fan 1, fan 2 (rear pair, tiltable)
 TILT_CHANNELS = (3, 4)  # tilt of fan 1 and fan 2
 OMEGA_SCALE_RAD_S = 10.0  # the paper's Omega: a fan channel of 1.0 means 10 rad/s
 TILT_SCALE_RAD = math.pi / 2  # a tilt channel of 1.0 means 90 degrees
+TILTS_HELD_RAD = (0.0, 0.0)  # the tilts of fans 1 and 2 that rotor_controls commands: the paper's law holds them
 
 # HIL_ACTUATOR_CONTROLS.mode: MAV_MODE_FLAG bits as PX4 sets them.
 MODE_FLAG_SAFETY_ARMED = 128
@@ -62,7 +63,12 @@ def rotor_controls(cmd: tuple[float, float, float]) -> list[float]:
     controls[FAN_CHANNELS[0]] = fan_channel(cmd[0])
     controls[FAN_CHANNELS[1]] = fan_channel(cmd[1])
     controls[FAN_CHANNELS[2]] = fan_channel(cmd[2])
-    return controls
+    return controls  # the tilt channels TILT_CHANNELS stay 0: TILTS_HELD_RAD
+
+
+def tilt_commands(controls) -> tuple[float, float]:
+    """The tilts (rad) of fans 1 and 2 that HIL_ACTUATOR_CONTROLS channels ``controls`` command."""
+    return controls[TILT_CHANNELS[0]] * TILT_SCALE_RAD, controls[TILT_CHANNELS[1]] * TILT_SCALE_RAD
 
 
 # The simulator's session: a new simulator process (a new time base) draws a new id, and every HEARTBEAT of

@@ -41,10 +41,10 @@ PARAM_OPS = ("list", "get", "set")
 PARAM_READ_OPS = ("list", "get")  # served on vtav/<id>/param; a set has its own key, vtav/<id>/param/set
 
 # The leaves of a vehicle's keys, vtav/<id>/<leaf>: what each is is in docs/protocol.md.
-ALIVE, TELEMETRY, STATUS, PARAM, PARAM_SET, COMMAND, SETPOINT = (
-    "alive", "telemetry", "status", "param", "param/set", "command", "setpoint")
+ALIVE, TELEMETRY, STATUS, PARAM, PARAM_SET, COMMAND, SETPOINT, EVENTS = (
+    "alive", "telemetry", "status", "param", "param/set", "command", "setpoint", "events")
 WRITE_LEAVES = (PARAM_SET, COMMAND, SETPOINT)  # every key that changes the vehicle: an operator's only
-READ_LEAVES = (ALIVE, TELEMETRY, STATUS, PARAM)
+READ_LEAVES = (ALIVE, TELEMETRY, STATUS, PARAM, EVENTS)
 # The simulator's keys, vtav/<id>/sim/...: served by the simulator's own zenoh session (simulator/fault_node.py),
 # never by the autopilot. ``sim/faults`` lists the fault catalogue and the active faults (a read),
 # ``sim/fault`` injects or clears one (a write), ``sim/events`` streams each fault's start and end.
@@ -70,6 +70,8 @@ TELEMETRY_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("q_rad_s", "rad/s", "estimated pitch rate, paper frame (= -FRD q)"),
     ("r_rad_s", "rad/s", "estimated yaw rate, paper frame (= -FRD r)"),
     ("height_m", "m", "estimated height above home (up): the ground under the start point, else the first fix"),
+    ("north_m", "m", "estimated position north of home"),
+    ("east_m", "m", "estimated position east of home"),
     ("landed_state", "", "land detector: undefined, on_ground, in_air, takeoff or landing (MAV_LANDED_STATE)"),
     ("flight_mode", "", "hold (the operator's setpoints), takeoff, land, or idle (armed on the ground)"),
     ("ref_roll_rad", "rad", "operator roll setpoint, paper frame"),
@@ -92,6 +94,8 @@ TELEMETRY_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("cmd0_rad_s", "rad/s", "rotor speed command, fan 0 (front)"),
     ("cmd1_rad_s", "rad/s", "rotor speed command, fan 1"),
     ("cmd2_rad_s", "rad/s", "rotor speed command, fan 2"),
+    ("tilt1_cmd_rad", "rad", "tilt commanded of fan 1 (HIL_ACTUATOR_CONTROLS channel 3; the laws hold it at 0)"),
+    ("tilt2_cmd_rad", "rad", "tilt commanded of fan 2 (HIL_ACTUATOR_CONTROLS channel 4; the laws hold it at 0)"),
     ("est_err_rad", "rad", "hypot of the roll and pitch estimation errors against the simulator's truth "
                            "(null when the simulator sends no truth)"),
     ("tilt_std_rad", "rad", "estimator's 1-sigma tilt uncertainty"),
@@ -157,6 +161,49 @@ STATUS_FIELDS: tuple[tuple[str, str, str], ...] = (
 )
 STATUS_NAMES: tuple[str, ...] = tuple(f[0] for f in STATUS_FIELDS)
 
+#: MAVLink's severities (MAV_SEVERITY, 0 .. 7), by name: a text event's ``severity``
+SEVERITIES = ("emergency", "alert", "critical", "error", "warning", "notice", "info", "debug")
+#: The fields every event carries (``vtav/<id>/events``): name, type, unit, meaning. A type is ``int``, ``num``
+#: (a finite number), ``bool``, ``str``, or one of them followed by ``?`` (null too).
+EVENT_COMMON: tuple[tuple[str, str, str, str], ...] = (
+    ("schema", "int", "", "payload schema version"),
+    ("vehicle", "str", "", "vehicle id"),
+    ("seq", "int", "", "event counter since the autopilot started; a gap is events dropped (the publisher's queue "
+                       "was full: the loop is never held up for one)"),
+    ("wall_time_s", "num", "s", "autopilot's wall clock (Unix time) when the event happened"),
+    ("time_usec", "int?", "us", "time of the sensor sample of the step it happened in (simulation clock; null "
+                               "before the first sample)"),
+    ("t_s", "num", "s", "time since release (-1 before release)"),
+    ("kind", "str", "", "what happened: one of the kinds below"),
+)
+#: Each kind of event with its own fields: name, type, unit, meaning.
+EVENT_KINDS: dict[str, tuple[tuple[str, str, str, str], ...]] = {
+    "text": (("severity", "str", "", "one of " + ", ".join(SEVERITIES) + " (MAVLink's): the console's lines are "
+                                     "info, its warnings and refusals warning"),
+             ("text", "str", "", "a line of the autopilot's output, as it prints it")),
+    "param": (("name", "str", "", "the parameter"), ("old", "num?", "", "its value before"),
+              ("new", "num", "", "its value now"),
+              ("source", "str", "", "who changed it: the command's source (zenoh, mavlink, battery, ...), or "
+                                    "store for a change outside the command path")),
+    "arming": (("armed", "bool", "", "armed now"),
+               ("why", "str", "", "release, auto, a source's command, or the reason of an automatic disarm")),
+    "mode": (("old", "str", "", "the flight mode before: hold, takeoff, land or idle"),
+             ("new", "str", "", "the flight mode now")),
+    "failsafe": (("monitor", "str", "", "sensor_timeout, attitude, estimator or saturation"),
+                 ("entered", "bool", "", "true: the monitor tripped; false: it cleared"),
+                 ("action", "str", "", "what a tripped monitor does (FS_ACTION): zero, trim, hold or land"),
+                 ("detail", "str", "", "the autopilot's message of the change")),
+    "k_bound": (("old", "num?", "", "the bound of K before"), ("new", "num?", "", "the bound of K now"),
+                ("lowered", "bool", "", "true: lowered; false: restored (raised again)"),
+                ("why", "str", "", "a limit cycle, the loop's measured delay, or the expiry of a limit cycle's "
+                                   "ceiling")),
+    "phase": (("old", "str", "", "the simulator's phase before: waiting, hold, flight or finished"),
+              ("new", "str", "", "its phase now")),
+    "battery": (("old", "str", "", "the battery level before: unknown, ok, low, critical or empty"),
+                ("new", "str", "", "the level now"), ("text", "str", "", "the pack's report that changed it")),
+}
+EVENT_MAX_TEXT = 4096  # characters of a string field of an event (longer ones are cut by the encoder)
+
 
 class PayloadError(ValueError):
     """A zenoh payload or request that is not accepted; the message says why and what is accepted."""
@@ -209,6 +256,11 @@ def command_key(vehicle_id: str) -> str:
 def setpoint_key(vehicle_id: str) -> str:
     """Setpoint queryable (acknowledged) and subscriber (put, unacknowledged) of a vehicle."""
     return _key(vehicle_id, SETPOINT)
+
+
+def events_key(vehicle_id: str) -> str:
+    """The autopilot's event stream (put): what it said and what changed (``decode_event``)."""
+    return _key(vehicle_id, EVENTS)
 
 
 def sim_faults_key(vehicle_id: str) -> str:
@@ -295,6 +347,8 @@ def decode(data: bytes | bytearray | memoryview | str | None, what: str = "paylo
         raise PayloadError(f"{what}: not JSON ({e.msg} at line {e.lineno} column {e.colno})") from None
     except RecursionError:
         raise PayloadError(f"{what}: nested too deeply") from None
+    except ValueError as e:  # an integer of more digits than the interpreter converts
+        raise PayloadError(f"{what}: not accepted JSON ({e})") from None
     if not isinstance(obj, dict):
         raise PayloadError(f"{what}: a JSON {type(obj).__name__} is not accepted; accepted: a JSON object")
     schema = obj.get("schema")
@@ -467,6 +521,66 @@ def parse_setpoint(msg: Mapping[str, Any]) -> dict[str, float]:
     if not out:
         raise PayloadError("setpoint: no field; accepted: any of roll_rad, pitch_rad, height_m")
     return out
+
+
+# --- events (built by the autopilot, read by the GCS) --------------------------------------------------
+
+def encode_event(vehicle_id: str, seq: int, wall_time_s: float, time_usec: int | None, t_s: float, kind: str,
+                 fields: Mapping[str, Any]) -> bytes:
+    """One event of ``vtav/<id>/events`` (``EVENT_COMMON`` then the kind's fields of ``EVENT_KINDS``); strings
+    longer than ``EVENT_MAX_TEXT`` characters are cut. On the publisher's thread, never the loop's."""
+    body: dict[str, Any] = {"vehicle": vehicle_id, "seq": seq, "wall_time_s": wall_time_s, "time_usec": time_usec,
+                            "t_s": t_s, "kind": kind}
+    for k, v in fields.items():
+        body[k] = v[:EVENT_MAX_TEXT] if isinstance(v, str) else v
+    return encode(body)
+
+
+def _typed(v: object, typ: str, name: str) -> object:
+    """``v`` if it is of the event field type ``typ`` (``int``, ``num``, ``bool``, ``str``, with ``?``: or null),
+    else PayloadError naming the field, the value and what is accepted."""
+    nullable = typ.endswith("?")
+    base = typ.rstrip("?")
+    if v is None and nullable:
+        return None
+    if base == "bool":
+        ok = isinstance(v, bool)
+    elif base == "str":
+        ok = isinstance(v, str) and len(v) <= EVENT_MAX_TEXT
+    elif base == "int":
+        ok = isinstance(v, int) and not isinstance(v, bool)
+    else:
+        ok = isinstance(v, int) and not isinstance(v, bool) or isinstance(v, float) and math.isfinite(v)
+    if not ok:
+        accepted = {"int": "a whole number", "num": "a finite number", "bool": "true or false",
+                    "str": f"a string of at most {EVENT_MAX_TEXT} characters"}[base]
+        shown = repr(v) if not isinstance(v, str) or len(v) <= 60 else f"a string of {len(v)} characters"
+        raise PayloadError(f"{name} = {shown} is not accepted; accepted: {accepted}{' or null' if nullable else ''}")
+    return v
+
+
+def decode_event(data: bytes | bytearray | memoryview | str | None, what: str = "event") -> dict[str, Any]:
+    """The event in ``data`` (a ``vtav/<id>/events`` payload), checked: :func:`decode`'s checks, then a known
+    ``kind``, every field of ``EVENT_COMMON`` and of the kind with its type, and no other. Anything else is
+    refused with a PayloadError saying what was wrong and what is accepted."""
+    msg = decode(data, what)
+    kind = msg.get("kind")
+    if not isinstance(kind, str) or kind not in EVENT_KINDS:
+        shown = repr(kind) if not isinstance(kind, str) or len(kind) <= 60 else "a long string"
+        raise PayloadError(f"{what}: kind {shown} is not accepted; accepted: {', '.join(EVENT_KINDS)}")
+    declared = EVENT_COMMON + EVENT_KINDS[kind]
+    names = tuple(f[0] for f in declared)
+    _fields(msg, names, f"{what} ({kind})")
+    missing = [n for n in names if n not in msg]
+    if missing:
+        raise PayloadError(f"{what} ({kind}): field(s) {', '.join(missing)} missing; accepted: {', '.join(names)}")
+    for name, typ, _unit, _meaning in declared[1:]:  # the schema was checked by decode
+        _typed(msg[name], typ, f"{what} ({kind}): {name}")
+    check_vehicle_id(msg["vehicle"])
+    if kind == "text" and msg["severity"] not in SEVERITIES:
+        raise PayloadError(f"{what} (text): severity {msg['severity'][:60]!r} is not accepted; accepted: "
+                           f"{', '.join(SEVERITIES)}")
+    return msg
 
 
 # --- replies --------------------------------------------------------------------------------------------

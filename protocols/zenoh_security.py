@@ -4,7 +4,7 @@ them: TLS with client certificates (mutual TLS), user/password authentication, a
 Everything is zenoh's own mechanism (``transport/link/tls``, ``transport/auth/usrpwd``, ``access_control``);
 this module only makes the files and writes the configuration. The roles (docs/security.md):
 
-* **observer**: liveliness, telemetry, status, parameter list and get;
+* **observer**: liveliness, telemetry, status, the autopilot's events, parameter list and get;
 * **operator**: also parameter set, setpoints and commands, and the simulator's faults (inject, clear);
 * **simulator**: not a ground station: the simulator's session, which serves its keys (``vtav/<id>/sim/...``)
   and may do nothing else.
@@ -503,7 +503,7 @@ def access_control(router: bool = False) -> dict[str, Any]:
     there), and the router gives the vehicle what only a vehicle does: queryables, its token, telemetry.
     """
     any_v = zk.any_vehicle_key
-    reads_sub = [any_v(zk.TELEMETRY), any_v(zk.STATUS), any_v(zk.SIM_EVENTS)]
+    reads_sub = [any_v(zk.TELEMETRY), any_v(zk.STATUS), any_v(zk.EVENTS), any_v(zk.SIM_EVENTS)]
     reads_query = [any_v(zk.STATUS), any_v(zk.PARAM), any_v(zk.SIM_FAULTS)]
     writes = [any_v(leaf) for leaf in (*zk.WRITE_LEAVES, *zk.SIM_WRITE_LEAVES)]
     sim_keys = [any_v(leaf) for leaf in (*zk.SIM_READ_LEAVES, *zk.SIM_WRITE_LEAVES)]

@@ -1,11 +1,14 @@
-"""The autopilot's zenoh side: telemetry and status streams, liveliness, and parameter/command/setpoint
+"""The autopilot's zenoh side: telemetry, status and event streams, liveliness, and parameter/command/setpoint
 queryables, all off the control loop's thread and all through the core's one validated command path.
 
 The loop thread only runs :meth:`ZenohNode._on_step`: a counter, and at the telemetry rate a hand-over into a
 one-slot mailbox: the step's record (made anyway, and immutable), the loop's counters (seven numbers) and the
 wall time. The publisher thread makes every field of the message from them, encodes it (orjson, in
 ``zenoh_keys.encode``) and publishes; a request thread serves the queries (zenoh's own threads only enqueue
-them). See docs/protocol.md; ``make bench`` (bench/loop_gaps.py) measures what it costs the loop.
+them). An event (``autopilot/events.py``) is handed over the same way, from whichever thread it happens on:
+numbered, time-stamped and queued (at most EVENT_QUEUE waiting, the rest dropped and counted) with a token for
+the publisher, which encodes and publishes it on ``vtav/<id>/events``. See docs/protocol.md; ``make bench``
+(bench/loop_gaps.py) measures what both cost the loop.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from protocols import zenoh_keys as zk
 from protocols.zenoh_session import RequestQueue, open_session
 
 REQUEST_QUEUE = 64  # requests waiting beyond this are refused as busy
+EVENT_QUEUE = 1024  # events waiting for the publisher beyond this are dropped (counted; a gap in their seq)
 LOG_REFUSALS = 50  # refusals logged one by one, then every 100th
 
 
@@ -45,7 +49,7 @@ def telemetry_fields(rec, loop_raw: tuple, wall_time_s: float) -> dict:
         "armed": rec.armed, "controller": rec.controller,
         "roll_rad": rec.roll, "pitch_rad": rec.pitch, "yaw_rad": rec.yaw,
         "p_rad_s": rec.p, "q_rad_s": rec.q, "r_rad_s": rec.r,
-        "height_m": rec.height_m,
+        "height_m": rec.height_m, "north_m": rec.pos_ned[0], "east_m": rec.pos_ned[1],
         "landed_state": landed if landed is not None else LandedState(rec.landed_state).name.lower(),
         "flight_mode": str(rec.flight_mode),
         "ref_roll_rad": rec.ref_roll, "ref_pitch_rad": rec.ref_pitch,
@@ -56,6 +60,7 @@ def telemetry_fields(rec, loop_raw: tuple, wall_time_s: float) -> dict:
         "y_a_roll": rec.y_a_roll, "y_a_pitch": rec.y_a_pitch,
         "v_roll": rec.v_roll, "v_pitch": rec.v_pitch, "v_z": rec.v_z,
         "cmd0_rad_s": c0, "cmd1_rad_s": c1, "cmd2_rad_s": c2,
+        "tilt1_cmd_rad": rec.tilt_cmd[0], "tilt2_cmd_rad": rec.tilt_cmd[1],
         "est_err_rad": rec.est_err, "tilt_std_rad": rec.tilt_std,
         "loop_cycles": cycles, "loop_period_s": period_s, "loop_jitter_s": jitter_s,
         "loop_compute_us": compute_us, "loop_compute_max_us": compute_max_us, "loop_late": late,
@@ -69,7 +74,8 @@ class TelemetryStats:
     put releases it), measured on every ``EVERY``-th sample (a thread's CPU clock is a system call)."""
 
     EVERY = 16
-    __slots__ = ("offered", "published", "python_s", "python_max_s", "measured")
+    __slots__ = ("offered", "published", "python_s", "python_max_s", "measured", "events_offered",
+                 "events_published", "events_dropped")
 
     def __init__(self) -> None:
         self.offered = 0  # handed over by the loop (its thread is the only writer)
@@ -77,12 +83,15 @@ class TelemetryStats:
         self.python_s = 0.0
         self.python_max_s = 0.0
         self.measured = 0
+        self.events_offered = self.events_published = self.events_dropped = 0
 
     def as_dict(self) -> dict:
         return {"telemetry_offered": self.offered, "telemetry_published": self.published,
                 "telemetry_superseded": max(self.offered - self.published, 0),
                 "publish_python_us_mean": round(self.python_s / max(self.measured, 1) * 1e6, 2),
-                "publish_python_us_max": round(self.python_max_s * 1e6, 2)}
+                "publish_python_us_max": round(self.python_max_s * 1e6, 2),
+                "events_offered": self.events_offered, "events_published": self.events_published,
+                "events_dropped": self.events_dropped}
 
 
 class ZenohNode:
@@ -127,6 +136,11 @@ class ZenohNode:
         self._slot: tuple | None = None  # (record, loop counters, wall time): the loop's hand-over
         self._wake = queue.SimpleQueue()  # a token per hand-over while the publisher is not already woken
         self._woken = False
+        self._events: queue.SimpleQueue = queue.SimpleQueue()  # (seq, wall, time_usec, t_s, kind, fields)
+        self._event_seqs = itertools.count(1)  # next() is atomic: events may come from several threads
+        self._event_drops = itertools.count(1)
+        self._events_taken = 0  # by the publisher (its thread is the only writer)
+        self._event_errors = 0
         self.stats = TelemetryStats()
         self._requests = RequestQueue(REQUEST_QUEUE, zk.refusal("busy: too many requests waiting; try again"))
         self._json = zenoh.Encoding.APPLICATION_JSON
@@ -146,6 +160,7 @@ class ZenohNode:
             self._tel_pub = s.declare_publisher(zk.telemetry_key(self.vid), encoding=self._json,
                                                 congestion_control=zenoh.CongestionControl.DROP, express=True)
             self._status_pub = s.declare_publisher(zk.status_key(self.vid), encoding=self._json)
+            self._event_pub = s.declare_publisher(zk.events_key(self.vid), encoding=self._json)
             self._decls = [
                 s.declare_queryable(zk.param_query_key(self.vid), self._requests.callback("param")),
                 s.declare_queryable(zk.param_set_key(self.vid), self._requests.callback("param_set")),
@@ -155,6 +170,7 @@ class ZenohNode:
                 s.declare_subscriber(zk.setpoint_key(self.vid), self._on_setpoint_put),
             ]
             self._unsubscribe = self.params.subscribe(self._on_param)
+            self._unsubscribe_events = core.subscribe_events(self._on_event)
             loop.on_step = self._on_step
             self._threads = [threading.Thread(target=self._publish, name="zenoh-publish", daemon=True),
                              threading.Thread(target=self._serve, name="zenoh-requests", daemon=True)]
@@ -167,6 +183,8 @@ class ZenohNode:
                 loop.on_step = self._prev_hook
             if hasattr(self, "_unsubscribe"):
                 self._unsubscribe()
+            if hasattr(self, "_unsubscribe_events"):
+                self._unsubscribe_events()
             self.session.close()
             raise
         where = f"listening on {listen}" if listen else ""
@@ -192,6 +210,35 @@ class ZenohNode:
                 self._snapshot_failed(e)
         if self._prev_hook is not None:
             self._prev_hook(core)
+
+    def _on_event(self, kind: str, fields: dict) -> None:
+        """An event, on the thread it happened on (the loop's among them): numbered, stamped and queued for the
+        publisher, or dropped (counted) when EVENT_QUEUE are waiting. Nothing is encoded here."""
+        seq = next(self._event_seqs)
+        if seq - self._events_taken > EVENT_QUEUE:
+            self.stats.events_dropped = next(self._event_drops)
+            return
+        time_usec, t_s = self.core.event_clock()
+        self._events.put((seq, time.time(), time_usec, t_s, kind, fields))
+        self.stats.events_offered = seq
+        self._wake.put(None)
+
+    def _publish_events(self) -> None:
+        """Every event waiting, encoded and published (the publisher's thread)."""
+        get = self._events.get_nowait
+        while True:
+            try:
+                seq, wall, time_usec, t_s, kind, fields = get()
+            except queue.Empty:
+                return
+            self._events_taken = seq
+            try:
+                self._event_pub.put(zk.encode_event(self.vid, seq, wall, time_usec, t_s, kind, fields))
+                self.stats.events_published += 1
+            except Exception as e:  # said once: a line said is itself an event
+                self._event_errors += 1
+                if self._event_errors == 1 and not self._closing:
+                    self.say(f"zenoh: an event was not published ({type(e).__name__}: {e}); counting the rest")
 
     def _snapshot_failed(self, e: Exception) -> None:
         self.snapshot_errors += 1
@@ -229,6 +276,7 @@ class ZenohNode:
             except queue.Empty:
                 continue
             self._woken = False  # before the slot is taken: a hand-over after this wakes the thread again
+            self._publish_events()
             handed, self._slot = self._slot, None
             if handed is None or self._closing:
                 continue
@@ -252,6 +300,7 @@ class ZenohNode:
             except Exception as e:
                 if not self._closing:
                     self.say(f"zenoh: telemetry not published: {e}")
+        self._publish_events()  # the last ones (a disarm at the end, say), before the session closes
 
     def status(self) -> dict:
         """The status message (see protocols.zenoh_keys.STATUS_FIELDS)."""
@@ -358,6 +407,7 @@ class ZenohNode:
         if self.loop.on_step == self._on_step:
             self.loop.on_step = self._prev_hook
         self._unsubscribe()
+        self._unsubscribe_events()
         try:
             self._token.undeclare()
         except Exception:
