@@ -211,6 +211,8 @@ megabytes_or_zero = Number(f"megabytes from 0 (at most {_g(MAX_MB)})", lo=0.0, h
 speed = Number("a speed factor from 0 to 1e6 (1: real time, 0: as fast as it goes)", lo=0.0, hi=1e6)
 #: The SCHED_FIFO priority of a real-time loop.
 rt_priority = Number("a whole number 1..99 (SCHED_FIFO), 0 for the normal scheduler", lo=0, hi=99, whole=True)
+#: A TCP port a server of ours listens on (the viewers'): not a privileged one.
+tcp_port = Number("a TCP port, a whole number 1024 to 65535", lo=1024, hi=65535, whole=True)
 
 PARAM_ACCEPTED = "a finite number (a whole one for an int parameter; the vehicle checks its range)"
 

@@ -105,20 +105,38 @@ def _report(m: dict) -> None:
           f"{' (' + m['_reason'] + ')' if m.get('_reason') else ''}; settling "
           f"{'never' if st is None else f'{st:.2f} s'}; max |roll| {m['max_abs_roll_rad']:.3g}, max |pitch| "
           f"{m['max_abs_pitch_rad']:.3g} rad; K max {kmax}; "
-          f"{m['cycles']} cycles in {m['wall_time_s']:.1f} s; results in {m['_out']}")
+          f"{m['cycles']} cycles in {m['wall_time_s']:.1f} s{_fixed_cost(m)}; results in {m['_out']}")
+
+
+def _fixed_cost(m: dict) -> str:
+    """`` (fixed cost 1.35 s cold: start 1.10 + stop 0.25, against 2.20 s of stepping)`` of a run's metrics."""
+    f = m.get("fixed_cost_s") or {}
+    if f.get("stepping") is None:
+        return ""
+    start, stop = f["start"], f["stop"]
+    return (f" (fixed cost {start + stop:.2f} s {'warm' if m.get('_warm') else 'cold'}: start {start:.2f} + stop "
+            f"{stop:.2f}, against {f['stepping']:.2f} s of stepping)")
 
 
 def log_parser() -> argparse.ArgumentParser:
-    """``vtav log export``."""
+    """``vtav log export | view``."""
     from protocols import arguments as types
+    from vtav.viewing import add_parsers
 
-    ap = types.ArgumentParser(prog="vtav log", description="The logs of a run (NAME.parquet/ datasets).")
+    ap = types.ArgumentParser(prog="vtav log", description="The logs of a run (NAME.parquet/ datasets): exported, "
+                                                           "or opened in a viewer (docs/viewing.md).")
     sub = ap.add_subparsers(dest="cmd", required=True)
-    ex = sub.add_parser("export", help="write each column log of RUN as NAME.csv")
+    ex = sub.add_parser("export", help="write the column logs of RUN as CSV (default), or for the viewers")
     ex.add_argument("run", help="the run's folder (a --log-dir or --out), or one of its logs (RUN/NAME.parquet)")
-    ex.add_argument("--csv", action="store_true", default=True, help="as CSV (the only export format)")
+    ex.add_argument("--csv", action="store_true", help="each log as NAME.csv (the default when no format is given)")
+    ex.add_argument("--rrd", action="store_true", help="the run as a Rerun recording, RUN_NAME.rrd (the [view] extra)")
+    ex.add_argument("--mcap", action="store_true",
+                    help="the run as MCAP for Foxglove, Lichtblick and PlotJuggler, RUN_NAME.mcap (the [view] extra)")
+    ex.add_argument("--parquet", action="store_true",
+                    help="each log as one flat table with a time column, NAME.flat.parquet (PlotJuggler)")
     ex.add_argument("--out", default=None,
                     help="the folder to write to, made with its parents (default: the run's folder)")
+    add_parsers(sub)
     return ap
 
 
@@ -141,25 +159,38 @@ def run_logs(path: str | Path) -> tuple[list[Path], Path]:
 
 
 def _log(argv: list[str]) -> int:
-    """``vtav log export RUN [--csv] [--out DIR]``: the column logs of a run as CSV."""
+    """``vtav log export RUN [--csv] [--rrd] [--mcap] [--parquet] [--out DIR]`` and ``vtav log view RUN ...``."""
+    from gcs.view import ViewerMissing
+    from gcs.view.runlog import NotARun
     from protocols.arguments import PathRefused, output_dir
     from protocols.columnlog import read_log
+    from vtav.viewing import ViewRefused, export, view
 
     args = log_parser().parse_args(argv)
     try:
+        if args.cmd == "view":
+            return view(args)
         logs, run = run_logs(args.run)
         out = output_dir(args.out or run)
-        for d in logs:
-            name = d.name[: -len(".parquet")]
-            df = read_log(d)
-            df.to_csv(out / f"{name}.csv", index=False, float_format="%.17g")
-            print(f"{out / (name + '.csv')}: {len(df)} rows, {len(df.columns)} columns")
-    except (FileNotFoundError, PathRefused) as e:
+        viewers = args.rrd or args.mcap or args.parquet
+        if viewers:
+            export(args, args.run, out)
+        if args.csv or not viewers:
+            for d in logs:
+                name = d.name[: -len(".parquet")]
+                df = read_log(d)
+                df.to_csv(out / f"{name}.csv", index=False, float_format="%.17g")
+                print(f"{out / (name + '.csv')}: {len(df)} rows, {len(df.columns)} columns")
+    except (FileNotFoundError, NotARun, PathRefused, ViewRefused, ViewerMissing) as e:
         print(f"vtav log: {e}", file=sys.stderr)
         return 2
     except OSError as e:  # a write that fails where the folder could be made (the disk full)
-        print(f"vtav log: cannot write {e.filename or args.out}: {e.strerror or e}", file=sys.stderr)
+        print(f"vtav log: cannot write {e.filename or getattr(args, 'out', None) or getattr(args, 'save', None)}: "
+              f"{e.strerror or e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("vtav log: interrupted", file=sys.stderr)
+        return 130
     return 0
 
 
@@ -170,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
             "test": "run the scenario files' [expect] and judge them (exit 1 when any is not met; JUnit)",
             "sweep": "campaigns of runs over axes, locally or on a Dask cluster (run, plot, table)",
             "sitl": "the full stack in real time, hovering", "gcs": "the zenoh ground station",
-            "log": "the logs of a run (export as CSV)",
+            "log": "the logs of a run (export: CSV, Rerun, MCAP, Parquet; view in Rerun)",
             "router": "a zenoh router with the rules of a secure stack"}
     if not argv or argv[0] in ("-h", "--help") or argv[0] not in cmds:
         print("usage: vtav {sim,autopilot,scenario,test,sweep,sitl,gcs,log,router} ...\n")

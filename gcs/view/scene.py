@@ -103,9 +103,16 @@ BAND = (("attitude/roll/band_hi", SETTLE_BAND_RAD), ("attitude/roll/band_lo", -S
 STATES = (("armed", "armed"), ("phase", "phase"), ("flight_mode", "flight_mode"), ("controller", "controller"),
           ("landed", "landed_state"), ("failsafe", "failsafe"), ("faults", "faults"),
           ("battery", "battery_level"))
-#: The kinds of an autopilot event (part of ``vtav/<id>/events``) that set a state lane, and which.
-EVENT_STATES = {"arming": ("armed", "armed"), "mode": ("flight_mode", "mode"), "failsafe": ("failsafe", "failsafe")}
-_LEVELS = {"failsafe": rr.TextLogLevel.WARN, "k_bound": rr.TextLogLevel.WARN, "fault": rr.TextLogLevel.WARN}
+#: The kinds of an autopilot event (``vtav/<id>/events``, protocols/zenoh_keys.py EVENT_KINDS) that set a state
+#: lane: the lane and the event's field that holds the new state (failsafe: the tripped monitors, kept here).
+EVENT_STATES = {"arming": ("armed", "armed"), "mode": ("flight_mode", "new"), "phase": ("phase", "new"),
+                "battery": ("battery", "new")}
+_LEVELS = {"k_bound": rr.TextLogLevel.WARN}
+#: MAVLink's severities (a text event's ``severity``) as Rerun's text log levels.
+SEVERITY_LEVELS = {"emergency": rr.TextLogLevel.CRITICAL, "alert": rr.TextLogLevel.CRITICAL,
+                   "critical": rr.TextLogLevel.CRITICAL, "error": rr.TextLogLevel.ERROR,
+                   "warning": rr.TextLogLevel.WARN, "notice": rr.TextLogLevel.INFO, "info": rr.TextLogLevel.INFO,
+                   "debug": rr.TextLogLevel.DEBUG}
 
 
 def _number(v: Any) -> float | None:
@@ -150,6 +157,7 @@ class Scene:
         self.root = f"/{self.vid}"
         self.arms = Arms(*arms)
         self._states: dict[str, str] = {}
+        self._tripped: set[str] = set()  # the failsafe monitors tripped, as the events said
         self._release_usec: float | None = None  # time_usec - t_s * 1e6 once a sample after release came
         self._last_usec: float | None = None
         self._static()
@@ -194,26 +202,7 @@ class Scene:
     # --- the layout -----------------------------------------------------------------------------------------------
     def layout(self) -> rrb.Container:
         """This vehicle's views, one container (:func:`side_by_side` puts several next to each other)."""
-        p, v = self.path, self.vid
-        trail = rrb.VisibleTimeRange(TIMELINE, start=rrb.TimeRangeBoundary.infinite(),
-                                     end=rrb.TimeRangeBoundary.cursor_relative())
-
-        def plot(name: str, entity: str) -> rrb.TimeSeriesView:
-            return rrb.TimeSeriesView(origin=p(entity), name=f"{v}: {name}")
-
-        return rrb.Vertical(
-            rrb.Horizontal(
-                rrb.Spatial3DView(origin=p("world"), name=f"{v}: body and path (paper frame, z up)",
-                                  time_ranges=trail,
-                                  eye_controls=rrb.EyeControls3D(tracking_entity=p("world/vehicle"))),
-                rrb.Vertical(plot("roll (rad)", "attitude/roll"), plot("pitch (rad)", "attitude/pitch")),
-                column_shares=[1.2, 1.0]),
-            rrb.Horizontal(plot("rotor commands (rad/s)", "rotors"), plot("v (rad/s^2)", "control"),
-                           plot("K and its bound", "gain"), plot("height (m)", "height"),
-                           plot("fan tilt (rad)", "tilt")),
-            rrb.Horizontal(rrb.StateTimelineView(origin=p("state"), name=f"{v}: state"),
-                           rrb.TextLogView(origin=p("events"), name=f"{v}: events"), column_shares=[1.0, 1.2]),
-            row_shares=[3.0, 2.0, 1.6], name=v)
+        return layout(self.vid)
 
     def blueprint(self) -> rrb.Blueprint:
         """The layout of this one vehicle as a blueprint (send it, or give it to ``save``/``spawn``)."""
@@ -321,6 +310,9 @@ class Scene:
         lane = EVENT_STATES.get(kind)
         if lane is not None and lane[1] in event:
             self._state(lane[0], event[lane[1]])
+        if kind == "failsafe" and isinstance(event.get("monitor"), str):
+            (self._tripped.add if event.get("entered") else self._tripped.discard)(event["monitor"])
+            self._state("failsafe", sorted(self._tripped))
 
     def sim_event(self, event: Mapping[str, Any]) -> None:
         """A simulator fault event (``vtav/<id>/sim/events``: ``event`` start or end, ``fault``, ``args``,
@@ -381,11 +373,9 @@ class Scene:
         for lane, field in STATES:
             if field in frame:
                 self._state_column(lane, list(frame[field]), secs, ok_t)
-        dt = np.nanmedian(np.diff(secs[ok_t])) if ok_t.sum() > 1 else 0.0
-        step = max(1, int(round(1.0 / (POSE_RATE_HZ * dt)))) if dt and dt > 0 else 1
-        rows = np.flatnonzero(ok_t)[::step]
-        self._pose_columns(frame, "", "world/vehicle", "world/path", rows, secs)
-        self._pose_columns(frame, "truth_", "world/truth", "world/truth_path", rows, secs)
+        rows = pose_rows(usec)
+        self._pose_columns(frame, "", "world/vehicle", "world/path", rows)
+        self._pose_columns(frame, "truth_", "world/truth", "world/truth_path", rows)
         for i in (1, 2):
             tilt = numbers(f"tilt{i}_cmd_rad")
             truth = numbers(f"truth_tilt{i}_rad")
@@ -403,45 +393,70 @@ class Scene:
                                               for a in tilt[r]]))
         return n
 
-    def _state_column(self, lane: str, values: list, secs: np.ndarray, ok_t: np.ndarray) -> None:
-        times, labels = [], []
-        last = self._states.get(lane)
-        for s, v, ok in zip(secs, values, ok_t, strict=True):
-            label = state_label(v)
-            if not ok or label is None or label == last:
-                continue
-            times.append(s)
-            labels.append(label)
-            last = label
-        if labels:
-            self._states[lane] = last
-            self.rec.send_columns(self.path(f"state/{lane}"), indexes=[rr.TimeColumn(TIMELINE, duration=times)],
-                                  columns=rr.StateChange.columns(state=labels))
+    def _state_column(self, lane: str, values: Sequence, secs: np.ndarray, ok_t: np.ndarray) -> None:
+        """A state lane's changes in a column: a row whose label differs from the one before (or from the lane's
+        state so far) is a new state."""
+        import pandas as pd
 
-    def _pose_columns(self, frame, prefix: str, body: str, trail: str, rows: np.ndarray, secs: np.ndarray) -> None:
-        def col(name: str, default: float | None = None) -> np.ndarray | None:
-            if name not in frame:
-                return None if default is None else np.full(len(rows), default)
-            x = np.asarray(pd_float(frame[name]), dtype=np.float64)[rows]
-            return x if default is None else np.where(np.isfinite(x), x, default)
+        codes, uniques = pd.factorize(pd.Series(list(values) if not isinstance(values, np.ndarray) else values,
+                                                dtype=object))
+        labels = np.array([state_label(u) for u in uniques] + [None], dtype=object)
+        codes = np.where(codes < 0, len(uniques), codes)
+        rows = np.flatnonzero(ok_t & np.array([x is not None for x in labels])[codes])
+        if not len(rows):
+            return
+        lab = labels[codes[rows]]
+        new = np.ones(len(rows), dtype=bool)
+        new[1:] = lab[1:] != lab[:-1]
+        new[0] = lab[0] != self._states.get(lane)
+        if new.any():
+            self._states[lane] = str(lab[-1])
+            self.rec.send_columns(self.path(f"state/{lane}"),
+                                  indexes=[rr.TimeColumn(TIMELINE, duration=secs[rows[new]])],
+                                  columns=rr.StateChange.columns(state=[str(x) for x in lab[new]]))
 
-        roll, pitch = col(f"{prefix}roll_rad"), col(f"{prefix}pitch_rad")
-        if roll is None or pitch is None:
+    def _pose_columns(self, frame, prefix: str, body: str, trail: str, rows: np.ndarray) -> None:
+        found = pose_table(frame, prefix, rows)
+        if found is None:
             return
-        yaw = col(f"{prefix}yaw_rad", 0.0)
-        if prefix:
-            pos = np.column_stack([col(f"truth_{k}_m", 0.0) for k in "xyz"])
-        else:
-            pos = np.column_stack([col("north_m", 0.0), -col("east_m", 0.0), col("height_m", 0.0)])
-        keep = np.isfinite(roll) & np.isfinite(pitch)
-        if not keep.any():
-            return
-        q = np.array([euler_to_quat(r, pt, y) for r, pt, y in zip(roll[keep], pitch[keep], yaw[keep], strict=True)])
-        xyzw = q[:, [1, 2, 3, 0]]
-        t = [rr.TimeColumn(TIMELINE, duration=secs[rows][keep])]
+        usec, pos, wxyz = found
+        t = [rr.TimeColumn(TIMELINE, duration=usec * 1e-6)]
         self.rec.send_columns(self.path(body), indexes=t,
-                              columns=rr.Transform3D.columns(translation=pos[keep], quaternion=xyzw))
-        self.rec.send_columns(self.path(trail), indexes=t, columns=rr.Points3D.columns(positions=pos[keep]))
+                              columns=rr.Transform3D.columns(translation=pos, quaternion=wxyz[:, [1, 2, 3, 0]]))
+        self.rec.send_columns(self.path(trail), indexes=t, columns=rr.Points3D.columns(positions=pos))
+
+
+def pose_rows(usec: np.ndarray) -> np.ndarray:
+    """The rows of a table with finite times that go into a 3D view: at most :data:`POSE_RATE_HZ` a second."""
+    ok = np.isfinite(usec)
+    dt = float(np.median(np.diff(usec[ok]))) * 1e-6 if ok.sum() > 1 else 0.0
+    step = max(1, int(round(1.0 / (POSE_RATE_HZ * dt)))) if dt > 0 else 1
+    return np.flatnonzero(ok)[::step]
+
+
+def pose_table(frame: Mapping[str, Sequence | np.ndarray], prefix: str, rows: np.ndarray | None = None):
+    """(time_usec, position, quaternion w x y z) of the estimate (``prefix`` ``""``: north, east, height and the
+    estimated attitude) or the truth (``"truth_"``: the simulator's position and attitude) in the paper's world
+    frame, at ``rows`` (default :func:`pose_rows`) where roll and pitch are known; None without them."""
+    if f"{prefix}roll_rad" not in frame or f"{prefix}pitch_rad" not in frame:
+        return None
+    usec = np.asarray(frame["time_usec"], dtype=np.float64)
+    rows = pose_rows(usec) if rows is None else rows
+
+    def col(name: str, default: float | None = None) -> np.ndarray:
+        if name not in frame:
+            return np.full(len(rows), default)
+        x = np.asarray(pd_float(frame[name]), dtype=np.float64)[rows]
+        return x if default is None else np.where(np.isfinite(x), x, default)
+
+    roll, pitch, yaw = col(f"{prefix}roll_rad"), col(f"{prefix}pitch_rad"), col(f"{prefix}yaw_rad", 0.0)
+    if prefix:
+        pos = np.column_stack([col(f"truth_{k}_m", 0.0) for k in "xyz"])
+    else:
+        pos = np.column_stack([col("north_m", 0.0), -col("east_m", 0.0), col("height_m", 0.0)])
+    keep = np.isfinite(roll) & np.isfinite(pitch)
+    q = np.array([euler_to_quat(r, pt, y) for r, pt, y in zip(roll[keep], pitch[keep], yaw[keep], strict=True)])
+    return usec[rows][keep], pos[keep], q.reshape(-1, 4)
 
 
 def pd_float(values: Sequence | np.ndarray) -> np.ndarray:
@@ -458,27 +473,79 @@ def _safe(word: str) -> str:
 
 
 def _level(event: Mapping[str, Any], kind: str) -> str:
-    for key in ("level", "severity"):
-        v = event.get(key)
-        if isinstance(v, str) and v.upper() in ("TRACE", "DEBUG", "INFO", "WARN", "ERROR", "CRITICAL"):
-            return v.upper()
+    sev = event.get("severity")
+    if isinstance(sev, str) and sev.lower() in SEVERITY_LEVELS:
+        return SEVERITY_LEVELS[sev.lower()]
+    if kind == "failsafe":
+        return rr.TextLogLevel.CRITICAL if event.get("entered", True) else rr.TextLogLevel.INFO
     return _LEVELS.get(kind, rr.TextLogLevel.INFO)
 
 
+def _g(v: Any) -> str:
+    x = _number(v)
+    return "-" if v is None else (f"{x:g}" if x is not None else str(v))
+
+
 def event_text(event: Mapping[str, Any]) -> str:
-    """An event as one line: its kind, its text if it has one, then its other fields as ``key=value``."""
+    """An event as one line of the text log: its run time, then what happened in words for the kinds of
+    ``vtav/<id>/events``, or its kind and other fields as ``key=value``."""
     kind = str(event.get("kind", "text"))
-    rest = {k: v for k, v in event.items()
-            if k not in ("kind", "schema", "vehicle", "t_s", "time_usec", "text", "level", "severity")}
-    words = " ".join(f"{k}={v}" for k, v in rest.items())
-    text = str(event["text"]) if event.get("text") is not None else ""
-    t_s = _number(event.get("t_s"))
+    e = event.get
+    t_s = _number(e("t_s"))
     when = f"t={t_s:.3f} s " if t_s is not None and t_s >= 0 else ""
-    return f"{when}{kind}: {text}{' ' if text and words else ''}{words}".rstrip(": ")
+    why = f" ({e('why')})" if e("why") else ""
+    if kind == "text" and e("text") is not None:
+        line = str(e("text"))
+        when = "" if "t=" in line else when
+    elif kind == "arming" and "armed" in event:
+        line = ("armed" if e("armed") else "disarmed") + why
+    elif kind in ("mode", "phase", "battery") and "new" in event:
+        name = {"mode": "flight mode", "phase": "phase", "battery": "battery"}[kind]
+        line = f"{name} {_g(e('old'))} -> {_g(e('new'))}" + (f": {e('text')}" if e("text") else "")
+    elif kind == "param" and "name" in event:
+        line = f"param {e('name')} {_g(e('old'))} -> {_g(e('new'))}" + (f" ({e('source')})" if e("source") else "")
+    elif kind == "failsafe" and "entered" in event:
+        line = (f"failsafe {e('monitor') or ''} {'entered' if e('entered') else 'cleared'}".replace("  ", " ")
+                + (f", action {e('action')}" if e("action") and e("entered") else "")
+                + (f": {e('detail')}" if e("detail") else ""))
+    elif kind == "k_bound" and "new" in event:
+        line = (f"K bound {_g(e('old'))} -> {_g(e('new'))}"
+                + (" lowered" if e("lowered") else " restored" if "lowered" in event else "") + why)
+    else:
+        rest = {k: v for k, v in event.items() if k not in ("kind", "schema", "vehicle", "seq", "wall_time_s", "t_s",
+                                                              "time_usec", "severity", "process")}
+        line = f"{kind}: " + " ".join(f"{k}={v}" for k, v in rest.items())
+    return (when + line).strip()
 
 
-def side_by_side(scenes: Sequence[Scene]) -> rrb.Blueprint:
-    """The layouts of several vehicles (or runs) next to each other, one blueprint."""
-    parts = [s.layout() for s in scenes]
+def layout(vehicle_id: str) -> rrb.Container:
+    """The views of one vehicle's Scene (its entities under ``/<vehicle_id>``), one container."""
+    v = check_vehicle_id(vehicle_id)
+
+    def p(entity: str) -> str:
+        return f"/{v}/{entity}"
+
+    def plot(name: str, entity: str) -> rrb.TimeSeriesView:
+        return rrb.TimeSeriesView(origin=p(entity), name=f"{v}: {name}")
+
+    trail = rrb.VisibleTimeRange(TIMELINE, start=rrb.TimeRangeBoundary.infinite(),
+                                 end=rrb.TimeRangeBoundary.cursor_relative())
+    return rrb.Vertical(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin=p("world"), name=f"{v}: body and path (paper frame, z up)", time_ranges=trail,
+                              eye_controls=rrb.EyeControls3D(tracking_entity=p("world/vehicle"))),
+            rrb.Vertical(plot("roll (rad)", "attitude/roll"), plot("pitch (rad)", "attitude/pitch")),
+            column_shares=[1.2, 1.0]),
+        rrb.Horizontal(plot("rotor commands (rad/s)", "rotors"), plot("v (rad/s^2)", "control"),
+                       plot("K and its bound", "gain"), plot("height (m)", "height"), plot("fan tilt (rad)", "tilt")),
+        rrb.Horizontal(rrb.StateTimelineView(origin=p("state"), name=f"{v}: state"),
+                       rrb.TextLogView(origin=p("events"), name=f"{v}: events"), column_shares=[1.0, 1.2]),
+        row_shares=[3.0, 2.0, 1.6], name=v)
+
+
+def side_by_side(scenes: Sequence[Scene | str]) -> rrb.Blueprint:
+    """The layouts of several vehicles (or runs: Scenes, or their vehicle ids) next to each other, one
+    blueprint."""
+    parts = [layout(s if isinstance(s, str) else s.vid) for s in scenes]
     body = parts[0] if len(parts) == 1 else rrb.Horizontal(*parts)
     return rrb.Blueprint(body, rrb.TimePanel(timeline=TIMELINE), collapse_panels=False)
