@@ -36,6 +36,12 @@ def scenario_parser() -> argparse.ArgumentParser:
                        help="the simulator link delays every datagram this long, each direction (in wall time)")
         p.add_argument("--out", default=None, help="output folder (default runs/NAME-CONTROLLER-ESTIMATOR)")
         p.add_argument("--quiet", action="store_true", help="no progress line")
+        if name == "compare":
+            from vtav.viewing import add_viewer_options
+
+            p.add_argument("--view", action="store_true",
+                           help="also open both runs side by side in Rerun (the [view] extra; docs/viewing.md)")
+            add_viewer_options(p, "with --view: write both runs to FILE.rrd instead of showing them")
     return ap
 
 
@@ -44,8 +50,10 @@ def _scenario(argv: list[str]) -> int:
     from protocols.kinds import ControllerKind
 
     a = scenario_parser().parse_args(argv)
+    from gcs.view import ViewerMissing
     from protocols.schema import ConfigError
     from vtav.runner.run import RunError, RunSpec, load_scenario, run
+    from vtav.viewing import ViewRefused
 
     if a.cmd == "list":
         from protocols.scenarios import available
@@ -60,6 +68,10 @@ def _scenario(argv: list[str]) -> int:
                 print(f"{n:12s} INVALID: {e}")
         return 0
     try:
+        if a.cmd == "compare" and (a.view or a.web or a.save):
+            from vtav.viewing import ready_to_show
+
+            ready_to_show(a.save)  # the extra and the file, before the runs fly
         if a.cmd == "run":
             m = run(RunSpec(a.name, a.controller, a.estimator, a.rate, a.duration, a.seed,
                             Path(a.out) if a.out else None, progress=not a.quiet, kinematics=a.kinematics,
@@ -88,8 +100,13 @@ def _scenario(argv: list[str]) -> int:
         png = plot_runs(cols, target / f"{results[0]['scenario']}-compare.png",
                         f"scenario {results[0]['scenario']}: proposed (SAC) vs PID")
         print(f"figure: {png}")
+        if a.view or a.web or a.save:
+            from vtav.viewing import load_runs, show
+
+            return show(load_runs([m["_out"] for m in results], [m["controller"] for m in results]), a.web, a.save,
+                        a.web_port, a.port)
         return 0
-    except (ConfigError, FileNotFoundError, RunError, PathRefused) as e:
+    except (ConfigError, FileNotFoundError, RunError, PathRefused, ViewRefused, ViewerMissing) as e:
         print(f"vtav scenario: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

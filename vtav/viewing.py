@@ -56,6 +56,13 @@ def rrd_target(path: str) -> Path:
     return types.output_file(p)
 
 
+def ready_to_show(save: str | None) -> None:
+    """Before the work that makes the runs: the extra is there and ``save`` can be written (else the error)."""
+    _need_extra()
+    if save:
+        rrd_target(save)
+
+
 def _need_extra() -> None:
     from gcs.view import require
 
