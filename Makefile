@@ -48,6 +48,7 @@ bench: $(STAMP)
 	$(PY) -m bench.loop_gaps
 	$(PY) -m bench.param_binding
 	$(PY) -m bench.zenoh_roundtrip
+	$(PY) -m bench.events
 	$(PY) -m bench.column_logs
 	$(PY) -m bench.warm_start
 	$(PY) -m bench.sweep_throughput

@@ -9,7 +9,8 @@ configuration is flown ``--repeat`` times, interleaved (each round starts with t
   baseline is the runner's own command lines without ``--log-dir``; this bench starts the two processes itself,
   the same way for every configuration, and reads each one's exit line.
 - ``log``: with ``--log-dir``, as the runner flies (the column logs, both tlogs, the log budget).
-- ``tel``: zenoh on, telemetry at 200 Hz (``TEL_RATE_HZ``, every 5th step), a ground station subscribed.
+- ``tel``: zenoh on, telemetry at 200 Hz (``TEL_RATE_HZ``, every 5th step), a ground station subscribed (to the
+  autopilot's events too: each run line counts them; ``bench.events`` measures an event's cost on its own).
 - ``log+tel``: both.
 
 **Real time** (the hover, as ``vtav sitl`` flies it; ``--rt-repeat`` times each): the lightest stack (no log,
@@ -81,19 +82,23 @@ class GroundStation:
 
     def __init__(self, connect: str, limit_s: float, status: bool = False, sets: bool = False) -> None:
         from gcs.client import Client
-        from protocols.zenoh_keys import telemetry_key
+        from protocols.zenoh_keys import events_key, telemetry_key
 
         self.listen = f"tcp/127.0.0.1:{_free_tcp_port()}"
         self.status, self.sets_on, self.limit_s = status, sets, limit_s
-        self.samples = self.sets = self.failures = 0
+        self.samples = self.sets = self.failures = self.events = 0
         self.client = Client(connect, vehicle=VID, timeout=2.0, listen=self.listen)
         self._sub = self.client.session.declare_subscriber(telemetry_key(VID), self._count)
+        self._events_sub = self.client.session.declare_subscriber(events_key(VID), self._count_event)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="bench-gcs", daemon=True)
         self._thread.start()
 
     def _count(self, _sample) -> None:
         self.samples += 1
+
+    def _count_event(self, _sample) -> None:
+        self.events += 1
 
     def _run(self) -> None:
         t_end = time.monotonic() + self.limit_s
@@ -115,6 +120,7 @@ class GroundStation:
         self._stop.set()
         self._thread.join(10)
         self._sub.undeclare()
+        self._events_sub.undeclare()
         self.client.close()
 
 
@@ -215,6 +221,7 @@ def lockstep(config: str, duration: float, work: Path) -> dict:
             gcs.stop()
     r = _result(sim_out, ap_out, out, logged)
     r["received"] = gcs.samples if gcs else None
+    r["events"] = gcs.events if gcs else None
     return r
 
 
@@ -250,6 +257,7 @@ def realtime(config: str, duration: float, instance: int, work: Path) -> dict:
             sink.stop()
     r = _result(sim_out, ap_out, out, "log" in parts)
     r["received"] = gcs.samples if gcs else None
+    r["events"] = gcs.events if gcs else None
     r["sets"] = gcs.sets if gcs and "sets" in parts else None
     r["mavlink_datagrams"] = sink.datagrams if sink else None
     return r
@@ -327,7 +335,8 @@ def main(argv: list[str] | None = None) -> int:
             for c in configs[i % len(configs):] + configs[:i % len(configs)]:
                 r = lockstep(c, a.duration, work)
                 res[c].append(r)
-                got = f", GCS received {r['received']}" if r["received"] is not None else ""
+                got = (f", GCS received {r['received']} (events {r['events']})" if r["received"] is not None
+                       else "")
                 print(f"  run {i + 1} {c:8s} period mean {r['ap']['mean']:.3f} ms (sim {r['sim']['mean']:.3f}), "
                       f"p99.9 {r['ap']['p999']:.2f} ms, load {r['load']:.2f}{got}", flush=True)
         table("lockstep", configs, res, labels)
@@ -354,7 +363,7 @@ def main(argv: list[str] | None = None) -> int:
                 for c in rt[i % len(rt):] + rt[:i % len(rt)]:
                     r = realtime(c, a.rt_duration, inst, work)
                     rres[c].append(r)
-                    extra = "".join(f", {k} {r[k]}" for k in ("received", "sets", "mavlink_datagrams")
+                    extra = "".join(f", {k} {r[k]}" for k in ("received", "events", "sets", "mavlink_datagrams")
                                     if r.get(k) is not None)
                     print(f"  run {i + 1} {c:8s} autopilot period p99.9 {r['ap']['p999']:.2f} max {r['ap']['max']:.2f}"
                           f" ms, simulator p99.9 {r['sim']['p999']:.2f} max {r['sim']['max']:.2f} ms, "

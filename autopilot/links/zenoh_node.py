@@ -137,8 +137,12 @@ class ZenohNode:
         self._wake = queue.SimpleQueue()  # a token per hand-over while the publisher is not already woken
         self._woken = False
         self._events: queue.SimpleQueue = queue.SimpleQueue()  # (seq, wall, time_usec, t_s, kind, fields)
-        self._event_seqs = itertools.count(1)  # next() is atomic: events may come from several threads
+        # next() is atomic: events may come from several threads. What waits is queued - taken: counted by the
+        # producers and by the publisher each on its own side (the seq counts the dropped ones too)
+        self._event_seqs = itertools.count(1)
         self._event_drops = itertools.count(1)
+        self._event_queued = itertools.count(1)
+        self._events_queued = 0
         self._events_taken = 0  # by the publisher (its thread is the only writer)
         self._event_errors = 0
         self.stats = TelemetryStats()
@@ -215,9 +219,10 @@ class ZenohNode:
         """An event, on the thread it happened on (the loop's among them): numbered, stamped and queued for the
         publisher, or dropped (counted) when EVENT_QUEUE are waiting. Nothing is encoded here."""
         seq = next(self._event_seqs)
-        if seq - self._events_taken > EVENT_QUEUE:
+        if self._events_queued - self._events_taken >= EVENT_QUEUE:
             self.stats.events_dropped = next(self._event_drops)
             return
+        self._events_queued = next(self._event_queued)
         time_usec, t_s = self.core.event_clock()
         self._events.put((seq, time.time(), time_usec, t_s, kind, fields))
         self.stats.events_offered = seq
@@ -231,7 +236,7 @@ class ZenohNode:
                 seq, wall, time_usec, t_s, kind, fields = get()
             except queue.Empty:
                 return
-            self._events_taken = seq
+            self._events_taken += 1
             try:
                 self._event_pub.put(zk.encode_event(self.vid, seq, wall, time_usec, t_s, kind, fields))
                 self.stats.events_published += 1

@@ -308,12 +308,21 @@ def test_a_full_queue_drops_and_counts_and_the_seq_shows_the_gap(node, monkeypat
         deadline = time.monotonic() + 5
         while len([e for e in got if e["kind"] == "mode"]) < 4 and time.monotonic() < deadline:
             time.sleep(0.02)
+        modes = [e for e in got if e["kind"] == "mode"]
+        assert [e["new"] for e in modes] == ["m0", "m1", "m2", "m3"]
+        assert [e["seq"] for e in modes] == [base + 1, base + 2, base + 3, base + 4]
+        assert n.stats.as_dict()["events_dropped"] == 6
+        for i in range(4):  # the drops do not use up the queue: once drained it holds as many again
+            c.events.emit("mode", old="hold", new=f"again{i}")
+        deadline = time.monotonic() + 5
+        while len([e for e in got if e["kind"] == "mode"]) < 8 and time.monotonic() < deadline:
+            time.sleep(0.02)
     finally:
         sub.undeclare()
         client.close()
     modes = [e for e in got if e["kind"] == "mode"]
-    assert [e["new"] for e in modes] == ["m0", "m1", "m2", "m3"]
-    assert [e["seq"] for e in modes] == [base + 1, base + 2, base + 3, base + 4]
+    assert [e["new"] for e in modes][4:] == [f"again{i}" for i in range(4)]
+    assert [e["seq"] for e in modes][4:] == [base + 11, base + 12, base + 13, base + 14]  # after the gap
     assert n.stats.as_dict()["events_dropped"] == 6
 
 
