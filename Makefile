@@ -21,8 +21,11 @@ sitl: $(STAMP)
 
 # the tests on TEST_WORKERS workers (a test file stays on one), then those judged by a real-time loop's tail
 # alone; both halves run, and the first failure's status is the result. The runs a test process flies itself
-# start warm (vtav/runner/warm.py; VTAV_WARM_STARTS=0: cold)
+# start warm (vtav/runner/warm.py; VTAV_WARM_STARTS=0: cold). The web viewer's browser test needs Debian's
+# chromium: installed here when it is missing and the user is root (as CI runs); otherwise that test says how
 test: $(STAMP)
+	@command -v chromium >/dev/null 2>&1 || [ "$$(id -u)" != 0 ] || { echo "installing chromium for the browser test"; \
+	apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
 	@export VTAV_WARM_STARTS=$${VTAV_WARM_STARTS:-1}; first=0; second=0; \
 	$(PY) -m pytest -m "not docker and not serial" -q -n $(TEST_WORKERS) --dist loadfile || first=$$?; \
 	$(PY) -m pytest -m "serial and not docker" -q || second=$$?; \

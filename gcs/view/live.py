@@ -13,8 +13,10 @@ closed), or else Rerun's native viewer, spawned.
 
 from __future__ import annotations
 
+import os
 import queue
 import signal
+import sys
 import threading
 import time
 import urllib.parse
@@ -178,6 +180,9 @@ def open_recording(instance: Instance, web: bool, save: Path | None, say: Callab
     if sinks:
         rec.set_sinks(*sinks)
     else:
+        if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise ViewError("no display for Rerun's native viewer; use --web (a browser on this machine) or --save "
+                            "FILE.rrd")
         try:
             rec.spawn(port=instance.viewer_relay_port)
         except Exception as e:
