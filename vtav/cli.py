@@ -71,7 +71,7 @@ def _scenario(argv: list[str]) -> int:
         if a.cmd == "compare" and (a.view or a.web or a.save):
             from vtav.viewing import ready_to_show
 
-            ready_to_show(a.save)  # the extra and the file, before the runs fly
+            ready_to_show(a.save, a.web)  # the extra, the file or the display, before the runs fly
         if a.cmd == "run":
             m = run(RunSpec(a.name, a.controller, a.estimator, a.rate, a.duration, a.seed,
                             Path(a.out) if a.out else None, progress=not a.quiet, kinematics=a.kinematics,
@@ -161,18 +161,26 @@ def run_logs(path: str | Path) -> tuple[list[Path], Path]:
     """The column logs (``NAME.parquet/``) that ``path`` names, and the run's folder: a run's folder (all its
     logs), one of its logs (``RUN/NAME.parquet``), or a log's stem (``RUN/NAME``); FileNotFoundError saying
     what is there otherwise."""
+    from gcs.view.runlog import shown
     from protocols.columnlog import log_dir
 
     p = Path(path)
-    one = log_dir(p)
-    if one.is_dir() and (one / "_columns.json").exists():
-        return [one], one.parent
-    if p.is_dir():
-        logs = sorted(d for d in p.glob("*.parquet") if d.is_dir())
-        if logs:
-            return logs, p
-        raise FileNotFoundError(f"no column log (NAME.parquet/) in {p}")
-    raise FileNotFoundError(f"{p}: no such run folder or log (a run's folder or RUN/NAME.parquet is accepted)")
+    try:
+        one = log_dir(p) if p.name else p
+        if one.is_dir() and (one / "_columns.json").exists():
+            return [one], one.parent
+        if p.is_dir():
+            logs = sorted(d for d in p.glob("*.parquet") if d.is_dir())
+            if logs:
+                return logs, p
+            raise FileNotFoundError(f"no column log (NAME.parquet/) in {shown(p)}")
+    except (OSError, ValueError) as e:  # a name the system refuses: too long, a NUL in it
+        if isinstance(e, FileNotFoundError):
+            raise
+        raise FileNotFoundError(f"{shown(path)}: not a path to a run ({getattr(e, 'strerror', None) or e}); "
+                                "accepted: a run's folder or RUN/NAME.parquet") from None
+    raise FileNotFoundError(f"{shown(p)}: no such run folder or log (a run's folder or RUN/NAME.parquet is "
+                            "accepted)")
 
 
 def _log(argv: list[str]) -> int:

@@ -56,11 +56,22 @@ def rrd_target(path: str) -> Path:
     return types.output_file(p)
 
 
-def ready_to_show(save: str | None) -> None:
-    """Before the work that makes the runs: the extra is there and ``save`` can be written (else the error)."""
+def need_display(web: bool) -> None:
+    """ViewRefused where the native viewer could not open (Linux without a display), unless ``web``."""
+    if not web and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
+                                                              or os.environ.get("WAYLAND_DISPLAY")):
+        raise ViewRefused("no display here for the native viewer (DISPLAY and WAYLAND_DISPLAY are not set); "
+                          "use --web (a browser on this machine) or --save FILE.rrd")
+
+
+def ready_to_show(save: str | None, web: bool = False) -> None:
+    """Before the work that makes the runs: the extra is there, and ``save`` can be written or the viewer can
+    open (else the error)."""
     _need_extra()
     if save:
         rrd_target(save)
+    else:
+        need_display(web)
 
 
 def _need_extra() -> None:
@@ -96,10 +107,7 @@ def show(runs, web: bool = False, save: str | None = None, web_port: int = DEFAU
         print(f"{path}: {', '.join(r.name for r in runs)} ({path.stat().st_size / 1e6:.1f} MB); open it with "
               f"`rerun {path}`")
         return 0
-    if not web and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
-                                                              or os.environ.get("WAYLAND_DISPLAY")):
-        raise ViewRefused("no display here for the native viewer (DISPLAY and WAYLAND_DISPLAY are not set); "
-                          "use --web (a browser on this machine) or --save FILE.rrd")
+    need_display(web)
     tmp = Path(tempfile.mkdtemp(prefix="vtav-view-"))
     try:
         rrd = write_rrd(runs, tmp / "run.rrd", say=_say)
@@ -131,6 +139,11 @@ def _interrupted(signum, frame) -> None:
 def view(args: argparse.Namespace) -> int:
     """``vtav log view RUN [RUN ...]``."""
     _need_extra()
+    from gcs.view.runlog import find_run
+
+    for path in args.runs:  # what was named, before where it goes
+        find_run(path)
+    ready_to_show(args.save, args.web)
     runs = load_runs(args.runs)
     return show(runs, args.web, args.save, args.web_port, args.port)
 

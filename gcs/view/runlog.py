@@ -87,15 +87,31 @@ def _is_log(d: Path) -> bool:
 def find_run(path: str | Path) -> Path:
     """The run's folder that ``path`` names (a run's folder, one of its logs, a log's stem), or NotARun saying
     what is there: no such path, a folder of runs (naming some), a folder without logs."""
-    p = Path(path)
-    one = log_dir(p)
+    try:
+        return _find_run(Path(path))
+    except (OSError, ValueError) as e:  # a name the system refuses: too long, a NUL in it, no permission
+        if isinstance(e, NotARun):
+            raise
+        raise NotARun(f"{shown(path)}: not a path to a run ({getattr(e, 'strerror', None) or e}); accepted: a "
+                      "run's folder or one of its logs, RUN/NAME.parquet") from None
+
+
+def shown(path: str | Path, limit: int = 80) -> str:
+    """A path as a message shows it: as typed if printable, else quoted; a long one cut."""
+    text = str(path)
+    text = text if text.isprintable() and text.strip() == text and text else repr(text)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _find_run(p: Path) -> Path:
+    one = log_dir(p) if p.name else p
     if _is_log(one):
         return one.parent
     if not p.exists():
-        raise NotARun(f"{p}: no such run folder or log; accepted: a run's folder (with autopilot.parquet/ or "
+        raise NotARun(f"{shown(p)}: no such run folder or log; accepted: a run's folder (with autopilot.parquet/ or "
                       f"simulator.parquet/) or one of its logs, RUN/NAME.parquet")
     if not p.is_dir():
-        raise NotARun(f"{p}: not a run's folder or log; accepted: a run's folder (with autopilot.parquet/ or "
+        raise NotARun(f"{shown(p)}: not a run's folder or log; accepted: a run's folder (with autopilot.parquet/ or "
                       f"simulator.parquet/) or one of its logs, RUN/NAME.parquet")
     if any(_is_log(p / f"{proc}{SUFFIX}") for proc in PROCESSES):
         return p
@@ -105,10 +121,10 @@ def find_run(path: str | Path) -> Path:
                       for d in p.glob(f"*/*/{proc}{SUFFIX}") if _is_log(d)})
     if inner:
         more = f" and {len(inner) - 4} more" if len(inner) > 4 else ""
-        raise NotARun(f"{p}: a folder of runs, not a run; give one of them: "
+        raise NotARun(f"{shown(p)}: a folder of runs, not a run; give one of them: "
                       f"{', '.join(str(p / i) for i in inner[:4])}{more}")
-    raise NotARun(f"{p}: no run's logs here (no autopilot.parquet/ or simulator.parquet/); accepted: the --out of "
-                  "`vtav scenario run`, a `vtav sitl` --log-dir, a sweep's kept run (DIR/logs/KEY)")
+    raise NotARun(f"{shown(p)}: no run's logs here (no autopilot.parquet/ or simulator.parquet/); accepted: the "
+                  "--out of `vtav scenario run`, a `vtav sitl` --log-dir, a sweep's kept run (DIR/logs/KEY)")
 
 
 def run_name(folder: Path, taken: set[str] | None = None) -> str:
@@ -161,6 +177,12 @@ def load(path: str | Path, name: str | None = None, say=None) -> RunLog:
             raise NotARun(f"{d}: not a readable column log ({e})") from None
         if say:
             say(f"  {len(run.raw[proc])} rows, {len(run.raw[proc].columns)} columns")
+    for proc, need in (("autopilot", ("time_usec", "t_s")), ("simulator", ("t_s",))):
+        missing = [c for c in need if proc in run.raw and c not in run.raw[proc].columns]
+        if missing:
+            raise NotARun(f"{folder / (proc + SUFFIX)}: not a log of the {proc} (no {', '.join(missing)} column)")
+        if proc in run.raw:
+            run.time_usec[proc] = np.zeros(0)
     ap, sim = run.raw.get("autopilot"), run.raw.get("simulator")
     if ap is not None and len(ap):
         usec, t_s = ap["time_usec"].to_numpy(float), ap["t_s"].to_numpy(float)
