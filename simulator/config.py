@@ -23,8 +23,7 @@ from protocols.schema import ConfigError, Section, read_section
 from simulator.battery import BatteryConfig
 from simulator.faults.catalogue import LINK_MAX_MS, NAMES
 from simulator.faults.timeline import parse_events
-from simulator.sensors import SensorConfig
-from simulator.vehicle import VehicleParams
+from simulator.models import SensorConfig, VehicleParams
 
 OMEGA_TRIM_NOMINAL = math.sqrt(4.5 * 9.81 / 1.5)
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 import math
 
 from simulator.jit import njit
-from simulator.vehicle import KIN_PAPER, P_KIN, QUAT, derivative
+from simulator.models import KIN_PAPER, P_KIN
+from simulator.vehicle import QUAT, derivative
 
 
 @njit

@@ -14,8 +14,8 @@ import os
 import tempfile
 from pathlib import Path
 
-#: The files whose functions are compiled (each calls kernels of the others).
-KERNEL_FILES = ("actuators.py", "integrate.py", "sensors.py", "vehicle.py", "jit.py")
+#: The files whose functions are compiled (each calls kernels of the others), and the constants they read.
+KERNEL_FILES = ("actuators.py", "integrate.py", "models.py", "sensors.py", "vehicle.py", "jit.py")
 
 
 def cache_dir(version: str, here: Path | None = None) -> Path:

@@ -9,41 +9,18 @@ with a single attitude in the hold phase its horizontal bias cannot be told apar
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from protocols.frames import vec_ned_to_paper, vec_paper_to_ned
 from protocols.geo import geodetic_from_ne
-from protocols.run_settings import DEFAULT_HOME
 from simulator.jit import njit
-from simulator.vehicle import EULER, P_G, P_KIN, RATES, VEL, rotation_columns, specific_force_body
+from simulator.models import P_G, P_KIN, SensorConfig
+from simulator.vehicle import EULER, RATES, VEL, rotation_columns, specific_force_body
 
 # noise vector layout drawn per step: accel white (0:3), gyro white (3:6), gyro walk (6:9), accel walk
 # (9:12), mag white (12:15), baro (15)
 N_NOISE = 16
-
-
-@dataclass
-class SensorConfig:
-    noise: bool = True
-    gyro_noise_density: float = 3.3937e-4  # rad/s/sqrt(Hz)
-    gyro_bias_rw: float = 3.8785e-5  # rad/s^2/sqrt(Hz)
-    gyro_bias_tau_s: float = 1000.0
-    gyro_turn_on_bias: float = 0.0087  # rad/s, 1-sigma per axis
-    accel_noise_density: float = 4.0e-3  # m/s^2/sqrt(Hz)
-    accel_bias_rw: float = 0.0  # m/s^3/sqrt(Hz)
-    accel_bias_tau_s: float = 300.0
-    accel_turn_on_bias: float = 0.0  # m/s^2
-    mag_noise_density: float = 4.0e-4  # gauss/sqrt(Hz)
-    mag_field_ned_gauss: tuple[float, float, float] = (0.21, 0.0, 0.42)
-    baro_noise_m: float = 0.05
-    gps_rate_hz: float = 10.0
-    gps_pos_noise_m: float = 0.3
-    gps_vel_noise_m_s: float = 0.05
-    home_lat_deg: float = DEFAULT_HOME[0]
-    home_lon_deg: float = DEFAULT_HOME[1]
-    home_alt_amsl_m: float = DEFAULT_HOME[2]
 
 
 #: Off the ground: no force but the flight's. Not to be written; left writable so that numba compiles one

@@ -9,74 +9,43 @@ State ``x`` (float64[19]): position (0:3), velocity (3:6), quaternion body->worl
 body rates p,q,r (10:13), Euler angles roll,pitch,yaw (13:16, only under the paper's kinematics,
 unwrapped), rotor speeds (16:19, the lag states). Input ``u`` (float64[8]): commanded rotor speeds
 (0:3, rad/s, unclamped), tilt of fans 1 and 2 (3:5, rad), additive rotor-speed disturbance (5:8).
-Parameters ``p`` (``VehicleParams.as_array``) are the plant's truth; the last three, ``P_TAU``, are an external
-body torque (N m, paper's body frame), zero unless a fault (``simulator/faults/catalogue.py``) puts one there.
+Parameters ``p`` (``models.VehicleParams.as_array``, its layout in ``models.py``) are the plant's truth; the
+last three, ``P_TAU``, are an external body torque (N m, paper's body frame), zero unless a fault
+(``simulator/faults/catalogue.py``) puts one there.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from protocols.kinds import Kinematics
 from simulator.actuators import effective_command, fan_thrust, lag_rate, saturate
 from simulator.jit import njit
+from simulator.models import (
+    P_A,
+    P_ALPHA,
+    P_B,
+    P_CLIP,
+    P_DRAG,
+    P_G,
+    P_IX,
+    P_IY,
+    P_IZ,
+    P_JD,
+    P_KIN,
+    P_L0,
+    P_LAG,
+    P_MASS,
+    P_OMEGA_MAX,
+    P_TAU,
+    VehicleParams,
+)
 
 # state indices
 POS, VEL, QUAT, RATES, EULER, ROTOR = 0, 3, 6, 10, 13, 16
 N_STATE = 19
 N_INPUT = 8
-
-# params indices
-P_MASS, P_IX, P_IY, P_IZ, P_A, P_B, P_L0 = 0, 1, 2, 3, 4, 5, 6
-P_ALPHA = 7  # 7, 8, 9
-P_OMEGA_MAX, P_JD, P_G, P_LAG, P_DRAG, P_KIN, P_CLIP = 10, 11, 12, 13, 14, 15, 16
-P_TAU = 17  # 17, 18, 19: an external body torque (the torque_disturbance fault)
-N_PARAMS = 20
-
-KIN_QUATERNION = 0.0
-KIN_PAPER = 1.0
-
-
-@dataclass
-class VehicleParams:
-    """The plant's truth (Table 1 of the paper); perturbations change ``alpha``."""
-
-    mass_kg: float = 4.5
-    ixx: float = 1.0 / 25.0
-    iyy: float = 1.0 / 25.0
-    izz: float = 3.0 / 25.0
-    arm_a_m: float = 0.2 / math.sqrt(3.0)
-    arm_b_m: float = 0.2
-    arm_l0_m: float = 2.0 * 0.2 / math.sqrt(3.0)
-    alpha: tuple[float, float, float] = (0.5, 0.5, 0.5)
-    omega_max_rad_s: float = 10.0
-    rotor_inertia: float = 1e-5
-    gravity_m_s2: float = 9.81
-    lag_rad_s: float = 0.0  # 0: no lag; else the bandwidth lambda of lambda/(s + lambda)
-    drag_kg_s: float = 0.0  # linear aerodynamic drag, 0 in the paper
-    kinematics: Kinematics = Kinematics.QUATERNION  # or PAPER: Euler-angle rates taken as body rates
-    clip_command: bool = False  # clip the command to [0, Omega] before the lag too
-    extra: dict = field(default_factory=dict)
-
-    def as_array(self) -> np.ndarray:
-        p = np.zeros(N_PARAMS)
-        p[P_MASS], p[P_IX], p[P_IY], p[P_IZ] = self.mass_kg, self.ixx, self.iyy, self.izz
-        p[P_A], p[P_B], p[P_L0] = self.arm_a_m, self.arm_b_m, self.arm_l0_m
-        p[P_ALPHA : P_ALPHA + 3] = self.alpha
-        p[P_OMEGA_MAX], p[P_JD], p[P_G] = self.omega_max_rad_s, self.rotor_inertia, self.gravity_m_s2
-        p[P_LAG], p[P_DRAG] = self.lag_rad_s, self.drag_kg_s
-        p[P_KIN] = KIN_PAPER if self.kinematics == Kinematics.PAPER else KIN_QUATERNION
-        p[P_CLIP] = 1.0 if self.clip_command else 0.0
-        return p
-
-    @property
-    def trim_rad_s(self) -> float:
-        """Hover speed of each fan if all alphas were equal to their mean."""
-        return math.sqrt(self.mass_kg * self.gravity_m_s2 / sum(self.alpha))
-
 
 def fan_positions_flu(params: VehicleParams) -> np.ndarray:
     """Fan positions in the paper's body frame (rows: fan 0, 1, 2)."""

@@ -27,8 +27,9 @@ from simulator.config import LOG_COLUMNS
 from simulator.faults.effects import FaultEffects
 from simulator.faults.timeline import Event, Timeline
 from simulator.integrate import advance
+from simulator.models import P_LAG
 from simulator.sensors import NO_CONTACT, SensorSuite, isa, truth_euler_paper
-from simulator.vehicle import EULER, P_LAG, POS, QUAT, RATES, ROTOR, VEL, initial_state, rotor_speeds
+from simulator.vehicle import EULER, POS, QUAT, RATES, ROTOR, VEL, initial_state, rotor_speeds
 
 
 class StopRun(Exception):

@@ -17,8 +17,9 @@ import numpy as np
 from protocols import channels as ch
 from protocols.geo import geodetic_from_ne
 from simulator.faults.catalogue import BITS
+from simulator.models import P_ALPHA, P_LAG, P_TAU
 from simulator.sensors import isa
-from simulator.vehicle import P_ALPHA, P_LAG, P_TAU, ROTOR
+from simulator.vehicle import ROTOR
 
 IMU_BITS = ch.SENSOR_ACCEL | ch.SENSOR_GYRO | ch.SENSOR_MAG
 DROPOUT_FIELDS = ch.SENSOR_ALL & ~IMU_BITS

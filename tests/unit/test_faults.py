@@ -15,7 +15,7 @@ from simulator import config as simconfig
 from simulator.faults.catalogue import BY_NAME, CATALOGUE, NAMES, FaultError, markdown_table
 from simulator.faults.effects import DROPOUT_FIELDS, FaultEffects, envelope
 from simulator.faults.timeline import Timeline, check_mode, parse_events
-from simulator.vehicle import P_ALPHA, P_TAU, VehicleParams
+from simulator.models import P_ALPHA, P_TAU, VehicleParams
 
 EVERY_FAULT = {"fan_thrust": {"fan": 1, "scale": 0.7}, "fan_stuck": {"fan": 0}, "tilt_offset":
                {"servo": 2, "offset_rad": 0.1}, "lag": {"lag_rad_s": 30.0}, "gyro_noise": {"scale": 3.0},

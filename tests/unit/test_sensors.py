@@ -10,8 +10,9 @@ from pymavlink.dialects.v20 import common as mavlink
 from protocols import channels as ch
 from simulator import config as simconfig
 from simulator.app import Simulator
-from simulator.sensors import SensorConfig, SensorSuite, isa
-from simulator.vehicle import VEL, VehicleParams, initial_state
+from simulator.models import SensorConfig, VehicleParams
+from simulator.sensors import SensorSuite, isa
+from simulator.vehicle import VEL, initial_state
 
 pytestmark = pytest.mark.unit
 TRIM = math.sqrt(4.5 * 9.81 / 1.5)

@@ -19,8 +19,9 @@ from protocols import channels as ch
 from protocols import hil
 from simulator import config as simconfig
 from simulator.battery import OCV_CURVE, Battery, BatteryConfig, air_density, cell_ocv, power_coefficient
+from simulator.models import VehicleParams
 from simulator.sensors import isa
-from simulator.vehicle import VEL, VehicleParams
+from simulator.vehicle import VEL
 from simulator.world import World
 
 pytestmark = pytest.mark.unit
