@@ -1,11 +1,11 @@
 """The fixed cost of a run, started cold and started warm (issue 27, vtav/runner/warm.py), measured in the
 same run: a hover of 2.2 s (after its hold) through the real runner (``vtav.runner.run.run``), its phases
-timed from the outside by the lines the simulator writes (unbuffered) as they appear:
+timed as the run's metrics have them (``fixed_cost_s``, ``vtav/runner/run.py``):
 
-- **start**: from ``run()`` called to the first step (the simulator's "autopilot connected": the lockstep's
-  first sample goes out then);
-- **stepping**: from there to the simulator's "completed" (its loop ended and its logs closed);
-- **stop**: from there to ``run()`` returning its metrics (both processes ended, the logs read).
+- **start**: from ``run()`` called to the simulator's first sensor datagram (the lockstep's first step);
+- **stepping**: from there to the end of the simulator's loop;
+- **stop**: from there to ``run()`` having its metrics (both processes closed their logs and ended, the logs
+  read back).
 
 Cold: every run starts ``python -m simulator`` and ``python -m autopilot``; warm: the first run starts the
 warm server (its own cost, printed apart), every run forks both from it. Medians of ``--repeat`` runs of
@@ -20,7 +20,6 @@ import os
 import shutil
 import statistics
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -35,37 +34,13 @@ TARGET = 0.5  # fixed cost / stepping
 
 
 def phases(out: Path) -> tuple[float, float, float]:
-    """(start, stepping, stop) wall seconds of one hover run into ``out``."""
-    log = out / "simulator.log"
-    seen: dict[str, float] = {}
-    done = threading.Event()
-    t0 = time.monotonic()
-
-    def watch():
-        while not done.is_set():
-            try:
-                text = log.read_text()
-            except FileNotFoundError:
-                text = ""
-            now = time.monotonic()
-            for mark in (FIRST, LAST):
-                if mark not in seen and mark in text:
-                    seen[mark] = now
-            done.wait(0.002)
-
+    """(start, stepping, stop) wall seconds of one hover run into ``out``, as the run's metrics give them
+    (``fixed_cost_s``: the runner's clock against the simulator's marks of its first step and its loop's end)."""
     out.mkdir(parents=True, exist_ok=True)
-    log.unlink(missing_ok=True)
-    th = threading.Thread(target=watch, daemon=True)
-    th.start()
-    try:
-        run(RunSpec("hover", duration_s=DURATION_S, out=out, progress=False, figure=False))
-    finally:
-        t_end = time.monotonic()
-        done.set()
-        th.join()
-    if FIRST not in seen or LAST not in seen:
-        raise SystemExit(f"bench warm_start: the simulator's log has no {FIRST!r} / {LAST!r} line: {log}")
-    return seen[FIRST] - t0, seen[LAST] - seen[FIRST], t_end - seen[LAST]
+    f = run(RunSpec("hover", duration_s=DURATION_S, out=out, progress=False, figure=False))["fixed_cost_s"]
+    if f["stepping"] is None:
+        raise SystemExit(f"bench warm_start: the run in {out} marked no step")
+    return f["start"], f["stepping"], f["stop"]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -104,6 +104,10 @@ class Simulator:
         self._new_session = False
         self.gaps = LoopGaps()  # the loop's wall-clock gaps: sensor datagram to the next, and to its reply
         self._sent_usec, self._sent_at = -1, 0.0
+        # the system-wide monotonic clock (comparable between processes) when the first sensor datagram went out
+        # and when the loop ended: a runner tells its fixed cost (start, stop) from the stepping by them
+        self.first_step_at: float | None = None
+        self.loop_end_at: float | None = None
 
     def _on_peer_change(self, addr) -> None:
         self.counters["new_sessions"] += 1
@@ -183,6 +187,8 @@ class Simulator:
         now = time.perf_counter()
         self.gaps.tick(now, t_us * 1e-6)
         self._sent_usec, self._sent_at = t_us, now
+        if self.first_step_at is None:
+            self.first_step_at = time.monotonic()
 
     def _answered(self, t_us: int) -> None:
         """A reply to step ``t_us``: the autopilot took a datagram from the announcing one on (each carries the
@@ -410,7 +416,8 @@ class Simulator:
                 "log_rows_dropped": self.world.log.rows_dropped if self.world.log is not None else 0,
                 "battery": self.world.battery.summary(),
                 "link_faults": link.fault_stats() if isinstance(link, FaultyLink) else None,
-                "faults": self.world.timeline.records()}
+                "faults": self.world.timeline.records(),
+                "monotonic_s": {"first_step": self.first_step_at, "loop_end": self.loop_end_at}}
 
     def close(self) -> None:
         if self.fault_node is not None:
@@ -578,6 +585,7 @@ def main(argv: list[str] | None = None) -> int:
         reason, code = e.reason, e.code
         sim.say(f"run ended: {e.reason}")
     finally:
+        sim.loop_end_at = time.monotonic()
         cpu_after = thread_cpu.snapshot()
         res = dict(sim.result(outcome, reason), scheduling=sched)
         res["threads"] = thread_cpu.usage(cpu_before, cpu_after, res["steps"])

@@ -37,7 +37,7 @@ INSTANTS = (0.5, 1.0, 2.0)  # s after release; and the last step of each run
 SEED = 1
 #: wall clock, not behaviour
 AP_VOLATILE = ("compute_us",)
-METRICS_VOLATILE = ("wall_time_s", "resends", "dropped_packets")
+METRICS_VOLATILE = ("wall_time_s", "resends", "dropped_packets", "fixed_cost_s")
 SIM_KEPT = list(SIM_COLUMNS)
 AP_KEPT = [c for c in AP_COLUMNS if c not in AP_VOLATILE]
 WORKERS = 2

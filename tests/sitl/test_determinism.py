@@ -11,7 +11,7 @@ from vtav.runner.run import RunSpec, run
 
 pytestmark = pytest.mark.sitl
 
-VOLATILE = {"wall_time_s", "resends", "dropped_packets"}
+VOLATILE = {"wall_time_s", "resends", "dropped_packets", "fixed_cost_s"}  # wall clock, not behaviour
 
 
 def _run(tmp_path, name, **kw):

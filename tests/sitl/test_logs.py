@@ -2,9 +2,11 @@
 pandas for the columnar logs; and a bad scenario file fails with the file, the key and what is accepted."""
 
 import json
+import re
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -58,10 +60,21 @@ def test_the_parquet_logs_of_a_run_say_what_their_codes_mean(tmp_path):
     import pandas as pd
     import pyarrow.parquet as pq
 
+    t0 = time.monotonic()
     p = subprocess.run([sys.executable, "-m", "vtav.cli", "scenario", "run", "nominal", "--estimator", "truth",
                         "--duration", "1", "--out", str(tmp_path), "--quiet"], capture_output=True, text=True,
                        timeout=300)
+    wall = time.monotonic() - t0
     assert p.returncode == 0, p.stderr
+    # a cold run says its own fixed cost: the start and the stop around its stepping, within the command's time
+    cost = json.loads((tmp_path / "metrics.json").read_text())["fixed_cost_s"]
+    assert 0 < cost["start"] and 0 < cost["stepping"] and 0 <= cost["stop"], cost
+    assert cost["start"] + cost["stepping"] + cost["stop"] < wall, (cost, wall)
+    line = re.search(r"fixed cost ([\d.]+) s cold: start ([\d.]+) \+ stop ([\d.]+), against ([\d.]+) s of stepping",
+                     p.stdout)
+    assert line, p.stdout
+    assert [float(x) for x in line.groups()[1:]] == pytest.approx([cost["start"], cost["stop"], cost["stepping"]],
+                                                                 abs=0.006)  # printed to 10 ms
     ap = pd.read_parquet(tmp_path / "autopilot.parquet")
     assert len(ap) == 3000 and list(ap.columns) == COLUMNS
     assert ap["phase"].value_counts().to_dict() == {"hold": 2000, "flight": 1000, "waiting": 0, "finished": 0}

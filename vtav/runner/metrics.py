@@ -16,13 +16,17 @@ METRIC_KEYS = (
     "settling_time_s", "max_abs_roll_rad", "max_abs_pitch_rad", "final_abs_roll_rad", "final_abs_pitch_rad",
     "gain_max", "gain_final", "max_abs_rotor_delta", "saturation_fraction", "estimator_rms_error_rad",
     "cycles", "resends", "dropped_packets",
-    "failsafe_trips", "max_tilt_rad", "time_beyond_tilt_s", "max_abs_height_error_m", "landed",
+    "failsafe_trips", "max_tilt_rad", "time_beyond_tilt_s", "max_abs_height_error_m", "landed", "fixed_cost_s",
 )
 #: The tilts (rad, the angle of the body's z axis from the vertical) that ``time_beyond_tilt_s`` is measured at,
 #: as its keys: ``time_beyond_tilt_s.0.1`` is the time after release spent beyond 0.1 rad.
 TILT_MARKS_RAD = ("0.01", "0.03", "0.1", "0.3", "1.0")
 #: The nested metrics and their keys (``gain_max.roll``): every other metric is one value.
-NESTED = {"gain_max": ("roll", "pitch"), "gain_final": ("roll", "pitch"), "time_beyond_tilt_s": TILT_MARKS_RAD}
+NESTED = {"gain_max": ("roll", "pitch"), "gain_final": ("roll", "pitch"), "time_beyond_tilt_s": TILT_MARKS_RAD,
+          "fixed_cost_s": ("start", "stepping", "stop")}
+#: ``fixed_cost_s`` (wall clock, the runner's: ``vtav/runner/run.py``): ``start`` from the run asked for to the
+#: simulator's first sensor datagram, ``stepping`` from there to the end of its loop, ``stop`` from there to the
+#: metrics written (both processes ended, their logs read); what a run costs beyond its stepping.
 #: Every field of ``metrics.json`` as a dotted name, in the file's order.
 METRIC_FIELDS = tuple(
     name for k in METRIC_KEYS for name in ([f"{k}.{s}" for s in NESTED[k]] if k in NESTED else [k]))

@@ -15,6 +15,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import tomllib
 from dataclasses import dataclass
@@ -127,6 +128,29 @@ def commands(spec: RunSpec, path: Path, sim_cfg: simconfig.SimConfig, controller
     return sim_cmd, ap_cmd
 
 
+def _read_ahead() -> None:
+    """What reading the logs back needs (pandas, pyarrow's Parquet: a second or more, cold), imported on a
+    thread of its own while the processes start and step, instead of after them (the fixed cost's stop)."""
+    if "pandas" in sys.modules and "pyarrow.parquet" in sys.modules:
+        return
+
+    def load() -> None:
+        import pandas  # noqa: F401
+        import pyarrow.parquet  # noqa: F401
+
+    threading.Thread(target=load, name="read-ahead", daemon=True).start()
+
+
+def fixed_cost(asked: float, marks: dict, done: float) -> dict:
+    """``{start, stepping, stop}`` wall seconds of a run (``metrics.NESTED["fixed_cost_s"]``) from the time it
+    was asked for, the simulator's marks (its first sensor datagram and its loop's end on the same clock) and
+    the time its metrics were ready; each None where the simulator marked nothing (it never stepped)."""
+    first, end = marks.get("first_step"), marks.get("loop_end")
+    if first is None or end is None:
+        return {"start": None, "stepping": None, "stop": None}
+    return {"start": round(first - asked, 3), "stepping": round(end - first, 3), "stop": round(done - end, 3)}
+
+
 def wait_for_port(sim: subprocess.Popen, path: Path, timeout_s: float = PORT_WAIT_S) -> int | None:
     """The port the simulator reports having bound, once the file is there; None if it ended or took too long."""
     t_end = time.monotonic() + timeout_s
@@ -139,6 +163,7 @@ def wait_for_port(sim: subprocess.Popen, path: Path, timeout_s: float = PORT_WAI
 
 
 def run(spec: RunSpec) -> dict:
+    asked = time.monotonic()  # the fixed cost's start (the system-wide clock the simulator marks its steps by)
     path, sim_cfg, ap_cfg, _ = load_scenario(spec.scenario)
     simconfig.set_link_faults(sim_cfg, loss=spec.link_loss, delay_ms=spec.link_delay_ms)  # refused before a start
     controller = ControllerKind(spec.controller or ap_cfg.controller)
@@ -165,6 +190,7 @@ def run(spec: RunSpec) -> dict:
     ap_out = open(out / "autopilot.log", "w")
     t0 = time.monotonic()
     sim = start_in_group(sim_cmd, stdout=sim_out, stderr=subprocess.STDOUT, env=env)
+    _read_ahead()
     procs = [sim]
     label = f"{name} {controller}/{estimator}"
     interrupted = False
@@ -244,7 +270,9 @@ def run(spec: RunSpec) -> dict:
                             estimator=estimator, rate_hz=rate, kinematics=sim_cfg.kinematics, wall_time_s=wall,
                             trim=trim)
     reason = m.pop("diverged_reason", None)
+    m["fixed_cost_s"] = fixed_cost(asked, sim_res.get("monotonic_s") or {}, time.monotonic())
     (out / "metrics.json").write_text(json.dumps(m, indent=2))
+    m["_warm"] = bool(getattr(sim, "warm", False))
     m["_reason"] = reason
     m["_out"] = str(out)
     if not spec.figure:

@@ -324,6 +324,7 @@ class WarmProcess:
     (as the server reported it), and signals sent to it (or, as ``own_group``, to its session's group)."""
 
     own_group = True
+    warm = True  # started warm (a cold start is a plain Popen): what a run's fixed cost was measured on
 
     def __init__(self, args: list[str], pid: int, chan: socket.socket):
         self.args = args

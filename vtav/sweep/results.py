@@ -11,7 +11,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from vtav.runner.metrics import TILT_MARKS_RAD
+from vtav.runner.metrics import NESTED, TILT_MARKS_RAD
 
 S, F, I = pa.string(), pa.float64(), pa.int64()
 #: The columns of every row after the axes, with their types.
@@ -23,7 +23,7 @@ COLUMNS = {
     "sim_time_s": F, "schema": I, "cycles": I, "resends": I, "dropped_packets": I, "wall_time_s": F, "run_wall_s": F,
     "host": S,
     "failsafe_trips": I, "max_tilt_rad": F, **{f"time_beyond_tilt_s.{t}": F for t in TILT_MARKS_RAD},
-    "max_abs_height_error_m": F, "landed": pa.bool_(),
+    "max_abs_height_error_m": F, "landed": pa.bool_(), **{f"fixed_cost_s.{p}": F for p in NESTED["fixed_cost_s"]},
 }
 #: The columns that do not depend on the machine or its load: the same for the same inputs, anywhere.
 DETERMINISTIC = (

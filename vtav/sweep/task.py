@@ -88,6 +88,7 @@ def run_point(task: dict, keep_logs: str | None = None) -> dict:
         m = run(spec)
         row["reason"] = m.pop("_reason", None)
         m.pop("_out", None)
+        m.pop("_warm", None)
         row.update(flatten(m))
         row["run_wall_s"] = m["wall_time_s"]  # the processes' part: from the start to both stopped
     except (RunError, ConfigError, FileNotFoundError, OSError, ValueError, KeyError) as e:
