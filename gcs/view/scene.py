@@ -184,12 +184,12 @@ class Scene:
             log(p(f"world/{body}/hub"), rr.Boxes3D(half_sizes=[hub], colors=[rgb], fill_mode=fill), static=True)
             log(p(f"world/{body}/arms"), rr.LineStrips3D([[[0.0, 0.0, 0.0], list(f)] for f in fans],
                                                          radii=radius, colors=[rgb]), static=True)
-        for i, f in enumerate(fans):
-            log(p(f"world/vehicle/fan{i}"), rr.Transform3D(translation=f), static=i == 0)
-            log(p(f"world/vehicle/fan{i}/duct"),
+        for i, f in enumerate(fans):  # each fan at its place; fans 1 and 2 turn in fan<i>/tilt
+            log(p(f"world/vehicle/fan{i}"), rr.Transform3D(translation=f), static=True)
+            log(p(f"world/vehicle/fan{i}/tilt/duct"),
                 rr.Cylinders3D(lengths=[0.35 * duct_r], radii=[duct_r], centers=[[0.0, 0.0, 0.0]],
                                colors=[FAN0_RGB if i == 0 else FAN_RGB], labels=[f"fan {i}"]), static=True)
-            log(p(f"world/vehicle/fan{i}/thrust"),
+            log(p(f"world/vehicle/fan{i}/tilt/thrust"),
                 rr.Arrows3D(vectors=[[0.0, 0.0, 1.2 * duct_r]], colors=[FAN0_RGB if i == 0 else FAN_RGB]),
                 static=True)
         for entity, _, name, rgb in SERIES:
@@ -268,11 +268,8 @@ class Scene:
             if tilt is None:
                 tilt = _number(sample.get(f"truth_tilt{i}_rad"))
             if tilt is not None:
-                log(p(f"world/vehicle/fan{i}"), self._fan(i, tilt))
-
-    def _fan(self, i: int, tilt: float) -> rr.Transform3D:
-        return rr.Transform3D(translation=self.fan_positions()[i],
-                              rotation_axis_angle=rr.RotationAxisAngle(axis=[0.0, 1.0, 0.0], radians=tilt))
+                log(p(f"world/vehicle/fan{i}/tilt"),
+                    rr.Transform3D(rotation_axis_angle=rr.RotationAxisAngle(axis=[0.0, 1.0, 0.0], radians=tilt)))
 
     @staticmethod
     def _pose(sample: Mapping[str, Any], prefix: str) -> tuple[list[float], list[float]] | None:
@@ -385,10 +382,8 @@ class Scene:
                 continue
             r = rows[np.isfinite(tilt[rows])]
             if len(r):
-                pos = np.tile(self.fan_positions()[i], (len(r), 1))
-                send(self.path(f"world/vehicle/fan{i}"), indexes=[rr.TimeColumn(TIMELINE, duration=secs[r])],
+                send(self.path(f"world/vehicle/fan{i}/tilt"), indexes=[rr.TimeColumn(TIMELINE, duration=secs[r])],
                      columns=rr.Transform3D.columns(
-                         translation=pos,
                          rotation_axis_angle=[rr.RotationAxisAngle(axis=[0.0, 1.0, 0.0], radians=float(a))
                                               for a in tilt[r]]))
         return n
