@@ -71,7 +71,7 @@ def _scenario(argv: list[str]) -> int:
         if a.cmd == "compare" and (a.view or a.web or a.save):
             from vtav.viewing import ready_to_show
 
-            ready_to_show(a.save, a.web)  # the extra, the file or the display, before the runs fly
+            ready_to_show(a.save, a.web, a.web_port, a.port)  # the extra, the file or the display, before they fly
         if a.cmd == "run":
             m = run(RunSpec(a.name, a.controller, a.estimator, a.rate, a.duration, a.seed,
                             Path(a.out) if a.out else None, progress=not a.quiet, kinematics=a.kinematics,

@@ -12,6 +12,7 @@ import argparse
 import os
 import shutil
 import signal
+import socket
 import sys
 import tempfile
 from collections.abc import Sequence
@@ -64,14 +65,28 @@ def need_display(web: bool) -> None:
                           "use --web (a browser on this machine) or --save FILE.rrd")
 
 
-def ready_to_show(save: str | None, web: bool = False) -> None:
+def free_port(flag: str, port: int) -> None:
+    """ViewRefused unless TCP ``port`` on 127.0.0.1 is free (where a viewer would listen)."""
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError as e:
+            raise ViewRefused(f"{flag} {port}: 127.0.0.1:{port} is taken ({e.strerror or e}); accepted: a free "
+                              "port (another viewer may be serving there)") from None
+
+
+def ready_to_show(save: str | None, web: bool = False, web_port: int = DEFAULT_WEB_PORT,
+                  grpc_port: int = DEFAULT_GRPC_PORT) -> None:
     """Before the work that makes the runs: the extra is there, and ``save`` can be written or the viewer can
-    open (else the error)."""
+    open, on free ports for the web viewer (else the error)."""
     _need_extra()
     if save:
         rrd_target(save)
-    else:
-        need_display(web)
+        return
+    need_display(web)
+    if web:
+        for flag, port in (("--web-port", web_port), ("--port", grpc_port)):
+            free_port(flag, port)
 
 
 def _need_extra() -> None:
@@ -107,7 +122,7 @@ def show(runs, web: bool = False, save: str | None = None, web_port: int = DEFAU
         print(f"{path}: {', '.join(r.name for r in runs)} ({path.stat().st_size / 1e6:.1f} MB); open it with "
               f"`rerun {path}`")
         return 0
-    need_display(web)
+    ready_to_show(None, web, web_port, grpc_port)
     tmp = Path(tempfile.mkdtemp(prefix="vtav-view-"))
     try:
         rrd = write_rrd(runs, tmp / "run.rrd", say=_say)
@@ -143,7 +158,7 @@ def view(args: argparse.Namespace) -> int:
 
     for path in args.runs:  # what was named, before where it goes
         find_run(path)
-    ready_to_show(args.save, args.web)
+    ready_to_show(args.save, args.web, args.web_port, args.port)
     runs = load_runs(args.runs)
     return show(runs, args.web, args.save, args.web_port, args.port)
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import io
+import socket
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -86,6 +87,9 @@ def test_each_refusal_says_what_was_wrong_and_what_is_accepted(tmp_path, monkeyp
     (run / "simulator.parquet").mkdir(parents=True)
     (run / "simulator.parquet" / "_columns.json").write_text('["t_s"]')
     (tmp_path / "file").write_text("x")
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
     cases = [
         (["log", "view", "nothing"], "nothing: no such run folder or log; accepted: a run's folder"),
         (["log", "view", "a"], "a: a folder of runs, not a run; give one of them: a/run"),
@@ -94,12 +98,14 @@ def test_each_refusal_says_what_was_wrong_and_what_is_accepted(tmp_path, monkeyp
         (["log", "view", str(run), "--save", "file/x.rrd"], "file/x.rrd: cannot write there"),
         (["log", "export", str(run), "--mcap", "--out", "file/sub"], "file/sub: cannot create the folder"),
         (["log", "view", str(run)], "no display here for the native viewer"),
+        (["log", "view", str(run), "--web", "--web-port", str(taken.getsockname()[1])], "is taken"),
     ]
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     for argv, needle in cases:
         code, _, err = run_cli(argv)
         assert code == 2 and needle in err and len(err.strip().splitlines()) == 1, (argv, err)
+    taken.close()
 
 
 def test_without_the_extra_the_viewers_say_how_to_install_it(tmp_path, monkeypatch):
