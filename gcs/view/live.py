@@ -153,6 +153,11 @@ def web_url(web_port: int, relay_uri: str) -> str:
     return f"http://127.0.0.1:{web_port}/?url={urllib.parse.quote(relay_uri, safe='')}"
 
 
+def _port_taken(what: str, port: int, instance: Instance, e: Exception) -> str:
+    return (f"{what} port {port} (instance {instance.index}) cannot be had ({e}): is another view of this instance "
+            "running? give another --instance")
+
+
 def open_recording(instance: Instance, web: bool, save: Path | None, say: Callable[[str], None] = print):
     """A Rerun recording with its sinks: the web viewer's relay (``web``), the file (``save``), else a spawned
     native viewer. ViewError when a port or the file cannot be had. Returns ``(rec, web url or None)``."""
@@ -173,12 +178,14 @@ def open_recording(instance: Instance, web: bool, save: Path | None, say: Callab
         try:
             sink = rr.RelayServerSink("127.0.0.1", relay)
         except Exception as e:
-            raise ViewError(f"the viewer's relay port {relay} (instance {instance.index}) cannot be had ({e}): is "
-                            "another view of this instance running? give another --instance") from None
+            raise ViewError(_port_taken("the viewer's relay", relay, instance, e)) from None
         sinks.append(sink)
         uri = sink.uri
     if sinks:
-        rec.set_sinks(*sinks)
+        try:
+            rec.set_sinks(*sinks)  # (the relay binds its port here)
+        except Exception as e:
+            raise ViewError(_port_taken("the viewer's relay", instance.viewer_relay_port, instance, e)) from None
     else:
         if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             raise ViewError("no display for Rerun's native viewer; use --web (a browser on this machine) or --save "
@@ -193,8 +200,7 @@ def open_recording(instance: Instance, web: bool, save: Path | None, say: Callab
         try:
             rr.serve_web_viewer(bind_ip="127.0.0.1", web_port=page, open_browser=False, connect_to=uri)
         except Exception as e:
-            raise ViewError(f"the web viewer's port {page} (instance {instance.index}) cannot be had ({e}): is "
-                            "another view of this instance running? give another --instance") from None
+            raise ViewError(_port_taken("the web viewer's", page, instance, e)) from None
         url = web_url(page, uri)
     return rec, url
 
