@@ -42,7 +42,13 @@ import threading
 import time
 
 MODULES = ("simulator", "autopilot")  # what ``python -m`` may ask of the server
-PRELOAD = ("simulator.app", "autopilot.app")  # what the server imports (not their ``__main__``: it runs main())
+# what the server imports (not their ``__main__``: it runs main()); pyarrow's Parquet and pandas too, which each
+# process needs to seal its column log's last segment after its loop (pyarrow's first write imports pandas):
+# 0.5 s of each run's fixed cost's stop otherwise
+PRELOAD = ("simulator.app", "autopilot.app", "pyarrow.parquet", "pandas")
+# set before the imports, so that they leave the server one thread: pyarrow's allocator has a background
+# thread and the OpenMP runtime a pool otherwise (a fork copies a process with one thread only)
+ONE_THREAD_ENV = {"JE_ARROW_MALLOC_CONF": "background_thread:false", "OMP_NUM_THREADS": "1"}
 READY_WAIT_S = 120.0  # the server's imports (a cold numba cache compiles the kernels)
 PID_WAIT_S = 10.0  # a request's fork
 CMDLINE_ROOM = 16384  # bytes of the server's command line, which each child rewrites to its own
@@ -229,6 +235,8 @@ def serve(fd: int) -> int:
     ctl = socket.socket(fileno=fd)
     set_cmdline([sys.executable, "-m", "vtav.runner.warm", str(fd)])  # without its padding
     env_before = dict(os.environ)
+    for k, v in ONE_THREAD_ENV.items():
+        os.environ.setdefault(k, v)
     for name in PRELOAD:
         __import__(name)
     _warm_kernels()
