@@ -28,6 +28,9 @@ from protocols import zenoh_keys as zk
 from protocols.addresses import Instance
 
 QUEUE_MAX = 20000  # payloads waiting for the view's thread beyond this are dropped (counted)
+#: A text event's severity (MAVLink's names, protocols.zenoh_keys.SEVERITIES) as Rerun's text log level
+LEVELS = {"emergency": "CRITICAL", "alert": "CRITICAL", "critical": "CRITICAL", "error": "ERROR", "warning": "WARN",
+          "notice": "INFO", "info": "INFO", "debug": "DEBUG"}
 APPLICATION_ID = "vtav"
 
 
@@ -104,7 +107,10 @@ class LiveView:
             if what == "telemetry":
                 scene.telemetry(zk.decode(data, zk.telemetry_key(vid)))
             elif what == "events":
-                scene.event(zk.decode_event(data, zk.events_key(vid)))
+                ev = zk.decode_event(data, zk.events_key(vid))
+                if ev["kind"] == "text":
+                    ev["level"] = LEVELS[ev["severity"]]
+                scene.event(ev)
             else:
                 scene.sim_event(zk.decode(data, zk.sim_events_key(vid)))
         except zk.PayloadError:

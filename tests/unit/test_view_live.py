@@ -81,10 +81,12 @@ def test_a_saved_live_view_reads_back_with_the_body_the_series_and_the_events(ve
             paths[chunk.entity_path] = paths.get(chunk.entity_path, 0) + chunk.num_rows
         if not chunk.is_static and "/events/" in chunk.entity_path:
             texts.setdefault(chunk.entity_path, []).extend(
-                t for row in chunk.to_record_batch().to_pylist() for t in row["TextLog:text"])
+                f"{level} {t}" for row in chunk.to_record_batch().to_pylist()
+                for t, level in zip(row["TextLog:text"], row["TextLog:level"] or ["?"], strict=False))
     assert paths["/vview/world/vehicle"] >= shown["telemetry"] - 1
     assert paths["/vview/attitude/roll/estimate"] == shown["telemetry"]
-    assert any("a line to see" in t for t in texts["/vview/events/autopilot/text"]), texts
+    assert any(t.startswith("WARN ") and "a line to see" in t for t in texts["/vview/events/autopilot/text"]), \
+        texts  # its severity, warning, as Rerun's level
     assert any("fan_thrust" in t for t in texts["/vview/events/simulator/fault"]), texts
 
 
@@ -127,3 +129,47 @@ def test_a_viewer_port_taken_is_refused_naming_it(vehicle, capsys):
                     "--instance", str(PORTS_INSTANCE))
     err = capsys.readouterr().err
     assert code == 2 and f"port {inst.viewer_relay_port} (instance {PORTS_INSTANCE})" in err, err
+
+
+def test_all_shows_every_vehicle_alive_side_by_side(vehicle, tmp_path):
+    from rerun.chunk import RrdReader
+
+    from autopilot import config as apconfig
+    from autopilot.core import Autopilot
+    from autopilot.links.zenoh_node import ZenohNode
+    from autopilot.loop import ControlLoop
+    from autopilot.params import ParamStore
+    from gcs.client import Client
+    from gcs.view.live import view
+    from protocols.scenarios import resolve_scenario
+
+    core, node, ep = vehicle
+    second = Autopilot(apconfig.load(resolve_scenario("hover")), ParamStore(PARAMS), 1000.0, lockstep=True,
+                       say=lambda s: None)
+    port = _free_tcp_port()
+    node2 = ZenohNode(second, ControlLoop(second, _Link(), say=lambda s: None), vehicle_id="vview2",
+                      listen=f"tcp/127.0.0.1:{port}", say=second.tell)
+    stop = threading.Event()
+
+    def steps() -> None:
+        while not stop.is_set():
+            node2._on_step(second)
+            time.sleep(0.01)
+
+    t = threading.Thread(target=steps, daemon=True)
+    t.start()
+    rrd = tmp_path / "all.rrd"
+    try:
+        second.params.set("TEL_RATE_HZ", 1000)
+        with Client([ep, f"tcp/127.0.0.1:{port}"]) as cl:
+            shown = view(cl, all_vehicles=True, web=False, save=rrd, duration=4.0, instance=Instance(PORTS_INSTANCE),
+                         say=lambda s: None)
+    finally:
+        stop.set()
+        t.join(2)
+        node2.close()
+    assert shown["vehicles"] == ["vview", "vview2"] and shown["telemetry"] > 100
+    reader = RrdReader(str(rrd))
+    entities = {c.entity_path for c in reader.stream().to_chunks() if not c.is_static}
+    assert {"/vview/world/vehicle", "/vview2/world/vehicle"} <= entities
+    assert reader.blueprints(), "the layout of both, side by side, is in the file"
