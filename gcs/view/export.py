@@ -36,6 +36,8 @@ from protocols.columnlog import read_schema
 APPLICATION_ID = "vtav"
 #: The flat tables' suffix: ``autopilot.flat.parquet`` beside the log ``autopilot.parquet/`` it is made from.
 FLAT_SUFFIX = ".flat.parquet"
+#: A long table says how far it is at least every this many rows (and every tenth of it).
+PROGRESS_ROWS = 100_000
 
 
 # --- Rerun ------------------------------------------------------------------------------------------------------
@@ -160,10 +162,13 @@ def write_mcap(run: RunLog, path: Path, say: Callable[[str], None] | None = None
             cid = w.register_channel(topic=f"/{proc}", message_encoding=MessageEncoding.JSON, schema_id=sid)
             usec = run.time_usec[proc]
             cols = list(df.columns)
+            every = max(PROGRESS_ROWS, len(df) // 10)
             for i, row in enumerate(df.itertuples(index=False, name=None)):
                 if math.isfinite(usec[i]):
                     put(cid, f"/{proc}", usec[i], orjson.dumps({c: _json_value(v) for c, v in zip(cols, row,
                                                                                                    strict=True)}))
+                if say and i and i % every == 0:
+                    say(f"  /{proc}: {i} of {len(df)} rows ...")
             if say:
                 say(f"  /{proc}: {counts.get('/' + proc, 0)} messages")
         tf = channel(TF_TOPIC, FrameTransform)

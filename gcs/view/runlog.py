@@ -2,9 +2,9 @@
 the logs' columns meet the telemetry names), put on the simulated clock, and its events gathered.
 
 A run is a folder with ``autopilot.parquet/`` or ``simulator.parquet/`` (protocols/columnlog.py): the ``--out`` of
-``vtav scenario run``, a ``vtav sitl`` ``--log-dir``, one run of a sweep's kept logs (``DIR/logs/KEY/``), each side
-of ``vtav scenario compare --out DIR`` (``DIR/sac``, ``DIR/pid``). One of its logs (``RUN/NAME.parquet``) names
-the run too.
+``vtav scenario run``, a ``vtav sitl`` ``--log-dir``, one run of a sweep's kept logs (``DIR/logs/KEY/``, which holds
+it in ``run/``: a folder holding one run names it), each side of ``vtav scenario compare --out DIR`` (``DIR/sac``,
+``DIR/pid``). One of its logs (``RUN/NAME.parquet``) names the run too.
 
 The clock: the autopilot's log has ``time_usec`` (the sensor sample's time, the simulated clock) and ``t_s`` (from
 release); the simulator's has ``t_s`` alone, so its rows are put at ``release + t_s`` with the release's
@@ -119,6 +119,8 @@ def _find_run(p: Path) -> Path:
                     for d in p.glob(f"*/{proc}{SUFFIX}") if _is_log(d)}
                    | {d.parent.relative_to(p).as_posix() for proc in PROCESSES
                       for d in p.glob(f"*/*/{proc}{SUFFIX}") if _is_log(d)})
+    if len(inner) == 1 and "/" not in inner[0]:  # a sweep's kept run: DIR/logs/KEY/run/
+        return p / inner[0]
     if inner:
         more = f" and {len(inner) - 4} more" if len(inner) > 4 else ""
         raise NotARun(f"{shown(p)}: a folder of runs, not a run; give one of them: "
@@ -130,7 +132,9 @@ def _find_run(p: Path) -> Path:
 def run_name(folder: Path, taken: set[str] | None = None) -> str:
     """A vehicle id for the run (the Scene's entity root): its folder's name made of letters, digits, ``_``
     and ``-`` (at most 32), numbered when ``taken`` has it already."""
-    base = re.sub(r"[^A-Za-z0-9_-]+", "-", folder.resolve().name).strip("-")[:28] or "run"
+    folder = folder.resolve()
+    named = folder.parent if folder.name == "run" and folder.parent.name else folder  # a sweep's KEY/run
+    base = re.sub(r"[^A-Za-z0-9_-]+", "-", named.name).strip("-")[:28] or "run"
     name, i = base, 2
     while taken is not None and name in taken:
         name, i = f"{base}-{i}", i + 1

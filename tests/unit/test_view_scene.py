@@ -178,14 +178,18 @@ def test_an_event_reads_as_one_line():
 
 
 def test_a_viewer_takes_a_run_or_its_log_and_says_what_else_is_there(tmp_path):
-    run = tmp_path / "sweep" / "logs" / "k1"
+    run = tmp_path / "sweep" / "logs" / "k1" / "run"  # what vtav sweep run --keep-logs keeps
     (run / "autopilot.parquet").mkdir(parents=True)
     (run / "autopilot.parquet" / "_columns.json").write_text("[]")
     assert find_run(run) == run
     assert find_run(run / "autopilot.parquet") == run
     assert find_run(run / "autopilot") == run
-    with pytest.raises(NotARun, match="a folder of runs, not a run; give one of them: .*logs/k1"):
-        find_run(tmp_path / "sweep")
+    assert find_run(run.parent) == run  # a folder holding one run names it
+    other = tmp_path / "sweep" / "logs" / "k2" / "run" / "simulator.parquet"
+    other.mkdir(parents=True)
+    (other / "_columns.json").write_text("[]")
+    with pytest.raises(NotARun, match="a folder of runs, not a run; give one of them: .*logs/k1/run"):
+        find_run(tmp_path / "sweep" / "logs")
     with pytest.raises(NotARun, match="no such run folder or log"):
         find_run(tmp_path / "nothing")
     (tmp_path / "empty").mkdir()
@@ -198,5 +202,5 @@ def test_a_viewer_takes_a_run_or_its_log_and_says_what_else_is_there(tmp_path):
         find_run("x" * 5000)
     assert len(str(pytest.raises(NotARun, find_run, "y" * 5000).value).splitlines()) == 1
     taken: set[str] = set()
-    assert [run_name(run, taken), run_name(run, taken)] == ["k1", "k1-2"]
+    assert [run_name(run, taken), run_name(run, taken)] == ["k1", "k1-2"]  # KEY/run is named after KEY
     assert run_name(tmp_path / "a b+c") == "a-b-c"
