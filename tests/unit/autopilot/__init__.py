@@ -1,0 +1,1 @@
+"""Unit tests of the autopilot's modules (autopilot/), each layer alone."""

@@ -1,0 +1,1 @@
+"""Unit tests of what the processes agree on (protocols/): wire and file formats, the command lines' types, the zenoh session and security."""

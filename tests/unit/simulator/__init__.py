@@ -1,0 +1,1 @@
+"""Unit tests of the simulator's modules (simulator/), each layer alone."""
