@@ -182,7 +182,8 @@ def open_recording(instance: Instance, web: bool, save: Path | None, say: Callab
     if web:
         relay, page = instance.viewer_relay_port, instance.viewer_web_port
         try:
-            sink = rr.RelayServerSink("127.0.0.1", relay)
+            sink = rr.RelayServerSink("127.0.0.1", relay,  # the viewer's page is served from the other port
+                                      cors_allow_origin=[f"http://127.0.0.1:{page}", f"http://localhost:{page}"])
         except Exception as e:
             raise ViewError(_port_taken("the viewer's relay", relay, instance, e)) from None
         sinks.append(sink)
