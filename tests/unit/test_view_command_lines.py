@@ -1,8 +1,8 @@
 """The command lines of the viewers (``vtav log view``, ``vtav log export --rrd/--mcap/--parquet``, ``vtav
 scenario compare --view``): every port is a whole number 1024..65535 or a refusal naming the flag; any path that
 is not a run is one line on stderr and exit 2, never a traceback. Property-based (hypothesis, bounded as
-tests/unit/test_command_lines.py: ``VTAV_HYPOTHESIS_EXAMPLES``); in this process, in an empty folder, nothing
-started."""
+tests/unit/protocols/test_command_lines.py: ``VTAV_HYPOTHESIS_EXAMPLES``); in this process, in an empty folder,
+nothing started."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tests.unit.test_command_lines import EXAMPLES, SPECIAL, TOKENS, _check, parse, refused
+from tests.unit.protocols.test_command_lines import EXAMPLES, SPECIAL, TOKENS, _check, parse, refused
 
 pytestmark = pytest.mark.unit
 PORT = (1024, 65535, False, True)
@@ -84,15 +84,16 @@ def test_any_path_that_is_no_run_is_one_line_and_exit_2(tmp_path, monkeypatch, w
 def test_each_refusal_says_what_was_wrong_and_what_is_accepted(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     run = tmp_path / "a" / "run"
-    (run / "simulator.parquet").mkdir(parents=True)
-    (run / "simulator.parquet" / "_columns.json").write_text('["t_s"]')
+    for r in (run, tmp_path / "a" / "other"):
+        (r / "simulator.parquet").mkdir(parents=True)
+        (r / "simulator.parquet" / "_columns.json").write_text('["t_s"]')
     (tmp_path / "file").write_text("x")
     taken = socket.socket()
     taken.bind(("127.0.0.1", 0))
     taken.listen()
     cases = [
         (["log", "view", "nothing"], "nothing: no such run folder or log; accepted: a run's folder"),
-        (["log", "view", "a"], "a: a folder of runs, not a run; give one of them: a/run"),
+        (["log", "view", "a"], "a: a folder of runs, not a run; give one of them: a/other, a/run"),
         (["log", "view", str(run), "--save", "x.png"], "x.png: not an .rrd file name; accepted: a file name ending "
                                                        "in .rrd"),
         (["log", "view", str(run), "--save", "file/x.rrd"], "file/x.rrd: cannot write there"),
