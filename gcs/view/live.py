@@ -62,7 +62,7 @@ class LiveView:
         self._waiting = 0  # a bound on the queue's length (zenoh's threads add, this thread takes)
         self._lock = threading.Lock()
         self.dropped = 0
-        self.counts = {"telemetry": 0, "events": 0, "sim_events": 0, "refused": 0}
+        self.counts = {"telemetry": 0, "events": 0, "sim_events": 0, "refused": 0, "failed": 0}
         self.stop = threading.Event()
         self._watch = None
 
@@ -115,6 +115,11 @@ class LiveView:
                 scene.sim_event(zk.decode(data, zk.sim_events_key(vid)))
         except zk.PayloadError:
             self.counts["refused"] += 1
+            return
+        except Exception as e:  # what the scene could not draw: said once, counted, the view goes on
+            self.counts["failed"] += 1
+            if self.counts["failed"] == 1:
+                self.say(f"a {what} sample of {vid} was not drawn ({type(e).__name__}: {e}); counting the rest")
             return
         self.counts[what] += 1
 
