@@ -17,7 +17,7 @@ from autopilot.events import Events, severity_of
 from protocols import channels as ch
 from protocols import zenoh_keys as zk
 from protocols import zenoh_security as sec
-from tests.unit.test_zenoh_schema import PARAMS, _free_tcp_port, _Link
+from tests.unit.protocols.test_zenoh_schema import PARAMS, _free_tcp_port, _Link
 
 pytestmark = pytest.mark.unit
 REPO = Path(__file__).resolve().parents[2]

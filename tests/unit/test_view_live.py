@@ -13,7 +13,7 @@ import pytest
 
 from protocols import zenoh_keys as zk
 from protocols.addresses import Instance
-from tests.unit.test_zenoh_schema import PARAMS, _free_tcp_port, _Link
+from tests.unit.protocols.test_zenoh_schema import PARAMS, _free_tcp_port, _Link
 
 pytestmark = pytest.mark.unit
 PORTS_INSTANCE = 64  # the viewer's ports of this file's --web test: 9090 + 64, 9876 + 64
