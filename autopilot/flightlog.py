@@ -86,7 +86,7 @@ _NAN = float("nan")
 
 def fill_row(r, rec) -> None:
     """One row from a step's :class:`~autopilot.record.StepRecord` (None is written as NaN), in the order
-    of :data:`COLUMNS` (tests/unit/test_record.py checks it column by column)."""
+    of :data:`COLUMNS` (tests/unit/autopilot/test_record.py checks it column by column)."""
     r[0] = rec.t_s if rec.t_s >= 0.0 else _NAN  # the record's -1 before release: no time yet
     r[1] = rec.time_usec
     r[2] = rec.phase

@@ -23,7 +23,7 @@ from autopilot.params.binding import BindError, bind
 from protocols import hil
 from protocols.kinds import BatteryLevel, FlightMode
 from protocols.mavlink_link import LinkStats
-from tests.unit.test_core_commands import Vehicle
+from tests.unit.autopilot.test_core_commands import Vehicle
 
 pytestmark = pytest.mark.unit
 

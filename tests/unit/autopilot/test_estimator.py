@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from autopilot.estimator import AttitudeEkf, Estimate, TruthEstimator, make_estimator
-from tests.unit._trajectories import (
+from tests.unit.autopilot._trajectories import (
     Flight,
     G,
     Run,

@@ -12,7 +12,7 @@ from autopilot.failsafe import CLEAR_AFTER_S
 from autopilot.messages import Sample
 from protocols import channels as ch
 from protocols.kinds import FlightMode
-from tests.unit.test_core_commands import Vehicle
+from tests.unit.autopilot.test_core_commands import Vehicle
 
 pytestmark = pytest.mark.unit
 

@@ -10,7 +10,7 @@ from autopilot.links.mavlink_gcs import port as gcs_port
 from autopilot.links.mavlink_gcs.link import GcsLink
 
 pytestmark = pytest.mark.unit
-LINKS = Path(__file__).resolve().parents[2] / "autopilot" / "links" / "mavlink_gcs"
+LINKS = Path(__file__).resolve().parents[3] / "autopilot" / "links" / "mavlink_gcs"
 ROOMS = ("commands", "modes", "params", "rates", "setpoints")
 
 

@@ -18,7 +18,7 @@ from autopilot.links.mavlink_gcs import modes as gm
 from autopilot.links.mavlink_gcs import position as gp
 from autopilot.links.mavlink_gcs import streams as gs
 from protocols.kinds import FlightMode
-from tests.unit.test_record import record
+from tests.unit.autopilot.test_record import record
 
 pytestmark = pytest.mark.unit
 M = mavlink

@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.loop import ControlLoop
 from protocols import channels as ch
 from protocols.addresses import SIMULATOR_COMPONENT_ID
-from tests.unit.test_core_commands import Vehicle
+from tests.unit.autopilot.test_core_commands import Vehicle
 
 pytestmark = pytest.mark.unit
 

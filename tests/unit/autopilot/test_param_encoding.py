@@ -190,7 +190,7 @@ def _answers(link: _Link) -> list[str]:
 
 @pytest.fixture
 def room():
-    from tests.unit.test_core_commands import Vehicle  # a core flying in process, armed
+    from tests.unit.autopilot.test_core_commands import Vehicle  # a core flying in process, armed
 
     v = Vehicle("truth")
     assert v.core.state()[0], "the test vehicle is armed"

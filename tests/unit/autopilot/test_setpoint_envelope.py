@@ -107,7 +107,7 @@ def test_what_is_not_a_number_is_refused_as_before(bad):
 
 
 def test_the_core_refuses_an_envelope_breach_at_once_and_keeps_flying_its_old_reference():
-    from tests.unit.test_core_commands import Vehicle
+    from tests.unit.autopilot.test_core_commands import Vehicle
 
     v = Vehicle("truth")
     core = v.core
@@ -128,11 +128,11 @@ def test_the_core_refuses_an_envelope_breach_at_once_and_keeps_flying_its_old_re
 
 
 def test_a_core_pressed_into_the_ground_by_its_height_hold_lands_idles_and_disarms():
-    """In process, the real estimator on a vehicle standing on the ground (tests/unit/test_core_ground.py): after
+    """In process, the real estimator on a vehicle standing on the ground (test_core_ground.py): after
     a takeoff that does not leave the ground, a height reference below it (as the old acknowledgement of
     ``setpoint --height-m -5`` set) makes the hold push down with its full authority; the vehicle, not moving,
     is taken as landed, idles and disarms after COM_DISARM_LAND."""
-    from tests.unit.test_core_ground import Grounded
+    from tests.unit.autopilot.test_core_ground import Grounded
 
     v = Grounded()
     core = v.core

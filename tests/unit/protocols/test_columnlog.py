@@ -19,7 +19,7 @@ from protocols.columnlog import ColumnLog, RowCounter, log_dir, read_log
 pytestmark = pytest.mark.unit
 
 COLS = ["t_s", "a", "b"]
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 
 
 def fill(log: ColumnLog, n: int, k0: int = 0) -> None:

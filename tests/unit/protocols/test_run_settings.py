@@ -21,7 +21,7 @@ from simulator import config as simconfig
 
 pytestmark = pytest.mark.unit
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 def scenario(tmp_path: Path, simulator: str = "", autopilot: str = "", name: str = "s.toml") -> Path:

@@ -18,7 +18,7 @@ from protocols import zenoh_session as zs
 
 pytestmark = pytest.mark.unit
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 
 
 # --- keys --------------------------------------------------------------------------------------------

@@ -28,7 +28,7 @@ def test_every_fault_of_the_issue_is_in_the_catalogue_and_in_the_docs():
                           "torque_disturbance", "link", "command_loss", "pause"}
     from pathlib import Path
 
-    doc = (Path(__file__).parents[2] / "docs" / "simulator.md").read_text()
+    doc = (Path(__file__).parents[3] / "docs" / "simulator.md").read_text()
     assert markdown_table() in doc  # the docs' table is the catalogue's (regenerate with markdown_table())
 
 

@@ -16,7 +16,7 @@ from simulator.vehicle import VEL, initial_state
 
 pytestmark = pytest.mark.unit
 TRIM = math.sqrt(4.5 * 9.81 / 1.5)
-SCEN = Path(__file__).resolve().parents[2] / "vtav" / "scenarios"
+SCEN = Path(__file__).resolve().parents[3] / "vtav" / "scenarios"
 
 
 def quiet_suite(**kw):

@@ -1,1 +1,2 @@
-"""Unit tests of the vtav command and its runners (vtav/): scenario expectations, sweeps, figures, vtav test, vtav sitl's options."""
+"""Unit tests of the vtav command and its runners (vtav/): scenario expectations, sweeps, figures, vtav test,
+vtav sitl's options."""

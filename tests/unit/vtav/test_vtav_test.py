@@ -144,7 +144,7 @@ def test_shipped_names_and_folders_resolve(tmp_path):
 
 def test_the_ci_jobs_in_the_docs_are_yaml_whose_vtav_test_line_parses():
     yaml = pytest.importorskip("yaml")
-    text = (Path(__file__).parents[2] / "docs" / "testing.md").read_text()
+    text = (Path(__file__).parents[3] / "docs" / "testing.md").read_text()
     blocks = [b.split("```", 1)[0] for b in text.split("```yaml\n")[1:]]
     assert len(blocks) == 2
     github, gitlab = (yaml.safe_load(b) for b in blocks)
