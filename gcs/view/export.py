@@ -10,6 +10,7 @@ registered by ``mcap-protobuf-support``) for what Foxglove draws by itself, JSON
   most ``POSE_RATE_HZ`` a second (gcs/view/scene.py).
 - ``/autopilot`` and ``/simulator``: every row of each log as a JSON object of its columns (labels as text),
   for the plot panels (``/autopilot.est_roll_rad``).
+- ``/body/model`` ``foxglove.SceneUpdate``: the body (hub, arms, three ducts) in the ``body`` frame, once.
 - ``/events`` ``foxglove.Log``: the run's events (arming, modes, failsafes, faults, parameters, the
   processes' lines).
 
@@ -30,7 +31,17 @@ from pathlib import Path
 import numpy as np
 
 from gcs.view.runlog import PROCESSES, RunLog
-from gcs.view.scene import TIMELINE, Scene, event_text, pose_table, side_by_side
+from gcs.view.scene import (
+    BODY_RGB,
+    FAN0_RGB,
+    FAN_RGB,
+    TIMELINE,
+    Scene,
+    body_geometry,
+    event_text,
+    pose_table,
+    side_by_side,
+)
 from protocols.columnlog import read_schema
 
 APPLICATION_ID = "vtav"
@@ -105,6 +116,7 @@ def write_parquet(run: RunLog, out: Path, say: Callable[[str], None] | None = No
 
 # --- MCAP (Foxglove, Lichtblick, PlotJuggler) -----------------------------------------------------------------
 TF_TOPIC, POSE_TOPIC, POSE_TRUTH_TOPIC, EVENTS_TOPIC = "/tf", "/body/pose", "/body/pose_truth", "/events"
+MODEL_TOPIC = "/body/model"
 WORLD_FRAME, BODY_FRAME, TRUTH_FRAME = "world", "body", "body_truth"
 
 
@@ -135,6 +147,7 @@ def write_mcap(run: RunLog, path: Path, say: Callable[[str], None] | None = None
     from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
     from foxglove_schemas_protobuf.Log_pb2 import Log
     from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
     from mcap.well_known import MessageEncoding, SchemaEncoding
     from mcap.writer import CompressionType, Writer
     from mcap_protobuf.schema import register_schema
@@ -189,6 +202,10 @@ def write_mcap(run: RunLog, path: Path, say: Callable[[str], None] | None = None
                 p.pose.position.x, p.pose.position.y, p.pose.position.z = pos
                 p.pose.orientation.w, p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z = q
                 put(pid, topic, usec, p.SerializeToString())
+        scene = channel(MODEL_TOPIC, SceneUpdate)
+        first = min((float(u[np.isfinite(u)][0]) for u in run.time_usec.values() if np.isfinite(u).any()),
+                    default=0.0)
+        put(scene, MODEL_TOPIC, first, _body_model(first).SerializeToString())
         lid = channel(EVENTS_TOPIC, Log)
         levels = {"debug": Log.DEBUG, "info": Log.INFO, "notice": Log.INFO, "warning": Log.WARNING,
                   "error": Log.ERROR, "critical": Log.FATAL, "alert": Log.FATAL, "emergency": Log.FATAL}
@@ -200,6 +217,40 @@ def write_mcap(run: RunLog, path: Path, say: Callable[[str], None] | None = None
             put(lid, EVENTS_TOPIC, usec, m.SerializeToString())
         w.finish()
     return counts
+
+
+def _body_model(usec: float):
+    """The body as a ``foxglove.SceneUpdate`` in the ``body`` frame (kept for ever): the hub, the arms, the three
+    ducts, in the Rerun views' colours and sizes (gcs.view.scene.body_geometry)."""
+    from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
+    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+
+    g = body_geometry()
+
+    def rgba(c, rgb):
+        c.r, c.g, c.b, c.a = (*(x / 255.0 for x in rgb), 1.0)
+
+    update = SceneUpdate()
+    e = update.entities.add(frame_id=BODY_FRAME, id="vtav-body", frame_locked=True)
+    e.timestamp.FromNanoseconds(int(round(usec * 1000.0)))
+    hub = e.cubes.add()
+    hub.size.x, hub.size.y, hub.size.z = (2 * h for h in g.hub_half_size)
+    hub.pose.orientation.w = 1.0
+    rgba(hub.color, BODY_RGB)
+    arms = e.lines.add(type=LinePrimitive.LINE_LIST, thickness=2 * g.arm_radius)
+    arms.pose.orientation.w = 1.0
+    rgba(arms.color, BODY_RGB)
+    for i, fan in enumerate(g.fans):
+        arms.points.add()  # the centre
+        end = arms.points.add()
+        end.x, end.y, end.z = map(float, fan)
+        duct = e.cylinders.add(bottom_scale=1.0, top_scale=1.0)
+        duct.pose.position.x, duct.pose.position.y, duct.pose.position.z = map(float, fan)
+        duct.pose.orientation.w = 1.0
+        duct.size.x = duct.size.y = 2 * g.duct_radius
+        duct.size.z = g.duct_length
+        rgba(duct.color, FAN0_RGB if i == 0 else FAN_RGB)
+    return update
 
 
 def _severity(e: dict) -> str:

@@ -64,6 +64,27 @@ TRUTH_FIELDS = ("truth_roll_rad", "truth_pitch_rad", "truth_yaw_rad", "truth_x_m
                 "truth_rotor2_rad_s", "phase", "faults")
 
 
+class BodyGeometry(NamedTuple):
+    """What the body is drawn as, in the paper's body frame (m): the fans' centres (rows: fan 0, 1, 2), a duct's
+    radius and length, the hub's half sizes and an arm's radius."""
+
+    fans: np.ndarray
+    duct_radius: float
+    duct_length: float
+    hub_half_size: tuple[float, float, float]
+    arm_radius: float
+
+
+def body_geometry(arms: Arms = PAPER_ARMS) -> BodyGeometry:
+    """The body drawn from its arms: fan 0 at (+l0, 0), fan 1 at (-a, -b), fan 2 at (-a, +b) (the live and
+    offline Rerun views and the MCAP's scene alike)."""
+    a, b, l0 = arms
+    fans = np.array([[l0, 0.0, 0.0], [-a, -b, 0.0], [-a, b, 0.0]])
+    span = float(np.max(np.linalg.norm(fans[:, :2], axis=1)))
+    duct = 0.35 * min(b, l0, span)
+    return BodyGeometry(fans, duct, 0.35 * duct, (0.5 * span, 0.3 * span, 0.12 * span), 0.06 * span)
+
+
 class Series(NamedTuple):
     """One plotted line: the entity (under the vehicle), the sample's field, its name and colour."""
 
@@ -169,17 +190,14 @@ class Scene:
     # --- the static parts -----------------------------------------------------------------------------------------
     def fan_positions(self) -> np.ndarray:
         """Fans 0, 1, 2 in the paper's body frame (simulator/vehicle.py's fan_positions_flu)."""
-        a, b, l0 = self.arms
-        return np.array([[l0, 0.0, 0.0], [-a, -b, 0.0], [-a, b, 0.0]])
+        return body_geometry(self.arms).fans
 
     def _static(self) -> None:
         log, p = self.rec.log, self.path
         log(p("world"), rr.ViewCoordinates.FLU, static=True)
-        fans = self.fan_positions()
-        span = float(np.max(np.linalg.norm(fans[:, :2], axis=1)))
-        duct_r = 0.35 * min(self.arms.b, self.arms.l0, span)
-        hub = (0.5 * span, 0.3 * span, 0.12 * span)
-        for body, rgb, radius in (("vehicle", BODY_RGB, 0.06 * span), ("truth", TRUTH_RGB, 0.02 * span)):
+        g = body_geometry(self.arms)
+        fans, duct_r, hub = g.fans, g.duct_radius, g.hub_half_size
+        for body, rgb, radius in (("vehicle", BODY_RGB, g.arm_radius), ("truth", TRUTH_RGB, g.arm_radius / 3)):
             fill = "solid" if body == "vehicle" else "majorwireframe"
             log(p(f"world/{body}/hub"), rr.Boxes3D(half_sizes=[hub], colors=[rgb], fill_mode=fill), static=True)
             log(p(f"world/{body}/arms"), rr.LineStrips3D([[[0.0, 0.0, 0.0], list(f)] for f in fans],
@@ -187,7 +205,7 @@ class Scene:
         for i, f in enumerate(fans):  # each fan at its place; fans 1 and 2 turn in fan<i>/tilt
             log(p(f"world/vehicle/fan{i}"), rr.Transform3D(translation=f), static=True)
             log(p(f"world/vehicle/fan{i}/tilt/duct"),
-                rr.Cylinders3D(lengths=[0.35 * duct_r], radii=[duct_r], centers=[[0.0, 0.0, 0.0]],
+                rr.Cylinders3D(lengths=[g.duct_length], radii=[duct_r], centers=[[0.0, 0.0, 0.0]],
                                colors=[FAN0_RGB if i == 0 else FAN_RGB], labels=[f"fan {i}"]), static=True)
             log(p(f"world/vehicle/fan{i}/tilt/thrust"),
                 rr.Arrows3D(vectors=[[0.0, 0.0, 1.2 * duct_r]], colors=[FAN0_RGB if i == 0 else FAN_RGB]),

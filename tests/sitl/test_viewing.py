@@ -97,6 +97,7 @@ def test_an_exported_run_holds_its_log_in_rerun_mcap_and_parquet(flight, tmp_pat
         schema = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
         assert schema["/tf"] == "foxglove.FrameTransform" and schema["/events"] == "foxglove.Log"
         assert schema["/body/pose"] == schema["/body/pose_truth"] == "foxglove.PoseInFrame"
+        assert schema["/body/model"] == "foxglove.SceneUpdate"
         counts = summary.statistics.channel_message_counts
         by_topic = {c.topic: counts[cid] for cid, c in summary.channels.items()}
         assert by_topic["/autopilot"] == n_ap and by_topic["/simulator"] == n_sim
@@ -110,6 +111,8 @@ def test_an_exported_run_holds_its_log_in_rerun_mcap_and_parquet(flight, tmp_pat
         assert len(tfs) > 400  # 9 s at 50 Hz
         for t, d in tfs[:: len(tfs) // 4]:
             assert (d.translation.x, d.translation.y, d.translation.z) == pytest.approx(truth_xyz[t])
+        (model,) = [d for _, _, _, d in reader.iter_decoded_messages(["/body/model"])]
+        assert model.entities[0].frame_id == "body" and len(model.entities[0].cylinders) == 3  # the three ducts
         logs = [d.message for _, _, _, d in reader.iter_decoded_messages(["/events"])]
         assert any("fault fan_thrust" in m and "injected" in m for m in logs), logs
 
