@@ -13,7 +13,7 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from tests.sitl.test_flight_state import Sitl
+from tests.sitl.stack import Sitl
 
 pytestmark = pytest.mark.sitl
 

@@ -6,42 +6,17 @@ MAVLink."""
 from __future__ import annotations
 
 import math
-import sys
 import time
-from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
 
+from tests.sitl.mavlink_gcs import command_resent, connect, joined_text, texts, wait_text
 from tests.sitl.stack import Sitl
-from tests.sitl.test_gcs_mavlink import connect, texts, wait_for, wait_text
 
 pytestmark = pytest.mark.sitl
 
-REPO = Path(__file__).resolve().parents[2]
-PY = sys.executable
 M = mavutil.mavlink
-
-
-def command(c, system: int, cmd: int, *params: float, timeout: float = 2.0, tries: int = 3):
-    """COMMAND_LONG, resent (confirmation 1, 2) when no COMMAND_ACK comes, as ground stations do."""
-    p = list(params) + [0.0] * (7 - len(params))
-    for confirmation in range(tries):
-        c.mav.command_long_send(system, 1, cmd, confirmation, *p)
-        ack = wait_for(c, "COMMAND_ACK", lambda m: m.command == cmd, timeout)
-        if ack is not None:
-            return ack
-    return None
-
-
-def joined_text(c, needle: str, timeout: float = 3.0) -> bool:
-    """Whether ``needle`` is in the STATUSTEXTs seen, their chunks (50 characters each) joined in order."""
-    deadline = time.monotonic() + timeout
-    while needle not in "".join(texts(c)):
-        if time.monotonic() > deadline:
-            return False
-        wait_for(c, "STATUSTEXT", timeout=0.2)
-    return True
 
 
 def heights(sitl: Sitl, n: int = 10) -> list[float]:
@@ -84,7 +59,7 @@ def test_a_plain_disarm_in_flight_is_refused_on_both_links_and_the_vehicle_keeps
     assert "refused: in flight; land first (vtav gcs land) or --force" in r.stderr
     c = connect(f"udpin:127.0.0.1:{hover.gcs_port}", wait_s=10)
     try:
-        ack = command(c, hover.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+        ack = command_resent(c, hover.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 0)
         assert ack is not None and ack.result == M.MAV_RESULT_DENIED
         assert wait_text(c, "in flight; land first") is not None
     finally:
@@ -103,7 +78,7 @@ def test_a_height_below_the_ground_or_above_the_ceiling_is_refused_on_both_links
     home_alt = hover.status()["home"][2]
     c = connect(f"udpin:127.0.0.1:{hover.gcs_port}", wait_s=10)
     try:  # a takeoff (its altitude above mean sea level) beyond the ceiling, over MAVLink: DENIED, and why
-        ack = command(c, hover.system, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, home_alt + 500.0)
+        ack = command_resent(c, hover.system, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, home_alt + 500.0)
         assert ack is not None and ack.result == M.MAV_RESULT_DENIED
         assert joined_text(c, "refused: above the ceiling NAV_HGT_MAX = 120 m"), texts(c)
     finally:
@@ -181,23 +156,23 @@ def test_ground_start_over_mavlink_takeoff_land_and_a_forced_disarm(ground):
     healthy_on_the_ground(ground)
     c = connect(f"udpin:127.0.0.1:{ground.gcs_port}", wait_s=10)
     try:
-        assert command(c, ground.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+        assert command_resent(c, ground.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
         # param7 NaN: NAV_TKO_HGT (2.5 m) above home
-        ack = command(c, ground.system, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, math.nan)
+        ack = command_resent(c, ground.system, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, math.nan)
         assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
         ground.wait("took off", lambda st: st["flight_mode"] == "hold", 20)
         settles(ground, 2.0, 3.0)
-        assert command(c, ground.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == M.MAV_RESULT_DENIED
-        assert command(c, ground.system, M.MAV_CMD_NAV_LAND).result == M.MAV_RESULT_ACCEPTED
+        assert command_resent(c, ground.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == M.MAV_RESULT_DENIED
+        assert command_resent(c, ground.system, M.MAV_CMD_NAV_LAND).result == M.MAV_RESULT_ACCEPTED
         ground.wait("landed and disarmed", lambda st: not st["armed"], 30)
         healthy_on_the_ground(ground)
         # again, to 4 m above mean sea level + home, then forced down
-        assert command(c, ground.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+        assert command_resent(c, ground.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
         home_alt = ground.status()["home"][2]
-        ack = command(c, ground.system, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, home_alt + 2.0)
+        ack = command_resent(c, ground.system, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, home_alt + 2.0)
         assert ack.result == M.MAV_RESULT_ACCEPTED
         ground.wait("took off", lambda st: st["flight_mode"] == "hold", 20)
-        ack = command(c, ground.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)
+        ack = command_resent(c, ground.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)
         assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
         ground.wait("forced down", lambda st: not st["armed"], 5)
         assert "forced disarm in the air" in ground.output()

@@ -7,7 +7,6 @@ setpoints, a flood of hostile datagrams that leaves the control loop alone, and 
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 import random
@@ -28,30 +27,27 @@ from pymavlink import mavutil
 from autopilot.links.mavlink_gcs import streams as gs
 from autopilot.params import PARAMS
 from protocols.frames import euler_to_quat, quat_to_euler
+from tests.sitl.mavlink_gcs import (
+    KEY,
+    PASSPHRASE,
+    M,
+    command,
+    connect,
+    count,
+    drain,
+    param_set,
+    seen,
+    texts,
+    wait_for,
+    wait_text,
+)
+from tests.sitl.peers import free_udp_port
 
 pytestmark = pytest.mark.sitl
 
-# mavutil starts in MAVLink 1 and switches on the first MAVLink 2 frame it hears; a signing client must
-# speak MAVLink 2 from its first frame (and the switch would drop its key), so start in MAVLink 2
-os.environ["MAVLINK20"] = "1"
-mavutil.set_dialect(mavutil.current_dialect)
-
 REPO = Path(__file__).resolve().parents[2]
 PY = sys.executable
-M = mavutil.mavlink
 N_PARAMS = len(PARAMS)
-# MAVProxy's `signing key PASSPHRASE` uses sha256(PASSPHRASE) as the key; this one has no whitespace byte at
-# either end (the autopilot reads the key file with strip())
-PASSPHRASE = "vtav-signing-test"
-KEY = hashlib.sha256(PASSPHRASE.encode()).digest()
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 class Stack:
     """An autopilot (and, unless ``sim=False``, a simulator) in real time, with its GCS link."""
 
@@ -92,83 +88,6 @@ class Stack:
             f.close()
 
 
-def connect(url: str, key: bytes | None = None, wait_s: float = 15.0, component: int = 190):
-    """A mavutil client; waits for the first message so it knows where to answer (udpin)."""
-    c = mavutil.mavlink_connection(url, source_system=255, source_component=component)
-    if key is not None:
-        c.setup_signing(key, sign_outgoing=True)
-    c.target_system, c.target_component = 1, 1
-    if url.startswith("udpin"):
-        assert c.recv_match(blocking=True, timeout=wait_s) is not None, "no message from the autopilot"
-    return c
-
-
-TEXTS: dict[int, list[str]] = {}  # every STATUSTEXT a client has seen, whatever it was waiting for
-
-
-def texts(c) -> list[str]:
-    return TEXTS.setdefault(id(c), [])
-
-
-def _seen(c, m) -> None:
-    if m is not None and m.get_type() == "STATUSTEXT":
-        texts(c).append(m.text)
-
-
-def wait_for(c, mtype, cond=lambda m: True, timeout: float = 3.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        m = c.recv_match(blocking=True, timeout=max(0.01, deadline - time.monotonic()))
-        _seen(c, m)
-        if m is not None and m.get_type() == mtype and cond(m):
-            return m
-    return None
-
-
-def wait_text(c, needle: str, timeout: float = 3.0) -> str | None:
-    """A STATUSTEXT containing ``needle``, seen already or arriving within ``timeout``."""
-    deadline = time.monotonic() + timeout
-    while True:
-        for t in texts(c):
-            if needle in t:
-                texts(c).remove(t)
-                return t
-        if time.monotonic() > deadline:
-            return None
-        wait_for(c, "STATUSTEXT", lambda m: needle in m.text, timeout=min(0.2, timeout))
-
-
-def drain(c) -> None:
-    while (m := c.recv_match(blocking=False)) is not None:
-        _seen(c, m)
-
-
-def command(c, cmd: int, *params: float, timeout: float = 3.0):
-    p = list(params) + [0.0] * (7 - len(params))
-    c.mav.command_long_send(1, 1, cmd, 0, *p)
-    return wait_for(c, "COMMAND_ACK", lambda m: m.command == cmd, timeout)
-
-
-def param_set(c, name: str, value: float, ptype: int = M.MAV_PARAM_TYPE_REAL32, timeout: float = 3.0):
-    c.mav.param_set_send(1, 1, name.encode(), value, ptype)
-    return wait_for(c, "PARAM_VALUE", lambda m: m.param_id == name, timeout)
-
-
-def count(c, seconds: float) -> dict:
-    """Messages of each type that arrive within a window of ``seconds``."""
-    n: dict[str, int] = {}
-    end = time.monotonic() + seconds
-    while True:
-        left = end - time.monotonic()
-        if left <= 0:
-            return n
-        m = c.recv_match(blocking=True, timeout=left)
-        _seen(c, m)
-        if m is not None:
-            n[m.get_type()] = n.get(m.get_type(), 0) + 1
-
-
-# --- the builders alone (no processes) -------------------------------------------------------------------
 def test_display_mapping_and_wire_floats():
     assert [gs.fan_pwm(w) for w in (-1.0, 0.0, 5.0, 5.4249, 10.0, 25.0, float("nan"))] == [
         1000, 1000, 1500, 1542, 2000, 2000, 1000]  # omega / (Omega = 10 rad/s), clamped for display
@@ -338,7 +257,7 @@ def set_answers(c, name: str, value: float, ptype: int = M.MAV_PARAM_TYPE_REAL32
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         m = c.recv_match(type=["PARAM_ERROR", "PARAM_VALUE", "STATUSTEXT"], blocking=True, timeout=0.2)
-        _seen(c, m)
+        seen(c, m)
         if m is not None and m.get_type() != "STATUSTEXT" and m.param_id == name:
             out.append(m)
             if m.get_type() == "PARAM_VALUE":

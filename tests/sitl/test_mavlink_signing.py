@@ -21,9 +21,8 @@ from pymavlink import mavutil
 
 from protocols import zenoh_security as sec
 from protocols.mavlink_link import load_signing_key
+from tests.sitl.mavlink_gcs import command_resent, connect, wait_for, wait_text
 from tests.sitl.stack import Sitl
-from tests.sitl.test_flight_state import command
-from tests.sitl.test_gcs_mavlink import connect, wait_for, wait_text
 
 pytestmark = pytest.mark.sitl
 
@@ -64,7 +63,7 @@ def test_mavlink_unsigned_is_said_lets_unsigned_sets_through_but_not_a_forced_di
         try:
             p = param_set(c, s.system, "SAC_GAMMA", 900.0)
             assert p is not None and p.param_value == 900.0
-            ack = command(c, s.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE)
+            ack = command_resent(c, s.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE)
             assert ack is not None and ack.result == M.MAV_RESULT_DENIED
             assert wait_text(c, "disarm refused: forced disarm needs a signed link") is not None
         finally:
@@ -142,7 +141,7 @@ def test_a_client_with_the_key_sets_parameters_and_may_force_a_disarm_in_flight(
         assert p is not None and p._signed and p.param_value == 900.0
         with secure.client() as z:
             assert z.get_param("SAC_GAMMA")["value"] == 900.0
-        ack = command(c, secure.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE)
+        ack = command_resent(c, secure.system, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE)
         assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
     finally:
         c.close()

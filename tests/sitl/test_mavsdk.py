@@ -25,7 +25,7 @@ import pytest
 
 from autopilot.links.mavlink_gcs import streams as gs
 from autopilot.params import BY_NAME
-from tests.sitl.test_flight_state import PY, Sitl
+from tests.sitl.stack import PY, Sitl
 
 pytestmark = pytest.mark.sitl
 

@@ -20,7 +20,7 @@ from autopilot.params import PARAMS
 from autopilot.params.saved import FORMAT
 from protocols.addresses import Instance
 from tests.sitl import stack
-from tests.sitl.test_gcs_mavlink import connect, wait_for, wait_text
+from tests.sitl.mavlink_gcs import connect, wait_for, wait_text
 
 pytestmark = pytest.mark.sitl
 
