@@ -1,29 +1,29 @@
 """The autopilot's step: inputs in (a sensor sample, GPS, truth, battery, the simulator's phase), one record out.
 
 :meth:`Autopilot.step` is the list of its stages, each taking messages and returning one (``messages.py``):
-timing, commands, estimator input, sensor watch, arming, estimate -> flight step (``flight.py``) -> outer loops
-(``control/holds.py``) -> failsafe monitors -> attitude law -> mixer and limits -> controls
+timing, commands, estimator input, sensor watch, arming, estimate -> flight step (``commander/flight.py``) ->
+outer loops (``control/holds.py``) -> failsafe monitors -> attitude law -> mixer and limits -> controls
 (``docs/architecture.md``, "One sample, stage by stage"). The rooms around it return decisions the step acts
-on: the binding and laws in force (``params/binding.py``, ``laws.py``), the commands (``commands.py``), the commander
-(``commander.py``), the failsafe monitors (``failsafe.py``), the battery (``battery.py``). Consumers read
-:attr:`Autopilot.latest` (a :class:`~autopilot.record.StepRecord`) and :meth:`Autopilot.status`, never the
-core's attributes. No sockets, no clocks of its own.
+on: the binding and laws in force (``params/binding.py``, ``laws.py``), and the commander's rooms
+(``commander/``: the commands, arming, the flight mode and land detector, the failsafe monitors, the battery).
+Consumers read :attr:`Autopilot.latest` (a :class:`~autopilot.record.StepRecord`) and :meth:`Autopilot.status`,
+never the core's attributes. No sockets, no clocks of its own.
 """
 
 from __future__ import annotations
 
 import time
 
-from autopilot.battery import BatteryMonitor
-from autopilot.battery import describe as describe_battery
-from autopilot.commander import Commander, failsafe_refusal, prearm_checks
-from autopilot.commands import CommandBus, CommandError, Pending, validate
+from autopilot.commander.arming import Commander, failsafe_refusal, prearm_checks
+from autopilot.commander.battery import BatteryMonitor
+from autopilot.commander.battery import describe as describe_battery
+from autopilot.commander.commands import CommandBus, CommandError, Pending, validate
+from autopilot.commander.failsafe import Failsafe
+from autopilot.commander.flight import Flight
 from autopilot.config import AutopilotConfig
+from autopilot.control.gain_bound import OUTAGE_SETTLE_S
 from autopilot.events import Events
-from autopilot.failsafe import Failsafe
-from autopilot.flight import Flight
 from autopilot.flightlog import fill_row
-from autopilot.gain_bound import OUTAGE_SETTLE_S
 from autopilot.laws import InForce
 from autopilot.messages import (
     LAW_FLOWN,
@@ -48,7 +48,7 @@ from protocols.kinds import ControllerKind, EstimatorMode, FlightMode, Kinematic
 
 #: The laws' time step is bounded to these multiples of the nominal period (lost datagrams, a stalled sender)
 DT_BOUNDS = (0.2, 5.0)
-#: Real-time delay of the binding's bound of K: 1 by design, 1 of margin (longer ones lower it: gain_bound.py)
+#: Real-time delay of the binding's bound of K: 1 by design, 1 of margin (longer ones lower it: control/gain_bound.py)
 REALTIME_DELAY_SAMPLES = 2
 #: Rotor commands beyond this (rad/s), or NaN, are limited and counted: a law may diverge, never the reply
 CMD_LIMIT_RAD_S = 1e9
@@ -209,7 +209,7 @@ class Autopilot:
     def _held(self) -> bool:  # still, as the estimator takes it: held by the simulator, or at rest on the ground
         return self.commander.phase == ch.PHASE_HOLD or self.flight.resting
 
-    # --- commands (commands.py): validated on arrival, applied at a step boundary ----------------------
+    # --- commands (commander/commands.py): validated on arrival, applied at a step boundary ----------------------
     def submit(self, kind: str, /, source: str = "local", **args) -> Pending:
         """Queue a command for the next step boundary, where it is checked in full, bound and applied
         (or refused with the reason); obviously bad input is refused here at once."""
@@ -271,7 +271,7 @@ class Autopilot:
             return {"roll_rad": self.ref_roll, "pitch_rad": self.ref_pitch, "height_m": self.ref_height_m}
         raise CommandError(f"command {kind!r} is not known")
 
-    # --- arming (commander.py) -------------------------------------------------------------------------
+    # --- arming (commander/arming.py) -------------------------------------------------------------------------
     def prearm_failure(self) -> str | None:
         """The first failing pre-arm check, named; None when all pass."""
         return (prearm_checks(self.sensor_count, self.failsafe.active["sensor_timeout"], self.laws.estimator_mode,
@@ -285,7 +285,7 @@ class Autopilot:
         self.flight.on_armed(held=self.commander.phase == ch.PHASE_HOLD)
 
     def _nav_command(self, kind: str, a: dict) -> object:
-        """Takeoff and landing (``flight.py``): they move the height reference of the height hold."""
+        """Takeoff and landing (``commander/flight.py``): they move the height reference of the height hold."""
         refusal = self.flight.command(kind, a.get("height_m"), armed=self.commander.armed,
                                       height_hold=self.laws.binding.height_hold is not None,
                                       height_now=self.latest.height_m, ref_height_m=self.ref_height_m)
@@ -323,7 +323,7 @@ class Autopilot:
         self.laws.est.update_truth(t_s, *euler_ned, *rates_frd, vel_ned=vel_ned, pos_ned=pos)
 
     def on_battery(self, reading) -> None:
-        """A BATTERY_STATUS (``hil.BatteryReading``) judged by ``battery.py``: the warning, and the critical
+        """A BATTERY_STATUS (``hil.BatteryReading``) judged by ``commander/battery.py``: the warning, and the critical
         action, a land submitted through the command path (applied at the next step boundary)."""
         before = self.battery.level
         action = self.battery.update(reading, self.laws.binding.battery, self.commander.armed, self.flight.mode,
@@ -348,19 +348,19 @@ class Autopilot:
         The stages in their order, each taking messages and returning one (``messages.py``)."""
         t0 = time.perf_counter()
         t_s, dt = self._timing(s)  # the step's time since release, its time step
-        self.process_commands(t_s)  # the commands queued since the last step (commands.py)
+        self.process_commands(t_s)  # the commands queued since the last step (commander/commands.py)
         b = self.laws.binding
         self._estimator_input(s)  # a new IMU sample into the estimator (estimator/)
-        self._sensor_watch(s.time_usec, t_s, b)  # the sensor timeout, in sensor time (failsafe.py)
-        self._arming(t_s, b)  # arming at release and automatic arming (commander.py)
+        self._sensor_watch(s.time_usec, t_s, b)  # the sensor timeout, in sensor time (commander/failsafe.py)
+        self._arming(t_s, b)  # arming at release and automatic arming (commander/arming.py)
         est = self._estimate(t_s)  # PaperEstimate (protocols/frames.py)
-        nav = self._flight_step(t_s, dt, est, b)  # FlightStep: land detector, flight mode (flight.py)
+        nav = self._flight_step(t_s, dt, est, b)  # FlightStep: land detector, flight mode (commander/flight.py)
         ref = self._outer_loops(dt, est, nav, b)  # References: height and velocity holds (control/holds.py)
-        self._failsafe_monitors(s.time_usec, t_s, dt, est, b)  # MonitorReport acted on (failsafe.py)
+        self._failsafe_monitors(s.time_usec, t_s, dt, est, b)  # MonitorReport acted on (commander/failsafe.py)
         law = self._attitude_law(t_s, dt, est, ref, nav)  # LawOutput (control/sac.py, control/pid.py)
-        rotors = self._mix_and_limit(law, nav, b)  # RotorCommand (control/decoupling.py, failsafe.py)
+        rotors = self._mix_and_limit(law, nav, b)  # RotorCommand (control/decoupling.py, commander/failsafe.py)
         self.last_v, self.last_cmd, self.law_cmd = (law.v_roll, law.v_pitch, law.v_z), rotors.cmd, rotors.law_cmd
-        self._track_rest(rotors.cmd)  # standing on the ground after this command (flight.py)
+        self._track_rest(rotors.cmd)  # standing on the ground after this command (commander/flight.py)
         controls = ch.rotor_controls(rotors.cmd)
         self._ctx = StepContext(s.time_usec, t_s, est, ref, law, rotors.cmd, time.perf_counter() - t0)
         return controls
@@ -395,7 +395,7 @@ class Autopilot:
         self.sensor_timeout(waited > b.failsafe.sensor_timeout_s, t_s, waited)
 
     def _arming(self, t_s: float, b: Binding) -> None:
-        """Arming at release and automatic arming (``commander.py``), once the sample has been taken in: the
+        """Arming at release and automatic arming (``commander/arming.py``), once the sample has been taken in: the
         commander says which is due, the pre-arm checks are made then."""
         commander = self.commander
         why = commander.on_sample(self.sensor_count, b.auto_arm)
@@ -415,7 +415,7 @@ class Autopilot:
         return PaperEstimate(roll, pitch, yaw, p_rate, q_rate, r_rate, vel, z_up, e.gps_ok, e)
 
     def _flight_step(self, t_s: float, dt: float, est: PaperEstimate, b: Binding) -> FlightStep:
-        """The land detector and the flight mode (``flight.py``) on this step; an automatic disarm."""
+        """The land detector and the flight mode (``commander/flight.py``) on this step; an automatic disarm."""
         nav = self.flight.step(t_s, dt, b.flight, b.trim_rad_s, armed=self.commander.armed, height_m=est.z_up,
                                vz_up_m_s=est.vel[2], rates=(est.p, est.q, est.r), last_cmd=self.last_cmd,
                                v_z=self.last_v[2])
@@ -439,8 +439,9 @@ class Autopilot:
         return References(ref_roll, ref_pitch, v_z, nav)
 
     def _failsafe_monitors(self, time_usec: int, t_s: float, dt: float, est: PaperEstimate, b: Binding) -> None:
-        """In flight: the attitude, estimator and saturation monitors (``failsafe.py``); a limit cycle halves
-        the bound of K (``gain_bound.py``); a tripped monitor under ``FS_ACTION`` = land lands (``flight.py``)."""
+        """In flight: the attitude, estimator and saturation monitors (``commander/failsafe.py``); a limit cycle
+        halves the bound of K (``control/gain_bound.py``); a tripped monitor under ``FS_ACTION`` = land lands
+        (``commander/flight.py``)."""
         if self.commander.phase != ch.PHASE_FLIGHT:
             return
         laws = self.laws
@@ -505,13 +506,13 @@ class Autopilot:
 
     def _track_rest(self, cmd: tuple) -> None:
         """In flight, whether the vehicle stands on the ground with the rotors stopped after this command: a
-        still vehicle the estimator may take as such (``flight.py``)."""
+        still vehicle the estimator may take as such (``commander/flight.py``)."""
         if self.commander.phase == ch.PHASE_FLIGHT and (rest := self.flight.track_rest(cmd)) is not None:
             self.laws.est.set_held(rest)
 
     def after_reply(self, row=None, answered: bool = True) -> StepRecord:
         """After the reply (or, ``answered`` False, none: real time, behind): the estimator's deferred covariance
-        step, the delay the answers show (``gain_bound.py``), the record (:attr:`latest`; ``row`` filled)."""
+        step, the delay the answers show (``control/gain_bound.py``), the record (:attr:`latest`; ``row`` filled)."""
         self.laws.est.post_step()
         if answered:
             self.laws.answered(self._ctx.time_usec, self._ctx.t_s)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from autopilot.land_detector import LandedState
+from autopilot.commander.land_detector import LandedState
 from protocols.channels import PHASE_NAMES
 from protocols.columnlog import BOOL, ENUM, INT, ColumnLog, Field
 from protocols.kinds import BatteryLevel, ControllerKind, FlightMode

@@ -1,6 +1,6 @@
 """The laws in force: the binding in force (``params/binding.py``) and what is built from it, the attitude law, the
 mixer and the estimator, changed only at a step boundary, and the bound of the adaptive gain in flight
-(``gain_bound.py``)."""
+(``control/gain_bound.py``)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import collections
 import queue
 import threading
 
+from autopilot.control.gain_bound import GainBound
 from autopilot.control.limits_process import IN_PROCESS, ProcessLimits
 from autopilot.estimator import make_estimator
-from autopilot.gain_bound import GainBound
 from autopilot.params.binding import BindError, Binding, BindingNotReady, bind
 from protocols.kinds import EstimatorMode
 
@@ -51,7 +51,7 @@ class InForce:
         self._binder: threading.Thread | None = None
         self._own_change = False
         self.foreign_change = False
-        # the bound of K in force (gain_bound.py); a hold longer than the sensor timeout is an outage
+        # the bound of K in force (control/gain_bound.py); a hold longer than the sensor timeout is an outage
         self.bound = GainBound(rate_hz, delay_samples, say, outage_s=b.failsafe.sensor_timeout_s)
         self.bound.apply(b, self.controller, -1.0)
         store.subscribe(self._on_param)
@@ -64,7 +64,7 @@ class InForce:
         self.controller.reset()
 
     def limit_cycle(self, t_s: float) -> None:
-        """The saturation monitor saw the law in a limit cycle (``failsafe.py``): its bound is halved."""
+        """The saturation monitor saw the law in a limit cycle (``commander/failsafe.py``): its bound is halved."""
         self.bound.limit_cycle(t_s, self.controller)
         self.bound.apply(self.binding, self.controller, t_s)
 

@@ -4,7 +4,7 @@ travels between them.
 
 One sample, stage by stage (``docs/architecture.md``, "One sample, stage by stage")::
 
-    Sample ─▶ (the estimator) ─▶ PaperEstimate ─▶ FlightStep (flight.py) ─▶ References ─▶ MonitorReport
+    Sample ─▶ (the estimator) ─▶ PaperEstimate ─▶ FlightStep (commander/flight.py) ─▶ References ─▶ MonitorReport
         ─▶ LawOutput ─▶ RotorCommand ─▶ the 16 controls (the reply) ─▶ StepContext ─▶ StepRecord (record.py)
 
 Named tuples: a frozen dataclass costs about 2 us to make, a named tuple a fraction of that, at 1 kHz. Angles
@@ -39,7 +39,7 @@ class PaperEstimate(NamedTuple):
 
 
 class FlightStep(NamedTuple):
-    """The flight stage's decision for one step (``flight.py``: the land detector and the flight mode)."""
+    """The flight stage's decision for one step (``commander/flight.py``: the land detector and the flight mode)."""
 
     ref_height_m: float | None  # the height reference (None: the operator's, unchanged)
     level: bool  # fly level (landing): the attitude references are zero
@@ -59,9 +59,9 @@ class References(NamedTuple):
 
 
 class MonitorReport(NamedTuple):
-    """What the in-flight failsafe monitors decided on one step (``failsafe.py``): the messages of their
+    """What the in-flight failsafe monitors decided on one step (``commander/failsafe.py``): the messages of their
     changes, and whether the saturation monitor saw the law in a limit cycle (the step then halves the bound
-    of K, ``gain_bound.py``, before the messages are said)."""
+    of K, ``control/gain_bound.py``, before the messages are said)."""
 
     said: tuple | list
     limit_cycle: bool = False

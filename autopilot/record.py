@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from autopilot.battery import BatteryRecord
+from autopilot.commander.battery import BatteryRecord
 from autopilot.messages import StepContext
 from protocols import channels as ch
 from protocols.frames import euler_ned_to_paper
@@ -60,7 +60,7 @@ class StepRecord(NamedTuple):
     k_roll: float | None
     k_pitch: float | None
     k_bound_active: bool
-    k_bound: float | None  # the bound of K in force on the axes (gain_bound.py); None for the PID
+    k_bound: float | None  # the bound of K in force on the axes (control/gain_bound.py); None for the PID
     v_roll: float
     v_pitch: float
     v_z: float

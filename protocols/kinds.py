@@ -78,7 +78,7 @@ KINEMATICS: tuple[Kinematics, ...] = tuple(Kinematics)
 
 
 class FlightMode(Names):
-    """What the vehicle is doing (``autopilot/flight.py``): flying the operator's setpoints, taking off,
+    """What the vehicle is doing (``autopilot/commander/flight.py``): flying the operator's setpoints, taking off,
     landing, or armed on the ground with the rotors at idle."""
 
     HOLD = "hold"
@@ -88,7 +88,7 @@ class FlightMode(Names):
 
 
 class BatteryLevel(Names):
-    """How the autopilot judges its battery (``autopilot/battery.py``): not reported (yet), above
+    """How the autopilot judges its battery (``autopilot/commander/battery.py``): not reported (yet), above
     ``BAT_LOW_THR``, at or below it, at or below ``BAT_CRIT_THR``, or empty (the pack says it has cut off)."""
 
     UNKNOWN = "unknown"

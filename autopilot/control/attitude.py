@@ -121,7 +121,7 @@ class AttitudeController:
         self._pitch.reset()
 
     def set_k_bound(self, k_max: float) -> None:
-        """Both SAC axes bounded at ``k_max`` (``autopilot/gain_bound.py``: the binding's, a limit cycle's or
+        """Both SAC axes bounded at ``k_max`` (``autopilot/control/gain_bound.py``: the binding's, a limit cycle's or
         the loop's measured delay's): a ``K`` above it is clipped and kept aside for when the bound rises again
         (``control/sac.py``), nothing else of the state changes. Nothing for the PID, which has no adaptive
         gain."""

@@ -31,7 +31,7 @@ Changing ``k0`` only affects :meth:`SacAxis.reset`; changing ``k_max`` below the
 There is no integrator anti-windup (the paper has none).
 
 The bound in flight (:meth:`SacAxis.set_k_bound`: a host that holds the loop up, a limit cycle,
-``autopilot/gain_bound.py``) clips ``K`` too, and keeps the adapted ``K`` aside: when the bound rises, ``K``
+``autopilot/control/gain_bound.py``) clips ``K`` too, and keeps the adapted ``K`` aside: when the bound rises, ``K``
 returns to the lower of the kept ``K`` and the new bound, ramped over :data:`K_RAMP_S` (the adaptation goes
 on meanwhile and may take it there sooner). In the hover's dead zone ``K`` would not adapt back up by
 itself: without the kept value the law would fly on at the bound of the worst moment.
@@ -519,7 +519,7 @@ class SacAxis:
         return v
 
     def set_k_bound(self, k_max: float) -> None:
-        """The bound of ``K`` in flight (``autopilot/gain_bound.py``). Lower than ``K``: ``K`` is clipped and
+        """The bound of ``K`` in flight (``autopilot/control/gain_bound.py``). Lower than ``K``: ``K`` is clipped and
         the adapted value kept aside. Higher: ``K`` returns to the lower of the kept value and the bound, ramped
         over :data:`K_RAMP_S`. Nothing else of the state changes."""
         k_max = check_gain("k_max", k_max, allow_inf=True, positive=True)

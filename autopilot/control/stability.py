@@ -165,7 +165,7 @@ def sac_delay_limits(
     pfc_p: float,
 ) -> tuple[float, ...]:
     """The stability limit of frozen ``K`` (:func:`sac_gain_limit`) at each of ``delays`` (increasing), for
-    a loop whose delay is measured as it flies (``autopilot/gain_bound.py``).
+    a loop whose delay is measured as it flies (``autopilot/control/gain_bound.py``).
 
     The first is :func:`sac_gain_limit`'s. Each next one is searched below the one before (a longer delay is
     given no larger ``K``, which is conservative where the true limit would be larger): a step down by the

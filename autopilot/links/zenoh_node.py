@@ -18,7 +18,7 @@ import queue
 import threading
 import time
 
-from autopilot.land_detector import LandedState
+from autopilot.commander.land_detector import LandedState
 from autopilot.loop import LoopStats
 from protocols import channels as ch
 from protocols import logbudget

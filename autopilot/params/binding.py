@@ -21,16 +21,16 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 
-from autopilot.battery import CRITICAL_ACTIONS, BatterySettings
+from autopilot.commander.battery import CRITICAL_ACTIONS, BatterySettings
+from autopilot.commander.failsafe import ACTIONS, FailsafeSettings
+from autopilot.commander.flight import FlightSettings
+from autopilot.commander.land_detector import LandDetectorSettings, check_settings
 from autopilot.control import AttitudeController, Mixer, PidAxis, SacAxis, VehicleModel
 from autopilot.control.decoupling import reading_from_index
+from autopilot.control.gain_bound import DELAY_GRID
 from autopilot.control.holds import V_Z_MAX, HeightHold, VelocityHold
 from autopilot.control.limits_process import IN_PROCESS
 from autopilot.estimator import make_estimator
-from autopilot.failsafe import ACTIONS, FailsafeSettings
-from autopilot.flight import FlightSettings
-from autopilot.gain_bound import DELAY_GRID
-from autopilot.land_detector import LandDetectorSettings, check_settings
 from protocols.kinds import ControllerKind, EstimatorMode, Kinematics
 
 # What each derived quantity is computed from (named in refusals).
@@ -91,7 +91,7 @@ class Binding:
     telemetry_hz, status_hz : float
         ``TEL_RATE_HZ``, ``TEL_STATUS_HZ``.
     delay_limits : tuple of (delay, bound)
-        Real time, SAC bound: the bound of ``K`` at longer measured delays (``autopilot/gain_bound.py``).
+        Real time, SAC bound: the bound of ``K`` at longer measured delays (``autopilot/control/gain_bound.py``).
     """
 
     values: Mapping[str, float | int]
@@ -120,7 +120,7 @@ class Binding:
 
     @property
     def k_max(self) -> float | None:
-        """The binding's bound of ``K`` (lowered in flight by ``gain_bound.py``); None: the SAC cannot bind."""
+        """The binding's bound of ``K`` (lowered in flight by ``control/gain_bound.py``); None: the SAC cannot bind."""
         return None if self.sac is None else self.sac["k_max"]
 
     def gains(self, kind: str) -> dict:

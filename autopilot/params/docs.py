@@ -155,7 +155,7 @@ during a takeoff or a landing ends it and holds that height; on the ground a hei
 ## The battery
 
 The simulator's pack reports itself in BATTERY_STATUS (10 Hz; `docs/simulator.md`); the autopilot takes
-the remaining charge as the pack gives it (a whole percent) and judges it (`autopilot/battery.py`):
+the remaining charge as the pack gives it (a whole percent) and judges it (`autopilot/commander/battery.py`):
 **low** at or below `BAT_LOW_THR` (a warning: the console, and a STATUSTEXT of severity warning on the
 MAVLink link), **critical** at or below `BAT_CRIT_THR` (severity critical), **empty** when the pack says it
 has cut off (severity emergency; its rotors have stopped). With `BAT_CRIT_ACT = 1` the critical level

@@ -5,7 +5,7 @@ out-of-range value and an unknown fault are refused with what is accepted and ch
 said by the autopilot and its end too; a pause is taken in real time; an observer cannot inject. The vehicle
 is still armed and upright at the end. A roll torque step leaves the adaptive controller upright: on a stack
 of its own in paced lockstep (instance 36), since what it measures is the law's rejection at its rate, not
-how long this host holds a real-time loop up (that lowers the gain's bound: ``autopilot/gain_bound.py``).
+how long this host holds a real-time loop up (that lowers the gain's bound: ``autopilot/control/gain_bound.py``).
 
 The stack is the secure one because it costs nothing more here (the same start, the operator's credential for
 every request) and the observer's refusal needs it."""

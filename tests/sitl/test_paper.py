@@ -100,7 +100,7 @@ def test_rigid_body_kinematics_change_the_tumbling_pid_run_not_the_proposed_one(
 @pytest.mark.parametrize("scenario", ["nominal", "parametric", "unmodeled"])
 def test_the_land_detector_reads_in_the_air_all_through_the_papers_runs(scenario):
     """No ground, 1000 m up: in the air from the hold to the end, with either law and either estimator."""
-    from autopilot.land_detector import LandedState
+    from autopilot.commander.land_detector import LandedState
     from protocols.columnlog import read_log
 
     for est in ESTIMATORS:

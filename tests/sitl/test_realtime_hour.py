@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from autopilot.gain_bound import DELAY_GRID
+from autopilot.control.gain_bound import DELAY_GRID
 from protocols.channels import PHASE_FLIGHT
 from protocols.columnlog import read_log
 from tests.sitl.stack import Sitl

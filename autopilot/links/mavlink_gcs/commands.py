@@ -16,8 +16,8 @@ from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.commands import CommandError
-from autopilot.flight import FORCE_DISARM_MAGIC
+from autopilot.commander.commands import CommandError
+from autopilot.commander.flight import FORCE_DISARM_MAGIC
 
 if TYPE_CHECKING:
     from autopilot.links.mavlink_gcs.port import GcsPort

@@ -31,7 +31,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.battery import describe
+from autopilot.commander.battery import describe
 from autopilot.links.mavlink_gcs import streams as gs
 from autopilot.links.mavlink_gcs.commands import Commands
 from autopilot.links.mavlink_gcs.modes import Modes

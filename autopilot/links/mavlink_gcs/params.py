@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.commands import CommandError
+from autopilot.commander.commands import CommandError
 from autopilot.links.mavlink_gcs import streams as gs
 from autopilot.params import ParamError, check_value
 

@@ -13,7 +13,7 @@ import math
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.flight import thrust_ratio
+from autopilot.commander.flight import thrust_ratio
 from autopilot.links.mavlink_gcs.streams import to_float32
 from protocols.geo import geodetic_from_ne
 from protocols.kinds import FlightMode

@@ -13,7 +13,7 @@ from importlib import metadata
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.battery import GROUNDING
+from autopilot.commander.battery import GROUNDING
 from autopilot.links.mavlink_gcs.modes import custom_mode
 from protocols import channels as ch
 from protocols import hil
@@ -155,7 +155,7 @@ CHARGE_STATE = {BatteryLevel.UNKNOWN: M.MAV_BATTERY_CHARGE_STATE_UNDEFINED,
 
 def battery_fields(bat) -> tuple[int, int, int]:
     """SYS_STATUS's ``voltage_battery`` (mV), ``current_battery`` (cA) and ``battery_remaining`` (%) of a
-    :class:`~autopilot.battery.BatteryRecord`; "not sent" (65535, -1, -1) where it says nothing."""
+    :class:`~autopilot.commander.battery.BatteryRecord`; "not sent" (65535, -1, -1) where it says nothing."""
     v, a, r = bat.battery_v, bat.battery_a, bat.battery_remaining
     mv = 65535 if v is None or not math.isfinite(v) else max(0, min(65534, int(round(v * 1000.0))))
     ca = -1 if a is None or not math.isfinite(a) else max(0, min(32767, int(round(a * 100.0))))
@@ -217,7 +217,7 @@ def sys_status(st, loop, link_stats) -> object:
 
 
 def battery_status(rec):
-    """BATTERY_STATUS of the pack as the autopilot has it (a :class:`~autopilot.battery.BatteryRecord`): the
+    """BATTERY_STATUS of the pack as the autopilot has it (a :class:`~autopilot.commander.battery.BatteryRecord`): the
     values of its last report, and the autopilot's own judgement in ``charge_state`` (low, critical under
     BAT_LOW_THR, BAT_CRIT_THR). None before the pack has reported (nothing to send)."""
     if rec.battery_v is None:

@@ -1,4 +1,4 @@
-"""The battery as the autopilot sees it (``autopilot/battery.py``): levels from the declared thresholds, the
+"""The battery as the autopilot sees it (``autopilot/commander/battery.py``): levels from the declared thresholds, the
 warning, the critical action (a land through the command path, once, only in the air), the pre-arm check; in a
 real core; whatever a BATTERY_STATUS carries; and what the MAVLink link sends of it (SYS_STATUS,
 BATTERY_STATUS, STATUSTEXT severities).
@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.battery import UNKNOWN, BatteryMonitor, BatteryRecord, BatterySettings, describe, judge
+from autopilot.commander.battery import UNKNOWN, BatteryMonitor, BatteryRecord, BatterySettings, describe, judge
 from autopilot.links.mavlink_gcs import streams as gs
 from autopilot.links.mavlink_gcs.link import BATTERY_SEVERITY
 from autopilot.params import PARAMS, ParamStore

@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from autopilot import config as apconfig
-from autopilot.commands import CommandError
+from autopilot.commander.commands import CommandError
 from autopilot.core import Autopilot, Sample
 from autopilot.params import PARAMS, ParamStore
 from protocols import channels as ch

@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from autopilot.failsafe import CLEAR_AFTER_S
+from autopilot.commander.failsafe import CLEAR_AFTER_S
 from autopilot.messages import Sample
 from protocols import channels as ch
 from protocols.kinds import FlightMode

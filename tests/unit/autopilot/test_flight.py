@@ -1,4 +1,4 @@
-"""The flight room alone (autopilot/flight.py): home and the local frame, the disarm rule, takeoff and
+"""The flight room alone (autopilot/commander/flight.py): home and the local frame, the disarm rule, takeoff and
 landing as moving height references, the thrust cut at touchdown, idle and the automatic disarm."""
 
 from __future__ import annotations
@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from autopilot.flight import DISARM_REFUSED, Flight, FlightSettings, thrust_ratio
-from autopilot.land_detector import LandDetectorSettings, LandedState
+from autopilot.commander.flight import DISARM_REFUSED, Flight, FlightSettings, thrust_ratio
+from autopilot.commander.land_detector import LandDetectorSettings, LandedState
 from protocols.kinds import FlightMode
 
 pytestmark = pytest.mark.unit

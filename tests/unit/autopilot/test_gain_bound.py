@@ -1,4 +1,4 @@
-"""The bound of K in flight (``autopilot/gain_bound.py``): the stability limits at longer delays are the full
+"""The bound of K in flight (``autopilot/control/gain_bound.py``): the stability limits at longer delays are the full
 search's; the holds between a real-time loop's answers, many of them, are the delay measured, over a window
 that gives the bound back, and one too long is an outage; the bound in force clips K, keeps it aside for when
 the bound rises and keeps the rest of the law's state; lockstep, ``SAC_K_DLY_EN = 0``
@@ -13,8 +13,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from autopilot.control.gain_bound import DELAY_GRID, MIN_HOLDS, WINDOW_BLOCKS, LoopDelay
 from autopilot.control.stability import sac_delay_limits, sac_gain_range
-from autopilot.gain_bound import DELAY_GRID, MIN_HOLDS, WINDOW_BLOCKS, LoopDelay
 from autopilot.laws import InForce
 from autopilot.params import PARAMS, ParamStore
 from autopilot.params.binding import bind
@@ -195,7 +195,7 @@ def test_any_answer_times_keep_k_within_a_bound_no_larger_than_the_bindings(time
 
 
 def test_a_delay_at_which_no_k_is_stable_keeps_the_last_bound_that_has_one():
-    from autopilot import gain_bound
+    from autopilot.control import gain_bound
     from autopilot.params import binding
 
     class NoneBeyond16:  # what computes the limits (control/limits_process.py): none stable from 16 on

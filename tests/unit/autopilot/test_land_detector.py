@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from autopilot.land_detector import (
+from autopilot.commander.land_detector import (
     DetectorState,
     LandDetector,
     LandDetectorSettings,

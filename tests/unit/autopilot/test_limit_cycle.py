@@ -9,7 +9,7 @@ import math
 
 import pytest
 
-from autopilot.failsafe import CLEAR_AFTER_S, Failsafe, FailsafeSettings
+from autopilot.commander.failsafe import CLEAR_AFTER_S, Failsafe, FailsafeSettings
 from autopilot.laws import InForce
 from autopilot.params import PARAMS, ParamStore
 from protocols.kinds import Kinematics

@@ -7,12 +7,12 @@ import math
 
 import pytest
 
-from autopilot import commander
-from autopilot.battery import UNKNOWN, BatteryRecord
-from autopilot.commander import AUTO_ARM_EVERY
-from autopilot.commands import CommandError
+from autopilot.commander import arming as commander
+from autopilot.commander.arming import AUTO_ARM_EVERY
+from autopilot.commander.battery import UNKNOWN, BatteryRecord
+from autopilot.commander.commands import CommandError
+from autopilot.commander.failsafe import CLEAR_AFTER_S, Failsafe, FailsafeSettings
 from autopilot.control.holds import V_Z_MAX, HeightHold, VelocityHold
-from autopilot.failsafe import CLEAR_AFTER_S, Failsafe, FailsafeSettings
 from autopilot.flightlog import COLUMNS, fill_row
 from autopilot.record import StepRecord
 from protocols import channels as ch

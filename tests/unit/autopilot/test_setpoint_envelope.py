@@ -1,5 +1,5 @@
 """Setpoints and takeoffs checked against the vehicle's envelope in the one place commands are validated
-(``autopilot/commands.py``), so the zenoh and the MAVLink interfaces refuse the same, with the reason: a height
+(``commander/commands.py``), so the zenoh and the MAVLink interfaces refuse the same, with the reason: a height
 below the ground under home or above the ceiling ``NAV_HGT_MAX``, a tilt beyond the attitude limit (the
 setpoint bound, and ``FS_ATT_MAX`` while the attitude failsafe is on), a takeoff height out of range. And the
 land detector takes a vehicle that the height hold presses into the ground as landed: in process, a core
@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from autopilot.commands import CommandError, shown, validate
+from autopilot.commander.commands import CommandError, shown, validate
 from autopilot.params import BY_NAME, PARAMS, ParamStore
 from protocols.channels import SETPOINT_MAX_TILT_RAD
 from protocols.kinds import FlightMode

@@ -13,8 +13,8 @@ import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 
+from autopilot.commander.land_detector import LandedState
 from autopilot.flightlog import BATTERY_LEVEL_CODES, COLUMNS, FIELDS, FLIGHT_MODE_CODES
-from autopilot.land_detector import LandedState
 from protocols.channels import PHASE_NAMES
 from protocols.columnlog import (
     BOOL,

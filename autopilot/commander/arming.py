@@ -11,7 +11,7 @@ arm command.
 
 from __future__ import annotations
 
-from autopilot.commands import CommandError
+from autopilot.commander.commands import CommandError
 from autopilot.record import when
 from protocols import channels as ch
 from protocols.kinds import EstimatorMode

@@ -2,7 +2,7 @@
 
 - **The binding's**: ``SAC_K_MAX``, or ``SAC_KMAX_MRG`` times the discrete stability limit at the design
   delay (``autopilot/params/binding.py``).
-- **A limit cycle's**: each trip of the saturation monitor (``FS_SAT_EN``, ``autopilot/failsafe.py``)
+- **A limit cycle's**: each trip of the saturation monitor (``FS_SAT_EN``, ``autopilot/commander/failsafe.py``)
   halves the bound in force, never below 1, until the next arming, takeoff or release (:meth:`reset`). A
   ceiling set while the measured delay's bound was in force expires with that bound.
 - **The loop's measured delay** (real time, ``SAC_K_DLY_EN``). A loop the host holds up steps on every

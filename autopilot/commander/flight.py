@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from autopilot.land_detector import DetectorState, LandDetector, LandDetectorSettings, LandedState
+from autopilot.commander.land_detector import DetectorState, LandDetector, LandDetectorSettings, LandedState
 from autopilot.messages import FlightStep
 from autopilot.record import when
 from protocols.geo import ne_from_geodetic
