@@ -8,7 +8,7 @@ references they give), ``land_detector.py`` (on the ground, maybe landed, landed
 pack's levels and the critical action). Each room returns its decisions (arm, disarm, land, refuse, a limit
 cycle); the core's step (``core.py``) acts on them; none calls back up.
 
-It may import ``protocols``, the parameter table (``autopilot.params``), the step's messages and record
-(``messages.py``, ``record.py``) and the control laws' pure parts (``autopilot.control``); the core, the
-binding and the links import it.
+It imports ``protocols``, the parameter table (``autopilot.params``) and, for the command queue, the
+binding's refusals (``params/binding.py``), the step's messages and record (``messages.py``, ``record.py``);
+the core, the binding and the links import it.
 """
