@@ -97,17 +97,12 @@ class Autopilot:
         self.battery = BatteryMonitor(say)  # its critical action lands through the command path (on_battery)
         self.notices: list[str] = []  # start-up warnings (saved parameters set aside), for the links
         self.truth = None  # (roll, pitch, yaw, p, q, r) NED/FRD, when the simulator sends it
-        self.ref_roll = cfg.reference_roll_rad  # the operator's reference, paper's frame
-        self.ref_pitch = cfg.reference_pitch_rad
-        self.ref_height_m: float | None = None
         self.release_usec: int | None = None
         self.last_sensor_usec: int | None = None
         self.imu_usec: int | None = None  # the last sample with new IMU data (sensor time)
         self.sensor_count = self.gps_count = 0
         self.gps_ok = True  # whether the estimate is aided by GPS (reported on a change)
         self.gps_fix: tuple | None = None  # the last HIL_GPS: (lat_deg, lon_deg, alt_m, vel_ned), for the links
-        self.last_v = self.last_cmd = (0.0, 0.0, 0.0)
-        self.law_cmd: tuple | None = None  # the law's rotor commands of the last step (None: no law flew it)
         self.cmd_limited = 0  # steps whose rotor commands were limited to CMD_LIMIT_RAD_S
         self.dt_bounded = 0  # steps whose time step was bounded to DT_BOUNDS x the nominal period
         self.bumpless_switch: bool | None = None  # whether the last switch of law was bumpless
@@ -116,13 +111,14 @@ class Autopilot:
         self.laws = InForce(params, rate_hz=rate_hz, delay_samples=self.delay_samples, kinematics=kinematics,
                             say=say, defer=not lockstep)
         self.flight = Flight(self.laws.binding.flight, home, ground, say)
+        self.flight.refs.roll, self.flight.refs.pitch = cfg.reference_roll_rad, cfg.reference_pitch_rad
         self.laws.bound.on_change = self._k_bound_event
         self._mode_seen = self.flight.mode  # the flight mode last told as an event
         params.subscribe(self._param_event)
         # what the last step left for its record (at start: the state before the first)
         self._ctx = StepContext(0, -1.0, PaperEstimate(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0), 0.0, True,
                                                        self.laws.est.estimate()),
-                                References(self.ref_roll, self.ref_pitch, 0.0, None), NO_LAW,
+                                References(self.flight.refs.roll, self.flight.refs.pitch, 0.0, None), NO_LAW,
                                 (0.0, 0.0, 0.0), 0.0)
         self.latest: StepRecord = self._record()
 
@@ -200,7 +196,7 @@ class Autopilot:
         if name.startswith("EST_") and value != laws.binding.values[name] and self.commander.armed:
             raise CommandError(f"{name} can change only while disarmed (the estimator restarts)", CommandError.STATE)
         try:
-            laws.set_param(name, value, armed=self.commander.armed, last_v=self.last_v, held=self._held())
+            laws.set_param(name, value, armed=self.commander.armed, last_v=self._last_v(), held=self._held())
         except BindError as e:
             raise CommandError(f"{name} = {value!r} refused, the old value {laws.binding.values[name]!r} stays: "
                                f"{e}") from None
@@ -218,7 +214,7 @@ class Autopilot:
     def process_commands(self, t_s: float) -> None:
         """Apply every queued command at this step boundary (the loop's idle path calls it too)."""
         if self.laws.foreign_change:
-            self.laws.bind_foreign_change(armed=self.commander.armed, last_v=self.last_v, held=self._held())
+            self.laws.bind_foreign_change(armed=self.commander.armed, last_v=self._last_v(), held=self._held())
         if not self.bus.empty():
             self.bus.process(t_s)
 
@@ -258,17 +254,18 @@ class Autopilot:
             self.laws.controller.reset()
             return True
         if kind == "setpoint":
+            refs = self.flight.refs
             if a.get("roll_rad") is not None:
-                self.ref_roll = float(a["roll_rad"])
+                refs.roll = float(a["roll_rad"])
             if a.get("pitch_rad") is not None:
-                self.ref_pitch = float(a["pitch_rad"])
+                refs.pitch = float(a["pitch_rad"])
             if a.get("height_m") is not None:
                 if self.flight.mode == FlightMode.IDLE:
                     raise CommandError("setpoint height_m refused: on the ground (vtav gcs takeoff first)",
                                        CommandError.STATE)
-                self.ref_height_m = float(a["height_m"])
+                refs.height_m = float(a["height_m"])
                 self.flight.hold()
-            return {"roll_rad": self.ref_roll, "pitch_rad": self.ref_pitch, "height_m": self.ref_height_m}
+            return {"roll_rad": refs.roll, "pitch_rad": refs.pitch, "height_m": refs.height_m}
         raise CommandError(f"command {kind!r} is not known")
 
     # --- arming (commander/arming.py) -------------------------------------------------------------------------
@@ -288,7 +285,7 @@ class Autopilot:
         """Takeoff and landing (``commander/flight.py``): they move the height reference of the height hold."""
         refusal = self.flight.command(kind, a.get("height_m"), armed=self.commander.armed,
                                       height_hold=self.laws.binding.height_hold is not None,
-                                      height_now=self.latest.height_m, ref_height_m=self.ref_height_m)
+                                      height_now=self.latest.height_m, ref_height_m=self.flight.refs.height_m)
         if refusal:
             raise CommandError(refusal, CommandError.STATE)
         if kind == "takeoff":
@@ -359,10 +356,12 @@ class Autopilot:
         self._failsafe_monitors(s.time_usec, t_s, dt, est, b)  # MonitorReport acted on (commander/failsafe.py)
         law = self._attitude_law(t_s, dt, est, ref, nav)  # LawOutput (control/sac.py, control/pid.py)
         rotors = self._mix_and_limit(law, nav, b)  # RotorCommand (control/decoupling.py, commander/failsafe.py)
-        self.last_v, self.last_cmd, self.law_cmd = (law.v_roll, law.v_pitch, law.v_z), rotors.cmd, rotors.law_cmd
         self._track_rest(rotors.cmd)  # standing on the ground after this command (commander/flight.py)
         controls = ch.rotor_controls(rotors.cmd)
-        self._ctx = StepContext(s.time_usec, t_s, est, ref, law, rotors.cmd, time.perf_counter() - t0)
+        # the step's messages, for its record and for the next step (what it commanded: bumpless switching, the
+        # land detector, the failsafes' hold of the last command)
+        self._ctx = StepContext(s.time_usec, t_s, est, ref, law, rotors.cmd, time.perf_counter() - t0,
+                                rotors.law_cmd)
         return controls
 
     def _timing(self, s: Sample) -> tuple[float, float]:
@@ -417,10 +416,10 @@ class Autopilot:
     def _flight_step(self, t_s: float, dt: float, est: PaperEstimate, b: Binding) -> FlightStep:
         """The land detector and the flight mode (``commander/flight.py``) on this step; an automatic disarm."""
         nav = self.flight.step(t_s, dt, b.flight, b.trim_rad_s, armed=self.commander.armed, height_m=est.z_up,
-                               vz_up_m_s=est.vel[2], rates=(est.p, est.q, est.r), last_cmd=self.last_cmd,
-                               v_z=self.last_v[2])
+                               vz_up_m_s=est.vel[2], rates=(est.p, est.q, est.r), last_cmd=self._ctx.cmd,
+                               v_z=self._ctx.law.v_z)
         if nav.ref_height_m is not None:
-            self.ref_height_m = nav.ref_height_m
+            self.flight.refs.height_m = nav.ref_height_m
         if nav.disarm:
             self.commander.disarm_command()  # automatic arming stays off, as after an operator's disarm
             self.flight.on_disarmed()
@@ -430,11 +429,12 @@ class Autopilot:
     def _outer_loops(self, dt: float, est: PaperEstimate, nav: FlightStep, b: Binding) -> References:
         """The attitude references: the operator's, or level while landing; then the height hold (``v_z``)
         and the velocity hold (the attitude references) where the binding has them (``control/holds.py``)."""
-        ref_roll, ref_pitch, v_z = (0.0, 0.0, 0.0) if nav.level else (self.ref_roll, self.ref_pitch, 0.0)
+        refs = self.flight.refs
+        ref_roll, ref_pitch, v_z = (0.0, 0.0, 0.0) if nav.level else (refs.roll, refs.pitch, 0.0)
         if b.height_hold is not None or b.velocity_hold is not None:
             commander = self.commander
-            ref_roll, ref_pitch, v_z, self.ref_height_m = self.flight.outer_loops(
-                dt, b, ref_roll, ref_pitch, self.ref_height_m, est.yaw, est.z_up, est.vel,
+            ref_roll, ref_pitch, v_z, refs.height_m = self.flight.outer_loops(
+                dt, b, ref_roll, ref_pitch, refs.height_m, est.yaw, est.z_up, est.vel,
                 commander.armed and commander.phase == ch.PHASE_FLIGHT, est.gps_ok)
         return References(ref_roll, ref_pitch, v_z, nav)
 
@@ -448,7 +448,7 @@ class Autopilot:
         innovation = None if laws.estimator_mode == EstimatorMode.TRUTH else laws.est.innovation_check
         # a law recovering from an outage (the loop held up beyond the grid of delays, the simulator's
         # stale-command action) saturates its rotors: that is no limit cycle
-        law_cmd = None if laws.bound.delay.since_outage_s(time_usec) < OUTAGE_SETTLE_S else self.law_cmd
+        law_cmd = None if laws.bound.delay.since_outage_s(time_usec) < OUTAGE_SETTLE_S else self._ctx.law_cmd
         report = self.failsafe.monitor(t_s, est.roll, est.pitch, b.failsafe, innovation, dt, law_cmd)
         if report.limit_cycle:  # the bound of K halved (said), before the monitors' messages
             laws.limit_cycle(t_s)
@@ -456,7 +456,7 @@ class Autopilot:
             self.say(msg)
         if self.failsafe.any and b.failsafe.action == "land" and self.commander.armed:
             self.flight.failsafe_land(height_hold=b.height_hold is not None, height_now=est.z_up,
-                                      ref_height_m=self.ref_height_m, descent_scale=b.failsafe.descent_scale)
+                                      ref_height_m=self.flight.refs.height_m, descent_scale=b.failsafe.descent_scale)
 
     def _attitude_law(self, t_s: float, dt: float, est: PaperEstimate, ref: References,
                       nav: FlightStep) -> LawOutput:
@@ -488,14 +488,14 @@ class Autopilot:
         (NaN to 0, counted), and a landing's cut of the thrust."""
         if law.outcome == LAW_OFF:  # disarmed, or idle on the ground (the laws wait for a takeoff)
             return STOPPED
-        law_cmd = self.law_cmd
+        law_cmd, last_cmd = self._ctx.law_cmd, self._ctx.cmd  # the last step's
         if law.outcome == LAW_FLOWN:
             cmd = law_cmd = self.laws.mixer.mix(law.v_roll, law.v_pitch, law.v_z)
         else:  # the law refused the estimate: the last command holds
-            cmd = self.last_cmd
+            cmd = last_cmd
         failsafe = self.failsafe
         if failsafe.any:
-            cmd = failsafe.output(b.failsafe, cmd, b.trim_rad_s, self.last_cmd)
+            cmd = failsafe.output(b.failsafe, cmd, b.trim_rad_s, last_cmd)
         if not (-CMD_LIMIT_RAD_S < cmd[0] < CMD_LIMIT_RAD_S and -CMD_LIMIT_RAD_S < cmd[1] < CMD_LIMIT_RAD_S
                 and -CMD_LIMIT_RAD_S < cmd[2] < CMD_LIMIT_RAD_S):  # also false for NaN
             cmd = tuple(min(max(c, -CMD_LIMIT_RAD_S), CMD_LIMIT_RAD_S) if c == c else 0.0 for c in cmd)
@@ -539,12 +539,18 @@ class Autopilot:
     def _k_bound_event(self, old, new, lowered: bool, why: str) -> None:
         self.events.emit("k_bound", old=old, new=new, lowered=lowered, why=why)
 
+    def _last_v(self) -> tuple[float, float, float]:
+        """The law's output of the last step (``v`` of roll and pitch, the height hold's ``v_z``)."""
+        law = self._ctx.law
+        return law.v_roll, law.v_pitch, law.v_z
+
     def _record(self) -> StepRecord:
         laws = self.laws
         return make_record(self._ctx, laws.controller.status(), self.truth, phase=self.commander.phase,
                            armed=self.commander.armed, failsafe=self.failsafe.any,
                            controller=laws.controller_kind, estimator=laws.estimator_mode,
-                           ref=(self.ref_roll, self.ref_pitch, self.ref_height_m), flight=self.flight,
+                           ref=(self.flight.refs.roll, self.flight.refs.pitch, self.flight.refs.height_m),
+                           flight=self.flight,
                            battery=self.battery.record, gps=self.gps_fix, gps_count=self.gps_count)
 
     # --- what the loop sends ---------------------------------------------------------------------------
@@ -556,7 +562,8 @@ class Autopilot:
     def failsafe_controls(self) -> list[float]:
         """What to send unsolicited while sensor data is missing (real time)."""
         b = self.laws.binding
-        return ch.rotor_controls(self.failsafe.output(b.failsafe, self.last_cmd, b.trim_rad_s, self.last_cmd)
+        last = self._ctx.cmd
+        return ch.rotor_controls(self.failsafe.output(b.failsafe, last, b.trim_rad_s, last)
                                  if self.commander.armed else (0.0, 0.0, 0.0))
 
     def mode_flags(self) -> tuple[int, int]:

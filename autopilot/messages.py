@@ -113,3 +113,4 @@ class StepContext(NamedTuple):
     law: LawOutput
     cmd: tuple  # the rotor speeds sent (rad/s)
     compute_s: float  # the step's own time (wall clock)
+    law_cmd: tuple | None = None  # the law's rotor speeds before the failsafes and limits (None: no law flew)

@@ -57,8 +57,19 @@ class FlightSettings(NamedTuple):
     press_v_z: float | None = None
 
 
+class OperatorReferences:
+    """The operator's references, paper's frame: roll and pitch (rad), and the height above home (m; None until
+    the height hold has one). Set by the setpoint command and by takeoffs and landings; the outer loops read
+    them."""
+
+    __slots__ = ("roll", "pitch", "height_m")
+
+    def __init__(self, roll: float = 0.0, pitch: float = 0.0, height_m: float | None = None) -> None:
+        self.roll, self.pitch, self.height_m = roll, pitch, height_m
+
+
 class Flight:
-    """Home, the land detector and the flight mode of one vehicle.
+    """Home, the land detector, the flight mode and the operator's references of one vehicle.
 
     Parameters
     ----------
@@ -84,6 +95,7 @@ class Flight:
         self.resting = False  # landed with the rotors stopped after the last step (:meth:`track_rest`)
         self._idle_since: float | None = None  # when the rotors went to idle (armed on the ground)
         self.disarm_reason = ""  # why the last automatic disarm
+        self.refs = OperatorReferences()
 
     def configure(self, settings: FlightSettings) -> None:
         """New parameter values; the detector keeps its stage when its thresholds are unchanged."""

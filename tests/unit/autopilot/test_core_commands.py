@@ -240,15 +240,15 @@ def test_a_switch_of_law_in_flight_is_bumpless(first: str, second: str) -> None:
     core.submit("controller", kind=first)
     for _ in range(300):
         v.step()
-    steady = [core.last_v[0]]
+    steady = [core._last_v()[0]]
     for _ in range(2):
         v.step()
-        steady.append(core.last_v[0])
+        steady.append(core._last_v()[0])
     per_step = abs(steady[-1] - steady[-2])  # how much v moves in one step without a switch
     core.submit("controller", kind=second)
     v.step()
     assert core.laws.controller_kind == second and core.bumpless_switch is True
-    jump = abs(core.last_v[0] - steady[-1])
+    jump = abs(core._last_v()[0] - steady[-1])
     assert jump <= 2 * per_step + 1e-9, (jump, per_step)
     assert abs(steady[-1]) > 10 * (2 * per_step + 1e-9)  # a fresh law at zero would have jumped
 
@@ -270,7 +270,7 @@ def test_a_diverging_law_never_puts_a_number_on_the_wire_that_cannot_be_sent(mon
     finally:
         link.close()
     assert all(math.isfinite(c) and abs(c) < 3.4e38 for c in controls)
-    assert core.cmd_limited == 1 and core.last_cmd[1] == 0.0
+    assert core.cmd_limited == 1 and core._ctx.cmd[1] == 0.0
 
 
 def test_a_real_time_boundary_never_binds_itself_the_change_waits_for_the_binders_thread(monkeypatch):

@@ -122,7 +122,7 @@ def test_the_core_refuses_an_envelope_breach_at_once_and_keeps_flying_its_old_re
         p = core.submit("setpoint", source="test", **args)
         assert p.done.is_set() and p.error and p.refusal == CommandError.VALUE, args  # refused on arrival
         v.step()
-        assert core.latest.ref_height_m == before and core.ref_roll == 0.0, args  # nothing of it applied
+        assert core.latest.ref_height_m == before and core.flight.refs.roll == 0.0, args  # nothing of it applied
     p = core.submit("takeoff", source="test", height_m=500.0)
     assert p.done.is_set() and "above the ceiling NAV_HGT_MAX = 120 m" in p.error
 
@@ -142,7 +142,7 @@ def test_a_core_pressed_into_the_ground_by_its_height_hold_lands_idles_and_disar
     core.submit("takeoff", source="test", height_m=2.0)
     v.run(0.5)  # spun up: in the air for the detector (the stand-in vehicle does not climb)
     assert core.flight.mode == FlightMode.TAKEOFF and core.flight.detector.flown
-    core.ref_height_m = -5.0  # what a height setpoint below the ground left before it was refused
+    core.flight.refs.height_m = -5.0  # what a height setpoint below the ground left before it was refused
     core.flight.hold()
     said = []
     core.flight.say = said.append
