@@ -23,6 +23,7 @@ RUN /opt/venv/bin/pip install $PIP_ARGS /src \
  && rm -rf /src/build /src/*.egg-info
 # the packages listed in pyproject.toml ([tool.setuptools.packages.find])
 COPY protocols/ /src/protocols/
+COPY plumbing/ /src/plumbing/
 COPY simulator/ /src/simulator/
 COPY autopilot/ /src/autopilot/
 COPY gcs/ /src/gcs/

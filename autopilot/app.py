@@ -16,16 +16,16 @@ from autopilot.loop import ControlLoop
 from autopilot.params import PARAMS, ParamError, ParamStore
 from autopilot.params.binding import bind
 from autopilot.params.saved import ParamSaver, set_aside, start_values
-from protocols import arguments as types
-from protocols import logbudget, scheduling, thread_cpu
+from plumbing import arguments as types
+from plumbing import logbudget, scheduling, thread_cpu
+from plumbing.loop_gaps import gaps_text
+from plumbing.run_settings import parse_home
+from plumbing.run_settings import resolve as resolve_run_settings
+from plumbing.scenarios import resolve_scenario
+from plumbing.schema import ConfigError
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, Instance
 from protocols.kinds import ControllerKind, EstimatorMode, ExitCode, ExitReason, Kinematics, crash_reason
-from protocols.loop_gaps import gaps_text
 from protocols.mavlink_link import MavlinkLink, TlogWriter, load_signing_key
-from protocols.run_settings import parse_home
-from protocols.run_settings import resolve as resolve_run_settings
-from protocols.scenarios import resolve_scenario
-from protocols.schema import ConfigError
 
 #: Lockstep: seconds without sensor data before the autopilot takes its simulator for gone (as the simulator's
 #: own --give-up for a silent autopilot).
@@ -257,7 +257,7 @@ def zenoh_plan(args, inst) -> tuple[str | None, dict | None, str]:
     one that is not loopback is refused unless --insecure says so. A secure vehicle connected to a router is
     the router's client (a router does not pass a peer's traffic on to the ground stations' peers) and
     listens nowhere: the router's rules are then the ones that judge the ground stations."""
-    from protocols import zenoh_session as zs
+    from plumbing import zenoh_session as zs
 
     def refuse(text: str):
         print(f"vtav autopilot: {text}", file=sys.stderr)
@@ -279,7 +279,7 @@ def zenoh_plan(args, inst) -> tuple[str | None, dict | None, str]:
     if args.zenoh_connect and args.zenoh:
         refuse("a secure vehicle either listens for ground stations (--zenoh) or connects to a router "
                "(--zenoh-connect, whose rules judge them), not both")
-    from protocols.zenoh_security import SecretsError, load_vehicle, vehicle_security
+    from plumbing.zenoh_security import SecretsError, load_vehicle, vehicle_security
 
     try:
         security = vehicle_security(load_vehicle(args.zenoh_secrets))
@@ -303,7 +303,7 @@ def gcs_signing_key(args, key: bytes | None) -> bytes | None:
         return None
     if key is not None or not args.zenoh_secrets or args.gcs_link == "off":
         return key
-    from protocols.zenoh_security import mavlink_key_file
+    from plumbing.zenoh_security import mavlink_key_file
 
     return load_signing_key(str(mavlink_key_file(args.zenoh_secrets)))
 

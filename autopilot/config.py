@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from plumbing.schema import ConfigError, Section, read_section
 from protocols.kinds import ControllerKind, EstimatorMode
-from protocols.schema import ConfigError, Section, read_section
 
 
 @dataclass

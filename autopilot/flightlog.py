@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from autopilot.commander.land_detector import LandedState
+from plumbing.logbudget import LogSettings
 from protocols.channels import PHASE_NAMES
 from protocols.columnlog import BOOL, ENUM, INT, ColumnLog, Field
 from protocols.kinds import BatteryLevel, ControllerKind, FlightMode
-from protocols.logbudget import LogSettings
 
 COLUMNS = [
     "t_s", "time_usec", "phase", "armed", "failsafe", "controller",

@@ -7,7 +7,7 @@ sample is younger than ``--max-age`` (the simulator is talking to us), and the c
 went up since the write about ``--window`` seconds earlier (each cycle answers one sensor sample). The file
 keeps the recent (time, cycles) pairs itself, so the checker needs no state of its own.
 
-This module imports only the standard library and ``protocols.files`` (itself standard library only): the
+This module imports only the standard library and ``plumbing.files`` (itself standard library only): the
 checker runs every few seconds in the container.
 """
 
@@ -21,7 +21,7 @@ import threading
 import time
 from pathlib import Path
 
-from protocols.files import write_atomic
+from plumbing.files import write_atomic
 
 HISTORY = 10  # (time, cycles) pairs kept in the file: 10 s at the default period
 

@@ -13,11 +13,11 @@ import time
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.core import Autopilot
+from plumbing.loop_gaps import LoopGaps
 from protocols import channels as ch
 from protocols import hil
 from protocols.addresses import SIMULATOR_COMPONENT_ID
 from protocols.kinds import Kinematics
-from protocols.loop_gaps import LoopGaps
 
 #: Real time: datagrams read at once when behind (a bound on the work of one catch-up)
 BATCH_MAX = 1000
@@ -90,7 +90,7 @@ class ControlLoop:
         st = core.status()
         self.lockstep = st.lockstep
         self.stats = LoopStats(st.rate_hz)
-        self.gaps = LoopGaps()  # wall clock: reply to reply, sample to its reply (protocols/loop_gaps.py)
+        self.gaps = LoopGaps()  # wall clock: reply to reply, sample to its reply (plumbing/loop_gaps.py)
         self.paper_kinematics = st.kinematics == Kinematics.PAPER
         if self.paper_kinematics:
             # the unwrapped angles come in HIL_STATE; the quaternion form of the same truth is not needed

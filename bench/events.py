@@ -30,7 +30,7 @@ def _core():
     from autopilot import config as apconfig
     from autopilot.core import Autopilot
     from autopilot.params import PARAMS, ParamStore
-    from protocols.scenarios import resolve_scenario
+    from plumbing.scenarios import resolve_scenario
 
     return Autopilot(apconfig.load(resolve_scenario("hover")), ParamStore(PARAMS), 1000.0, lockstep=True,
                      say=lambda s: None)

@@ -45,8 +45,8 @@ import threading
 import time
 from pathlib import Path
 
+from plumbing.scenarios import resolve_scenario
 from protocols.kinds import ControllerKind, EstimatorMode
-from protocols.scenarios import resolve_scenario
 from simulator import config as simconfig
 from vtav.runner import run as runner
 from vtav.runner import sitl

@@ -19,8 +19,8 @@ import time
 from autopilot import config as apconfig
 from autopilot.core import Autopilot, Sample
 from autopilot.params import PARAMS, ParamStore
+from plumbing.scenarios import resolve_scenario
 from protocols import channels as ch
-from protocols.scenarios import resolve_scenario
 
 
 def make_core() -> tuple[Autopilot, list[int]]:

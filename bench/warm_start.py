@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from protocols.scenarios import resolve_scenario
+from plumbing.scenarios import resolve_scenario
 from simulator import config as simconfig
 from vtav.runner import warm
 from vtav.runner.run import RunSpec, run

@@ -38,7 +38,7 @@ def _pct(xs: list[float], q: float) -> float:
 def one(secure: bool, instance: int, count: int) -> dict[str, list[float]]:
     """Start the stack, time the round trips in one session, stop it; seconds per request by kind."""
     from gcs.client import Client, GcsError
-    from protocols.zenoh_security import SecretsError
+    from plumbing.zenoh_security import SecretsError
 
     with tempfile.TemporaryDirectory() as d:
         log = Path(d)

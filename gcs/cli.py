@@ -18,11 +18,11 @@ import os
 import sys
 
 from gcs.view import ViewerMissing
-from protocols import arguments as types
+from plumbing import arguments as types
+from plumbing.zenoh_security import ROLES, SecretsError
+from plumbing.zenoh_session import DEFAULT_CONNECT, DEFAULT_TLS_CONNECT, EndpointError
 from protocols.addresses import Instance
 from protocols.kinds import ControllerKind
-from protocols.zenoh_security import ROLES, SecretsError
-from protocols.zenoh_session import DEFAULT_CONNECT, DEFAULT_TLS_CONNECT, EndpointError
 
 SECRETS_ENV = "VTAV_ZENOH_SECRETS"  # the secrets directory (or one role's credential) when --secrets is not given
 ROLE_ENV = "VTAV_ZENOH_ROLE"  # the role when --role is not given

@@ -11,11 +11,11 @@ import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
-from protocols import arguments
+from plumbing import arguments
+from plumbing.zenoh_security import Credential, SecretsError, describe, gcs_security, load_credential
+from plumbing.zenoh_session import DEFAULT_CONNECT, DEFAULT_TLS_CONNECT, open_session
 from protocols import zenoh_keys as zk
 from protocols.kinds import CONTROLLER_KINDS
-from protocols.zenoh_security import Credential, SecretsError, describe, gcs_security, load_credential
-from protocols.zenoh_session import DEFAULT_CONNECT, DEFAULT_TLS_CONNECT, open_session
 
 
 class GcsError(RuntimeError):
@@ -77,11 +77,11 @@ class Client:
     Raises
     ------
     ValueError
-        A timeout that is not above 0 (NaN, a negative one) or beyond ``protocols.arguments.MAX_SECONDS``.
+        A timeout that is not above 0 (NaN, a negative one) or beyond ``plumbing.arguments.MAX_SECONDS``.
     NotConnected
         A secure session that reaches no vehicle within ``timeout``: a wrong credential, a certificate of
         another CA, or nobody listening at ``connect``.
-    protocols.zenoh_security.SecretsError
+    plumbing.zenoh_security.SecretsError
         A credential that is missing, incomplete or readable by others.
     """
 

@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from gcs.client import Client, GcsError
-from protocols.arguments import PathRefused, output_file
+from plumbing.arguments import PathRefused, output_file
 from protocols.zenoh_keys import TELEMETRY_NAMES
 
 JSONL_SUFFIXES = (".jsonl", ".ndjson", ".json")

@@ -30,7 +30,7 @@ Parquet if a crash is to lose at most a second: that is what ``_open.bin`` is fo
 the sealed segments, the pending ones and the open rows of a process that died, in order: as the float64
 rows were written (the codes), or labelled as the sealed segments store them, every part alike.
 
-The cap on a log directory and the stop on a nearly full disk are ``protocols/logbudget.py``'s: the cap
+The cap on a log directory and the stop on a nearly full disk are ``plumbing/logbudget.py``'s: the cap
 removes the oldest sealed segments, so a capped log starts where its oldest remaining segment does. A real-
 time log may be thinned (``rate_hz``) with every event row kept.
 """
@@ -52,7 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
-from protocols.logbudget import budget_for, stop_writer
+from protocols.logcap import budget_for, stop_writer
 
 #: Rows per sealed segment by default: a minute of a 1 kHz loop (some 2 MB of Parquet for the autopilot).
 SEGMENT_ROWS = 60_000
@@ -148,7 +148,7 @@ class ColumnLog:
     segment_rows : int
         Rows per sealed segment.
     budget : LogBudget or None
-        The cap and the disk margin it obeys (``protocols/logbudget.py``); by default the running budget of
+        The cap and the disk margin it obeys (``plumbing/logbudget.py``); by default the running budget of
         its directory, if any. Once the budget stops logging, or a write fails, the log stops (what it
         wrote stays readable) and the caller goes on: a log never stops the flying.
     rate_hz : float or None

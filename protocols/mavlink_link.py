@@ -159,7 +159,7 @@ class TlogWriter:
     """Writes MAVLink frames in the .tlog format (8-byte big-endian microseconds, then the frame), in segments.
 
     ``NAME.tlog`` is the open segment; at ``segment_bytes`` it is renamed ``NAME-NNNNNN.tlog`` (sealed,
-    numbered in order) and a new ``NAME.tlog`` begins, so the cap (``protocols/logbudget.py``) can remove
+    numbered in order) and a new ``NAME.tlog`` begins, so the cap (``plumbing/logbudget.py``) can remove
     the oldest traffic first. Every segment starts on a frame: mavlogdump.py, MAVProxy and MAVExplorer read
     each one, and the whole traffic is :meth:`segments` in order (``cat NAME-*.tlog NAME.tlog``). A crash
     loses at most the last second. With ``rate_hz`` (a thinned real-time log) each per-step HIL message
@@ -173,7 +173,7 @@ class TlogWriter:
 
     def __init__(self, path: str, segment_bytes: int | None = None, rate_hz: float | None = None,
                  budget=None) -> None:
-        from protocols.logbudget import DEFAULT_SEGMENT_MB, MB, budget_for
+        from protocols.logcap import DEFAULT_SEGMENT_MB, MB, budget_for
 
         self.path = str(path)
         self.budget = budget if budget is not None else budget_for(self.path)
@@ -244,7 +244,7 @@ class TlogWriter:
             self.budget.sealed()
 
     def _halt(self, reason: str | None) -> None:
-        from protocols.logbudget import stop_writer
+        from protocols.logcap import stop_writer
 
         self.halted = True
         stop_writer(self._f, self.budget, reason, self.path)

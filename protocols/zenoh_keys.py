@@ -45,7 +45,7 @@ ALIVE, TELEMETRY, STATUS, PARAM, PARAM_SET, COMMAND, SETPOINT, EVENTS = (
     "alive", "telemetry", "status", "param", "param/set", "command", "setpoint", "events")
 WRITE_LEAVES = (PARAM_SET, COMMAND, SETPOINT)  # every key that changes the vehicle: an operator's only
 READ_LEAVES = (ALIVE, TELEMETRY, STATUS, PARAM, EVENTS)
-# The simulator's keys, vtav/<id>/sim/...: served by the simulator's own zenoh session (simulator/fault_node.py),
+# The simulator's keys, vtav/<id>/sim/...: served by the simulator's own zenoh session (simulator/faults/service.py),
 # never by the autopilot. ``sim/faults`` lists the fault catalogue and the active faults (a read),
 # ``sim/fault`` injects or clears one (a write), ``sim/events`` streams each fault's start and end.
 SIM_FAULTS, SIM_FAULT, SIM_EVENTS = "sim/faults", "sim/fault", "sim/events"
@@ -154,7 +154,7 @@ STATUS_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("log_rows_dropped", "", "real time: flight-log rows dropped because the log's writer fell behind (never the "
                              "loop); 0 in lockstep, which waits for it"),
     ("loop_gaps", "", "the control loop's wall-clock gaps: period (reply to reply) and reply (sample to its "
-                      "reply), each {n, mean_ms, p50_ms, p99_ms, p999_ms, max_ms, max_at_s} (protocols/loop_gaps.py)"),
+                      "reply), each {n, mean_ms, p50_ms, p99_ms, p999_ms, max_ms, max_at_s} (plumbing/loop_gaps.py)"),
     ("sensor_timeouts", "", "sensor-timeout failsafe trips so far (an outage of the simulator's samples)"),
     ("gain_bound", "", "the bound of the adaptive gain K: k_bound in force, the measured delay, how often the "
                        "delay lowered it and the lowest bound (null fields for the PID)"),
@@ -484,7 +484,7 @@ def parse_fault_args(words: list[str]) -> dict[str, float | int]:
 
 def parse_fault_request(msg: Mapping[str, Any]) -> tuple[str, str | None, dict[str, Any], Any]:
     """``(op, fault, args, duration_s)`` of a decoded fault request, or PayloadError; the fault and its
-    arguments are checked by the simulator against its catalogue (``simulator/faults.py``)."""
+    arguments are checked by the simulator against its catalogue (``simulator/faults/catalogue.py``)."""
     op = msg.get("op")
     if op not in FAULT_OPS:
         raise PayloadError(f"fault request: op {op!r} is not accepted; accepted: {', '.join(FAULT_OPS)}")

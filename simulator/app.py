@@ -13,13 +13,14 @@ import sys
 import time
 from pathlib import Path
 
-from protocols import arguments as types
+from plumbing import arguments as types
+from plumbing import logbudget, scheduling, thread_cpu
+from plumbing.loop_gaps import LoopGaps, gaps_text
 from protocols import channels as ch
-from protocols import hil, logbudget, scheduling, thread_cpu
+from protocols import hil
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, SIM_PORT_BASE, SIMULATOR_COMPONENT_ID, Instance
 from protocols.columnlog import ColumnLog
 from protocols.kinds import ControllerKind, ExitCode, ExitReason, Kinematics, SimOutcome
-from protocols.loop_gaps import LoopGaps, gaps_text
 from protocols.mavlink_link import MavlinkLink, PortInUse, TlogWriter, load_signing_key
 from simulator import config as simconfig
 from simulator.config import LOG_COLUMNS, LinkFaultConfig, log_fields
@@ -509,7 +510,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from protocols.scenarios import resolve_scenario
+    from plumbing.scenarios import resolve_scenario
 
     try:
         path = resolve_scenario(args.scenario)

@@ -7,10 +7,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from protocols.channels import PHASE_NAMES
-from protocols.columnlog import BOOL, ENUM, INT, Field
-from protocols.kinds import ControllerKind, Kinematics
-from protocols.run_settings import (
+from plumbing.run_settings import (
     DEFAULT_KINEMATICS,
     DEFAULT_RATE_HZ,
     HOME_KEYS,
@@ -18,8 +15,11 @@ from protocols.run_settings import (
     RATE_RANGE_HZ,
     RunSettings,
 )
-from protocols.run_settings import parse as parse_run_settings
-from protocols.schema import ConfigError, Section, read_section
+from plumbing.run_settings import parse as parse_run_settings
+from plumbing.schema import ConfigError, Section, read_section
+from protocols.channels import PHASE_NAMES
+from protocols.columnlog import BOOL, ENUM, INT, Field
+from protocols.kinds import ControllerKind, Kinematics
 from simulator.battery import BatteryConfig
 from simulator.faults.catalogue import LINK_MAX_MS, NAMES
 from simulator.faults.timeline import parse_events

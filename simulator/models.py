@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from plumbing.run_settings import DEFAULT_HOME
 from protocols.kinds import Kinematics
-from protocols.run_settings import DEFAULT_HOME
 
 # params indices
 P_MASS, P_IX, P_IY, P_IZ, P_A, P_B, P_L0 = 0, 1, 2, 3, 4, 5, 6

@@ -10,7 +10,7 @@ from pathlib import Path
 
 def scenario_parser() -> argparse.ArgumentParser:
     """``vtav scenario list | run | compare``."""
-    from protocols import arguments as types
+    from plumbing import arguments as types
     from protocols.kinds import ControllerKind, EstimatorMode, Kinematics
 
     ap = types.ArgumentParser(prog="vtav scenario", description="Run the paper's scenarios in lockstep.")
@@ -46,17 +46,17 @@ def scenario_parser() -> argparse.ArgumentParser:
 
 
 def _scenario(argv: list[str]) -> int:
-    from protocols.arguments import PathRefused
+    from plumbing.arguments import PathRefused
     from protocols.kinds import ControllerKind
 
     a = scenario_parser().parse_args(argv)
     from gcs.view import ViewerMissing
-    from protocols.schema import ConfigError
+    from plumbing.schema import ConfigError
     from vtav.runner.run import RunError, RunSpec, load_scenario, run
     from vtav.viewing import ViewRefused
 
     if a.cmd == "list":
-        from protocols.scenarios import available
+        from plumbing.scenarios import available
 
         for n in available():
             try:
@@ -94,7 +94,7 @@ def _scenario(argv: list[str]) -> int:
             ap_res = json.loads((d / "autopilot.json").read_text())
             cols.append((f"{m['controller'].upper()}: {m['outcome']}", read_log(d / "simulator"),
                          read_log(d / "autopilot"), tuple(ap_res["trim_rad_s"])))
-        from protocols.arguments import output_dir
+        from plumbing.arguments import output_dir
 
         target = output_dir(a.out or "runs")
         png = plot_runs(cols, target / f"{results[0]['scenario']}-compare.png",
@@ -137,7 +137,7 @@ def _fixed_cost(m: dict) -> str:
 
 def log_parser() -> argparse.ArgumentParser:
     """``vtav log export | view``."""
-    from protocols import arguments as types
+    from plumbing import arguments as types
     from vtav.viewing import add_parsers
 
     ap = types.ArgumentParser(prog="vtav log", description="The logs of a run (NAME.parquet/ datasets): exported, "
@@ -187,7 +187,7 @@ def _log(argv: list[str]) -> int:
     """``vtav log export RUN [--csv] [--rrd] [--mcap] [--parquet] [--out DIR]`` and ``vtav log view RUN ...``."""
     from gcs.view import ViewerMissing
     from gcs.view.runlog import NotARun
-    from protocols.arguments import PathRefused, output_dir
+    from plumbing.arguments import PathRefused, output_dir
     from protocols.columnlog import read_log
     from vtav.viewing import ViewRefused, export, view
 

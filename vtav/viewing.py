@@ -18,7 +18,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from protocols import arguments as types
+from plumbing import arguments as types
 from vtav.runner.processes import describe_exit, start_in_group, stop_all
 
 DEFAULT_WEB_PORT = 9090

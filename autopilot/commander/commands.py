@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 
 from autopilot.params import ParamError, ParamStore, check_value
 from autopilot.params.binding import BindError, BindingNotReady
+from plumbing.bounded_log import BoundedLog
 from protocols import channels as ch
-from protocols.bounded_log import BoundedLog
 from protocols.kinds import CONTROLLER_KINDS
 
 #: Commands kept in the command log (the newest; every one is counted and printed at most 10 a second)

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from autopilot.messages import QUIET, MonitorReport
-from protocols.bounded_log import BoundedLog
+from plumbing.bounded_log import BoundedLog
 
 #: FS_ACTION: what a tripped monitor does (docs/parameters.md, "Failsafe actions"). ``land`` keeps the law
 #: flying, level, and lands (flight.py); while the IMU is silent no law can fly, so it descends blind at

@@ -27,7 +27,7 @@ import math
 from collections.abc import Callable
 
 from autopilot.record import when
-from protocols.bounded_log import BoundedLog
+from plumbing.bounded_log import BoundedLog
 from protocols.kinds import ControllerKind
 
 #: The delays (samples) at which a real-time binding knows the stability limit of K: a measured delay

@@ -20,10 +20,10 @@ import time
 
 from autopilot.commander.land_detector import LandedState
 from autopilot.loop import LoopStats
+from plumbing import logbudget
+from plumbing.zenoh_session import RequestQueue, open_session
 from protocols import channels as ch
-from protocols import logbudget
 from protocols import zenoh_keys as zk
-from protocols.zenoh_session import RequestQueue, open_session
 
 REQUEST_QUEUE = 64  # requests waiting beyond this are refused as busy
 EVENT_QUEUE = 1024  # events waiting for the publisher beyond this are dropped (counted; a gap in their seq)
@@ -109,7 +109,7 @@ class ZenohNode:
     request_timeout_s : float
         How long a request waits for the step boundary that applies it.
     security : dict, optional
-        The security sections of the session (``protocols.zenoh_security.vehicle_security``: TLS,
+        The security sections of the session (``plumbing.zenoh_security.vehicle_security``: TLS,
         authentication, access control); None for a plain session.
     mode : str
         ``peer``, or ``client`` for a secure vehicle behind a router.

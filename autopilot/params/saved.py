@@ -30,7 +30,7 @@ from typing import Any
 
 from autopilot.params.store import ParamError, ParamStore, check_value
 from autopilot.params.table import BY_NAME, PARAMS, RETIRED
-from protocols.files import write_atomic
+from plumbing.files import write_atomic
 
 FORMAT = "vtav-param-changes/1"
 

@@ -10,9 +10,9 @@ with the vehicle's id, and serves under ``vtav/<id>/sim/`` (``protocols/zenoh_ke
 * ``sim/events``: a put for every fault that starts or ends, from a scenario event or a ground station.
 
 Requests are served on a thread of their own (zenoh's callbacks only hand them over, through the
-``protocols.zenoh_session.RequestQueue`` the autopilot's node uses too), and a refusal never stops
+``plumbing.zenoh_session.RequestQueue`` the autopilot's node uses too), and a refusal never stops
 the loop: the simulator keeps stepping whatever arrives. Under ``vtav sitl --secure`` the session proves the
-``simulator`` credential of ``protocols/zenoh_security.py``, whose rules let it serve these keys and nothing else.
+``simulator`` credential of ``plumbing/zenoh_security.py``, whose rules let it serve these keys and nothing else.
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ import queue
 import threading
 from collections.abc import Callable
 
+from plumbing.arguments import seconds
+from plumbing.zenoh_session import RequestQueue, open_session
 from protocols import zenoh_keys as zk
-from protocols.arguments import seconds
-from protocols.zenoh_session import RequestQueue, open_session
 from simulator.faults.catalogue import CATALOGUE, FaultError, describe
 from simulator.faults.timeline import Event, Timeline
 
@@ -141,8 +141,8 @@ def plan(args, inst) -> tuple[str, dict | None, str] | None:
     cannot be used (a bad endpoint or id, a missing or incomplete credential)."""
     if args.zenoh == "off":
         return None
-    from protocols.zenoh_security import SIMULATOR, gcs_security, load_credential
-    from protocols.zenoh_session import check_endpoint
+    from plumbing.zenoh_security import SIMULATOR, gcs_security, load_credential
+    from plumbing.zenoh_session import check_endpoint
 
     secure = args.zenoh_secrets is not None
     endpoint = inst.zenoh_listen(tls=secure) if args.zenoh == "auto" else check_endpoint(args.zenoh)

@@ -13,8 +13,8 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass, field
 
-from protocols.bounded_log import BoundedLog
-from protocols.schema import ConfigError
+from plumbing.bounded_log import BoundedLog
+from plumbing.schema import ConfigError
 from simulator.faults.catalogue import BY_NAME, FaultError, check_args, lookup
 
 EVENT_KEYS = ("at_s", "until_s", "fault", "id")

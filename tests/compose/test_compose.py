@@ -125,8 +125,8 @@ def test_plain_tcp_and_no_credential_see_nothing_and_set_nothing(stack):
     """The published port is TLS with client certificates and passwords: a raw zenoh session on plain TCP, or on
     TLS without a credential, sees no vehicle and its valid parameter set reaches nothing; an observer's set is
     dropped by access control (exit 5); the operator's credential still reads the old value."""
+    from plumbing.zenoh_session import open_session
     from protocols import zenoh_keys as zk
-    from protocols.zenoh_session import open_session
 
     ca_only = {"transport": {"link": {"tls": {"root_ca_certificate": str(stack.copy_credential() / "ca.pem")}}}}
     attempts = {"plain TCP": {"connect": f"tcp/127.0.0.1:{stack.zenoh_port}"},
@@ -151,7 +151,7 @@ def test_mavlink_gcs_link_reaches_host(stack):
     secrets volume (secure by default; the operator credential holds the key)."""
     from pymavlink.dialects.v20 import common as mavlink
 
-    from protocols import zenoh_security as sec
+    from plumbing import zenoh_security as sec
     from protocols.mavlink_link import load_signing_key
 
     mav = mavlink.MAVLink(None)

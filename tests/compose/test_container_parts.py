@@ -181,7 +181,7 @@ def test_entrypoint_gcs_uses_the_secrets_of_the_stack(tmp_path):
 def test_entrypoint_secrets_made_kept_and_rotated(tmp_path):
     """The one-shot `secrets` role makes the secrets for the compose service names, keeps them on the next start
     (a new name re-issues the vehicle's certificate by the same CA), and `rotate` replaces them all."""
-    from protocols import zenoh_security as sec
+    from plumbing import zenoh_security as sec
 
     d = tmp_path / "secrets"
     env = {"VTAV_SECRETS_DIR": str(d), "VTAV_SECRETS_HOSTS": "autopilot"}

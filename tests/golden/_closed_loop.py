@@ -33,12 +33,12 @@ from autopilot.loop import ControlLoop
 from autopilot.params import PARAMS, ParamStore
 from autopilot.params.binding import bind
 from autopilot.params.saved import start_values
+from plumbing.scenarios import resolve_scenario
 from protocols import channels as ch
 from protocols import hil
 from protocols.addresses import AUTOPILOT_COMPONENT_ID, SIMULATOR_COMPONENT_ID
 from protocols.kinds import ControllerKind, EstimatorMode
 from protocols.mavlink_link import decode_hot
-from protocols.scenarios import resolve_scenario
 from simulator import config as simconfig
 from simulator.config import LOG_COLUMNS as SIM_COLUMNS
 from simulator.world import StopRun, World

@@ -23,8 +23,8 @@ from pathlib import Path
 
 from autopilot import config as apconfig
 from autopilot.flightlog import COLUMNS as AP_COLUMNS
+from plumbing.scenarios import resolve_scenario
 from protocols.columnlog import read_log
-from protocols.scenarios import resolve_scenario
 from simulator import config as simconfig
 from simulator.config import LOG_COLUMNS as SIM_COLUMNS
 from tests.golden import _golden as g

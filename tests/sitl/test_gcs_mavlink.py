@@ -108,7 +108,7 @@ def test_in_process_link_answers_even_when_the_loop_does_not_apply(monkeypatch):
     from autopilot.core import Autopilot
     from autopilot.links.mavlink_gcs import link as gcs_link
     from autopilot.params import ParamStore
-    from protocols.scenarios import resolve_scenario
+    from plumbing.scenarios import resolve_scenario
 
     core = Autopilot(apconfig.load(resolve_scenario("hover")), ParamStore(PARAMS), 1000.0, lockstep=False,
                      say=lambda s: None)

@@ -198,7 +198,7 @@ def test_malformed_requests_from_any_peer_are_refused_and_the_vehicle_flies_on(v
     """A raw zenoh peer, bypassing the GCS's checks: the autopilot checks again."""
     import zenoh
 
-    from protocols.zenoh_session import open_session
+    from plumbing.zenoh_session import open_session
 
     before_kp = param(v1, "SAC_KP")
     refused0 = gcs_json("status", stack=v1)["requests_refused"]

@@ -199,7 +199,7 @@ def _stack(tmp_path: Path, *log_args: str):
     """A real-time hover stack on a free port writing to ``tmp_path`` with ``log_args`` for both processes."""
     import signal
 
-    from protocols.scenarios import resolve_scenario
+    from plumbing.scenarios import resolve_scenario
     from simulator import config as simconfig
     from tests.sitl.peers import free_udp_port, start_autopilot, start_sim
 

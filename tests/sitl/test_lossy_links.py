@@ -14,9 +14,9 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from plumbing.scheduling import permitted as may_use_sched_fifo
 from protocols.channels import PHASE_FLIGHT
 from protocols.columnlog import RowCounter, read_log
-from protocols.scheduling import permitted as may_use_sched_fifo
 from simulator.app import FINISH_COPIES, finish_copies
 from simulator.config import LOG_COLUMNS, LinkFaultConfig
 from tests.sitl.peers import free_udp_port, start_autopilot, start_sim, write_scenario

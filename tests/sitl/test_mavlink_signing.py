@@ -19,7 +19,7 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from protocols import zenoh_security as sec
+from plumbing import zenoh_security as sec
 from protocols.mavlink_link import load_signing_key
 from tests.sitl.mavlink_gcs import command_resent, connect, wait_for, wait_text
 from tests.sitl.stack import Sitl

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from protocols.scenarios import scenario_dir
+from plumbing.scenarios import scenario_dir
 from tests.sitl.dask_cluster import dask_cluster
 
 pytestmark = pytest.mark.sitl

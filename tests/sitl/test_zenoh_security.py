@@ -21,9 +21,9 @@ from pathlib import Path
 
 import pytest
 
+from plumbing import zenoh_security as sec
+from plumbing.zenoh_session import open_session
 from protocols import zenoh_keys as zk
-from protocols import zenoh_security as sec
-from protocols.zenoh_session import open_session
 from tests.sitl.stack import Sitl, free_port
 
 pytestmark = pytest.mark.sitl

@@ -10,13 +10,15 @@ import pytest
 
 pytestmark = pytest.mark.unit
 ROOT = Path(__file__).resolve().parents[2]
-PACKAGES = ("protocols", "simulator", "autopilot", "gcs", "vtav")
-# who may import whom (protocols depends on nothing of ours; the three processes never on each other)
+PACKAGES = ("protocols", "plumbing", "simulator", "autopilot", "gcs", "vtav")
+# who may import whom (protocols, the wire and file formats, depends on nothing of ours; the plumbing beside it
+# only on protocols; the three processes never on each other)
 ALLOWED = {
     "protocols": {"protocols"},
-    "simulator": {"simulator", "protocols"},
-    "autopilot": {"autopilot", "protocols"},
-    "gcs": {"gcs", "protocols"},
+    "plumbing": {"plumbing", "protocols"},
+    "simulator": {"simulator", "plumbing", "protocols"},
+    "autopilot": {"autopilot", "plumbing", "protocols"},
+    "gcs": {"gcs", "plumbing", "protocols"},
     "vtav": set(PACKAGES),
 }
 

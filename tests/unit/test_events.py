@@ -14,9 +14,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from autopilot.events import Events, severity_of
+from plumbing import zenoh_security as sec
 from protocols import channels as ch
 from protocols import zenoh_keys as zk
-from protocols import zenoh_security as sec
 from tests.unit.protocols.test_zenoh_schema import PARAMS, _free_tcp_port, _Link
 
 pytestmark = pytest.mark.unit
@@ -179,7 +179,7 @@ def core():
     from autopilot import config as apconfig
     from autopilot.core import Autopilot
     from autopilot.params import ParamStore
-    from protocols.scenarios import resolve_scenario
+    from plumbing.scenarios import resolve_scenario
 
     c = Autopilot(apconfig.load(resolve_scenario("hover")), ParamStore(PARAMS), 1000.0, lockstep=True,
                   say=lambda s: None)

@@ -10,7 +10,7 @@ import pytest
 
 pytestmark = pytest.mark.unit
 ROOT = Path(__file__).resolve().parents[2]
-PACKAGES = ("protocols", "simulator", "autopilot", "gcs", "vtav")
+PACKAGES = ("protocols", "plumbing", "simulator", "autopilot", "gcs", "vtav")
 
 
 def module_name(path: Path) -> str:

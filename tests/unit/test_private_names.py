@@ -84,11 +84,11 @@ def test_no_module_reads_another_packages_private_names(name):
 def test_the_check_finds_a_private_read_across_packages_and_leaves_one_inside_alone(tmp_path):
     known = dict(KNOWN)
     a = tmp_path / "a.py"
-    a.write_text("from protocols.columnlog import _read_raw\nfrom protocols import files\nfiles._x\n"
+    a.write_text("from protocols.columnlog import _read_raw\nfrom protocols import hil\nhil._x\n"
                  "import protocols.columnlog as cl\ncl._y\ncl.__doc__\n")
     known["gcs.fake"] = a
     found = {what for _, what in reads_of_private_names("gcs.fake", a, known)}
-    assert found == {"protocols.columnlog._read_raw", "protocols.files._x", "protocols.columnlog._y"}
+    assert found == {"protocols.columnlog._read_raw", "protocols.hil._x", "protocols.columnlog._y"}
     b = tmp_path / "b.py"
     b.write_text("from protocols.columnlog import _read_raw\n")
     known["protocols.fake"] = b

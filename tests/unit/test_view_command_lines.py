@@ -15,7 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tests.unit.protocols.test_command_lines import EXAMPLES, SPECIAL, TOKENS, _check, parse, refused
+from tests.unit.plumbing.test_command_lines import EXAMPLES, SPECIAL, TOKENS, _check, parse, refused
 
 pytestmark = pytest.mark.unit
 PORT = (1024, 65535, False, True)

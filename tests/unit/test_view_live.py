@@ -26,7 +26,7 @@ def vehicle():
     from autopilot.links.zenoh_node import ZenohNode
     from autopilot.loop import ControlLoop
     from autopilot.params import ParamStore
-    from protocols.scenarios import resolve_scenario
+    from plumbing.scenarios import resolve_scenario
 
     core = Autopilot(apconfig.load(resolve_scenario("hover")), ParamStore(PARAMS), 1000.0, lockstep=True,
                      say=lambda s: None)
@@ -141,7 +141,7 @@ def test_all_shows_every_vehicle_alive_side_by_side(vehicle, tmp_path):
     from autopilot.params import ParamStore
     from gcs.client import Client
     from gcs.view.live import view
-    from protocols.scenarios import resolve_scenario
+    from plumbing.scenarios import resolve_scenario
 
     core, node, ep = vehicle
     second = Autopilot(apconfig.load(resolve_scenario("hover")), ParamStore(PARAMS), 1000.0, lockstep=True,

@@ -22,8 +22,8 @@ DEFAULT_LISTEN = "tls/127.0.0.1:7446"  # one below the vehicles' 7447 + instance
 
 
 def main(argv: list[str] | None = None) -> int:
-    from protocols import zenoh_session as zs
-    from protocols.zenoh_security import SecretsError, ensure_secrets, has_secrets, load_router, router_security
+    from plumbing import zenoh_session as zs
+    from plumbing.zenoh_security import SecretsError, ensure_secrets, has_secrets, load_router, router_security
 
     ap = argparse.ArgumentParser(prog="vtav router", description=__doc__)
     ap.add_argument("--secrets", required=True, metavar="DIR",

@@ -22,10 +22,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from autopilot import config as apconfig
-from protocols import arguments
+from plumbing import arguments
+from plumbing.scenarios import resolve_scenario
 from protocols.columnlog import RowCounter, log_dir, read_log
 from protocols.kinds import ControllerKind, EstimatorMode, ExitCode, Kinematics
-from protocols.scenarios import resolve_scenario
 from simulator import config as simconfig
 from simulator.config import LOG_COLUMNS
 from vtav.runner import metrics as metrics_mod

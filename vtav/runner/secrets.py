@@ -19,7 +19,7 @@ from pathlib import Path
 def remove_secrets(directory: Path) -> list[str]:
     """Delete the secret files and credential directories this project makes in ``directory`` (nothing else):
     what was removed, by name."""
-    from protocols import zenoh_security as sec
+    from plumbing import zenoh_security as sec
 
     gone = []
     for name in (*sec.VEHICLE_FILES, sec.MAVLINK_KEY):
@@ -40,7 +40,7 @@ def remove_secrets(directory: Path) -> list[str]:
 def rotate(directory: Path, hosts: list[str], say) -> None:
     """Replace the secrets of ``directory`` with new ones (a new CA), for the names of the old vehicle
     certificate and ``hosts``. The new set is made aside first, so a failure leaves the old one whole."""
-    from protocols import zenoh_security as sec
+    from plumbing import zenoh_security as sec
 
     if (directory / "vehicle.pem").exists():
         hosts = [*sec.certificate_names(directory / "vehicle.pem")["hosts"], *hosts]
@@ -57,8 +57,8 @@ def rotate(directory: Path, hosts: list[str], say) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from protocols import zenoh_security as sec
-    from protocols.zenoh_security import SecretsError, ensure_secrets
+    from plumbing import zenoh_security as sec
+    from plumbing.zenoh_security import SecretsError, ensure_secrets
 
     ap = argparse.ArgumentParser(prog="python -m vtav.runner.secrets", description=__doc__)
     ap.add_argument("directory", metavar="DIR", help="the secrets directory (made when missing, mode 0700)")

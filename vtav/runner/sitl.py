@@ -33,11 +33,11 @@ import threading
 import time
 from pathlib import Path
 
-from protocols import arguments as types
-from protocols import scheduling
+from plumbing import arguments as types
+from plumbing import scheduling
+from plumbing.scenarios import resolve_scenario
 from protocols.addresses import Instance
 from protocols.kinds import ControllerKind, ExitCode
-from protocols.scenarios import resolve_scenario
 from simulator import config as simconfig
 from vtav.runner.processes import describe_exit, exit_status, stop_all
 
@@ -181,7 +181,7 @@ def secrets_dir(a: argparse.Namespace, out: Path) -> Path:
 def zenoh_refusal(a: argparse.Namespace) -> str | None:
     """Why the zenoh options cannot be used as given (an open interface not said to be, a secure one that
     contradicts itself), or None."""
-    from protocols import zenoh_session as zs
+    from plumbing import zenoh_session as zs
 
     if a.router:
         if not a.secure or a.zenoh:
@@ -233,7 +233,7 @@ def mavlink_note(a: argparse.Namespace, out: Path) -> str:
     if getattr(a, "mavlink_unsigned", False):
         return ("(UNSIGNED, --mavlink-unsigned: anyone who reaches it commands the vehicle, but for a forced disarm "
                 "in flight)")
-    from protocols.zenoh_security import MAVLINK_KEY
+    from plumbing.zenoh_security import MAVLINK_KEY
 
     key = secrets_dir(a, out) / "operator" / MAVLINK_KEY
     return (f"(signed, MAVLink 2 signing: the key is {key}; MAVProxy `signing key` with its text, "
@@ -327,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
         return REFUSED
     zenoh_line = "off" if a.zenoh == "off" else (a.zenoh or inst.zenoh_listen()) + "   (vtav gcs watch)"
     if a.secure:
-        from protocols.zenoh_security import SecretsError, ensure_secrets
+        from plumbing.zenoh_security import SecretsError, ensure_secrets
 
         secrets = secrets_dir(a, out)
         try:

@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 
 from protocols.addresses import Instance
-from protocols.logbudget import MB
+from protocols.logcap import MB
 
 #: Memory is judged after this long (the first minutes fill caches, the interpreter's arenas)
 WARMUP_S = 300.0
@@ -282,7 +282,7 @@ def machine() -> dict:
 
 def text(summary: dict) -> str:
     """The soak's summary as the lines it prints."""
-    from protocols.loop_gaps import gaps_text
+    from plumbing.loop_gaps import gaps_text
 
     s, a, m, lg = summary["simulator"], summary["autopilot"], summary["memory"], summary["log"]
     lines = [f"soak of {summary['duration_s'] / 60:g} min on {summary['machine']['cpus']} cores "
@@ -309,7 +309,7 @@ def text(summary: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from protocols import arguments
+    from plumbing import arguments
 
     ap = argparse.ArgumentParser(prog="python -m vtav.runner.soak", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

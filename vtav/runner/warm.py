@@ -206,7 +206,7 @@ def _warm_kernels() -> None:
     """The physics kernels loaded from numba's cache, and numba's own lazy set-up (its registries, scipy's
     BLAS), as the simulator's ``World`` does before its first step: 1 to 2 s of every cold simulator's start.
     A ``World`` of the hover scenario is made and dropped; nothing of it is kept but the compiled code."""
-    from protocols.scenarios import resolve_scenario
+    from plumbing.scenarios import resolve_scenario
     from simulator import config as simconfig
     from simulator.world import World
 

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from protocols import arguments as types
+from plumbing import arguments as types
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -47,7 +47,7 @@ def main(argv: list[str]) -> int:
     df = results.read(Path(a.dir))
     campaign = Path(a.dir) / "sweep.toml"  # what the results were made from: the maps that share a run
     if campaign.exists():
-        from protocols.schema import ConfigError
+        from plumbing.schema import ConfigError
         from vtav.sweep import points, spec
 
         try:
@@ -72,7 +72,7 @@ def main(argv: list[str]) -> int:
 
 
 def _run(a) -> int:
-    from protocols.schema import ConfigError
+    from plumbing.schema import ConfigError
     from vtav.sweep import points, spec
 
     if a.workers is not None and a.scheduler:

@@ -16,9 +16,9 @@ from typing import Any
 import tomli_w
 
 from autopilot import config as apconfig
+from plumbing.scenarios import resolve_scenario
+from plumbing.schema import ConfigError
 from protocols.kinds import ControllerKind, EstimatorMode, Kinematics
-from protocols.scenarios import resolve_scenario
-from protocols.schema import ConfigError
 from simulator import config as simconfig
 from vtav.sweep.spec import Map, Sweep
 

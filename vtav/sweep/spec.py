@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from plumbing.schema import ConfigError
 from protocols.kinds import ControllerKind, EstimatorMode
-from protocols.schema import ConfigError
 
 TOP_KEYS = ("scenario", "description", "controllers", "estimator", "seeds", "sampling", "samples", "sample_seed",
             "timeout_s", "set", "axes", "maps")

@@ -12,7 +12,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from protocols.schema import ConfigError
+from plumbing.schema import ConfigError
 from vtav.runner import warm
 from vtav.runner.run import RunError, RunSpec, run
 

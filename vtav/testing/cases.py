@@ -14,8 +14,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from protocols.scenarios import scenario_dir
-from protocols.schema import ConfigError
+from plumbing.scenarios import scenario_dir
+from plumbing.schema import ConfigError
 from vtav.runner.run import load_scenario
 from vtav.sweep.points import Point, project_version
 from vtav.sweep.spec import DEFAULT_TIMEOUT_S

@@ -12,7 +12,7 @@ EXIT_MET, EXIT_NOT_MET, EXIT_REFUSED, EXIT_COULD_NOT_RUN = 0, 1, 2, 3
 
 
 def parser() -> argparse.ArgumentParser:
-    from protocols import arguments as types
+    from plumbing import arguments as types
     from protocols.kinds import ControllerKind, EstimatorMode
 
     ap = types.ArgumentParser(
@@ -44,7 +44,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str]) -> int:
-    from protocols.arguments import PathRefused, output_dir, output_file
+    from plumbing.arguments import PathRefused, output_dir, output_file
     from vtav.testing import cases, report
 
     a = parser().parse_args(argv)

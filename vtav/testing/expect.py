@@ -16,8 +16,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from plumbing.schema import ConfigError
 from protocols.kinds import ControllerKind, EstimatorMode
-from protocols.schema import ConfigError
 from vtav.runner.metrics import METRIC_FIELDS, NESTED
 
 TABLE = "expect"

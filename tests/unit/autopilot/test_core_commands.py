@@ -17,8 +17,8 @@ from autopilot import config as apconfig
 from autopilot.core import DT_BOUNDS, Autopilot, Sample
 from autopilot.params import BY_NAME, PARAMS, ParamStore
 from autopilot.params.binding import BindError, bind
+from plumbing.scenarios import resolve_scenario
 from protocols import channels as ch
-from protocols.scenarios import resolve_scenario
 
 pytestmark = pytest.mark.unit
 

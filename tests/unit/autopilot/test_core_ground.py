@@ -10,8 +10,8 @@ from autopilot import config as apconfig
 from autopilot.commander.commands import CommandError
 from autopilot.core import Autopilot, Sample
 from autopilot.params import PARAMS, ParamStore
+from plumbing.scenarios import resolve_scenario
 from protocols import channels as ch
-from protocols.scenarios import resolve_scenario
 
 pytestmark = pytest.mark.unit
 

@@ -1,2 +1,2 @@
-"""Unit tests of what the processes agree on (protocols/): wire and file formats, the command lines' types,
-the zenoh session and its security."""
+"""Unit tests of what goes on a wire or into a file (protocols/): the frames, HIL messages, the MAVLink link,
+the zenoh keys and payloads, the column log's format, the kinds."""

@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 from autopilot.params import PARAMS, ParamError, check_value
+from plumbing import zenoh_session as zs
 from protocols import zenoh_keys as zk
-from protocols import zenoh_session as zs
 
 pytestmark = pytest.mark.unit
 
@@ -285,7 +285,7 @@ def node():
     from autopilot.links.zenoh_node import ZenohNode
     from autopilot.loop import ControlLoop
     from autopilot.params import ParamStore
-    from protocols.scenarios import resolve_scenario
+    from plumbing.scenarios import resolve_scenario
 
     core = Autopilot(apconfig.load(resolve_scenario("hover")), ParamStore(PARAMS), 1000.0, lockstep=True,
                      say=lambda s: None)

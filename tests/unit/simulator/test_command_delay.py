@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from plumbing.schema import ConfigError
 from protocols import channels as ch
-from protocols.schema import ConfigError
 from simulator import config as simconfig
 from simulator.world import World
 

@@ -8,9 +8,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from plumbing.schema import ConfigError
 from protocols import channels as ch
 from protocols import zenoh_keys as zk
-from protocols.schema import ConfigError
 from simulator import config as simconfig
 from simulator.faults.catalogue import BY_NAME, CATALOGUE, NAMES, FaultError, markdown_table
 from simulator.faults.effects import DROPOUT_FIELDS, FaultEffects, envelope

@@ -256,7 +256,7 @@ def test_any_value_of_a_link_key_is_taken_in_range_or_refused_by_name(key, value
     (["--link-delay-ms", "-3"], "argument --link-delay-ms: '-3' is out of range; accepted: milliseconds from 0 to"),
 ])
 def test_bad_link_options_are_refused_with_what_is_accepted(args, needle, capsys, tmp_path):
-    """Refused by the options' types (protocols/arguments.py) before anything starts; what the runners give as
+    """Refused by the options' types (plumbing/arguments.py) before anything starts; what the runners give as
     a library (RunSpec) is checked again by simulator.config.set_link_faults."""
     from vtav.runner.sitl import REFUSED
     from vtav.runner.sitl import main as sitl_main
@@ -271,7 +271,7 @@ def test_bad_link_options_are_refused_with_what_is_accepted(args, needle, capsys
 @pytest.mark.parametrize("loss,delay_ms,needle", [(1.0, None, "a probability in [0 .. 1)"),
                                                    (math.nan, None, "--link-loss"), (None, -3.0, "[0 .. 10000]")])
 def test_the_library_refuses_the_same(loss, delay_ms, needle):
-    from protocols.schema import ConfigError
+    from plumbing.schema import ConfigError
 
     with pytest.raises(ConfigError, match=re.escape(needle)):
         simconfig.set_link_faults(simconfig.parse({}, "x.toml"), loss=loss, delay_ms=delay_ms)
@@ -287,8 +287,8 @@ def test_the_runners_hand_the_options_to_the_simulator(tmp_path):
     import argparse
     from pathlib import Path
 
+    from plumbing.scenarios import resolve_scenario
     from protocols.kinds import ControllerKind, EstimatorMode
-    from protocols.scenarios import resolve_scenario
     from vtav.runner import run, sitl
 
     path = resolve_scenario("nominal")

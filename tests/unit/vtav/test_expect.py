@@ -14,8 +14,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocols.scenarios import scenario_dir
-from protocols.schema import ConfigError
+from plumbing.scenarios import scenario_dir
+from plumbing.schema import ConfigError
 from vtav.runner import metrics
 from vtav.runner.run import load_scenario
 from vtav.testing import expect

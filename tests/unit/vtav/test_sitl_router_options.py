@@ -7,7 +7,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from protocols import zenoh_security as sec
+from plumbing import zenoh_security as sec
 
 pytestmark = pytest.mark.unit
 
@@ -26,7 +26,7 @@ def test_vtav_sitl_router_needs_secure_one_tls_endpoint_and_no_listener(tmp_path
 
 
 def test_the_autopilot_behind_a_router_connects_to_it_and_listens_nowhere(tmp_path):
-    from protocols.scenarios import resolve_scenario
+    from plumbing.scenarios import resolve_scenario
     from simulator import config as simconfig
     from vtav.runner.sitl import commands, zenoh_refusal
 
@@ -60,7 +60,7 @@ def test_vtav_router_makes_the_secrets_when_there_are_none(tmp_path, monkeypatch
 
 
 def test_vtav_sitl_lockstep_runs_both_processes_in_lockstep_paced_at_its_speed(tmp_path, capsys):
-    from protocols.scenarios import resolve_scenario
+    from plumbing.scenarios import resolve_scenario
     from simulator import config as simconfig
     from vtav.runner.sitl import commands, main
 

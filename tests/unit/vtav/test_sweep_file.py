@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocols.schema import ConfigError
+from plumbing.schema import ConfigError
 from vtav.sweep import points, spec
 
 pytestmark = pytest.mark.unit

@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocols import arguments
-from protocols.scenarios import available, scenario_dir
+from plumbing import arguments
+from plumbing.scenarios import available, scenario_dir
 from vtav.testing import cases, report
 from vtav.testing.cli import parser
 

@@ -12,7 +12,8 @@ One :class:`LogBudget` per process watches a directory tree (``--log-cap-dir``, 
   write that fails (the disk full, an I/O error) stops logging the same way, never the control loop.
 
 The writers (:class:`protocols.columnlog.ColumnLog`, :class:`protocols.mavlink_link.TlogWriter`) find the
-budget of their directory with :func:`budget_for`, so a writer made anywhere in the process obeys it.
+budget of their directory through ``protocols/logcap.py`` (where a budget registers itself), so a writer made
+anywhere in the process obeys it, and the log formats need nothing of this module.
 """
 
 from __future__ import annotations
@@ -25,15 +26,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from protocols import arguments
+from plumbing import arguments
+from protocols import logcap
+from protocols.logcap import DEFAULT_SEGMENT_MB, MB
 
-MB = 1_000_000
 #: The cap of a real-time stack when none is given: a laptop's share of disk (some hours of a stack).
 DEFAULT_MAX_MB = 1024
 #: Logging stops when the disk has less free space than this.
 DEFAULT_MIN_FREE_MB = 512
-#: The open part of a log is sealed into a segment at this size (the cap's unit of removal).
-DEFAULT_SEGMENT_MB = 16.0
 #: An "open" file (``_open.bin``, ``NAME.tlog``) untouched this long is a dead process's: removable too.
 STALE_S = 600.0
 #: What the cap keeps free for each open log, in segments (a Parquet seal holds both forms for a moment).
@@ -104,18 +104,6 @@ def settings_from(args, lockstep: bool) -> LogSettings:
                        keep_every_row=lockstep)
 
 
-_BUDGETS: dict[Path, LogBudget] = {}
-
-
-def budget_for(path: str | Path) -> LogBudget | None:
-    """The running budget whose log directory holds ``path`` (a log file or a log's directory), or None."""
-    p = Path(path).resolve()
-    for d, b in list(_BUDGETS.items()):
-        if d == p.parent or d in p.parents:
-            return b
-    return None
-
-
 class LogBudget:
     """The cap and the free-space margin of one process's logs; see the module's docstring."""
 
@@ -135,7 +123,7 @@ class LogBudget:
         self._closing = False
         self._lock = threading.Lock()
         self.check()
-        _BUDGETS[self.log_dir] = self
+        logcap.register(self.log_dir, self)
         self._thread = threading.Thread(target=self._run, name="log-budget", daemon=True)
         self._thread.start()
 
@@ -232,21 +220,7 @@ class LogBudget:
         self._closing = True
         self._wake.set()
         self._thread.join(timeout=2.0)
-        if _BUDGETS.get(self.log_dir) is self:
-            del _BUDGETS[self.log_dir]
-
-
-def stop_writer(f, budget: LogBudget | None, reason: str | None, open_path) -> None:
-    """What a writer does to stop: close its file ``f`` quietly (what it wrote stays readable), say ``reason``
-    through its budget (None: the budget stopped it), and let the budget remove ``open_path`` in time."""
-    if reason is not None and budget is not None:
-        budget.stop(reason)
-    try:
-        f.close()
-    except OSError:
-        pass
-    if budget is not None:
-        budget.released(open_path)
+        logcap.unregister(self.log_dir, self)
 
 
 def status_fields(budget: LogBudget | None) -> dict:

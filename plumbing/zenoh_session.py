@@ -1,5 +1,5 @@
 """Zenoh session configuration: peer mode, explicit listen/connect endpoints, multicast scouting off; with the
-security sections of protocols.zenoh_security when the session is a secure one. And :class:`RequestQueue`, how a
+security sections of plumbing.zenoh_security when the session is a secure one. And :class:`RequestQueue`, how a
 node that serves queries (the autopilot's, the simulator's) hands them from zenoh's threads to its own."""
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def config_dict(*, listen: str | Iterable[str] | None = None, connect: str | Ite
 
     ``listen``/``connect`` take one endpoint, a comma-separated list or an iterable. Multicast scouting
     is off unless asked for; gossip scouting stays on, so peers learn of each other through the ones
-    they are connected to. ``security``: the sections of ``protocols.zenoh_security`` (TLS, authentication,
+    they are connected to. ``security``: the sections of ``plumbing.zenoh_security`` (TLS, authentication,
     access control), merged in; then every endpoint must be a ``tls/`` one.
     """
     if mode not in ("peer", "client", "router"):
@@ -95,7 +95,7 @@ def config_dict(*, listen: str | Iterable[str] | None = None, connect: str | Ite
         if plain:
             raise EndpointError(f"zenoh endpoint(s) {', '.join(plain)} are not TLS; a secure session accepts "
                                 "tls/HOST:PORT only (e.g. tls/127.0.0.1:7447)")
-        from protocols.zenoh_security import merge
+        from plumbing.zenoh_security import merge
 
         # a peer listens on tcp/[::]:0 unless told otherwise: a secure one listens only where it is told
         cfg.setdefault("listen", {"endpoints": []})

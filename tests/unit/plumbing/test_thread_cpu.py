@@ -1,4 +1,4 @@
-"""Unit tests of the per-thread CPU report (protocols/thread_cpu.py) and the gap histogram's mean."""
+"""Unit tests of the per-thread CPU report (plumbing/thread_cpu.py) and the gap histogram's mean."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import time
 
 import pytest
 
-from protocols import thread_cpu
-from protocols.loop_gaps import LoopGaps, gaps_text
+from plumbing import thread_cpu
+from plumbing.loop_gaps import LoopGaps, gaps_text
 
 pytestmark = pytest.mark.unit
 

@@ -1,4 +1,4 @@
-"""Every number on every command line, checked before anything starts (``protocols/arguments.py``): the
+"""Every number on every command line, checked before anything starts (``plumbing/arguments.py``): the
 findings of issue 25 one by one, then a property over every numeric flag of ``vtav``, ``vtav gcs``, the
 simulator and the autopilot: any token gives a value in the flag's range, exit 2 with a message naming the flag
 and the token, or (``-h``) the help with exit 0; never a traceback, never a value a run would not end with.
@@ -20,7 +20,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocols import arguments
+from plumbing import arguments
 
 pytestmark = pytest.mark.unit
 EXAMPLES = int(os.environ.get("VTAV_HYPOTHESIS_EXAMPLES", "40"))

@@ -24,7 +24,7 @@ import os
 import sys
 import threading
 
-from protocols import arguments
+from plumbing import arguments
 
 #: The SCHED_FIFO priority of the loops when none is given (1..99; the kernel's own threads run at 50).
 DEFAULT_PRIORITY = 10
@@ -33,7 +33,7 @@ MAX_PRIORITY = 99
 SWITCH_INTERVAL_S = 0.0005
 
 
-#: ``--rt-priority``'s value: a whole number 0..99 (0: the normal scheduler); ``protocols/arguments.py``.
+#: ``--rt-priority``'s value: a whole number 0..99 (0: the normal scheduler); ``plumbing/arguments.py``.
 priority_arg = arguments.rt_priority
 #: ``--speed F`` of a lockstep run: a finite F from 0 to 1e6 (1: real time; 0: no pace, as fast as it goes).
 speed_arg = arguments.speed

@@ -13,10 +13,10 @@ from pathlib import Path
 import pytest
 
 from autopilot import config as apconfig
-from protocols import run_settings
+from plumbing import run_settings
+from plumbing.scenarios import available, resolve_scenario, scenario_dir
+from plumbing.schema import ConfigError
 from protocols.kinds import ControllerKind, EstimatorMode, Kinematics
-from protocols.scenarios import available, resolve_scenario, scenario_dir
-from protocols.schema import ConfigError
 from simulator import config as simconfig
 
 pytestmark = pytest.mark.unit
@@ -161,7 +161,7 @@ def test_scenarios_come_through_the_package_and_protocols_imports_nothing_of_our
 
     assert scenario_dir() == Path(str(resources.files("vtav") / "scenarios"))
     assert {"hover", "nominal", "parametric", "unmodeled"} <= set(available())
-    code = ("import sys, protocols.scenarios, protocols.kinds, protocols.run_settings, protocols.param_values; "
+    code = ("import sys, plumbing.scenarios, protocols.kinds, plumbing.run_settings, protocols.param_values; "
             "assert not {'vtav', 'simulator', 'autopilot', 'gcs'} & set(sys.modules), sorted(sys.modules)")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT, timeout=60)
 

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import pytest
 
+from plumbing import zenoh_security as sec
+from plumbing import zenoh_session as zs
 from protocols import zenoh_keys as zk
-from protocols import zenoh_security as sec
-from protocols import zenoh_session as zs
 
 pytestmark = pytest.mark.unit
 
@@ -475,7 +475,7 @@ def test_a_secure_autopilot_signs_its_mavlink_link_with_the_key_of_its_secrets(s
 def test_vtav_sitl_passes_mavlink_unsigned_only_with_secure(tmp_path, capsys):
     from types import SimpleNamespace
 
-    from protocols.scenarios import resolve_scenario
+    from plumbing.scenarios import resolve_scenario
     from simulator import config as simconfig
     from vtav.runner.sitl import commands, main, mavlink_note
 

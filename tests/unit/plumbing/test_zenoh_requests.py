@@ -1,4 +1,4 @@
-"""The hand-over of queries from zenoh's threads to a node's serving thread (protocols/zenoh_session.py,
+"""The hand-over of queries from zenoh's threads to a node's serving thread (plumbing/zenoh_session.py,
 RequestQueue, used by the autopilot's and the simulator's nodes): a full queue refuses at once as busy and
 closes the query, the serving thread takes the items in order and stops on the node's flag or a wake-up."""
 
@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from protocols.zenoh_session import RequestQueue
+from plumbing.zenoh_session import RequestQueue
 
 pytestmark = pytest.mark.unit
 

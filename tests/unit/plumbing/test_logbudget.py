@@ -1,4 +1,4 @@
-"""The bound on a run's logs (protocols/logbudget.py): the cap removes the oldest sealed segments of every log
+"""The bound on a run's logs (plumbing/logbudget.py): the cap removes the oldest sealed segments of every log
 in the tree and keeps the newest, a nearly full disk or a failing write stops logging and never the caller,
 tlogs are segments that pymavlink reads one by one, a thinned log keeps every event row, and the options
 are checked with the reason and what is accepted.
@@ -21,9 +21,9 @@ from hypothesis import strategies as st
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from protocols import logbudget
+from plumbing import logbudget
+from plumbing.logbudget import LogBudget, LogSettings
 from protocols.columnlog import ColumnLog, read_log
-from protocols.logbudget import LogBudget, LogSettings
 from protocols.mavlink_link import TlogWriter
 from simulator.app import EVENT_COLUMNS as SIM_EVENT_COLUMNS
 from simulator.config import LOG_COLUMNS
@@ -210,7 +210,7 @@ def test_the_defaults_suit_each_mode_and_a_rate_in_lockstep_is_refused():
 def test_any_option_value_is_taken_or_refused_with_what_is_accepted(flag, value):
     err = io.StringIO()
     try:
-        with contextlib.redirect_stderr(err):  # refused by the option's type (protocols/arguments.py), or later
+        with contextlib.redirect_stderr(err):  # refused by the option's type (plumbing/arguments.py), or later
             s = logbudget.settings_from(parse(f"{flag}={value!r}"), lockstep=False)
     except SystemExit as e:
         assert e.code == 2 and "accepted" in err.getvalue() and flag in err.getvalue()

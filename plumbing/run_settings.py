@@ -12,8 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from plumbing.schema import Section, read_section
 from protocols.kinds import Kinematics
-from protocols.schema import Section, read_section
 
 #: The rate and the kinematics of a scenario that does not name them (and of an autopilot given neither).
 DEFAULT_RATE_HZ = 1000.0

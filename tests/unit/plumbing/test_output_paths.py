@@ -1,4 +1,4 @@
-"""Where the commands write (``protocols.arguments.output_dir``): folders made with their parents where they can
+"""Where the commands write (``plumbing.arguments.output_dir``): folders made with their parents where they can
 be, a one-line refusal (exit 2) naming the path and why where they cannot, never a traceback; `vtav log export`
 of a run's folder and of any one of its logs; a negative number where a value is expected (the home the runners
 give the autopilot). No process is started, no socket opened."""
@@ -12,7 +12,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from protocols import arguments
+from plumbing import arguments
 from protocols.columnlog import ColumnLog
 
 pytestmark = pytest.mark.unit
@@ -153,7 +153,7 @@ def test_the_processes_refuse_a_log_folder_that_cannot_be_made():
 def test_home_in_the_southern_and_western_hemispheres_reaches_the_autopilot():
     """The runners give ``--home LAT,LON,ALT``; a negative latitude was read as an unknown option."""
     from autopilot.app import build_parser
-    from protocols.run_settings import RunSettings
+    from plumbing.run_settings import RunSettings
 
     settings = RunSettings(rate_hz=1000.0, kinematics="quaternion", home=(-33.9, -151.2, 10.0), ground=True)
     assert build_parser().parse_args(settings.as_args()).home == "-33.9,-151.2,10.0"

@@ -25,7 +25,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from protocols.run_settings import RATE_RANGE_HZ
+from plumbing.run_settings import RATE_RANGE_HZ
 
 #: The longest time any flag takes, seconds (about 31 years): far beyond any run, and well within what the
 #: clocks' arithmetic, the locks' timeouts (threading.TIMEOUT_MAX) and the zenoh library's timers take.
