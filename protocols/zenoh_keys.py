@@ -29,14 +29,25 @@ PREFIX = "vtav"
 MAX_PAYLOAD_BYTES = 65536
 VEHICLE_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 
-COMMANDS: dict[str, tuple[str, ...]] = {  # command -> its accepted arguments
-    "arm": (),
-    "disarm": ("force",),
-    "controller": ("kind",),
-    "reset_adaptation": (),
-    "land": (),
-    "takeoff": ("height_m",),
+#: Every command a ground station can give the vehicle, with its arguments and what each takes, declared once:
+#: those of the command key (``vtav/<id>/command``), and the two whose writes have keys of their own
+#: (``setpoint``, ``param/set``). The autopilot's command queue takes the same names, from every source
+#: (``autopilot/commander/commands.py``), and checks them in full there.
+COMMAND_ARGS: dict[str, dict[str, str]] = {
+    "arm": {},
+    "disarm": {"force": "optional: true disarms even in the air"},
+    "controller": {"kind": "sac or pid"},
+    "reset_adaptation": {},
+    "land": {},
+    "takeoff": {"height_m": "optional, above home: 0 < h <= NAV_HGT_MAX; default NAV_TKO_HGT"},
+    "setpoint": {"roll_rad": "within +-SETPOINT_MAX_TILT_RAD, and below FS_ATT_MAX while FS_ATT_EN = 1",
+                 "pitch_rad": "as roll_rad",
+                 "height_m": "needs HGT_HOLD_EN = 1; above home: 0 < h <= NAV_HGT_MAX"},
+    "param_set": {"name": "a declared parameter", "value": "a finite number in its range"},
 }
+#: The commands of the command key, and their arguments.
+COMMANDS: dict[str, tuple[str, ...]] = {
+    k: tuple(args) for k, args in COMMAND_ARGS.items() if k not in ("setpoint", "param_set")}
 PARAM_OPS = ("list", "get", "set")
 PARAM_READ_OPS = ("list", "get")  # served on vtav/<id>/param; a set has its own key, vtav/<id>/param/set
 

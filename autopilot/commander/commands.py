@@ -20,19 +20,13 @@ from autopilot.params.binding import BindError, BindingNotReady
 from plumbing.bounded_log import BoundedLog
 from protocols import channels as ch
 from protocols.kinds import CONTROLLER_KINDS
+from protocols.zenoh_keys import COMMAND_ARGS
 
 #: Commands kept in the command log (the newest; every one is counted and printed at most 10 a second)
 LOG_ENTRIES = 10_000
 
-#: The commands, and what each takes.
-KINDS: dict[str, str] = {
-    "arm": "", "disarm": "force (optional: true disarms even in the air)", "reset_adaptation": "",
-    "land": "", "takeoff": "height_m (optional, above home: 0 < h <= NAV_HGT_MAX; default NAV_TKO_HGT)",
-    "controller": "kind: sac or pid",
-    "setpoint": "roll_rad, pitch_rad (within +-SETPOINT_MAX_TILT_RAD, and below FS_ATT_MAX while FS_ATT_EN = 1), "
-                "height_m (needs HGT_HOLD_EN = 1; above home: 0 < h <= NAV_HGT_MAX)",
-    "param_set": "name, value",
-}
+#: The commands (and what each takes: ``protocols.zenoh_keys.COMMAND_ARGS``, declared once for every source).
+KINDS: tuple[str, ...] = tuple(COMMAND_ARGS)
 
 
 class CommandError(ValueError):
