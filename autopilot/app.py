@@ -97,12 +97,10 @@ def main(argv: list[str] | None = None) -> int:
         run = resolve_run_settings(path, rate_hz=args.rate, kinematics=args.kinematics)  # the runners give both
         kinematics, rate = run.kinematics, run.rate_hz
         home = parse_home(args.home) if args.home else run.home  # the runners give it; else the scenario's
-        session = dict(args.param)
+        session = dict(args.param)  # --controller and --estimator are CTL_TYPE and EST_MODE of the session's layer
         if args.controller:
-            cfg.controller = args.controller
             session["CTL_TYPE"] = ControllerKind(args.controller).code
         if args.estimator:
-            cfg.estimator = args.estimator
             session["EST_MODE"] = EstimatorMode(args.estimator).code
         delay = 0 if args.mode == "lockstep" else REALTIME_DELAY_SAMPLES
         saved_path = Path(args.params_file) if args.params_file else None
