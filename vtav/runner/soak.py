@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import platform
 import signal
 import subprocess
 import sys
@@ -28,6 +29,8 @@ import threading
 import time
 from pathlib import Path
 
+from plumbing import arguments
+from plumbing.loop_gaps import gaps_text
 from protocols.addresses import Instance
 from protocols.logcap import MB
 
@@ -274,16 +277,12 @@ def summarise(out: Path, code: int, samples: list[dict], operator: Operator, dur
 
 
 def machine() -> dict:
-    import platform
-
     return {"cpus": os.cpu_count(), "python": platform.python_version(), "system": platform.platform(),
             "load_average": [round(x, 2) for x in os.getloadavg()]}
 
 
 def text(summary: dict) -> str:
     """The soak's summary as the lines it prints."""
-    from plumbing.loop_gaps import gaps_text
-
     s, a, m, lg = summary["simulator"], summary["autopilot"], summary["memory"], summary["log"]
     lines = [f"soak of {summary['duration_s'] / 60:g} min on {summary['machine']['cpus']} cores "
              f"(load {summary['machine']['load_average']}): {'OK' if summary['ok'] else 'FAILED'}",
@@ -309,8 +308,6 @@ def text(summary: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from plumbing import arguments
-
     ap = argparse.ArgumentParser(prog="python -m vtav.runner.soak", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=arguments.duration, default=3600.0, metavar="S",
