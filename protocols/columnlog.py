@@ -495,18 +495,42 @@ def _label(code: float) -> str:
     return str(int(code)) if code.is_integer() else repr(code)
 
 
+def _buffers_array(pa, type_, values: np.ndarray, mask: np.ndarray | None = None):
+    """An Arrow array of ``type_`` on ``values``' own bytes (int32, int64, float64; a bool array bit-packed),
+    with nulls where ``mask`` is set. Made from buffers rather than with ``pa.array``, which imports pandas
+    to look for a pandas object first: half a second at a log's end, in a process that has no other use for
+    it."""
+    n = len(values)
+    if type_ == pa.bool_():
+        data = pa.py_buffer(np.packbits(values.astype(bool), bitorder="little"))
+    else:
+        data = pa.py_buffer(np.ascontiguousarray(values))
+    if mask is None or not mask.any():
+        return pa.Array.from_buffers(type_, n, [None, data], null_count=0)
+    valid = pa.py_buffer(np.packbits(~mask, bitorder="little"))
+    return pa.Array.from_buffers(type_, n, [valid, data], null_count=int(mask.sum()))
+
+
+def _strings(pa, texts: list[str]):
+    """An Arrow string array of ``texts`` (no nulls), from its offsets and bytes (see :func:`_buffers_array`)."""
+    enc = [t.encode() for t in texts]
+    offsets = np.zeros(len(enc) + 1, np.int32)
+    np.cumsum([len(e) for e in enc], out=offsets[1:])
+    return pa.Array.from_buffers(pa.string(), len(enc), [None, pa.py_buffer(offsets), pa.py_buffer(b"".join(enc))])
+
+
 def _array(values: np.ndarray, f: Field):
     """One column of float64 rows as ``f`` stores it (nulls where the rows have NaN)."""
     import pyarrow as pa
 
     none = np.isnan(values)
     if f.kind == FLOAT:
-        return pa.array(values, mask=none if none.any() else None)
+        return _buffers_array(pa, pa.float64(), values, none)
     if f.kind == BOOL:
-        return pa.array(values != 0.0, mask=none)
+        return _buffers_array(pa, pa.bool_(), values != 0.0, none)
     if f.kind == INT:
         bad = ~np.isfinite(values)
-        return pa.array(np.where(bad, 0.0, values).astype(np.int64), mask=bad)
+        return _buffers_array(pa, pa.int64(), np.where(bad, 0.0, values).astype(np.int64), bad)
     n = len(f.labels)
     declared = (values >= 0) & (values < n) & (values == np.floor(values))  # NaN and inf are not
     idx = np.where(declared, values, -1.0).astype(np.int32)
@@ -516,7 +540,7 @@ def _array(values: np.ndarray, f: Field):
         extra = np.unique(values[other])
         idx[other] = n + np.searchsorted(extra, values[other])
         labels += [_label(float(c)) for c in extra]
-    return pa.DictionaryArray.from_arrays(pa.array(idx, pa.int32(), mask=none), pa.array(labels, pa.string()))
+    return pa.DictionaryArray.from_arrays(_buffers_array(pa, pa.int32(), idx, none), _strings(pa, labels))
 
 
 def _table(columns: list[str], rows: np.ndarray, schema: Mapping[str, Field]):
@@ -530,7 +554,7 @@ def _table(columns: list[str], rows: np.ndarray, schema: Mapping[str, Field]):
     for i, c in enumerate(columns):
         f = schema.get(c)
         if f is None:
-            arrays.append(pa.array(rows[:, i]))
+            arrays.append(_buffers_array(pa, pa.float64(), rows[:, i]))
             fields.append(pa.field(c, pa.float64()))
             continue
         arrays.append(_array(rows[:, i], f))

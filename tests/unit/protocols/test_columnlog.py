@@ -124,3 +124,27 @@ def test_export_round_trips(tmp_path):
     back = pd.read_csv(tmp_path / "csv" / "autopilot.csv", dtype=float)
     pd.testing.assert_frame_equal(back, expected(700))
     assert main(["log", "export", str(tmp_path / "empty")]) == 2
+
+
+def test_sealing_a_log_imports_no_pandas(tmp_path):
+    """A process closing its log seals the last segment itself: pyarrow only (its ``pa.array`` imports pandas
+    to look for a pandas object first, half a second at the log's end), every kind of column, nulls too."""
+    code = """
+import sys
+import numpy as np
+from autopilot.flightlog import COLUMNS, FIELDS
+from protocols.columnlog import ColumnLog
+log = ColumnLog(sys.argv[1], COLUMNS, schema=FIELDS, budget=None)
+rows = np.arange(40 * len(COLUMNS), dtype=float).reshape(40, -1) % 5
+rows[3, :] = np.nan
+for r in rows:
+    log.row[:] = r
+    log.write()
+log.close()
+print("pandas" in sys.modules)
+"""
+    p = subprocess.run([sys.executable, "-c", code, str(tmp_path / "a.parquet")], capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 0 and p.stdout.strip() == "False", p.stdout + p.stderr
+    df = read_log(tmp_path / "a.parquet")
+    assert len(df) == 40 and df.iloc[3].isna().sum() >= 1
