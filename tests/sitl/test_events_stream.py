@@ -1,9 +1,10 @@
 """The autopilot's event stream (``vtav/<id>/events``) through the real processes and real zenoh: a raw zenoh
-subscriber on a flying `vtav sitl --lockstep` (instance 64) hears the arming (in the hold, or at release), the release (the simulator's phase), a parameter set (with its
-source, old and new values), and a failsafe entered and cleared (an IMU dropout injected in the simulator longer
-than FS_SENS_TO), each a valid event, numbered in order; `vtav gcs events` prints them. On a secure stack
-(instance 65) an observer's credential subscribes and hears an operator's set, while a put on the key by a ground
-station, observer or operator, reaches nobody (only the vehicle may put there)."""
+subscriber on a flying `vtav sitl --lockstep` (instance 64) hears the arming (in the hold, or at release), the
+release (the simulator's phase), a parameter set (with its source, old and new values), and a failsafe entered and
+cleared (an IMU dropout injected in the simulator longer than FS_SENS_TO), each a valid event, numbered in order;
+`vtav gcs events` prints them. On a secure stack (instance 65) an observer's credential subscribes and hears an
+operator's set, while a put on the key by a ground station, observer or operator, reaches nobody (only the vehicle
+may put there)."""
 
 from __future__ import annotations
 
