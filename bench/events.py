@@ -19,6 +19,7 @@ counts the events its ground station receives in each flight.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -87,8 +88,8 @@ def main(argv: list[str] | None = None) -> int:
         while received[0] == 0 and time.monotonic() < deadline:  # the subscription has reached the node
             core.events.emit("text", severity="info", text="hello")
             time.sleep(0.05)
-        print(f"bench events: {a.rounds} rounds of {a.events} events each, without and with the zenoh node's sink",
-              flush=True)
+        print(f"bench events: {a.rounds} rounds of {a.events} events each, without and with the zenoh node's sink "
+              f"(load average {os.getloadavg()[0]:.2f})", flush=True)
         without, with_node, ratios = [], [], []
         for _ in range(a.rounds):
             before = node.stats.events_published + node.stats.events_dropped

@@ -8,7 +8,8 @@ wall time. The publisher thread makes every field of the message from them, enco
 them). An event (``autopilot/events.py``) is handed over the same way, from whichever thread it happens on:
 numbered, time-stamped and queued (at most EVENT_QUEUE waiting, the rest dropped and counted) with a token for
 the publisher, which encodes and publishes it on ``vtav/<id>/events``. See docs/protocol.md; ``make bench``
-(bench/loop_gaps.py) measures what both cost the loop.
+measures what telemetry costs the loop (bench/loop_gaps.py) and what an event costs the thread it happens on
+(bench/events.py).
 """
 
 from __future__ import annotations
