@@ -43,6 +43,7 @@ def native(rrd: Path, png: Path, at_s: float) -> None:
     import rerun as rr
 
     viewer = rr.Viewer.spawn(headless=True, port=free_port(), hide_welcome_screen=True,
+                             executable_path=str(Path(sys.executable).parent / "rerun"),
                              extra_args=["--window-size", f"{SIZE[0]}x{SIZE[1]}"])
     try:
         viewer.open(str(rrd))
@@ -92,7 +93,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default=str(Path(__file__).parent), help="the folder of the pictures")
     a = ap.parse_args()
-    out = Path(a.out)
+    out = Path(a.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="vtav-views-") as tmp:
         work = Path(tmp)
         compare = work / "compare.rrd"

@@ -181,6 +181,7 @@ class Scene:
         self._tripped: set[str] = set()  # the failsafe monitors tripped, as the events said
         self._release_usec: float | None = None  # time_usec - t_s * 1e6 once a sample after release came
         self._last_usec: float | None = None
+        self._followed: str | None = None  # what world/follow (the 3D view's origin) follows: estimate or truth
         self._static()
 
     # --- paths ----------------------------------------------------------------------------------------------------
@@ -276,6 +277,8 @@ class Scene:
         pose = self._pose(sample, "")
         if pose is not None:
             log(p("world/vehicle"), rr.Transform3D(translation=pose[0], quaternion=rr.Quaternion(xyzw=pose[1])))
+            log(p("world/follow"), rr.Transform3D(translation=pose[0]))
+            self._followed = "estimate"
             log(p("world/path"), rr.Points3D([pose[0]]))
         truth = self._pose(sample, "truth_")
         if truth is not None:
@@ -437,6 +440,9 @@ class Scene:
         self.rec.send_columns(self.path(body), indexes=t,
                               columns=rr.Transform3D.columns(translation=pos, quaternion=wxyz[:, [1, 2, 3, 0]]))
         self.rec.send_columns(self.path(trail), indexes=t, columns=rr.Points3D.columns(positions=pos))
+        if self._followed in (None, prefix or "estimate"):  # the 3D view follows the estimate, else the truth
+            self._followed = prefix or "estimate"
+            self.rec.send_columns(self.path("world/follow"), indexes=t, columns=rr.Transform3D.columns(translation=pos))
 
 
 def pose_rows(usec: np.ndarray) -> np.ndarray:
@@ -531,9 +537,16 @@ def event_text(event: Mapping[str, Any]) -> str:
     return (when + line).strip()
 
 
+#: Where the 3D view's eye starts, from the vehicle (m, the paper's world axes): behind, to the right, above.
+EYE_OFFSET_M = (-0.8, -0.65, 0.45)
+
+
 def layout(vehicle_id: str) -> rrb.Container:
-    """The views of one vehicle's Scene (its entities under ``/<vehicle_id>``), one container."""
+    """The views of one vehicle's Scene (its entities under ``/<vehicle_id>``), one container. The 3D view's origin
+    is ``world/follow``, which moves with the vehicle without turning: the body stays in sight, turned by its
+    attitude, the world and the path flown moving past; its eye starts at :data:`EYE_OFFSET_M` from the body."""
     v = check_vehicle_id(vehicle_id)
+    eye = rrb.EyeControls3D(look_target=[0.0, 0.0, 0.0], position=list(EYE_OFFSET_M))
 
     def p(entity: str) -> str:
         return f"/{v}/{entity}"
@@ -545,20 +558,21 @@ def layout(vehicle_id: str) -> rrb.Container:
                                  end=rrb.TimeRangeBoundary.cursor_relative())
     return rrb.Vertical(
         rrb.Horizontal(
-            rrb.Spatial3DView(origin=p("world"), name=f"{v}: body and path (paper frame, z up)", time_ranges=trail,
-                              eye_controls=rrb.EyeControls3D(tracking_entity=p("world/vehicle"))),
+            rrb.Spatial3DView(origin=p("world/follow"), contents=f"/{v}/world/**",
+                              name=f"{v}: body and path (paper frame, z up)", time_ranges=trail, eye_controls=eye),
             rrb.Vertical(plot("roll (rad)", "attitude/roll"), plot("pitch (rad)", "attitude/pitch")),
             column_shares=[1.2, 1.0]),
         rrb.Horizontal(plot("rotor commands (rad/s)", "rotors"), plot("v (rad/s^2)", "control"),
-                       plot("K and its bound", "gain"), plot("height (m)", "height"), plot("fan tilt (rad)", "tilt")),
+                       plot("K and its bound", "gain"), plot("height (m)", "height")),
         rrb.Horizontal(rrb.StateTimelineView(origin=p("state"), name=f"{v}: state"),
                        rrb.TextLogView(origin=p("events"), name=f"{v}: events"), column_shares=[1.0, 1.2]),
         row_shares=[3.0, 2.0, 1.6], name=v)
 
 
 def side_by_side(scenes: Sequence[Scene | str]) -> rrb.Blueprint:
-    """The layouts of several vehicles (or runs: Scenes, or their vehicle ids) next to each other, one
-    blueprint."""
+    """The layouts of several vehicles (or runs: Scenes, or their vehicle ids) next to each other, one blueprint.
+    The views get the room: the blueprint and selection panels start folded, the time panel as its bar."""
     parts = [layout(s if isinstance(s, str) else s.vid) for s in scenes]
     body = parts[0] if len(parts) == 1 else rrb.Horizontal(*parts)
-    return rrb.Blueprint(body, rrb.TimePanel(timeline=TIMELINE), collapse_panels=False)
+    return rrb.Blueprint(body, rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
+                         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"))

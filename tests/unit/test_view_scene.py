@@ -78,6 +78,9 @@ def test_the_body_is_drawn_in_the_paper_frame_with_its_fans_at_their_tilt(tmp_pa
     assert rotate(q_pitch, [1.0, 0.0, 0.0])[2] == pytest.approx(-math.sin(pitch), rel=1e-5)
     # north 2, east 1 -> (2, -1) in the paper's world; the second sample has no north/east: at (0, 0)
     assert poses[0]["Transform3D:translation"][0] == pytest.approx([2.0, -1.0, 10.0])
+    follow = [r for r in got["/v1/world/follow"] if r.get("Transform3D:translation")]  # the 3D view's origin
+    assert follow[0]["Transform3D:translation"][0] == pytest.approx([2.0, -1.0, 10.0])
+    assert not any(r.get("Transform3D:quaternion") for r in follow)  # it moves with the body, never turns
     assert got["/v1/world/vehicle/fan1"][0]["Transform3D:translation"][0] == pytest.approx(fan1)  # static
     tilt = [r for r in got["/v1/world/vehicle/fan1/tilt"] if r.get("Transform3D:rotation_axis_angle")]
     assert tilt[0]["Transform3D:rotation_axis_angle"][0]["angle"] == pytest.approx(0.25)
