@@ -4,7 +4,7 @@ release (the simulator's phase), a parameter set (with its source, old and new v
 cleared (an IMU dropout injected in the simulator longer than FS_SENS_TO), each a valid event, numbered in order;
 `vtav gcs events` prints them. On a secure stack (instance 65) an observer's credential subscribes and hears an
 operator's set, while a put on the key by a ground station, observer or operator, reaches nobody (only the vehicle
-may put there)."""
+may put there); `vtav gcs view` with the observer's credential records the vehicle."""
 
 from __future__ import annotations
 
@@ -139,5 +139,11 @@ def test_an_observer_hears_the_events_of_a_secure_stack_and_no_ground_station_pu
             assert param["new"] == 115 and param["source"] == "zenoh"
             time.sleep(1.0)
             assert not [e for e in heard.events if "posing" in e.get("text", "")], "a ground station's put got through"
+        rrd = tmp_path / "observed.rrd"  # and the live view with the observer's credential
+        r = s.gcs("view", "--save", str(rrd), "--duration", "5", "--instance", str(SECURE_INSTANCE), "--json",
+                  role="observer")
+        assert r.returncode == 0, r.stdout + r.stderr
+        shown = json.loads(r.stdout.splitlines()[-1])
+        assert shown["vehicles"] == [s.vehicle] and shown["telemetry"] > 100 and rrd.stat().st_size > 0, shown
     finally:
         s.stop()
