@@ -175,12 +175,15 @@ def load(path: str | Path, name: str | None = None, say=None) -> RunLog:
         if say:
             say(f"reading {d} ...")
         try:
-            run.raw[proc] = read_log(d)
-            run.labelled[proc] = read_log(d, labels=True)
+            raw, labelled = read_log(d), read_log(d, labels=True)
         except (OSError, ValueError) as e:
             raise NotARun(f"{d}: not a readable column log ({e})") from None
+        n = min(len(raw), len(labelled))  # a log still being written grew between the two reads: its first n rows
+        run.raw[proc] = raw.iloc[:n].reset_index(drop=True)
+        run.labelled[proc] = labelled.iloc[:n].reset_index(drop=True)
         if say:
-            say(f"  {len(run.raw[proc])} rows, {len(run.raw[proc].columns)} columns")
+            grows = " (still being written: the rows so far)" if len(raw) != len(labelled) else ""
+            say(f"  {n} rows, {len(raw.columns)} columns{grows}")
     for proc, need in (("autopilot", ("time_usec", "t_s")), ("simulator", ("t_s",))):
         missing = [c for c in need if proc in run.raw and c not in run.raw[proc].columns]
         if missing:

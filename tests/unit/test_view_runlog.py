@@ -97,3 +97,30 @@ def test_the_events_come_at_their_time(run):
     assert [(e["event"], e["time_usec"]) for e in run.sim_events] == [("start", release + 5e3),
                                                                      ("end", release + 20e3)]
     assert [e["time_usec"] for e in run.events] == sorted(e["time_usec"] for e in run.events)
+
+
+def test_a_log_still_being_written_is_read_up_to_the_rows_both_reads_saw(run, monkeypatch):
+    """A live `vtav sitl` log grows while it is read (its rows appended to the open part between the plain and the
+    labelled read): both are cut to the rows they share, and the clock holds."""
+    import gcs.view.runlog as runlog
+
+    folder, real = run.folder, runlog.read_log
+    calls = []
+
+    def read_and_grow(path, labels=False):
+        df = real(path, labels=labels)
+        calls.append(len(df))
+        if not labels and "autopilot" in str(path):  # a writer appends two rows after the first read
+            last = real(path).iloc[-1].to_numpy()
+            with open(log_dir(folder / "autopilot") / OPEN, "ab") as f:
+                for k in (41, 42):
+                    row = last.copy()
+                    row[0], row[1] = (k - HOLD - 1) * 1e-3, k * DT_US
+                    row.tofile(f)
+        return df
+
+    monkeypatch.setattr(runlog, "read_log", read_and_grow)
+    grown = load(folder, "g")
+    assert calls[:2] == [40, 42]  # the labelled read saw the two rows more
+    assert len(grown.raw["autopilot"]) == len(grown.labelled["autopilot"]) == 40
+    assert len(grown.frames["autopilot"]["roll_rad"]) == len(grown.time_usec["autopilot"]) == 40
