@@ -1,7 +1,7 @@
 """The command lines of the viewers (``vtav log view``, ``vtav log export --rrd/--mcap/--parquet``, ``vtav
 scenario compare --view``): every port is a whole number 1024..65535 or a refusal naming the flag; any path that
 is not a run is one line on stderr and exit 2, never a traceback. Property-based (hypothesis, bounded as
-tests/unit/protocols/test_command_lines.py: ``VTAV_HYPOTHESIS_EXAMPLES``); in this process, in an empty folder,
+tests/unit/plumbing/test_command_lines.py: ``VTAV_HYPOTHESIS_EXAMPLES``); in this process, in an empty folder,
 nothing started."""
 
 from __future__ import annotations
