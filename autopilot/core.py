@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import time
 
+from autopilot.clock import StepClock
 from autopilot.commander.arming import Commander, failsafe_refusal, prearm_checks
 from autopilot.commander.battery import BatteryMonitor
 from autopilot.commander.battery import describe as describe_battery
@@ -46,8 +47,6 @@ from protocols import channels as ch
 from protocols.frames import euler_ned_to_paper, vec_ned_to_paper
 from protocols.kinds import ControllerKind, EstimatorMode, FlightMode, Kinematics
 
-#: The laws' time step is bounded to these multiples of the nominal period (lost datagrams, a stalled sender)
-DT_BOUNDS = (0.2, 5.0)
 #: Real-time delay of the binding's bound of K: 1 by design, 1 of margin (longer ones lower it: control/gain_bound.py)
 REALTIME_DELAY_SAMPLES = 2
 #: Rotor commands beyond this (rad/s), or NaN, are limited and counted: a law may diverge, never the reply
@@ -97,14 +96,12 @@ class Autopilot:
         self.battery = BatteryMonitor(say)  # its critical action lands through the command path (on_battery)
         self.notices: list[str] = []  # start-up warnings (saved parameters set aside), for the links
         self.truth = None  # (roll, pitch, yaw, p, q, r) NED/FRD, when the simulator sends it
-        self.release_usec: int | None = None
-        self.last_sensor_usec: int | None = None
+        self.clock = StepClock(rate_hz)  # the step's first stage: sensor time, the time step, release
         self.imu_usec: int | None = None  # the last sample with new IMU data (sensor time)
         self.sensor_count = self.gps_count = 0
         self.gps_ok = True  # whether the estimate is aided by GPS (reported on a change)
         self.gps_fix: tuple | None = None  # the last HIL_GPS: (lat_deg, lon_deg, alt_m, vel_ned), for the links
         self.cmd_limited = 0  # steps whose rotor commands were limited to CMD_LIMIT_RAD_S
-        self.dt_bounded = 0  # steps whose time step was bounded to DT_BOUNDS x the nominal period
         self.bumpless_switch: bool | None = None  # whether the last switch of law was bumpless
         # the binding in force and what is built from it: raises BindError at start when the values cannot fly
         # (real time: a boundary never binds itself, the binder's thread does: laws.py)
@@ -146,7 +143,7 @@ class Autopilot:
     def event_clock(self) -> tuple[int | None, float]:
         """``(time_usec, t_s)`` of the step now: its sensor time (None before the first sample) and the time
         since release (-1 before it), for an event's time stamps."""
-        return self.last_sensor_usec, self.run_time_s()
+        return self.clock.last_usec, self.clock.run_time_s()
 
     def add_notice(self, text: str) -> None:
         """A start-up warning for the links to pass on (saved parameters set aside)."""
@@ -183,7 +180,7 @@ class Autopilot:
             height_hold=b.height_hold is not None, velocity_hold=b.velocity_hold is not None,
             lockstep=self.lockstep, rate_hz=self.rate_hz, kinematics=self.kinematics,
             commands_applied=self.bus.log.total,
-            commands_refused=self.bus.refused, dt_bounded=self.dt_bounded, cmd_limited=self.cmd_limited,
+            commands_refused=self.bus.refused, dt_bounded=self.clock.dt_bounded, cmd_limited=self.cmd_limited,
             notices=tuple(self.notices), k_max=b.k_max, k_limit=b.k_limit, trim_rad_s=b.trim_rad_s,
             run_time_s=self.run_time_s(), landed_state=self.flight.landed_state, flight_mode=self.flight.mode,
             home=self.flight.home, battery=self.battery.record, gain_bound=self.laws.bound.snapshot())
@@ -305,7 +302,7 @@ class Autopilot:
             self.laws.est.set_held(phase == ch.PHASE_HOLD)
             self.flight.resting = False  # (flight: until the land detector and the rotors say so)
         if phase == ch.PHASE_FLIGHT:
-            self.release_usec = None  # set by the first flight sample
+            self.clock.release_usec = None  # set by the first flight sample
             self.laws.reset_law()
 
     def on_gps(self, t_s: float, lat_deg: float, lon_deg: float, alt_m: float, vel_ned) -> None:
@@ -333,7 +330,7 @@ class Autopilot:
 
     def new_session(self) -> None:
         """A new simulator session (a new session id in its HEARTBEAT): the next sample starts a new time base."""
-        self.last_sensor_usec = self.imu_usec = None
+        self.clock.last_usec = self.imu_usec = None
 
     def sensor_timeout(self, tripped: bool, t_s: float, waited_s: float) -> None:
         if msg := self.failsafe.check_sensors(tripped, t_s, waited_s):
@@ -366,18 +363,9 @@ class Autopilot:
 
     def _timing(self, s: Sample) -> tuple[float, float]:
         """``(t_s, dt)``: the sample's time since release (-1 before it; release is the first flight sample)
-        and the laws' time step, from the sample times, bounded to DT_BOUNDS x the nominal period (counted)."""
-        nominal, last = 1.0 / self.rate_hz, self.last_sensor_usec
-        dt = nominal if last is None or s.time_usec <= last else (s.time_usec - last) * 1e-6
-        if not DT_BOUNDS[0] * nominal <= dt <= DT_BOUNDS[1] * nominal:
-            dt = min(max(dt, DT_BOUNDS[0] * nominal), DT_BOUNDS[1] * nominal)
-            self.dt_bounded += 1
-        self.last_sensor_usec = s.time_usec
+        and the laws' time step, from the sample times (``clock.py``: bounded to DT_BOUNDS x the nominal period)."""
         self.sensor_count += 1
-        if self.commander.phase == ch.PHASE_FLIGHT and self.release_usec is None:
-            self.release_usec = s.time_usec
-        t_s = (s.time_usec - self.release_usec) * 1e-6 if self.release_usec is not None else -1.0
-        return t_s, dt
+        return self.clock.tick(s.time_usec, self.commander.phase == ch.PHASE_FLIGHT)
 
     def _estimator_input(self, s: Sample) -> None:
         """The sample into the estimator when its IMU readings are new (a silent IMU repeats its last reading:
@@ -556,8 +544,7 @@ class Autopilot:
     # --- what the loop sends ---------------------------------------------------------------------------
     def run_time_s(self) -> float:
         """Time of the last sample since release (negative before it)."""
-        rel, last = self.release_usec, self.last_sensor_usec
-        return -1.0 if rel is None or last is None else (last - rel) * 1e-6
+        return self.clock.run_time_s()
 
     def failsafe_controls(self) -> list[float]:
         """What to send unsolicited while sensor data is missing (real time)."""

@@ -14,7 +14,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from autopilot import config as apconfig
-from autopilot.core import DT_BOUNDS, Autopilot, Sample
+from autopilot.clock import DT_BOUNDS
+from autopilot.core import Autopilot, Sample
 from autopilot.params import BY_NAME, PARAMS, ParamStore
 from autopilot.params.binding import BindError, bind
 from plumbing.scenarios import resolve_scenario
@@ -210,11 +211,11 @@ def test_controller_switch_is_stored_but_not_written_by_the_loop() -> None:
 def test_the_time_step_is_bounded_and_counted() -> None:
     v = Vehicle()
     core = v.core
-    n0 = core.dt_bounded
+    n0 = core.clock.dt_bounded
     v.step(dt_us=1000 * 50)  # 50 periods after the last sample (lost datagrams)
-    assert core.dt_bounded == n0 + 1
+    assert core.clock.dt_bounded == n0 + 1
     v.step(dt_us=1000 * 3)  # within the bound
-    assert core.dt_bounded == n0 + 1
+    assert core.clock.dt_bounded == n0 + 1
     assert DT_BOUNDS[1] * 1e-3 < 0.05
 
 
