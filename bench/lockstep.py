@@ -74,11 +74,22 @@ def raw_ceiling(up: int, down: int, seconds: float = CEILING_S) -> float:
     return _peers(["raw-sim", str(seconds), str(up), str(down)], ["raw-ap"])
 
 
-def stack(scenario: str, estimator: str, duration: float) -> dict:
-    from vtav.runner.run import RunSpec, run
-
+def stack(scenario: str, estimator: str, duration: float, tree: Path | None = None) -> dict:
+    """One lockstep run of ``scenario``: in this process's tree, or (``tree``) the code of another tree through
+    its own ``vtav scenario run`` (``--against``)."""
     with tempfile.TemporaryDirectory() as d:
-        m = run(RunSpec(scenario, "sac", estimator, None, duration, 1, Path(d), progress=False))
+        if tree is None:
+            from vtav.runner.run import RunSpec, run
+
+            m = run(RunSpec(scenario, "sac", estimator, None, duration, 1, Path(d), progress=False))
+        else:
+            p = subprocess.run([sys.executable, "-m", "vtav.cli", "scenario", "run", scenario, "--controller", "sac",
+                                "--estimator", estimator, "--duration", repr(duration), "--out", d, "--quiet"],
+                               cwd=tree, env=dict(os.environ, PYTHONPATH=str(tree)), capture_output=True, text=True,
+                               timeout=600)
+            if p.returncode != 0:
+                raise SystemExit(f"bench lockstep: the run of {tree} failed:\n{p.stderr[-2000:]}")
+            m = json.loads((Path(d) / "metrics.json").read_text())
         ap = json.loads((Path(d) / "autopilot.json").read_text())
     period = ap["loop"]["period_mean_s"]
     return {"cycles_per_s": 1.0 / period, "real_time_factor": 1.0 / period / m["control_rate_hz"],
@@ -124,12 +135,18 @@ class Series:
                 f"{', '.join(f'{v:.2f}' for v in self.loads)})")
 
 
-def measure(repeat: int, stack_repeat: int, duration: float, estimators=("truth", "imu")) -> dict:
-    """The interleaved rounds; a Series per figure."""
+def measure(repeat: int, stack_repeat: int, duration: float, estimators=("truth", "imu"),
+            against: tuple[str, Path] | None = None) -> dict:
+    """The interleaved rounds; a Series per figure (with ``against``, ``(rev, tree)``: the stack of that tree
+    too, in the same rounds)."""
     s_sensor, s_state, s_reply = datagram_sizes()
     raw = Series(f"raw UDP ping-pong {s_sensor + s_state}/{s_reply} B")
     pym = Series("pymavlink peers")
     stacks = {est: Series(f"stack, nominal sac/{est}") for est in estimators}
+    others = {est: Series(f"stack at {against[0]}, sac/{est}") for est in estimators} if against else {}
+    if against:  # each tree's kernels compiled (a cache of their own) before anything is timed
+        for est in estimators:
+            stack("nominal", est, 0.5, against[1])
     for i in range(max(repeat, stack_repeat)):
         if i < repeat:
             raw.add(raw_ceiling(s_sensor + s_state, s_reply))
@@ -138,7 +155,10 @@ def measure(repeat: int, stack_repeat: int, duration: float, estimators=("truth"
             for est in estimators:
                 r = stack("nominal", est, duration)
                 stacks[est].add(r["cycles_per_s"], r)
-    return {"raw": raw, "pymavlink": pym, "stacks": stacks, "sizes": (s_sensor, s_state, s_reply)}
+                if against:
+                    r = stack("nominal", est, duration, against[1])
+                    others[est].add(r["cycles_per_s"], r)
+    return {"raw": raw, "pymavlink": pym, "stacks": stacks, "others": others, "sizes": (s_sensor, s_state, s_reply)}
 
 
 def main() -> int:
@@ -146,10 +166,31 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds of each stack run")
     ap.add_argument("--repeat", type=int, default=5, help="samples of each ceiling")
     ap.add_argument("--stack-repeat", type=int, default=3, help="samples of each stack figure")
+    ap.add_argument("--against", metavar="REV", default=None,
+                    help="also the stack of git revision REV (its tree exported to a temporary folder), in the same "
+                         "rounds: is this tree's stepping slower than REV's, as ratios to the same ceilings?")
     a = ap.parse_args()
     print(f"lockstep on loopback, {os.cpu_count()} cores; load average at start "
           f"{', '.join(f'{v:.2f}' for v in os.getloadavg())}")
-    r = measure(a.repeat, a.stack_repeat, a.duration)
+    with tempfile.TemporaryDirectory() as d:
+        against = (a.against, _export(a.against, Path(d))) if a.against else None
+        r = measure(a.repeat, a.stack_repeat, a.duration, against=against)
+    return report(r)
+
+
+def _export(rev: str, into: Path) -> Path:
+    """The tree of git revision ``rev`` of this repository, written under ``into``."""
+    repo = Path(__file__).resolve().parents[1]
+    tree = into / "tree"
+    tree.mkdir()
+    archive = subprocess.run(["git", "-C", str(repo), "archive", "--format=tar", rev], capture_output=True)
+    if archive.returncode != 0:
+        raise SystemExit(f"bench lockstep: no revision {rev!r}: {archive.stderr.decode(errors='replace').strip()}")
+    subprocess.run(["tar", "-x", "-C", str(tree)], input=archive.stdout, check=True)
+    return tree
+
+
+def report(r: dict) -> int:
     raw, pym = r["raw"], r["pymavlink"]
     s_sensor, s_state, s_reply = r["sizes"]
     print(f"datagrams: HIL_SENSOR {s_sensor} B + HIL_STATE_QUATERNION {s_state} B out, "
@@ -166,7 +207,12 @@ def main() -> int:
         print(s.line("cycles/s") + f"\n{'':34s} = {c / 1000.0:5.2f}x real time at 1 kHz; "
               f"{ratio:4.2f} of pymavlink (target >= {TARGET:.2f}{short}), {c / raw.median:4.2f} of raw; "
               f"autopilot compute {s.median_extra('compute_mean_us'):.1f} us/step (without after_reply)")
-    loads = [v for s in (raw, pym, *r["stacks"].values()) for v in s.loads]
+    for est, o in r["others"].items():
+        this = r["stacks"][est].median
+        print(o.line("cycles/s") + f"\n{'':34s} = {o.median / pym.median:4.2f} of pymavlink; this tree "
+              f"{this / pym.median:4.2f}: {this / o.median:4.2f}x its stepping; autopilot compute "
+              f"{o.median_extra('compute_mean_us'):.1f} us/step")
+    loads = [v for s in (raw, pym, *r["stacks"].values(), *r["others"].values()) for v in s.loads]
     if note := host_note(max(loads)):
         print(note)
         print("target not judged: the ceilings were measured on an oversubscribed host")
