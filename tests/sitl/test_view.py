@@ -7,8 +7,8 @@
 * ``--web``: Rerun's web viewer it serves on loopback, opened in Debian's headless Chromium (software rendering)
   and driven over the DevTools protocol: once samples are drawn in the plots (fan 2's purple lines and legends,
   which only data brings), a screenshot of the page shows the body's colour (``gcs.view.scene.BODY_RGB``) in
-  the 3D view, the top left of the layout (instance 63). The screenshots are kept (the test's folder, and
-  ``runs/test-artifacts/``), and their path is in the failure message.
+  the 3D view, the top left of the layout; SIGTERM then ends the view as Ctrl-C does (instance 63). The
+  screenshot is kept (the test's folder, and ``runs/test-artifacts/``), and its path is in the failure message.
 """
 
 from __future__ import annotations
@@ -245,6 +245,8 @@ def test_the_web_viewer_draws_the_body_in_a_browser(tmp_path):
                                             f"pixels at each look: {seen}); the screenshot: {kept}")
         assert n >= 200 and x < 0.6 and y < 0.6, (f"the body's colour was not found in the 3D view ({n} pixels "
                                                   f"centred at {x:.2f}, {y:.2f} of the page); the screenshot: {kept}")
+        view.send_signal(signal.SIGTERM)  # ends it as Ctrl-C and --duration do
+        assert view.wait(timeout=30) == 0 and f"shown: {s.vehicle}" in out.read_text(), out.read_text()
     finally:
         if tools is not None:
             tools.close()
