@@ -14,6 +14,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.core import Autopilot
 from plumbing.loop_gaps import LoopGaps
+from plumbing.scheduling import lockstep_spin_s
 from protocols import channels as ch
 from protocols import hil
 from protocols.addresses import SIMULATOR_COMPONENT_ID
@@ -244,7 +245,7 @@ class ControlLoop:
         link = self.link
         last_hello = 0.0
         # lockstep: busy-poll briefly, the reply chain is the bottleneck; real time: sleep until the sample
-        spin = 0.001 if self.lockstep else 0.0
+        spin = lockstep_spin_s() if self.lockstep else 0.0
         while not self.stop and not self.sim_finished:
             msgs = link.recv(0.02, spin=spin)
             now = time.monotonic()

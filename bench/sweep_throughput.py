@@ -2,7 +2,9 @@
 
 - runs per minute of a 16-run sweep (the unmodeled case, both controllers, 2.2 simulated seconds each) with one
   worker, and with the local cluster as ``vtav sweep run`` sizes it (and with two workers when that is one);
-- the parallel efficiency: runs per minute with N workers / (N x runs per minute with one);
+- the parallel efficiency: runs per minute with N workers / (N x runs per minute with one); where the runs'
+  processes outnumber the cores, the lockstep processes do not busy-poll (``VTAV_LOCKSTEP_SPIN_S`` = 0, as
+  ``vtav sweep`` sets it then), and the same campaign is also flown with the 1 ms busy-poll, for what it costs;
 - the fixed cost of a run as a ratio to its stepping time: the stepping time per simulated second is the slope
   between a short and a long run of the same point; the rest of the runner's wall time is the start (processes
   up to the first step) and the stop; after it come the metrics and the clean-up of the task.
@@ -11,12 +13,14 @@
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import statistics
 import tempfile
 import time
 from pathlib import Path
 
+from plumbing.scheduling import LOCKSTEP_SPIN_S, SPIN_ENV
 from vtav.sweep import points, results, spec
 from vtav.sweep.engine import local_workers, run_campaign
 from vtav.sweep.task import run_point
@@ -83,7 +87,16 @@ def main(argv: list[str] | None = None) -> int:
         rate[w], rows = campaign(w)
         print(f"  {w} worker{'s' if w > 1 else ' '}: {rate[w]:6.1f} runs/min ({time.monotonic() - t0:.0f} s, "
               f"median run {statistics.median(r['wall_time_s'] for r in rows):.2f} s)"
-              + ("" if w == 1 else f", parallel efficiency {rate[w] / (w * rate[1]):.2f}"), flush=True)
+              + ("" if w == 1 else f", parallel efficiency {rate[w] / (w * rate[1]):.2f} (target 0.8: 1.6x)"),
+              flush=True)
+        if 2 * w > (os.cpu_count() or 1):  # the same with the busy-poll, for what not spinning gains
+            os.environ[SPIN_ENV] = repr(LOCKSTEP_SPIN_S)
+            try:
+                spun, _ = campaign(w)
+            finally:
+                del os.environ[SPIN_ENV]
+            print(f"    with the {LOCKSTEP_SPIN_S * 1e3:g} ms busy-poll: {spun:6.1f} runs/min, parallel efficiency "
+                  f"{spun / (w * rate[1]):.2f}", flush=True)
     slope, fixed, after = stepping(args.repeat)
     step_s = slope * (HOLD_S + DURATION_S)
     print(f"  one run of {HOLD_S + DURATION_S:g} simulated s: stepping {step_s:.2f} s "

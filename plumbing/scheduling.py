@@ -33,6 +33,23 @@ MAX_PRIORITY = 99
 SWITCH_INTERVAL_S = 0.0005
 
 
+#: Lockstep: how long a process busy-polls for the other's datagram before it blocks (the reply of a lockstep
+#: step usually comes within it, and waking from a blocking call costs more than the round trip); the
+#: environment's ``VTAV_LOCKSTEP_SPIN_S`` sets it (0: block at once). A campaign whose runs outnumber the
+#: cores sets 0 in its workers: a process spinning there holds a core another run's process is waiting for.
+LOCKSTEP_SPIN_S = 0.001
+SPIN_ENV = "VTAV_LOCKSTEP_SPIN_S"
+
+
+def lockstep_spin_s() -> float:
+    """The lockstep busy-poll (s): ``VTAV_LOCKSTEP_SPIN_S`` when it is a number from 0 to 0.01, else 1 ms."""
+    try:
+        v = float(os.environ.get(SPIN_ENV, LOCKSTEP_SPIN_S))
+    except ValueError:
+        return LOCKSTEP_SPIN_S
+    return v if 0.0 <= v <= 0.01 else LOCKSTEP_SPIN_S
+
+
 #: ``--rt-priority``'s value: a whole number 0..99 (0: the normal scheduler); ``plumbing/arguments.py``.
 priority_arg = arguments.rt_priority
 #: ``--speed F`` of a lockstep run: a finite F from 0 to 1e6 (1: real time; 0: no pace, as fast as it goes).

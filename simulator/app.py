@@ -247,6 +247,7 @@ class Simulator:
         w.timeline.lockstep = True
         w.start()
         resend_after = self.cfg.lockstep_timeout_s
+        spin = scheduling.lockstep_spin_s()
         t_print = time.monotonic()
         step_s = w.dt / speed if speed > 0.0 else 0.0
         pace_t0, pace_k0 = t_print, w.k
@@ -265,7 +266,7 @@ class Simulator:
             waited = 0.0
             got = False
             while not got:
-                msgs = link.recv(resend_after)
+                msgs = link.recv(resend_after, spin=spin)
                 if msgs is None:
                     waited += resend_after
                     if self._stop:

@@ -12,6 +12,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from plumbing.scheduling import SPIN_ENV
 from vtav.sweep import results
 from vtav.sweep.points import Point
 from vtav.sweep.task import error_row, run_point
@@ -21,10 +22,23 @@ BATCH_S = 30.0  # ... or this long after the last one, whichever comes first
 CONNECT_TIMEOUT_S = 30.0
 
 
+def _cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def worker_env(n: int, cores: int | None = None) -> dict[str, str]:
+    """The environment of a local cluster's ``n`` workers: one thread for the numerical libraries, and, where
+    the runs' processes (two a run) outnumber the cores, no lockstep busy-poll (``VTAV_LOCKSTEP_SPIN_S`` = 0,
+    unless this process's environment sets it)."""
+    env = {"OMP_NUM_THREADS": "1"}
+    if 2 * n > (cores or _cores()):
+        env[SPIN_ENV] = os.environ.get(SPIN_ENV, "0")
+    return env
+
+
 def local_workers() -> int:
     """Workers of a local cluster: one per two cores this process may use (at least one)."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return max(1, cores // 2)
+    return max(1, _cores() // 2)
 
 
 @dataclass
@@ -83,9 +97,9 @@ def client_for(workers: int | None, scheduler: str | None):
 
     if scheduler:
         return Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s"), None
-    cluster = LocalCluster(n_workers=workers or local_workers(), threads_per_worker=1, processes=True,
-                           host="127.0.0.1", dashboard_address=None, silence_logs=logging.ERROR,
-                           env={"OMP_NUM_THREADS": "1"})
+    n = workers or local_workers()
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                           dashboard_address=None, silence_logs=logging.ERROR, env=worker_env(n))
     return Client(cluster), cluster
 
 

@@ -95,3 +95,22 @@ def _is_number(text: str) -> bool:
     except ValueError:
         return False
     return True
+
+
+def test_the_lockstep_busy_poll_is_1_ms_unless_the_environment_sets_another_in_range(monkeypatch):
+    monkeypatch.delenv(scheduling.SPIN_ENV, raising=False)
+    assert scheduling.lockstep_spin_s() == 0.001
+    for text, spin in (("0", 0.0), ("0.0005", 0.0005), ("-1", 0.001), ("nan", 0.001), ("1", 0.001), ("x", 0.001)):
+        monkeypatch.setenv(scheduling.SPIN_ENV, text)
+        assert scheduling.lockstep_spin_s() == spin, text
+
+
+def test_a_campaign_whose_runs_outnumber_the_cores_does_not_busy_poll(monkeypatch):
+    from vtav.sweep.engine import worker_env
+
+    monkeypatch.delenv(scheduling.SPIN_ENV, raising=False)
+    assert scheduling.SPIN_ENV not in worker_env(1, cores=2)  # one run, two processes, two cores
+    assert worker_env(2, cores=2)[scheduling.SPIN_ENV] == "0"
+    assert scheduling.SPIN_ENV not in worker_env(2, cores=4)
+    monkeypatch.setenv(scheduling.SPIN_ENV, "0.001")  # asked for: kept
+    assert worker_env(2, cores=2)[scheduling.SPIN_ENV] == "0.001"
