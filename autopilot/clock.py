@@ -12,14 +12,16 @@ DT_BOUNDS = (0.2, 5.0)
 
 
 class StepClock:
-    """Sensor time of the steps: the last sample's, the release's, and the steps whose time step was bounded."""
+    """Sensor time of the steps: the last sample's, the release's, the last new IMU data's, and the steps whose
+    time step was bounded."""
 
-    __slots__ = ("nominal_s", "last_usec", "release_usec", "dt_bounded")
+    __slots__ = ("nominal_s", "last_usec", "release_usec", "imu_usec", "dt_bounded")
 
     def __init__(self, rate_hz: float) -> None:
         self.nominal_s = 1.0 / rate_hz
         self.last_usec: int | None = None  # the last sample's sensor time (None before the first)
         self.release_usec: int | None = None  # the first flight sample's (None before release)
+        self.imu_usec: int | None = None  # the last sample with new IMU data (the sensor timeout counts from it)
         self.dt_bounded = 0
 
     def tick(self, time_usec: int, in_flight: bool) -> tuple[float, float]:

@@ -97,7 +97,6 @@ class Autopilot:
         self.notices: list[str] = []  # start-up warnings (saved parameters set aside), for the links
         self.truth = None  # (roll, pitch, yaw, p, q, r) NED/FRD, when the simulator sends it
         self.clock = StepClock(rate_hz)  # the step's first stage: sensor time, the time step, release
-        self.imu_usec: int | None = None  # the last sample with new IMU data (sensor time)
         self.sensor_count = self.gps_count = 0
         self.gps_ok = True  # whether the estimate is aided by GPS (reported on a change)
         self.gps_fix: tuple | None = None  # the last HIL_GPS: (lat_deg, lon_deg, alt_m, vel_ned), for the links
@@ -330,7 +329,7 @@ class Autopilot:
 
     def new_session(self) -> None:
         """A new simulator session (a new session id in its HEARTBEAT): the next sample starts a new time base."""
-        self.clock.last_usec = self.imu_usec = None
+        self.clock.last_usec = self.clock.imu_usec = None
 
     def sensor_timeout(self, tripped: bool, t_s: float, waited_s: float) -> None:
         if msg := self.failsafe.check_sensors(tripped, t_s, waited_s):
@@ -372,13 +371,14 @@ class Autopilot:
         not used); the magnetometer and the barometer when theirs are."""
         f = s.fields_updated
         if f & IMU_FIELDS == IMU_FIELDS:
-            self.imu_usec = s.time_usec
+            self.clock.imu_usec = s.time_usec
             self.laws.est.update_imu(s.time_usec * 1e-6, s.gyro, s.accel, s.mag if f & ch.SENSOR_MAG else None,
                                      s.pressure_alt_m if f & ch.SENSOR_PRESSURE_ALT else None)
 
     def _sensor_watch(self, time_usec: int, t_s: float, b: Binding) -> None:
         """The sensor timeout failsafe, in sensor time: no new IMU sample for ``FS_SENS_TO``."""
-        waited = (time_usec - self.imu_usec) * 1e-6 if self.imu_usec is not None else 0.0
+        imu = self.clock.imu_usec
+        waited = (time_usec - imu) * 1e-6 if imu is not None else 0.0
         self.sensor_timeout(waited > b.failsafe.sensor_timeout_s, t_s, waited)
 
     def _arming(self, t_s: float, b: Binding) -> None:
