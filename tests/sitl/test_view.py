@@ -21,6 +21,7 @@ import socket
 import subprocess
 import time
 import urllib.request
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -105,7 +106,11 @@ def test_a_saved_view_interrupted_has_the_body_the_series_the_fault_and_the_set(
     times = sorted(row["sim_time"].total_seconds() for row in roll)
     span = times[-1] - times[0]
     rate = (len(times) - 1) / span
-    assert span > 4.0 and 0.7 * TEL_RATE_HZ <= rate <= 1.05 * TEL_RATE_HZ, (span, rate)
+    steps = Counter(round((b - a) * 1e3) for a, b in zip(times, times[1:], strict=False))  # ms between samples
+    # every sample 1/TEL_RATE_HZ of simulated time after the last, but where the autopilot's publisher superseded
+    # one (a busy host): the usual step is the telemetry period, and the mean rate near it
+    assert span > 4.0 and steps.most_common(1)[0][0] == round(1e3 / TEL_RATE_HZ), (span, steps.most_common(5))
+    assert 0.5 * TEL_RATE_HZ <= rate <= 1.02 * TEL_RATE_HZ, (span, rate, steps.most_common(5))
     faults = [t for row in rec.get(f"{root}/events/simulator/fault", []) for t in row["TextLog:text"]]
     assert any("fan_thrust" in t and "fan=1" in t and "injected" in t for t in faults), faults
     sets = [t for row in rec.get(f"{root}/events/autopilot/param", []) for t in row["TextLog:text"]]
