@@ -1,10 +1,10 @@
 """The autopilot's event stream (``vtav/<id>/events``) through the real processes and real zenoh: a raw zenoh
-subscriber on a flying `vtav sitl --lockstep` (instance 64) hears the arming (in the hold, or at release), the
-release (the simulator's phase), a parameter set (with its source, old and new values), and a failsafe entered and
-cleared (an IMU dropout injected in the simulator longer than FS_SENS_TO), each a valid event, numbered in order;
-`vtav gcs events` prints them. On a secure stack (instance 65) an observer's credential subscribes and hears an
-operator's set, while a put on the key by a ground station, observer or operator, reaches nobody (only the vehicle
-may put there); `vtav gcs view` with the observer's credential records the vehicle."""
+subscriber on a `vtav sitl --lockstep` of the ground start (instance 64) hears an operator's arming (and why), the
+flight mode it sets (idle on the ground), a parameter set (with its source, old and new values), and a failsafe
+entered and cleared (an IMU dropout injected in the simulator longer than FS_SENS_TO), each a valid event,
+numbered in order; `vtav gcs events` prints them. On a secure stack (instance 65) an observer's credential
+subscribes and hears an operator's set, while a put on the key by a ground station, observer or operator, reaches
+nobody (only the vehicle may put there); `vtav gcs view` with the observer's credential records the vehicle."""
 
 from __future__ import annotations
 
@@ -71,17 +71,20 @@ def _alive(s: stack.Sitl, timeout: float = 60.0) -> None:
 
 
 def test_arming_a_param_set_and_a_failsafe_reach_a_raw_subscriber(tmp_path):
-    s = stack.Sitl(tmp_path, INSTANCE, "--duration", "90", lockstep=True)
+    s = stack.Sitl(tmp_path, INSTANCE, "--scenario", "ground-start", "--duration", "90", lockstep=True)
     session = None
     try:
-        _alive(s)
+        s.wait("released on the ground", lambda st: st["phase"] == "flight" and st["aligned"], 60)
         session = open_session(connect=s.endpoint)
-        heard = Heard(session, s.vehicle)  # in the 3 s hold, before release arms
-        arming = heard.wait("arming", lambda e: e["kind"] == "arming" and e["armed"], 60, s)
-        assert arming["why"] in ("release", "auto") and arming["time_usec"] > 0  # (auto: armed in the hold)
-        assert arming["t_s"] == -1.0 if arming["why"] == "auto" else arming["t_s"] >= 0.0
+        heard = Heard(session, s.vehicle)
+        time.sleep(1.0)  # the subscription reaches the vehicle
+        r = s.gcs("arm")
+        assert r.returncode == 0, r.stdout + r.stderr
+        arming = heard.wait("arming", lambda e: e["kind"] == "arming" and e["armed"], 20, s)
+        assert arming["why"] == "zenoh command" and arming["time_usec"] > 0 and arming["t_s"] > 0
+        mode = heard.wait("mode", lambda e: e["kind"] == "mode", 20, s)
+        assert (mode["old"], mode["new"]) == ("hold", "idle")  # armed on the ground: the rotors at idle
 
-        heard.wait("phase", lambda e: e["kind"] == "phase" and e["new"] == "flight", 60, s)  # released
         r = s.gcs("param", "set", "SAC_K_MAX", "120")
         assert r.returncode == 0, r.stdout + r.stderr
         param = heard.wait("param", lambda e: e["kind"] == "param" and e["name"] == "SAC_K_MAX", 20, s)
