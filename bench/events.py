@@ -103,6 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  emit on the emitting thread: {b * 1e6:.2f} us without a sink, {w * 1e6:.2f} us with the node's "
               f"(median ratio {statistics.median(ratios):.2f}x); the node's hand-over {(w - b) * 1e6:.2f} us an "
               f"event, {(w - b) / 1e-3:.2%} of a 1 kHz control period")
+        time.sleep(1.0)  # the rounds' last events received
         st0 = node.stats.as_dict()
         got0 = received[0]
         t0 = time.perf_counter()
