@@ -20,7 +20,7 @@ from protocols import zenoh_keys as zk
 from tests.unit.protocols.test_zenoh_schema import PARAMS, _free_tcp_port, _Link
 
 pytestmark = pytest.mark.unit
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 
 SAMPLES = {
     "text": {"severity": "warning", "text": "warning: a line"},
