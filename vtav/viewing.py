@@ -165,9 +165,9 @@ def view(args: argparse.Namespace) -> int:
 
 def export(args: argparse.Namespace, run_path: str, out: Path) -> list[Path]:
     """The viewer formats of ``vtav log export`` asked for (``--rrd``, ``--mcap``, ``--parquet``) into ``out``."""
-    from gcs.view import require
+    from gcs.view import MCAP_MODULES, require
 
-    require()
+    require(*(("rerun",) if args.rrd else ()), *(MCAP_MODULES if args.mcap else ()))  # Parquet: pyarrow only
     from gcs.view.export import write_mcap, write_parquet, write_rrd
 
     (run,) = load_runs([run_path])

@@ -6,11 +6,14 @@ from __future__ import annotations
 import importlib.util
 
 #: What the viewer commands print when the extra is not installed (their exit status is then 2).
-INSTALL_HINT = "the viewer extra is not installed; install it with: pip install '.[view]' (in the project's folder)"
+INSTALL_HINT = ("the viewer extra is not installed; install it with: pip install '.[view]' (in the project's folder; "
+                "'.[mcap]' is enough for vtav log export --mcap)")
 
 #: The modules of the extra, each with the distribution that brings it.
 EXTRA_MODULES = {"rerun": "rerun-sdk", "mcap": "mcap", "mcap_protobuf": "mcap-protobuf-support",
                  "foxglove_schemas_protobuf": "foxglove-schemas-protobuf"}
+#: What an MCAP export needs: the small ``[mcap]`` extra (``pip install '.[mcap]'``), no Rerun.
+MCAP_MODULES = ("mcap", "mcap_protobuf", "foxglove_schemas_protobuf")
 
 
 class ViewerMissing(RuntimeError):

@@ -7,7 +7,7 @@ registered by ``mcap-protobuf-support``) for what Foxglove draws by itself, JSON
 - ``/tf`` ``foxglove.FrameTransform``: ``world`` -> ``body`` (the autopilot's estimate) and ``world`` ->
   ``body_truth`` (the simulator's truth), in the paper's world frame (x forward/north, y left, z up: the frame
   Foxglove's 3D panel takes as its own); ``/body/pose`` and ``/body/pose_truth``, ``foxglove.PoseInFrame``; at
-  most ``POSE_RATE_HZ`` a second (gcs/view/scene.py).
+  most ``POSE_RATE_HZ`` a second (gcs/view/body.py).
 - ``/autopilot`` and ``/simulator``: every row of each log as a JSON object of its columns (labels as text),
   for the plot panels (``/autopilot.est_roll_rad``).
 - ``/body/model`` ``foxglove.SceneUpdate``: the body (hub, arms, three ducts) in the ``body`` frame, once.
@@ -30,18 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gcs.view.body import BODY_RGB, FAN0_RGB, FAN_RGB, TIMELINE, body_geometry, event_text, pose_table
 from gcs.view.runlog import PROCESSES, RunLog
-from gcs.view.scene import (
-    BODY_RGB,
-    FAN0_RGB,
-    FAN_RGB,
-    TIMELINE,
-    Scene,
-    body_geometry,
-    event_text,
-    pose_table,
-    side_by_side,
-)
 from protocols.columnlog import read_schema
 
 APPLICATION_ID = "vtav"
@@ -52,7 +42,7 @@ PROGRESS_ROWS = 100_000
 
 
 # --- Rerun ------------------------------------------------------------------------------------------------------
-def draw(run: RunLog, scene: Scene) -> None:
+def draw(run: RunLog, scene) -> None:
     """A run into its Scene: both logs (the plots every row, the 3D view at most POSE_RATE_HZ), the events."""
     for proc in PROCESSES:
         if proc in run.frames:
@@ -65,6 +55,8 @@ def draw(run: RunLog, scene: Scene) -> None:
 
 def fill(rec, runs: Sequence[RunLog], say: Callable[[str], None] | None = None):
     """Draw ``runs`` (each its own Scene, named after the run) into ``rec``; returns the blueprint."""
+    from gcs.view.scene import Scene, side_by_side  # Rerun: only the Rerun recordings need it
+
     rec.set_log_time_enabled(False)  # the simulated clock only: a log's rows have no wall time of drawing
     scenes = []
     for run in runs:
@@ -80,6 +72,8 @@ def fill(rec, runs: Sequence[RunLog], say: Callable[[str], None] | None = None):
 def write_rrd(runs: Sequence[RunLog], path: Path, say: Callable[[str], None] | None = None) -> Path:
     """The runs side by side as one Rerun recording file, with its blueprint (the layout opens with it)."""
     import rerun as rr
+
+    from gcs.view.scene import side_by_side
 
     rec = rr.RecordingStream(APPLICATION_ID, recording_id="+".join(r.name for r in runs))
     rec.save(path, default_blueprint=side_by_side([r.name for r in runs]))
@@ -221,7 +215,7 @@ def write_mcap(run: RunLog, path: Path, say: Callable[[str], None] | None = None
 
 def _body_model(usec: float):
     """The body as a ``foxglove.SceneUpdate`` in the ``body`` frame (kept for ever): the hub, the arms, the three
-    ducts, in the Rerun views' colours and sizes (gcs.view.scene.body_geometry)."""
+    ducts, in the Rerun views' colours and sizes (gcs.view.body.body_geometry)."""
     from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
     from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
@@ -270,7 +264,7 @@ def _fault_text(e: dict) -> str:
 
 def _poses(run: RunLog, prefix: str):
     """(time_usec, position, quaternion w x y z) of the estimate (``""``) or the truth (``"truth_"``), as the 3D
-    view has them (gcs.view.scene.pose_table); None without the log."""
+    view has them (gcs.view.body.pose_table); None without the log."""
     frame = run.frames.get("simulator" if prefix else "autopilot")
     found = None if frame is None else pose_table(frame, prefix)
     if found is None:

@@ -130,6 +130,23 @@ def test_an_exported_run_holds_its_log_in_rerun_mcap_and_parquet(flight, tmp_pat
         assert json.loads(table.schema.field("phase").metadata[b"labels"])[2] == "flight"
 
 
+def test_mcap_and_parquet_exports_need_no_rerun(flight, tmp_path):
+    """``vtav log export --mcap --parquet`` with Rerun not importable (the ``[mcap]`` extra alone): both written,
+    the same MCAP messages as with it; ``--rrd`` then says how to install the viewer, exit 2."""
+    no_rerun = ("import sys; sys.modules['rerun'] = None; sys.modules['rerun.blueprint'] = None; "
+                "from vtav.cli import main; sys.exit(main(sys.argv[1:]))")
+    p = subprocess.run([sys.executable, "-c", no_rerun, "log", "export", str(flight), "--mcap", "--parquet", "--out",
+                        str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    with open(tmp_path / "ff.mcap", "rb") as f:
+        n = sum(1 for _ in make_reader(f).iter_messages())
+    assert n > 1000
+    assert (tmp_path / "autopilot.flat.parquet").exists() and (tmp_path / "simulator.flat.parquet").exists()
+    p = subprocess.run([sys.executable, "-c", no_rerun, "log", "export", str(flight), "--rrd", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "pip install '.[view]'" in p.stderr and "rerun-sdk" in p.stderr, p.stderr
+
+
 def test_log_view_save_writes_a_recording_rerun_loads(flight, tmp_path):
     p = vtav("log", "view", flight / "autopilot.parquet", "--save", tmp_path / "out" / "ff.rrd")
     assert p.returncode == 0, p.stderr
