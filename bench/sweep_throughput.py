@@ -5,9 +5,9 @@
 - the parallel efficiency: runs per minute with N workers / (N x runs per minute with one); where the runs'
   processes outnumber the cores, the lockstep processes do not busy-poll (``VTAV_LOCKSTEP_SPIN_S`` = 0, as
   ``vtav sweep`` sets it then), and the same campaign is also flown with the 1 ms busy-poll, for what it costs;
-- the fixed cost of a run as a ratio to its stepping time: the stepping time per simulated second is the slope
-  between a short and a long run of the same point; the rest of the runner's wall time is the start (processes
-  up to the first step) and the stop; after it come the metrics and the clean-up of the task.
+- the fixed cost of a run as a ratio to its stepping time, as the run's metrics give them (``fixed_cost_s``: the
+  start up to the first step, the stepping, the stop after the simulator's loop); after them come the metrics
+  and the clean-up of the task.
 """
 
 from __future__ import annotations
@@ -50,28 +50,23 @@ def campaign(workers: int) -> tuple[float, list[dict]]:
     return len(rows) / s.wall_s * 60.0, rows
 
 
-def stepping(repeat: int) -> tuple[float, float, float]:
-    """(stepping time per simulated second, the runner's wall minus stepping, after the runner) from the same
-    point run short and long, in the worker's code path; medians of ``repeat``."""
+def fixed_cost(repeat: int) -> tuple[float, float, float, float]:
+    """(start, stepping, stop, after) wall seconds of one point run in the worker's code path, medians of
+    ``repeat``: the run's own ``fixed_cost_s`` (the runner's clock against the simulator's marks of its first step
+    and its loop's end) and the task's time after the runner (metrics, the clean-up)."""
     doc = sweep_doc(1)
     doc["axes"] = {"simulator.actuators.lag_rad_s": [2.0]}
     doc["controllers"] = ["sac"]
-    slopes, fixed, after = [], [], []
-    for _ in range(repeat):
-        walls = {}
-        for d in (DURATION_S, 4 * DURATION_S):
-            doc["set"]["run.duration_s"] = d
-            (p,) = points.resolve(spec.parse(doc, "bench"))
-            row = run_point(p.task())
-            if row["error"] is not None:
-                raise SystemExit(f"bench sweep_throughput: the run failed: {row['error']}")
-            walls[d] = row
-        slope = (walls[4 * DURATION_S]["run_wall_s"] - walls[DURATION_S]["run_wall_s"]) / (3 * DURATION_S)
-        short = walls[DURATION_S]
-        slopes.append(slope)
-        fixed.append(short["run_wall_s"] - slope * (HOLD_S + DURATION_S))
-        after.append(short["wall_time_s"] - short["run_wall_s"])
-    return statistics.median(slopes), statistics.median(fixed), statistics.median(after)
+    rows = []
+    for _ in range(repeat + 1):  # the first starts the warm server a worker keeps: not counted
+        (p,) = points.resolve(spec.parse(doc, "bench"))
+        row = run_point(p.task())
+        if row["error"] is not None:
+            raise SystemExit(f"bench sweep_throughput: the run failed: {row['error']}")
+        rows.append(row)
+    rows = rows[1:]
+    start, step, stop = (statistics.median(r[f"fixed_cost_s.{k}"] for r in rows) for k in ("start", "stepping", "stop"))
+    return start, step, stop, statistics.median(r["wall_time_s"] - r["run_wall_s"] for r in rows)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -97,13 +92,10 @@ def main(argv: list[str] | None = None) -> int:
                 del os.environ[SPIN_ENV]
             print(f"    with the {LOCKSTEP_SPIN_S * 1e3:g} ms busy-poll: {spun:6.1f} runs/min, parallel efficiency "
                   f"{spun / (w * rate[1]):.2f}", flush=True)
-    slope, fixed, after = stepping(args.repeat)
-    step_s = slope * (HOLD_S + DURATION_S)
-    print(f"  one run of {HOLD_S + DURATION_S:g} simulated s: stepping {step_s:.2f} s "
-          f"({slope:.3f} ms per step at 1 kHz), fixed cost {fixed + after:.2f} s = "
-          f"{(fixed + after) / step_s:.2f} x the stepping time")
-    print(f"    start and stop of the processes {fixed:.2f} s ({fixed / step_s:.2f} x), metrics and clean-up "
-          f"after them {after:.2f} s ({after / step_s:.2f} x)")
+    start, step_s, stop, after = fixed_cost(args.repeat)
+    print(f"  one run of {HOLD_S + DURATION_S:g} simulated s in a worker's code path: stepping {step_s:.2f} s, fixed "
+          f"cost {start + stop:.2f} s (start {start:.2f} + stop {stop:.2f}) = {(start + stop) / step_s:.2f} x the "
+          f"stepping time (target 0.5); metrics and clean-up after them {after:.2f} s")
     print(f"  the local cluster here: {n} worker{'s' if n > 1 else ''} (one per two cores)")
     return 0
 
