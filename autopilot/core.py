@@ -24,7 +24,6 @@ from autopilot.commander.flight import Flight
 from autopilot.config import AutopilotConfig
 from autopilot.control.gain_bound import OUTAGE_SETTLE_S
 from autopilot.events import Events
-from autopilot.flightlog import fill_row
 from autopilot.laws import InForce
 from autopilot.messages import (
     LAW_FLOWN,
@@ -498,16 +497,15 @@ class Autopilot:
         if self.commander.phase == ch.PHASE_FLIGHT and (rest := self.flight.track_rest(cmd)) is not None:
             self.laws.est.set_held(rest)
 
-    def after_reply(self, row=None, answered: bool = True) -> StepRecord:
+    def after_reply(self, answered: bool = True) -> StepRecord:
         """After the reply (or, ``answered`` False, none: real time, behind): the estimator's deferred covariance
-        step, the delay the answers show (``control/gain_bound.py``), the record (:attr:`latest`; ``row`` filled)."""
+        step, the delay the answers show (``control/gain_bound.py``), the record (:attr:`latest`, returned; its
+        log row is ``flightlog.row_values``)."""
         self.laws.est.post_step()
         if answered:
             self.laws.answered(self._ctx.time_usec, self._ctx.t_s)
         rec = self._record()
         self.latest = rec
-        if row is not None:
-            fill_row(row, rec)
         if rec.flight_mode is not self._mode_seen:  # changed by a command, the flight step or a failsafe
             self.events.emit("mode", old=str(self._mode_seen), new=str(rec.flight_mode))
             self._mode_seen = rec.flight_mode
@@ -533,13 +531,10 @@ class Autopilot:
         return law.v_roll, law.v_pitch, law.v_z
 
     def _record(self) -> StepRecord:
-        laws = self.laws
-        return make_record(self._ctx, laws.controller.status(), self.truth, phase=self.commander.phase,
-                           armed=self.commander.armed, failsafe=self.failsafe.any,
-                           controller=laws.controller_kind, estimator=laws.estimator_mode,
-                           ref=(self.flight.refs.roll, self.flight.refs.pitch, self.flight.refs.height_m),
-                           flight=self.flight,
-                           battery=self.battery.record, gps=self.gps_fix, gps_count=self.gps_count)
+        laws, commander = self.laws, self.commander
+        return make_record(self._ctx, laws.controller.record_fields(), self.truth, commander.phase,
+                           commander.armed, self.failsafe.any, laws.controller_kind, laws.estimator_mode,
+                           self.flight.refs, self.flight, self.battery.record, self.gps_fix, self.gps_count)
 
     # --- what the loop sends ---------------------------------------------------------------------------
     def run_time_s(self) -> float:

@@ -82,37 +82,28 @@ def open_flight_log(log_dir: Path, settings: LogSettings | None = None, events=N
 
 
 _NAN = float("nan")
+#: The ``controller`` column's codes, by the record's name of the law (``ControllerKind.code``).
+CONTROLLER_CODES = {k.value: float(k.code) for k in ControllerKind}
 
 
-def fill_row(r, rec) -> None:
-    """One row from a step's :class:`~autopilot.record.StepRecord` (None is written as NaN), in the order
-    of :data:`COLUMNS` (tests/unit/autopilot/test_record.py checks it column by column)."""
-    r[0] = rec.t_s if rec.t_s >= 0.0 else _NAN  # the record's -1 before release: no time yet
-    r[1] = rec.time_usec
-    r[2] = rec.phase
-    r[3] = 1.0 if rec.armed else 0.0
-    r[4] = 1.0 if rec.failsafe else 0.0
-    r[5] = float(ControllerKind(rec.controller).code)
-    r[6], r[7], r[8], r[9], r[10] = rec.roll, rec.pitch, rec.yaw, rec.p, rec.q
-    r[11] = _NAN if rec.truth_roll is None else rec.truth_roll
-    r[12] = _NAN if rec.truth_pitch is None else rec.truth_pitch
-    r[13] = _NAN if rec.est_err is None else rec.est_err
-    r[14], r[15] = rec.ctl_ref_roll, rec.ctl_ref_pitch
-    r[16] = _NAN if rec.y_a_roll is None else rec.y_a_roll
-    r[17] = _NAN if rec.y_a_pitch is None else rec.y_a_pitch
-    r[18] = _NAN if rec.k_roll is None else rec.k_roll
-    r[19] = _NAN if rec.k_pitch is None else rec.k_pitch
-    r[20], r[21], r[22] = rec.v_roll, rec.v_pitch, rec.v_z
-    r[23] = 1.0 if rec.k_bound_active else 0.0
-    r[24], r[25], r[26] = rec.cmd
-    r[27] = rec.compute_us
-    r[28] = rec.height_m
-    r[29] = _NAN if rec.ref_height_m is None else rec.ref_height_m
-    r[30] = float(rec.landed_state)
-    r[31] = FLIGHT_MODE_CODES[rec.flight_mode]
+def _nan(v):
+    return _NAN if v is None else v
+
+
+def row_values(rec) -> tuple:
+    """One row from a step's :class:`~autopilot.record.StepRecord` (None is written as NaN), in the order of
+    :data:`COLUMNS` (tests/unit/autopilot/test_record.py checks it column by column): one tuple, which the
+    column log copies into its ring in one assignment."""
     b = rec.battery  # as the last BATTERY_STATUS left it (the pack reports at 10 Hz)
-    r[32] = _NAN if b.battery_v is None else b.battery_v
-    r[33] = _NAN if b.battery_a is None else b.battery_a
-    r[34] = _NAN if b.battery_remaining is None else b.battery_remaining
-    r[35] = BATTERY_LEVEL_CODES[b.battery_level]
-    r[36] = _NAN if rec.k_bound is None else rec.k_bound
+    t_s, cmd = rec.t_s, rec.cmd
+    return (
+        t_s if t_s >= 0.0 else _NAN,  # the record's -1 before release: no time yet
+        rec.time_usec, rec.phase, 1.0 if rec.armed else 0.0, 1.0 if rec.failsafe else 0.0,
+        CONTROLLER_CODES[rec.controller], rec.roll, rec.pitch, rec.yaw, rec.p, rec.q,
+        _nan(rec.truth_roll), _nan(rec.truth_pitch), _nan(rec.est_err), rec.ctl_ref_roll, rec.ctl_ref_pitch,
+        _nan(rec.y_a_roll), _nan(rec.y_a_pitch), _nan(rec.k_roll), _nan(rec.k_pitch),
+        rec.v_roll, rec.v_pitch, rec.v_z, 1.0 if rec.k_bound_active else 0.0, cmd[0], cmd[1], cmd[2],
+        rec.compute_us, rec.height_m, _nan(rec.ref_height_m), float(rec.landed_state),
+        FLIGHT_MODE_CODES[rec.flight_mode], _nan(b.battery_v), _nan(b.battery_a), _nan(b.battery_remaining),
+        BATTERY_LEVEL_CODES[b.battery_level], _nan(rec.k_bound),
+    )

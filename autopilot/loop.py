@@ -13,6 +13,7 @@ import time
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.core import Autopilot
+from autopilot.flightlog import row_values
 from plumbing.loop_gaps import LoopGaps
 from plumbing.scheduling import lockstep_spin_s
 from protocols import channels as ch
@@ -234,9 +235,9 @@ class ControlLoop:
         self.last_usec = t_us
         self.stats.tick(now, now - t0)
         self._last_sensor_wall = time.monotonic()
-        self.core.after_reply(self.log.row if self.log is not None else None, self._answer)
+        rec = self.core.after_reply(self._answer)
         if self.log is not None:
-            self.log.write()
+            self.log.write(row_values(rec))
         if self.on_step is not None:
             self.on_step(self.core)
 

@@ -116,33 +116,33 @@ class CoreStatus(NamedTuple):
     gain_bound: dict  # the bound of K in force and the delay measured (``gain_bound.GainBound.snapshot``)
 
 
-def make_record(ctx: StepContext, law_status: dict, truth: tuple | None, *, phase: int, armed: bool,
-                failsafe: bool, controller: str, estimator: str, ref: tuple, flight, battery: BatteryRecord,
+_new = tuple.__new__  # a record made positionally: by keyword, a 47-field named tuple costs several times as much
+
+
+def make_record(ctx: StepContext, law_fields: tuple, truth: tuple | None, phase: int, armed: bool,
+                failsafe: bool, controller: str, estimator: str, refs, flight, battery: BatteryRecord,
                 gps: tuple | None = None, gps_count: int = 0) -> StepRecord:
     """The step's record from what the core's step left (``ctx``: its estimate, references, law output and
-    rotor command), the law's status (y_a, K and the bound of K in force now, after the reply), the truth
-    (NED/FRD, or None), the operator's references ``(roll, pitch, height or None)``, the flight state and the
-    last GPS fix received (``(lat_deg, lon_deg, alt_m, vel_ned)`` or None) with the count of fixes."""
+    rotor command), the law's fields (``AttitudeController.record_fields``: y_a, K and the bound of K in force
+    now, after the reply), the truth (NED/FRD, or None), the operator's references (``refs``: ``roll``,
+    ``pitch``, ``height_m`` or None), the flight state and the last GPS fix received (``(lat_deg, lon_deg,
+    alt_m, vel_ned)`` or None) with the count of fixes. Made at every step, in the order of the fields."""
     est, law, e = ctx.est, ctx.law, ctx.est.ned
     pos, vel = e.pos_ned, e.vel_ned  # (no negative zero in telemetry: + 0.0)
     roll, pitch = est.roll, est.pitch
-    sr, sp = law_status["roll"], law_status["pitch"]
+    ya_r, ya_p, k_r, k_p, bound_active, k_max = law_fields
     if truth is not None:
-        tr, tp, _ = euler_ned_to_paper(*truth[0:3])
+        tr, tp, _ = euler_ned_to_paper(truth[0], truth[1], truth[2])
         err = math.hypot(roll - tr, pitch - tp)
     else:
         tr = tp = err = None
-    return StepRecord(
-        time_usec=ctx.time_usec, t_s=ctx.t_s, phase=phase, armed=armed, failsafe=failsafe, controller=controller,
-        estimator=estimator, roll=roll, pitch=pitch, yaw=est.yaw, p=est.p, q=est.q, r=est.r,
-        height_m=-e.pos_ned[2] + 0.0, tilt_std=float(e.tilt_std), aligned=bool(e.aligned),
-        attitude_ned=(e.roll, e.pitch, e.yaw), rates_frd=(e.p, e.q, e.r), quaternion_ned=tuple(e.quaternion),
-        truth_roll=tr, truth_pitch=tp, est_err=err, ref_roll=ref[0], ref_pitch=ref[1],
-        ctl_ref_roll=ctx.ref.ref_roll, ctl_ref_pitch=ctx.ref.ref_pitch, ref_height_m=ref[2],
-        y_a_roll=sr.get("y_a"), y_a_pitch=sp.get("y_a"), k_roll=sr.get("k"), k_pitch=sp.get("k"),
-        k_bound_active=bool(sr.get("bound_active") or sp.get("bound_active")), k_bound=sr.get("k_max"),
-        v_roll=law.v_roll, v_pitch=law.v_pitch, v_z=law.v_z, cmd=ctx.cmd, compute_us=ctx.compute_s * 1e6,
-        landed_state=flight.landed_state, flight_mode=flight.mode, battery=battery,
-        pos_ned=(float(pos[0]) + 0.0, float(pos[1]) + 0.0, float(pos[2]) + 0.0),
-        vel_ned=(float(vel[0]) + 0.0, float(vel[1]) + 0.0, float(vel[2]) + 0.0),
-        home=flight.home, gps=gps, gps_count=gps_count)
+    cref = ctx.ref
+    return _new(StepRecord, (
+        ctx.time_usec, ctx.t_s, phase, armed, failsafe, controller, estimator, roll, pitch, est.yaw, est.p, est.q,
+        est.r, -pos[2] + 0.0, float(e.tilt_std), bool(e.aligned), (e.roll, e.pitch, e.yaw), (e.p, e.q, e.r),
+        tuple(e.quaternion), tr, tp, err, refs.roll, refs.pitch, cref.ref_roll, cref.ref_pitch, refs.height_m,
+        ya_r, ya_p, k_r, k_p, bound_active, k_max, law.v_roll, law.v_pitch, law.v_z, ctx.cmd,
+        ctx.compute_s * 1e6, flight.landed_state, flight.mode, battery,
+        (float(pos[0]) + 0.0, float(pos[1]) + 0.0, float(pos[2]) + 0.0),
+        (float(vel[0]) + 0.0, float(vel[1]) + 0.0, float(vel[2]) + 0.0),
+        flight.home, gps, gps_count, ch.TILTS_HELD_RAD))

@@ -40,7 +40,7 @@ def step(core: Autopilot, clock: list[int]) -> float:
     t0 = time.perf_counter()
     core.step(Sample(t, (0.0, 0.0, 0.0), (0.0, 0.0, -9.81), (0.2, 0.0, 0.4), 10.0))
     dt = time.perf_counter() - t0
-    core.after_reply(None)
+    core.after_reply()
     return dt
 
 

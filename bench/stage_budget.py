@@ -50,7 +50,7 @@ STAGES = [
     ("autopilot", "after_reply: estimator post_step"),
     ("autopilot", "after_reply: gain bound"),
     ("autopilot", "after_reply: record (StepRecord)"),
-    ("autopilot", "log row (fill_row + write)"),
+    ("autopilot", "log row (row_values + write)"),
     ("autopilot", "loop's own (dispatch, stats, gaps)"),
     ("simulator", "fault boundary"),
     ("simulator", "sensors (readings)"),
@@ -208,7 +208,7 @@ def fly(b, timer: Timer | None, warmup: int = 200):
 
     def ap(datagram):
         to_sim.sent.clear()
-        handle(decode_ap(ap_mav, datagram))
+        handle(decode_ap(ap_mav, datagram, to_sim.skip_ids))
 
     def decode_reply():
         return [m for data in to_sim.sent for m in decode(sim_mav, data) if m._type == "HIL_ACTUATOR_CONTROLS"]
@@ -260,7 +260,7 @@ def fly(b, timer: Timer | None, warmup: int = 200):
 def instrument(b, timer: Timer) -> None:
     """The wrappers on this bench's objects (and on the module functions the loop and the core call by their
     module): each stage's functions and methods."""
-    from autopilot import core as core_module
+    from autopilot import loop as loop_module
     from protocols import channels
 
     A = "autopilot"
@@ -302,8 +302,8 @@ def instrument(b, timer: Timer) -> None:
     timer.patch(laws, "answered", (A, "after_reply: gain bound"))
     timer.patch(core, "_record", (A, "after_reply: record (StepRecord)"))
     timer.patch(core, "after_reply", (A, "after_reply: record (StepRecord)"))  # its own lines: the record's
-    timer.patch(core_module, "fill_row", (A, "log row (fill_row + write)"))
-    timer.patch(loop.log, "write", (A, "log row (fill_row + write)"))
+    timer.patch(loop_module, "row_values", (A, "log row (row_values + write)"))
+    timer.patch(loop.log, "write", (A, "log row (row_values + write)"))
     w, S = b.world, "simulator"
     timer.patch(w, "fault_boundary", (S, "fault boundary"))
     timer.patch(w, "readings", (S, "sensors (readings)"))

@@ -136,7 +136,7 @@ def segment_name(index: int) -> str:
 
 
 class ColumnLog:
-    """One process's log; fill :attr:`row` in place (or pass a row) and :meth:`write` it, once per step.
+    """One process's log; fill :attr:`row` in place (or pass a row's values) and :meth:`write` it, once per step.
 
     Parameters
     ----------
@@ -217,8 +217,9 @@ class ColumnLog:
             self.budget.opened(self.dir / OPEN)
 
     # --- the caller's thread: a copy into the ring, nothing else -------------------------------------
-    def write(self, row: np.ndarray | None = None) -> None:
-        """Append one row (default: ``self.row``, which callers may fill in place)."""
+    def write(self, row=None) -> None:
+        """Append one row (default: ``self.row``, which callers may fill in place; or any sequence of the
+        columns' numbers, a tuple being the cheapest to pass: it is copied into the ring in one assignment)."""
         r = self.row if row is None else row
         if self.halted or (self._every is not None and not self._keep(r)):
             return
@@ -240,7 +241,7 @@ class ColumnLog:
 
     def _keep(self, r: np.ndarray) -> bool:
         """Whether a thinned log keeps row ``r``: an event, or the rate's time has come."""
-        ev = r[self._ev].tobytes()  # the bytes: a NaN equals itself
+        ev = np.asarray(r, dtype=np.float64)[self._ev].tobytes()  # the bytes: a NaN equals itself
         event = ev != self._last_ev
         self._last_ev = ev
         if self._events is not None:

@@ -39,6 +39,8 @@ class AxisController(Protocol):
 
     def status(self) -> dict[str, Any]: ...
 
+    def record_fields(self) -> tuple: ...
+
     def set_gains(self, **kw: float) -> None: ...
 
     def gains(self) -> dict[str, float]: ...
@@ -162,6 +164,14 @@ class AttitudeController:
             v_pitch, pitch_rad, pitch_rate_rad_s, ref_pitch_rad, ref_pitch_rate_rad_s, dt
         )
         return roll_ok and pitch_ok
+
+    def record_fields(self) -> tuple:
+        """``(y_a_roll, y_a_pitch, k_roll, k_pitch, bound_active, k_max)`` of the last step, for its record:
+        ``bound_active`` of either axis, the bound of roll's (both axes are bounded alike). None where the law
+        has no such value (the PID)."""
+        ya_r, k_r, active_r, k_max = self._roll.record_fields()
+        ya_p, k_p, active_p, _ = self._pitch.record_fields()
+        return ya_r, ya_p, k_r, k_p, bool(active_r or active_p), k_max
 
     def status(self) -> dict[str, Any]:
         """``{'roll': axis status, 'pitch': axis status, 'kind': kind}``."""

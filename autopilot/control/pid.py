@@ -30,6 +30,10 @@ PID_DEFAULTS: dict[str, float] = {"kp": 5.0, "ki": 0.5, "kd": 0.5}
 PID_GAIN_NAMES: tuple[str, ...] = ("kp", "ki", "kd")
 
 
+#: what the record takes of the SAC, absent from the PID (``record_fields``)
+_NO_SAC_FIELDS = (None, None, False, None)
+
+
 class PidAxis:
     """One axis of the comparison PID.
 
@@ -140,6 +144,10 @@ class PidAxis:
         self._used_integral = integral
         self._v = v
         return v
+
+    def record_fields(self) -> tuple:
+        """``(y_a, k, bound_active, k_max)`` as the SAC's: none of them applies to the PID."""
+        return _NO_SAC_FIELDS
 
     def status(self) -> dict[str, Any]:
         """Snapshot of the last step: ``e``, ``edot``, ``integral`` (the state that step used), ``v``,

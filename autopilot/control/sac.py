@@ -558,6 +558,11 @@ class SacAxis:
         """True if the last step (or a ``k_max`` change) clipped ``K``."""
         return self._bound_active
 
+    def record_fields(self) -> tuple:
+        """``(y_a, k, bound_active, k_max)`` of the last step, as :meth:`status` has them: what the step's
+        record takes (made at every step, so a tuple rather than the status's dictionary)."""
+        return self._y_a, self._used_k, self._bound_active, self._k_max
+
     def status(self) -> dict[str, Any]:
         """Snapshot of the last step, for telemetry.
 

@@ -78,7 +78,7 @@ class Wire:
 
     signing = False
     tlog = None
-    skip_ids = frozenset()
+    skip_ids = frozenset()  # what the receiving end does not decode (set by the loop, as on a link)
 
     def __init__(self, component: int) -> None:
         self.mav = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=component)
@@ -110,11 +110,15 @@ class Wire:
         return data
 
 
-def decode(mav, data: bytes) -> list:
-    """The messages of one datagram of whole MAVLink 2 frames, as the real link decodes them."""
+def decode(mav, data: bytes, skip: frozenset = frozenset()) -> list:
+    """The messages of one datagram of whole MAVLink 2 frames, as the real link decodes them (the message ids
+    in ``skip``, the receiver's ``skip_ids``, not even decoded)."""
     out, i = [], 0
     while i < len(data):
         end = i + data[i + 1] + 12
+        if skip and (data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)) in skip:
+            i = end
+            continue
         m = decode_hot(data[i:end]) or mav.decode(bytearray(data[i:end]))
         m._type = m.get_type()
         out.append(m)
@@ -296,7 +300,7 @@ class Bench:
                     w.log_row(pending)
                     pending = None
                 self.to_sim.sent.clear()
-                self.loop.handle(decode(self.ap_mav, datagram))
+                self.loop.handle(decode(self.ap_mav, datagram, self.to_sim.skip_ids))
                 replies = [m for data in self.to_sim.sent for m in decode(self.sim_mav, data)
                            if m._type == "HIL_ACTUATOR_CONTROLS"]
                 assert len(replies) == 1 and replies[0].time_usec == t_us, f"step {w.k}: replies {replies}"

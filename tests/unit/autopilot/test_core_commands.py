@@ -47,7 +47,7 @@ class Vehicle:
         if self.t_us % 100_000 < dt_us:
             c.on_gps(self.t_us * 1e-6, 47.0, 8.0, 10.0, (0.0, 0.0, 0.0))
         out = c.step(Sample(self.t_us, (0.0, 0.0, 0.0), (0.0, 0.0, -9.81), (0.2, 0.0, 0.4), 10.0))
-        c.after_reply(None)
+        c.after_reply()
         return out
 
 

@@ -40,7 +40,7 @@ class Grounded:
             if self.t_us % 100_000 == 0:
                 c.on_gps(self.t_us * 1e-6, *HOME, (0.0, 0.0, 0.0))
             out = c.step(Sample(self.t_us, (0.0, 0.0, 0.0), (0.0, 0.0, -9.80665), (0.2, 0.0, 0.4), HOME[2]))
-            c.after_reply(None)
+            c.after_reply()
         return out
 
 

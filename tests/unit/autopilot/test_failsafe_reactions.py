@@ -38,7 +38,7 @@ class Flying(Vehicle):
         self.t_us += dt_us
         c.on_truth(self.t_us * 1e-6, (self.roll, -0.01, 0.0), (0.0, 0.0, 0.0))
         out = c.step(Sample(self.t_us, (0.0, 0.0, 0.0), (0.0, 0.0, -9.81), (0.2, 0.0, 0.4), 10.0, self.fields))
-        c.after_reply(None)
+        c.after_reply()
         return out
 
 

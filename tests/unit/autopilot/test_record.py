@@ -13,7 +13,7 @@ from autopilot.commander.battery import UNKNOWN, BatteryRecord
 from autopilot.commander.commands import CommandError
 from autopilot.commander.failsafe import CLEAR_AFTER_S, Failsafe, FailsafeSettings
 from autopilot.control.holds import V_Z_MAX, HeightHold, VelocityHold
-from autopilot.flightlog import COLUMNS, fill_row
+from autopilot.flightlog import COLUMNS, row_values
 from autopilot.record import StepRecord
 from protocols import channels as ch
 from protocols.kinds import BatteryLevel
@@ -44,8 +44,8 @@ def record(**over) -> StepRecord:
 
 def test_the_log_row_takes_each_field_to_its_column():
     rec = record()
-    row = [math.nan] * len(COLUMNS)
-    fill_row(row, rec)
+    row = row_values(rec)
+    assert len(row) == len(COLUMNS)
     idx = {c: i for i, c in enumerate(COLUMNS)}
     for field, col in COLUMN_OF.items():
         assert row[idx[col]] == getattr(rec, field), (field, col)
@@ -60,8 +60,7 @@ def test_the_log_row_takes_each_field_to_its_column():
 
 
 def test_what_does_not_apply_is_nan_in_the_log():
-    row = [0.0] * len(COLUMNS)
-    fill_row(row, record(k_roll=None, k_pitch=None, y_a_roll=None, y_a_pitch=None, truth_roll=None,
+    row = row_values(record(k_roll=None, k_pitch=None, y_a_roll=None, y_a_pitch=None, truth_roll=None,
                          truth_pitch=None, est_err=None, ref_height_m=None, battery=UNKNOWN))
     idx = {c: i for i, c in enumerate(COLUMNS)}
     for col in ("k_roll", "k_pitch", "ya_roll", "ya_pitch", "truth_roll_rad", "truth_pitch_rad", "est_err_rad",
@@ -71,10 +70,9 @@ def test_what_does_not_apply_is_nan_in_the_log():
 
 
 def test_no_time_before_release_in_the_log():
-    row = [0.0] * len(COLUMNS)
-    fill_row(row, record(t_s=-1.0))  # the record's time before release
+    row = row_values(record(t_s=-1.0))  # the record's time before release
     assert math.isnan(row[COLUMNS.index("t_s")])  # null in the sealed segments
-    fill_row(row, record(t_s=0.0))
+    row = row_values(record(t_s=0.0))
     assert row[COLUMNS.index("t_s")] == 0.0
 
 
@@ -184,3 +182,41 @@ def test_failsafe_actions():
     assert fs.check_attitude(1.9, 1.3, 0.0, 1.0) is None and fs.trips == 2  # beyond again: still the one trip
     assert fs.check_attitude(2.0, 0.1, 0.0, 1.0) is None and fs.active["attitude"]
     assert "cleared at t=3.000" in fs.check_attitude(2.0 + CLEAR_AFTER_S, 0.1, 0.0, 1.0)
+
+
+def test_make_record_puts_each_value_in_its_named_field():
+    """The record is made positionally (for speed): each value must land in the field of its name."""
+    from types import SimpleNamespace
+
+    from autopilot.estimator.ekf import Estimate
+    from autopilot.messages import LawOutput, PaperEstimate, References, StepContext
+    from autopilot.record import make_record
+
+    ned = Estimate(0.11, 0.12, 0.13, (0.9, 0.1, 0.2, 0.3), 0.21, 0.22, 0.23, (1.1, 1.2, -0.0), (0.0, 0.0, 0.0),
+                   0.05, True, 0.0, (3.1, 3.2, -4.0), 7.0)
+    est = PaperEstimate(0.31, 0.32, 0.33, 0.41, 0.42, 0.43, (1.0, 2.0, 3.0), 4.0, True, ned)
+    ctx = StepContext(123456, 7.5, est, References(0.51, 0.52, 0.6, None), LawOutput(0.71, 0.72, 0.73, "flown"),
+                      (101.0, 102.0, 103.0), 4.5e-5)
+    refs = SimpleNamespace(roll=0.81, pitch=0.82, height_m=9.0)
+    flight = SimpleNamespace(landed_state=2, mode="hold", home=(47.0, 8.0, 400.0))
+    battery = BatteryRecord(44.1, 25.2, 1.5, 66.0, 0.42, BatteryLevel.LOW)
+    rec = make_record(ctx, (0.91, 0.92, 1.1, 1.2, True, 12.5), (0.01, 0.02, 0.03), ch.PHASE_FLIGHT, True, False,
+                      "sac", "imu", refs, flight, battery, (47.0, 8.0, 401.0, (0.0, 0.0, 0.0)), 3)
+    want = {"time_usec": 123456, "t_s": 7.5, "phase": ch.PHASE_FLIGHT, "armed": True, "failsafe": False,
+            "controller": "sac", "estimator": "imu", "roll": 0.31, "pitch": 0.32, "yaw": 0.33, "p": 0.41,
+            "q": 0.42, "r": 0.43, "height_m": 4.0, "tilt_std": 0.05, "aligned": True,
+            "attitude_ned": (0.11, 0.12, 0.13), "rates_frd": (0.21, 0.22, 0.23),
+            "quaternion_ned": (0.9, 0.1, 0.2, 0.3), "ref_roll": 0.81, "ref_pitch": 0.82, "ctl_ref_roll": 0.51,
+            "ctl_ref_pitch": 0.52, "ref_height_m": 9.0, "y_a_roll": 0.91, "y_a_pitch": 0.92, "k_roll": 1.1,
+            "k_pitch": 1.2, "k_bound_active": True, "k_bound": 12.5, "v_roll": 0.71, "v_pitch": 0.72,
+            "v_z": 0.73, "cmd": (101.0, 102.0, 103.0), "landed_state": 2, "flight_mode": "hold",
+            "battery": battery, "pos_ned": (3.1, 3.2, -4.0), "vel_ned": (1.1, 1.2, 0.0),
+            "home": (47.0, 8.0, 400.0), "gps": (47.0, 8.0, 401.0, (0.0, 0.0, 0.0)), "gps_count": 3,
+            "tilt_cmd": ch.TILTS_HELD_RAD}
+    assert set(want) | {"compute_us", "truth_roll", "truth_pitch", "est_err"} == set(StepRecord._fields)
+    for name, value in want.items():
+        assert getattr(rec, name) == value, name
+    assert math.copysign(1.0, rec.vel_ned[2]) == 1.0  # no negative zero
+    assert rec.compute_us == pytest.approx(45.0)
+    assert rec.truth_roll is not None and rec.est_err == pytest.approx(
+        math.hypot(0.31 - rec.truth_roll, 0.32 - rec.truth_pitch))
