@@ -38,8 +38,17 @@ DISARM_REFUSED = "in flight; land first (vtav gcs land) or --force"
 
 
 def thrust_ratio(cmd: tuple[float, float, float], trim: tuple[float, float, float]) -> float:
-    """Collective thrust of rotor commands over hover thrust: ``sum(max(w, 0)^2) / sum(trim^2)``."""
-    return sum(max(c, 0.0) ** 2 for c in cmd) / max(sum(w * w for w in trim), 1e-9)
+    """Collective thrust of rotor commands over hover thrust: ``sum(max(w, 0)^2) / sum(trim^2)`` (written out:
+    a step's call; the same sums in the same order as ``sum()`` makes them)."""
+    a, b, c = cmd
+    a, b, c = (0.0 if 0.0 > a else a), (0.0 if 0.0 > b else b), (0.0 if 0.0 > c else c)  # max(w, 0), NaN kept
+    t0, t1, t2 = trim
+    hover = t0 * t0 + t1 * t1 + t2 * t2
+    return (a ** 2 + b ** 2 + c ** 2) / (1e-9 if 1e-9 > hover else hover)
+
+
+#: The flight stage's decision on a step where nothing of it applies (disarmed, or flying in hold): made once
+_FLYING = FlightStep(None, False, 1.0, False)
 
 
 class FlightSettings(NamedTuple):
@@ -246,7 +255,7 @@ class Flight:
                              descending=mode == FlightMode.LAND, pressed=pressed)
         state = self.detector.state
         if not armed:
-            return FlightStep(None, False, 1.0, False)
+            return _FLYING
         if pressed and self.landed:  # pressed into the ground in hold: landed, as after a landing
             self.mode, self._scale, self._idle_since = FlightMode.IDLE, 0.0, None
             self.say(f"pressed into the ground at {height_m:.2f} m: landed, rotors at idle")
@@ -278,7 +287,7 @@ class Flight:
             elif d.disarm_due:
                 self.disarm_reason = f"landed for COM_DISARM_LAND = {s.detector.disarm_delay_s:g} s"
             return FlightStep(None, True, 0.0, early or d.disarm_due)
-        return FlightStep(None, False, 1.0, False)
+        return _FLYING
 
     @staticmethod
     def outer_loops(dt: float, b, ref_roll: float, ref_pitch: float, ref_height_m: float | None, yaw: float,

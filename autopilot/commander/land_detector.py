@@ -98,6 +98,12 @@ def check_settings(settings: LandDetectorSettings) -> LandDetectorSettings:
     return settings
 
 
+def out_of_reach(s: LandDetectorSettings, free_fall: bool, vz_up_m_s: float, height_m: float | None) -> bool:
+    """In the air, no ground contact can be seen: no ground, or moving vertically, or high (the thresholds as
+    in the air, unwidened). False for a NaN, which the full checks take."""
+    return free_fall or abs(vz_up_m_s) > s.vz_max_m_s or (height_m is not None and height_m > s.height_max_m)
+
+
 class _Held:
     """True once its condition has held for ``delay_s`` without a break; false at once when it fails."""
 
@@ -177,6 +183,12 @@ class LandDetector:
             See also :attr:`state`. A non-finite input fails its check (in the air).
         """
         s = self.settings
+        if armed and self._state is DetectorState.IN_AIR and out_of_reach(s, free_fall, vz_up_m_s, height_m):
+            # in the air and out of the ground's reach: every check fails, as the full path below would find, and
+            # the state stays IN_AIR (what most steps of a flight see, for three comparisons)
+            self._contact.since = self._maybe.since = self._landed.since = self._disarm.since = None
+            self._from, self._flown, self._disarm_due = DetectorState.IN_AIR, True, False
+            return LandedState.IN_AIR
         at_once = self._state is None or not armed
         widen = s.widen_when_landed if (self._state or 0) >= DetectorState.MAYBE_LANDED else 1.0
         still = abs(vz_up_m_s) <= s.vz_max_m_s * widen

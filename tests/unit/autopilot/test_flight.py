@@ -4,8 +4,11 @@ landing as moving height references, the thrust cut at touchdown, idle and the a
 from __future__ import annotations
 
 import math
+import os
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from autopilot.commander.flight import DISARM_REFUSED, Flight, FlightSettings, thrust_ratio
 from autopilot.commander.land_detector import LandDetectorSettings, LandedState
@@ -240,3 +243,21 @@ def test_armed_on_the_ground_without_a_takeoff_it_disarms_after_com_disarm_prflt
     on_ground(g)
     g.on_armed()
     assert not any(step(g, 2.0 + i * 0.5).disarm for i in range(100))
+
+
+_omega = st.one_of(st.floats(-3000.0, 3000.0), st.floats(allow_nan=True, allow_infinity=True))
+
+
+@settings(max_examples=int(os.environ.get("VTAV_HYPOTHESIS_EXAMPLES", 200)), deadline=None)
+@given(cmd=st.tuples(_omega, _omega, _omega), trim=st.tuples(_omega, _omega, _omega))
+def test_thrust_ratio_is_the_sum_it_writes_out(cmd, trim):
+    """Written out for the step's path, the ratio is the same number as the sums it stands for, to the bit."""
+    def outcome(f):
+        try:
+            return f()
+        except ArithmeticError as e:  # a square beyond the floats overflows in both
+            return type(e)
+
+    want = outcome(lambda: sum(max(c, 0.0) ** 2 for c in cmd) / max(sum(w * w for w in trim), 1e-9))
+    got = outcome(lambda: thrust_ratio(cmd, trim))
+    assert got == want or (math.isnan(got) and math.isnan(want))

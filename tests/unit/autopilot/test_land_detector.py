@@ -312,6 +312,34 @@ def test_random_inputs_keep_the_state_sound(segments, widen):
             prev = det.state
 
 
+@settings(max_examples=int(os.environ.get("VTAV_HYPOTHESIS_EXAMPLES", 50)), deadline=None)
+@given(segments=st.lists(st.tuples(step, st.integers(1, 40)), min_size=1, max_size=30),
+       descending=st.booleans(), pressed=st.booleans())
+def test_the_in_air_shortcut_decides_as_the_full_checks(segments, descending, pressed):
+    """``update`` skips its checks in the air when the ground is out of reach (``out_of_reach``): a detector
+    without the shortcut, fed the same steps, reports the same at every step and holds the same clocks."""
+    from unittest import mock
+
+    import autopilot.commander.land_detector as ld
+
+    fast, full = LandDetector(), LandDetector()
+    t = 0.0
+    for item, n in segments:
+        kw = dict(item, descending=descending, pressed=pressed)
+        dt = kw.pop("dt")
+        for _ in range(n):
+            t += dt
+            a = fast.update(t, **kw)
+            with mock.patch.object(ld, "out_of_reach", lambda *args: False):
+                b = full.update(t, **kw)
+            assert (a, fast.state, fast.flown, fast.disarm_due) == (b, full.state, full.flown, full.disarm_due)
+            assert vars_of(fast) == vars_of(full)
+
+
+def vars_of(det: LandDetector) -> tuple:
+    return (det._from, tuple(h.since for h in (det._contact, det._maybe, det._landed, det._disarm)))
+
+
 def test_a_commanded_descent_that_stops_low_is_ground_contact_whatever_the_thrust():
     """Landing (descending=True): low and still at hover thrust is ground contact after its time, never
     maybe landed (the thrust is not minimal); without the descent the same inputs are in the air."""
