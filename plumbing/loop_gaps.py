@@ -5,13 +5,13 @@ second once a minute. Both processes keep two :class:`GapHistogram` of their loo
 answered sample to the next: the autopilot's replies, the simulator's sensor datagrams) and ``reply`` (from
 a sample to its reply: the autopilot's step, the simulator's round trip), and report them (the zenoh status,
 ``vtav gcs watch``, the JSON summaries, the exit line) as p50, p99, p99.9 and the longest, with the
-simulated time at which the longest came. Adding a gap costs a logarithm and an increment: the loop's
-thread pays nothing else.
+simulated time at which the longest came. Adding a gap costs a bisection of the bins' edges and an
+increment: the loop's thread pays nothing else.
 """
 
 from __future__ import annotations
 
-import math
+from bisect import bisect_right
 
 #: Bins per decade: a percentile is known to within 10**(1/BINS_PER_DECADE) (12 %)
 BINS_PER_DECADE = 20
@@ -19,6 +19,9 @@ BINS_PER_DECADE = 20
 FLOOR_S = 1e-6
 DECADES = 9
 _NBINS = BINS_PER_DECADE * DECADES + 1
+#: The lower edge of bin i (1 ..), FLOOR_S * 10 ** ((i - 1) / BINS_PER_DECADE): bin 0 holds what is not above
+#: FLOOR_S, the last bin everything from its edge up
+_EDGES = tuple(FLOOR_S * 10 ** (k / BINS_PER_DECADE) for k in range(_NBINS - 1))
 
 
 class GapHistogram:
@@ -35,11 +38,7 @@ class GapHistogram:
 
     def add(self, gap_s: float, at_s: float | None = None) -> None:
         """One gap of ``gap_s`` seconds, ending at simulated time ``at_s``."""
-        if gap_s > FLOOR_S:
-            i = int(math.log10(gap_s / FLOOR_S) * BINS_PER_DECADE) + 1
-            self.counts[i if i < _NBINS else _NBINS - 1] += 1
-        else:
-            self.counts[0] += 1
+        self.counts[bisect_right(_EDGES, gap_s) if gap_s > FLOOR_S else 0] += 1
         self.n += 1
         self.total_s += gap_s
         if gap_s > self.longest_s:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import errno
 import hashlib
+import operator
 import os
 import select
 import socket
@@ -48,6 +49,8 @@ class _HotType:
         starts = [sum(max(n, 1) for n in lengths[:i]) for i in range(len(lengths))]
         # for each field in declaration order: (start in the wire tuple, length or 0 for a scalar)
         self.fields = [(starts[o], lengths[o]) for o in cls.orders]
+        # without arrays, the constructor's arguments are the wire tuple's items reordered: one C call
+        self.args = None if any(lengths) else operator.itemgetter(*(starts[o] for o in cls.orders))
 
 
 _HOT = {cls.id: _HotType(cls) for cls in (
@@ -71,7 +74,7 @@ def decode_hot(frame: bytes):
     if plen < ht.size:
         payload += bytes(ht.size - plen)
     t = ht.unpacker.unpack(payload[:ht.size])
-    args = [t[a] if n == 0 else list(t[a:a + n]) for a, n in ht.fields]
+    args = ht.args(t) if ht.args is not None else [t[a] if n == 0 else list(t[a:a + n]) for a, n in ht.fields]
     m = ht.cls(*args)
     m._msgbuf = frame
     m._crc = frame[10 + plen] | (frame[11 + plen] << 8)
