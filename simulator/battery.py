@@ -40,6 +40,7 @@ OCV_CURVE: tuple[tuple[float, float], ...] = (
 )
 _OCV_CHARGE = tuple(c for c, _ in OCV_CURVE)
 _OCV_VOLTS = tuple(v for _, v in OCV_CURVE)
+_OCV_LAST = len(OCV_CURVE) - 1
 #: The ideal gas constant of dry air (J/(kg K)), for the density of the standard atmosphere.
 R_AIR = 287.05287
 
@@ -73,9 +74,14 @@ class BatteryState(NamedTuple):
 
 
 def cell_ocv(charge: float) -> float:
-    """Open-circuit voltage of one cell (V) at state of charge ``charge`` (clipped to 0 .. 1), from OCV_CURVE."""
-    c = min(max(charge, 0.0), 1.0)
-    i = min(max(bisect.bisect_right(_OCV_CHARGE, c), 1), len(_OCV_CHARGE) - 1)  # c in [charge i-1, charge i]
+    """Open-circuit voltage of one cell (V) at state of charge ``charge`` (clipped to 0 .. 1), from OCV_CURVE.
+
+    Called at every integrated step: the clips are conditional expressions, which cost a fraction of the
+    builtin ``min`` and ``max`` (the same values, NaN included: it passes through both)."""
+    c = 0.0 if charge < 0.0 else charge
+    c = 1.0 if c > 1.0 else c
+    i = bisect.bisect_right(_OCV_CHARGE, c)  # c in [charge i-1, charge i]
+    i = 1 if i < 1 else (_OCV_LAST if i > _OCV_LAST else i)
     c0, c1, v0 = _OCV_CHARGE[i - 1], _OCV_CHARGE[i], _OCV_VOLTS[i - 1]
     return v0 + (_OCV_VOLTS[i] - v0) * (c - c0) / (c1 - c0)
 
@@ -122,7 +128,8 @@ class Battery:
     @property
     def charge(self) -> float:
         """State of charge, 0 .. 1."""
-        return max(0.0, 1.0 - self._drawn_as / self._capacity_as)
+        c = 1.0 - self._drawn_as / self._capacity_as
+        return c if c > 0.0 else 0.0
 
     def open_circuit_v(self) -> float:
         return self.cfg.cells * cell_ocv(self.charge)

@@ -19,7 +19,7 @@ import numpy as np
 
 from protocols import channels as ch
 from protocols.columnlog import ColumnLog
-from protocols.frames import euler_paper_to_ned, euler_to_quat, quat_paper_to_ned, vec_paper_to_ned
+from protocols.frames import euler_paper_to_ned, euler_to_quat, quat_paper_to_ned, quat_to_euler, vec_paper_to_ned
 from protocols.kinds import ExitCode, Kinematics
 from simulator import config as simconfig
 from simulator.battery import Battery, BatteryState, air_density
@@ -70,6 +70,11 @@ class Readings(NamedTuple):
     fields: int = ch.SENSOR_ALL  # HIL_SENSOR's fields_updated (the IMU's bits cleared while it drops out)
 
 
+#: Makes a named tuple from a tuple of all its fields, without the Python-level ``__new__`` of its class (the
+#: same object, at half the cost): for the readings and the truth, made at every step.
+_tuple_new = tuple.__new__
+
+
 class World:
     """One vehicle, its sensors and the phases of its run; stepped one sensor step at a time."""
 
@@ -81,6 +86,7 @@ class World:
         self.p = self.vp.as_array()
         self.dt = 1.0 / cfg.sensor_rate_hz
         self.dt_us = int(round(1e6 / cfg.sensor_rate_hz))
+        self._substeps = cfg.substeps  # a property of the configuration, computed at each read
         self.sensors = SensorSuite(cfg.sensors, cfg.sensor_rate_hz, seed)
         self.gps_div = int(round(cfg.sensor_rate_hz / cfg.sensors.gps_rate_hz))
         self.battery_div = int(round(cfg.sensor_rate_hz / cfg.battery.rate_hz))
@@ -157,16 +163,18 @@ class World:
         if self.cfg.truth:
             xl = x.tolist()
             lat, lon, alt = self.sensors.geodetic(xl)
-            vel_ned = vec_paper_to_ned(*xl[VEL:VEL + 3])
-            rates = (0.0, 0.0, 0.0) if held else vec_paper_to_ned(*xl[RATES:RATES + 3])
+            vel_ned = vec_paper_to_ned(xl[VEL], xl[VEL + 1], xl[VEL + 2])
+            rates = (0.0, 0.0, 0.0) if held else vec_paper_to_ned(xl[RATES], xl[RATES + 1], xl[RATES + 2])
             if self._paper:
-                q = quat_paper_to_ned(*euler_to_quat(*xl[EULER:EULER + 3]))
+                roll, pitch, yaw = xl[EULER], xl[EULER + 1], xl[EULER + 2]
+                q = quat_paper_to_ned(*euler_to_quat(roll, pitch, yaw))
+                eul = euler_paper_to_ned(roll, pitch, yaw)
             else:
-                q = quat_paper_to_ned(*xl[QUAT:QUAT + 4])
-            eul = euler_paper_to_ned(*xl[EULER:EULER + 3]) if self._paper else None
-            truth = Truth(q, rates, lat, lon, alt, vel_ned, eul)
+                q = quat_paper_to_ned(xl[QUAT], xl[QUAT + 1], xl[QUAT + 2], xl[QUAT + 3])
+                eul = None
+            truth = _tuple_new(Truth, (q, rates, lat, lon, alt, vel_ned, eul))
         battery = self.battery.state() if k % self.battery_div == 0 else None
-        return Readings(k * self.dt_us, acc, gyro, mag, s[9], s[10], s[11], gps, truth, battery, fields)
+        return _tuple_new(Readings, (k * self.dt_us, acc, gyro, mag, s[9], s[10], s[11], gps, truth, battery, fields))
 
     def command(self, c) -> None:
         """Take the channels of a HIL_ACTUATOR_CONTROLS (already checked finite) as the command in force."""
@@ -220,12 +228,13 @@ class World:
             self.u[5:8] = 0.0 if self.battery.empty else self.cfg.disturbance_rad_s
             self._disturbed = True
         self._draw_battery()
-        x = advance(self.k * self.dt, self.x, self.u, self.p, self.dt, self.cfg.substeps)
+        x = advance(self.k * self.dt, self.x, self.u, self.p, self.dt, self._substeps)
         if self._cut_off:  # emptied on this step: a command held from now on is held at zero
             self._cut_off = False
             self.u[0:3] = 0.0
             self.u[5:8] = 0.0
-        self.resting = self.cfg.ground and x[POS + 2] < 0.0
+        xl = x.tolist()  # the checks below read Python floats: a numpy element read costs several times more
+        self.resting = self.cfg.ground and xl[POS + 2] < 0.0
         if self.resting:
             # resting on the ground: no sinking, no sliding, and (on its legs) no turning; what the ground
             # took out of the velocity over the step is its force, for the accelerometer (readings)
@@ -236,9 +245,10 @@ class World:
             else:
                 self.contact_acc[:] = 0.0
             x[RATES:RATES + 3] = 0.0
+            xl = x.tolist()
         self.x = x
         self.flight_k += 1
-        self._check(x)
+        self._check(x, xl)
 
     def _draw_battery(self) -> None:
         """The pack delivers the rotors' power over this step (``simulator/battery.py``). The step that empties
@@ -249,18 +259,23 @@ class World:
             return
         w, om = self._omega, self.vp.omega_max_rad_s
         rotor_speeds(self.x, self.u, self.p, w)  # what the thrust of this step is made from
-        omega = (min(max(w[0], 0.0), om), min(max(w[1], 0.0), om), min(max(w[2], 0.0), om))
+        w0, w1, w2 = w.tolist()  # saturated to 0 .. om (as min(max(w, 0), om), at a fraction of its cost)
+        w0 = 0.0 if w0 < 0.0 else w0
+        w1 = 0.0 if w1 < 0.0 else w1
+        w2 = 0.0 if w2 < 0.0 else w2
+        omega = (om if w0 > om else w0, om if w1 > om else w1, om if w2 > om else w2)
         if b.draw(b.power_w(omega), self.dt, self.run_time_s()):
             self.say(f"battery empty at t={self.run_time_s():.3f} s: the pack cuts off, the rotors stop")
             self._cut_off = True
 
-    def _check(self, x) -> None:
-        """End a run whose state is no longer finite, or (paper's kinematics) whose angles ran away."""
-        if not math.isfinite(x.sum()):  # NaN and inf propagate through the sum
+    def _check(self, x, xl: list) -> None:
+        """End a run whose state ``x`` (``xl``: the same as a list) is no longer finite, or (paper's kinematics)
+        whose angles ran away."""
+        if not math.isfinite(sum(xl)):  # NaN and inf propagate through the sum
             bad = [LOG_COLUMNS[2 + i] for i in range(len(x)) if not math.isfinite(x[i])]
             raise StopRun(f"state not finite ({', '.join(bad[:4])})", ExitCode.DIVERGED)
         if self._paper:
-            big = max(abs(x[EULER]), abs(x[EULER + 1]), abs(x[EULER + 2]))
+            big = max(abs(xl[EULER]), abs(xl[EULER + 1]), abs(xl[EULER + 2]))
             if big > self.cfg.max_angle_rad:
                 raise StopRun(f"angle beyond {self.cfg.max_angle_rad:g} rad ({big:.4g})", ExitCode.DIVERGED)
 
@@ -294,42 +309,42 @@ class World:
 
     # --- the log --------------------------------------------------------------------------------------------
     def snapshot(self) -> tuple | None:
-        """What the log row of this step needs: (t_s, phase, x_k, u_k, battery_k); written after the next send."""
+        """What the log row of this step needs: (t_s, phase, x_k, u_k as a list, battery_k, the faults' bits);
+        written after the next send."""
         if self.log is None:
             return None
         t_s = -(self._hold_steps_total() - self.hold_k) * self.dt if self.phase == ch.PHASE_HOLD else self.run_time_s()
         b = self.battery
-        return (t_s, self.phase, self.x, self.u.copy(), (b.voltage_v, b.current_a, b.charge), self.effects.mask)
+        return (t_s, self.phase, self.x, self.u.tolist(), (b.voltage_v, b.current_a, b.charge), self.effects.mask)
 
     def log_row(self, snap: tuple | None = None) -> None:
-        """One row: the state x_k at t_k and the command u_k applied over [t_k, t_k+1]."""
+        """One row: the state x_k at t_k and the command u_k applied over [t_k, t_k+1].
+
+        The row is made as a tuple of Python numbers, which the log copies into its ring in one assignment: a
+        numpy element assignment costs several times a list's, and a row has some twenty of them."""
         if self.log is None:
             return
         if snap is None:
             snap = self.snapshot()
         t_s, phase, x, u, battery, faults = snap
-        r = self.log.row
-        r[0] = t_s
-        r[1] = phase
-        r[2:15] = x[0:13]
-        roll, pitch, yaw = truth_euler_paper(x, self.p)
-        r[15], r[16], r[17] = roll, pitch, yaw
+        xl = x.tolist()
+        if self._paper:  # the unwrapped angles, as sensors.truth_euler_paper has them
+            roll, pitch, yaw = xl[EULER:EULER + 3]
+            r33 = math.cos(pitch) * math.cos(roll)
+        else:
+            roll, pitch, yaw = quat_to_euler(*xl[QUAT:QUAT + 4])
+            qx, qy = xl[QUAT + 1], xl[QUAT + 2]
+            r33 = 1 - 2 * (qx * qx + qy * qy)
+        r33 = r33 if r33 < 1.0 else 1.0  # clipped to -1 .. 1, as max(-1, min(1, r33)) (NaN to 1 as well)
+        tilt = math.acos(r33 if r33 > -1.0 else -1.0)
         if self.p[P_LAG] > 0:
-            r[18:21] = x[ROTOR:ROTOR + 3]
+            w0, w1, w2 = xl[ROTOR:ROTOR + 3]
         else:
-            r[18:21] = u[0:3] + u[5:8]
-        r[21:24] = u[0:3]
-        r[24:26] = u[3:5]
+            w0, w1, w2 = u[0] + u[5], u[1] + u[6], u[2] + u[7]
         om = self.vp.omega_max_rad_s
-        r[26] = 1.0 if (r[18] <= 0 or r[18] >= om or r[19] <= 0 or r[19] >= om or r[20] <= 0 or r[20] >= om) else 0.0
-        if self.vp.kinematics == "paper":
-            r[27] = math.acos(max(-1.0, min(1.0, math.cos(pitch) * math.cos(roll))))
-        else:
-            qx, qy = x[QUAT + 1], x[QUAT + 2]
-            r[27] = math.acos(max(-1.0, min(1.0, 1 - 2 * (qx * qx + qy * qy))))
-        r[28], r[29], r[30] = battery
-        r[31] = faults
-        self.log.write()
+        saturated = 1.0 if (w0 <= 0 or w0 >= om or w1 <= 0 or w1 >= om or w2 <= 0 or w2 >= om) else 0.0
+        self.log.write((t_s, phase, *xl[0:13], roll, pitch, yaw, w0, w1, w2, *u[0:5], saturated, tilt, *battery,
+                        faults))
 
     def progress(self) -> str:
         roll, pitch, _ = truth_euler_paper(self.x, self.p)
