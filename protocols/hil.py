@@ -91,13 +91,21 @@ def hil_gps(t_usec, lat_deg, lon_deg, alt_m, vel_ned, clamp: ClampCounter, eph_c
     return msg
 
 
+_MG_PER_M_S2 = 1000.0 / G0
+
+
 def _ints(vel_ned, acc_frd, clamp: ClampCounter) -> tuple:
-    """vx, vy, vz (cm/s) and xacc, yacc, zacc (milli-g), clamped to int16; clamps counted."""
-    vals = (vel_ned[0] * 100.0, vel_ned[1] * 100.0, vel_ned[2] * 100.0,
-            acc_frd[0] * (1000.0 / G0), acc_frd[1] * (1000.0 / G0), acc_frd[2] * (1000.0 / G0))
-    if -32767.0 < min(vals) and max(vals) < 32767.0:
-        return tuple(int(v) for v in vals)
-    return tuple(clamp.int16(v) for v in vals)
+    """vx, vy, vz (cm/s) and xacc, yacc, zacc (milli-g), clamped to int16; clamps counted.
+
+    Made at every step (twice under the paper's kinematics), so written out: chained comparisons and no
+    generator, which cost a fraction of ``min``, ``max`` and ``tuple(...)`` over the six values."""
+    vx, vy, vz = vel_ned[0] * 100.0, vel_ned[1] * 100.0, vel_ned[2] * 100.0
+    ax, ay, az = acc_frd[0] * _MG_PER_M_S2, acc_frd[1] * _MG_PER_M_S2, acc_frd[2] * _MG_PER_M_S2
+    if (-32767.0 < vx < 32767.0 and -32767.0 < vy < 32767.0 and -32767.0 < vz < 32767.0
+            and -32767.0 < ax < 32767.0 and -32767.0 < ay < 32767.0 and -32767.0 < az < 32767.0):
+        return int(vx), int(vy), int(vz), int(ax), int(ay), int(az)
+    i16 = clamp.int16
+    return i16(vx), i16(vy), i16(vz), i16(ax), i16(ay), i16(az)
 
 
 def hil_state_quaternion(t_usec, quat_ned, rates_frd, lat_deg, lon_deg, alt_m, vel_ned, acc_frd, clamp):
@@ -204,12 +212,14 @@ def hil_state_quaternion_frame(link, t_usec, quat_ned, rates_frd, lat_deg, lon_d
                                clamp):
     before = clamp.fields
     vx, vy, vz, ax, ay, az = _ints(vel_ned, acc_frd, clamp)
-    speed = clamp.uint16(math.sqrt(vel_ned[0] ** 2 + vel_ned[1] ** 2 + vel_ned[2] ** 2) * 100.0)
+    speed = math.sqrt(vel_ned[0] ** 2 + vel_ned[1] ** 2 + vel_ned[2] ** 2) * 100.0
+    # in range (and so finite), what clamp.uint16 makes of it without its checks; else clamp.uint16's
+    speed = round(speed) if speed < UINT16_MAX - 1 else clamp.uint16(speed)
     if clamp.fields != before:
         clamp.messages += 1
-    args = (t_usec, quat_ned[0], quat_ned[1], quat_ned[2], quat_ned[3], rates_frd[0], rates_frd[1], rates_frd[2],
-            int(lat_deg * 1e7), int(lon_deg * 1e7), int(alt_m * 1000.0), vx, vy, vz, speed, speed, ax, ay, az)
-    f = link.frame(115, _X_STATE_Q, _STATE_Q.pack(*args))
+    f = link.frame(115, _X_STATE_Q, _STATE_Q.pack(
+        t_usec, quat_ned[0], quat_ned[1], quat_ned[2], quat_ned[3], rates_frd[0], rates_frd[1], rates_frd[2],
+        int(lat_deg * 1e7), int(lon_deg * 1e7), int(alt_m * 1000.0), vx, vy, vz, speed, speed, ax, ay, az))
     if f is None:  # the clamps were counted above
         f = link.pack(hil_state_quaternion(t_usec, quat_ned, rates_frd, lat_deg, lon_deg, alt_m, vel_ned, acc_frd,
                                            ClampCounter()))

@@ -37,15 +37,17 @@ def isa(h_m):
 
 
 @njit
-def imu_kernel(x, u, p, held, contact, mag_w, noise, sig, bias, dt, home_alt, out):
+def imu_kernel(x, u, p, held, contact, mag_w, block, row, sig, bias, home_alt, out):
     """One sample of accel, gyro, mag (paper's body frame), pressure (hPa), pressure altitude (m), temperature.
 
     ``contact``: the ground's acceleration over the last step (paper's world frame), felt on top of the
-    forces of flight (zero off the ground).
+    forces of flight (zero off the ground). The noise of the sample is ``block[row]`` (taken here: a row
+    view made in Python costs as much as the sample's arithmetic).
 
     ``sig``: white sigmas (accel, gyro, mag, baro), walk sigmas (gyro, accel), decays (gyro, accel);
     ``bias``: gyro (0:3) and accel (3:6) biases, advanced in place.
     """
+    noise = block[row]
     r = np.empty((3, 3))
     rotation_columns(x, p, r)
     f = np.empty(3)
@@ -103,6 +105,7 @@ class SensorSuite:
         self.bias[3:6] = on * cfg.accel_turn_on_bias * self.rng.standard_normal(3)
         self.mag_world = np.array(vec_ned_to_paper(*cfg.mag_field_ned_gauss), dtype=float)
         self.out = np.zeros(12)
+        self._home_alt = float(cfg.home_alt_amsl_m)  # the kernel's, read once (a float, as the kernel was built for)
         self._block = self.rng.standard_normal((self.BLOCK, N_NOISE))
         self._i = 0
 
@@ -113,10 +116,10 @@ class SensorSuite:
         if self._i == self.BLOCK:
             self._block = self.rng.standard_normal((self.BLOCK, N_NOISE))
             self._i = 0
-        noise = self._block[self._i]
-        self._i += 1
-        imu_kernel(x, u, p, held, contact, self.mag_world, noise, self.sig, self.bias, self.dt,
-                   self.cfg.home_alt_amsl_m, self.out)
+        i = self._i
+        self._i = i + 1
+        imu_kernel(x, u, p, held, contact, self.mag_world, self._block, i, self.sig, self.bias, self._home_alt,
+                   self.out)
         return self.out
 
     def geodetic(self, x) -> tuple[float, float, float]:

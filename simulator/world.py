@@ -126,7 +126,7 @@ class World:
 
     def _warm_up(self) -> None:
         """Load the compiled kernels now, not on the first step (real time would see a 0.5 s gap)."""
-        advance(0.0, self.x.copy(), self.u.copy(), self.p, self.dt, self.cfg.substeps)
+        advance(0.0, self.x.copy(), self.u.copy(), self.p, self.dt, self._substeps)
         rotor_speeds(self.x, self.u, self.p, self._omega)  # the battery's, called on its own
         SensorSuite(self.cfg.sensors, self.cfg.sensor_rate_hz, 0).imu(self.x, self.u, self.p, False)
 
