@@ -321,7 +321,8 @@ class Client:
 
         Raises Timeout when no sample arrives for ``first_timeout`` (default: the client timeout).
         """
-        yield from self._stream(zk.telemetry_key(self.vehicle), count, duration, first_timeout)
+        yield from self._stream(zk.telemetry_key(self.vehicle), count, duration, first_timeout,
+                                decode=_telemetry_samples)
 
     def events(self, count: int | None = None, duration: float | None = None,
                vehicle: str | None = None) -> Iterator[dict]:
@@ -365,10 +366,18 @@ class Client:
                     msg = decode(data, key)
                 except zk.PayloadError:
                     continue  # not ours to judge; skip it
-                n += 1
-                yield msg
+                for one in (msg if isinstance(msg, list) else (msg,)):  # a message may carry several samples
+                    if count is not None and n >= count:
+                        break
+                    n += 1
+                    yield one
         finally:
             sub.undeclare()
+
+
+def _telemetry_samples(data, key: str) -> list[dict]:
+    """The samples of one telemetry message, oldest first (``zenoh_keys.telemetry_samples``)."""
+    return zk.telemetry_samples(zk.decode(data, key), key)
 
 
 def _where(connect) -> str:
@@ -404,11 +413,14 @@ class Collector:
             def cb(sample) -> None:
                 try:
                     msg = zk.decode(sample.payload.to_bytes())
+                    if attr == "telemetry":  # the newest; those before it in the message counted too
+                        n = len(zk.telemetry_samples(msg))
+                        msg = {k: v for k, v in msg.items() if k != zk.TELEMETRY_EARLIER}
                 except zk.PayloadError:
                     return
                 setattr(self, attr, msg)
                 if attr == "telemetry":
-                    self.samples += 1
+                    self.samples += n
             return cb
 
         self._subs = [s.declare_subscriber(zk.telemetry_key(vid), keep("telemetry")),

@@ -124,6 +124,15 @@ TELEMETRY_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("battery_level", "", "unknown, ok, low (BAT_LOW_THR), critical (BAT_CRIT_THR) or empty (the pack cut off)"),
 )
 TELEMETRY_NAMES: tuple[str, ...] = tuple(f[0] for f in TELEMETRY_FIELDS)
+#: A telemetry message is the newest sample; when samples come faster than the publisher puts (at most
+#: ``TEL_PUT_MAX_HZ`` puts a second: lockstep faster than real time, or TEL_RATE_HZ above it), the samples since
+#: its last put travel in the same message, oldest first, under this key: each a telemetry sample of its own
+#: (its ``vehicle``, ``seq`` and fields; no ``schema``), none dropped. A reader that wants every sample reads
+#: them before the message (:func:`telemetry_samples`); one that wants the newest reads the message as it is.
+TELEMETRY_EARLIER = "earlier"
+TEL_PUT_MAX_HZ = 100.0
+#: The most samples one telemetry message carries (the newest and those before it): far below MAX_PAYLOAD_BYTES
+TEL_BATCH_MAX = 32
 
 #: Status fields: name, unit, meaning.
 STATUS_FIELDS: tuple[tuple[str, str, str], ...] = (
@@ -568,6 +577,24 @@ def _typed(v: object, typ: str, name: str) -> object:
         shown = repr(v) if not isinstance(v, str) or len(v) <= 60 else f"a string of {len(v)} characters"
         raise PayloadError(f"{name} = {shown} is not accepted; accepted: {accepted}{' or null' if nullable else ''}")
     return v
+
+
+def telemetry_samples(msg: dict[str, Any], what: str = "telemetry") -> list[dict[str, Any]]:
+    """Every sample a decoded telemetry message carries, oldest first: those under ``earlier`` (each given the
+    message's ``schema``), then the message itself without them. A malformed ``earlier`` (not a list of at most
+    TEL_BATCH_MAX objects) raises PayloadError."""
+    if TELEMETRY_EARLIER not in msg:
+        return [msg]
+    earlier = msg[TELEMETRY_EARLIER]
+    if earlier is None:
+        earlier = []
+    if (not isinstance(earlier, list) or len(earlier) >= TEL_BATCH_MAX
+            or not all(isinstance(e, dict) and TELEMETRY_EARLIER not in e for e in earlier)):
+        raise PayloadError(f"{what}: {TELEMETRY_EARLIER!r} is not accepted; accepted: null or a list of fewer "
+                           f"than {TEL_BATCH_MAX} telemetry samples (JSON objects without {TELEMETRY_EARLIER!r})")
+    newest = {k: v for k, v in msg.items() if k != TELEMETRY_EARLIER}
+    schema = msg.get("schema")
+    return [{"schema": schema, **e} for e in earlier] + [newest]
 
 
 def decode_event(data: bytes | bytearray | memoryview | str | None, what: str = "event") -> dict[str, Any]:

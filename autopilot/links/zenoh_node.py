@@ -2,18 +2,23 @@
 queryables, all off the control loop's thread and all through the core's one validated command path.
 
 The loop thread only runs :meth:`ZenohNode._on_step`: a counter, and at the telemetry rate a hand-over into a
-one-slot mailbox: the step's record (made anyway, and immutable), the loop's counters (seven numbers) and the
-wall time. The publisher thread makes every field of the message from them, encodes it (orjson, in
-``zenoh_keys.encode``) and publishes; a request thread serves the queries (zenoh's own threads only enqueue
-them). An event (``autopilot/events.py``) is handed over the same way, from whichever thread it happens on:
-numbered, time-stamped and queued (at most EVENT_QUEUE waiting, the rest dropped and counted) with a token for
-the publisher, which encodes and publishes it on ``vtav/<id>/events``. See docs/protocol.md; ``make bench``
+bounded queue (TEL_QUEUE; when full the oldest goes, counted as superseded): the step's record (made anyway,
+and immutable), the loop's counters (seven numbers) and the wall time. The publisher thread makes every field
+of the messages from them, encodes them (orjson, in ``zenoh_keys.encode``) and publishes, at most
+``zk.TEL_PUT_MAX_HZ`` puts a second: samples that come faster (lockstep faster than real time) travel
+together, the newest as the message and the others under ``earlier`` (``zk.TELEMETRY_EARLIER``), since what
+zenoh costs (the put, its transmit thread, each subscriber's callback) is paid per put. A request thread
+serves the queries (zenoh's own threads only enqueue them). An event (``autopilot/events.py``) is handed over
+too, from whichever thread it happens on: numbered, time-stamped and queued (at most EVENT_QUEUE waiting, the
+rest dropped and counted) with a token for the publisher, which encodes and publishes it on
+``vtav/<id>/events``. See docs/protocol.md; ``make bench``
 measures what telemetry costs the loop (bench/loop_gaps.py) and what an event costs the thread it happens on
 (bench/events.py).
 """
 
 from __future__ import annotations
 
+import collections
 import itertools
 import queue
 import threading
@@ -28,6 +33,7 @@ from protocols import zenoh_keys as zk
 
 REQUEST_QUEUE = 64  # requests waiting beyond this are refused as busy
 EVENT_QUEUE = 1024  # events waiting for the publisher beyond this are dropped (counted; a gap in their seq)
+TEL_QUEUE = 4 * zk.TEL_BATCH_MAX  # telemetry samples waiting for the publisher: beyond, the oldest is superseded
 LOG_REFUSALS = 50  # refusals logged one by one, then every 100th
 
 
@@ -75,12 +81,13 @@ class TelemetryStats:
     put releases it), measured on every ``EVERY``-th sample (a thread's CPU clock is a system call)."""
 
     EVERY = 16
-    __slots__ = ("offered", "published", "python_s", "python_max_s", "measured", "events_offered",
+    __slots__ = ("offered", "published", "puts", "python_s", "python_max_s", "measured", "events_offered",
                  "events_published", "events_dropped")
 
     def __init__(self) -> None:
         self.offered = 0  # handed over by the loop (its thread is the only writer)
-        self.published = 0
+        self.published = 0  # samples
+        self.puts = 0  # messages (a message carries one sample or several: zk.TELEMETRY_EARLIER)
         self.python_s = 0.0
         self.python_max_s = 0.0
         self.measured = 0
@@ -88,6 +95,7 @@ class TelemetryStats:
 
     def as_dict(self) -> dict:
         return {"telemetry_offered": self.offered, "telemetry_published": self.published,
+                "telemetry_puts": self.puts,
                 "telemetry_superseded": max(self.offered - self.published, 0),
                 "publish_python_us_mean": round(self.python_s / max(self.measured, 1) * 1e6, 2),
                 "publish_python_us_max": round(self.python_max_s * 1e6, 2),
@@ -134,7 +142,10 @@ class ZenohNode:
         self._tel_seq = 0
         self._count = 0
         self._every = 1
-        self._slot: tuple | None = None  # (record, loop counters, wall time): the loop's hand-over
+        # (record, loop counters, wall time): the loop's hand-overs; append and popleft are atomic
+        self._handed: collections.deque = collections.deque(maxlen=TEL_QUEUE)
+        self._last_put = 0.0  # monotonic time of the last telemetry put
+        self._put_min_s = 1.0 / zk.TEL_PUT_MAX_HZ
         self._wake = queue.SimpleQueue()  # a token per hand-over while the publisher is not already woken
         self._woken = False
         self._events: queue.SimpleQueue = queue.SimpleQueue()  # (seq, wall, time_usec, t_s, kind, fields)
@@ -206,7 +217,7 @@ class ZenohNode:
         if self._count >= self._every:
             self._count = 0
             try:  # references and seven numbers: every field is made on the publisher's thread
-                self._slot = (core.latest, self.loop.stats.raw(), time.time())
+                self._handed.append((core.latest, self.loop.stats.raw(), time.time()))
                 self.stats.offered += 1
                 if not self._woken:
                     self._woken = True
@@ -246,6 +257,46 @@ class ZenohNode:
                 if self._event_errors == 1 and not self._closing:
                     self.say(f"zenoh: an event was not published ({type(e).__name__}: {e}); counting the rest")
 
+    def _publish_telemetry(self) -> None:
+        """The samples handed over since the last put (at most TEL_BATCH_MAX), in one message: the newest, with
+        the others under ``earlier``, oldest first (each with its own ``seq``)."""
+        stats, handed = self.stats, self._handed
+        measure = self._tel_seq % stats.EVERY < len(handed)
+        c0 = time.thread_time() if measure else 0.0
+        samples = []
+        while handed and len(samples) < zk.TEL_BATCH_MAX:
+            one = handed.popleft()
+            try:
+                samples.append({"vehicle": self.vid, "seq": self._tel_seq + 1, **telemetry_fields(*one)})
+            except Exception as e:
+                self._snapshot_failed(e)
+                continue
+            self._tel_seq += 1
+        if not samples:
+            return
+        msg = samples[-1]
+        if len(samples) > 1:
+            msg[zk.TELEMETRY_EARLIER] = samples[:-1]
+        try:
+            data = zk.encode(msg)
+        except Exception as e:
+            self._snapshot_failed(e)
+            return
+        if measure:
+            used = (time.thread_time() - c0) / len(samples)
+            stats.python_s += used
+            stats.measured += 1
+            if used > stats.python_max_s:
+                stats.python_max_s = used
+        self._last_put = time.monotonic()
+        try:
+            self._tel_pub.put(data)
+            stats.published += len(samples)
+            stats.puts += 1
+        except Exception as e:
+            if not self._closing:
+                self.say(f"zenoh: telemetry not published: {e}")
+
     def _snapshot_failed(self, e: Exception) -> None:
         self.snapshot_errors += 1
         if self.snapshot_errors == 1:
@@ -267,7 +318,6 @@ class ZenohNode:
     def _publish(self) -> None:
         next_status = time.monotonic()
         wait = self._wake.get
-        stats = self.stats
         while not self._closing:
             now = time.monotonic()
             if now >= next_status:
@@ -277,35 +327,20 @@ class ZenohNode:
                     if not self._closing:
                         self.say(f"zenoh: status not published: {e}")
                 next_status = now + 1.0 / max(self.params.get("TEL_STATUS_HZ"), 0.1)
-            try:
-                wait(timeout=max(0.0, min(next_status - now, 0.1)))
-            except queue.Empty:
-                continue
-            self._woken = False  # before the slot is taken: a hand-over after this wakes the thread again
+            if not self._handed:
+                try:
+                    wait(timeout=max(0.0, min(next_status - now, 0.1)))
+                except queue.Empty:
+                    continue
+            self._woken = False  # before the samples are taken: a hand-over after this wakes the thread again
             self._publish_events()
-            handed, self._slot = self._slot, None
-            if handed is None or self._closing:
+            if not self._handed or self._closing:
                 continue
-            measure = self._tel_seq % stats.EVERY == 0
-            c0 = time.thread_time() if measure else 0.0
-            try:
-                data = zk.encode({"vehicle": self.vid, "seq": self._tel_seq + 1, **telemetry_fields(*handed)})
-            except Exception as e:
-                self._snapshot_failed(e)
-                continue
-            self._tel_seq += 1
-            if measure:
-                used = time.thread_time() - c0
-                stats.python_s += used
-                stats.measured += 1
-                if used > stats.python_max_s:
-                    stats.python_max_s = used
-            try:
-                self._tel_pub.put(data)
-                stats.published += 1
-            except Exception as e:
-                if not self._closing:
-                    self.say(f"zenoh: telemetry not published: {e}")
+            early = self._last_put + self._put_min_s - time.monotonic()
+            if early > 0.0:  # put at most TEL_PUT_MAX_HZ: what comes meanwhile goes in the same message
+                time.sleep(early)
+            self._publish_telemetry()
+
         self._publish_events()  # the last ones (a disarm at the end, say), before the session closes
 
     def status(self) -> dict:

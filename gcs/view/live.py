@@ -105,7 +105,9 @@ class LiveView:
             return
         try:
             if what == "telemetry":
-                scene.telemetry(zk.decode(data, zk.telemetry_key(vid)))
+                key = zk.telemetry_key(vid)
+                for one in zk.telemetry_samples(zk.decode(data, key), key):  # oldest first
+                    scene.telemetry(one)
             elif what == "events":
                 ev = zk.decode_event(data, zk.events_key(vid))
                 if ev["kind"] == "text":

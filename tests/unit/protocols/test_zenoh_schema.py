@@ -5,12 +5,15 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import socket
 import threading
 import time
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from autopilot.params import PARAMS, ParamError, check_value
 from plumbing import zenoh_session as zs
@@ -326,12 +329,26 @@ def test_node_publishes_what_the_loop_handed_over(node):
     got = []
     with Client(ep, vehicle="vunit", timeout=3.0) as c:
         sub = c.session.declare_subscriber(zk.telemetry_key("vunit"),
-                                           lambda sample: got.append(zk.decode(sample.payload.to_bytes())))
+                                           lambda sample: puts.append(zk.decode(sample.payload.to_bytes())))
+        puts = []
         deadline = time.monotonic() + 10
-        while len(got) < 5 and time.monotonic() < deadline:  # until the subscription has reached the node
+        while len(puts) < 5 and time.monotonic() < deadline:  # until the subscription has reached the node
             n._on_step(core)
             time.sleep(0.005)
+        # then a burst, as lockstep hands samples over faster than real time: fewer puts, every sample kept
+        before, seq0 = len(puts), n.stats.published
+        for _ in range(200):
+            n._on_step(core)
+            time.sleep(0.0002)
+        while n.stats.published < seq0 + 200 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.3)
         sub.undeclare()
+    for msg in puts:
+        got.extend(zk.telemetry_samples(msg))
+    burst = [s for m in puts[before:] for s in zk.telemetry_samples(m)]
+    assert len(puts) - before < 100 and len(burst) >= 200  # batched, at most TEL_PUT_MAX_HZ puts
+    assert max(len(zk.telemetry_samples(m)) for m in puts) <= zk.TEL_BATCH_MAX
     from autopilot.links.zenoh_node import telemetry_snapshot
 
     assert len(got) >= 5
@@ -341,7 +358,8 @@ def test_node_publishes_what_the_loop_handed_over(node):
         assert {k: v for k, v in msg.items() if k not in ("vehicle", "seq", "wall_time_s")} == \
             {k: v for k, v in now.items() if k != "wall_time_s"}
         assert msg["k_roll"] == core.params.get("SAC_K0") and abs(msg["wall_time_s"] - time.time()) < 60
-    assert [m["seq"] for m in got] == sorted({m["seq"] for m in got})
+    seqs = [m["seq"] for m in got]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # in order, none lost
     st = n.stats.as_dict()
     assert st["telemetry_offered"] >= st["telemetry_published"] >= len(got)
     assert st["telemetry_superseded"] == st["telemetry_offered"] - st["telemetry_published"]
@@ -409,3 +427,25 @@ def test_a_second_node_with_the_same_vehicle_id_is_refused(node):
     with pytest.raises(zk.PayloadError, match="'vunit' is already alive"):
         ZenohNode(core, loop2, vehicle_id="vunit", connect=ep, say=lambda s: None)
     assert loop2.on_step is None  # the failed node left the loop as it was
+
+
+_json_value = st.recursive(st.none() | st.booleans() | st.floats() | st.integers() | st.text(max_size=5),
+                           lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=5), c, max_size=4),
+                           max_leaves=12)
+
+
+@settings(max_examples=int(os.environ.get("VTAV_HYPOTHESIS_EXAMPLES", 100)), deadline=None)
+@given(earlier=_json_value)
+def test_a_telemetry_message_s_earlier_samples_are_checked(earlier):
+    """Whatever a peer puts under ``earlier``: the samples (dicts, the newest last, none with ``earlier``) or a
+    PayloadError that says what is accepted."""
+    msg = zk.decode(zk.encode({"vehicle": "v1", "seq": 9, zk.TELEMETRY_EARLIER: earlier}))
+    try:
+        samples = zk.telemetry_samples(msg)
+    except zk.PayloadError as e:
+        assert "accepted" in str(e)
+        return
+    assert all(isinstance(s, dict) for s in samples) and samples[-1]["seq"] == 9
+    assert zk.TELEMETRY_EARLIER not in samples[-1] and all(s["schema"] == zk.SCHEMA_VERSION for s in samples)
+    assert len(samples) == (1 if earlier is None else len(earlier) + 1) <= zk.TEL_BATCH_MAX
+    assert all(zk.TELEMETRY_EARLIER not in s for s in samples)
