@@ -144,7 +144,8 @@ class Battery:
         """Deliver ``power_w`` for ``dt`` seconds; True when the pack has just cut off (it is empty)."""
         if self.empty:
             return False
-        voc = self.open_circuit_v()
+        c = 1.0 - self._drawn_as / self._capacity_as  # open_circuit_v() and charge, written out: once a step
+        voc = self.cfg.cells * cell_ocv(c if c > 0.0 else 0.0)
         r = self._r
         if r <= 0.0:
             i = power_w / voc

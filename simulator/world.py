@@ -73,6 +73,8 @@ class Readings(NamedTuple):
 #: Makes a named tuple from a tuple of all its fields, without the Python-level ``__new__`` of its class (the
 #: same object, at half the cost): for the readings and the truth, made at every step.
 _tuple_new = tuple.__new__
+_FAN0, _FAN1, _FAN2 = ch.FAN_CHANNELS  # the channel map, looked up once (World.command, at every step)
+_TILT1, _TILT2 = ch.TILT_CHANNELS
 
 
 class World:
@@ -178,10 +180,8 @@ class World:
 
     def command(self, c) -> None:
         """Take the channels of a HIL_ACTUATOR_CONTROLS (already checked finite) as the command in force."""
-        u = self.u
-        cmd = (ch.fan_command(c[ch.FAN_CHANNELS[0]]), ch.fan_command(c[ch.FAN_CHANNELS[1]]),
-               ch.fan_command(c[ch.FAN_CHANNELS[2]]), c[ch.TILT_CHANNELS[0]] * ch.TILT_SCALE_RAD,
-               c[ch.TILT_CHANNELS[1]] * ch.TILT_SCALE_RAD)
+        u, fan, tilt = self.u, ch.fan_command, ch.TILT_SCALE_RAD
+        cmd = (fan(c[_FAN0]), fan(c[_FAN1]), fan(c[_FAN2]), c[_TILT1] * tilt, c[_TILT2] * tilt)
         if self._delayed is not None:  # a command delay: the one taken delay_steps commands ago is applied
             self._delayed.append(cmd)
             cmd = self._delayed.popleft()
@@ -275,7 +275,11 @@ class World:
             bad = [LOG_COLUMNS[2 + i] for i in range(len(x)) if not math.isfinite(x[i])]
             raise StopRun(f"state not finite ({', '.join(bad[:4])})", ExitCode.DIVERGED)
         if self._paper:
-            big = max(abs(xl[EULER]), abs(xl[EULER + 1]), abs(xl[EULER + 2]))
+            big = abs(xl[EULER])  # the largest of the three, as max() (at a fraction of its cost)
+            e = abs(xl[EULER + 1])
+            big = e if e > big else big
+            e = abs(xl[EULER + 2])
+            big = e if e > big else big
             if big > self.cfg.max_angle_rad:
                 raise StopRun(f"angle beyond {self.cfg.max_angle_rad:g} rad ({big:.4g})", ExitCode.DIVERGED)
 

@@ -180,8 +180,9 @@ class Timeline:
             return
         while self.scheduled and self.scheduled[0].at_s <= t_s:
             self._start(self.scheduled.pop(0), t_s, step)
-        for e in [e for e in self.active if e.until_s is not None and e.until_s <= t_s]:
-            self._end(e, t_s, step, "until")
+        if self.active:  # (at every step: no list made while nothing is active)
+            for e in [e for e in self.active if e.until_s is not None and e.until_s <= t_s]:
+                self._end(e, t_s, step, "until")
 
     def _apply(self, r: Request, t_s: float | None, step: int) -> None:
         now = 0.0 if t_s is None else t_s
