@@ -67,7 +67,12 @@ def rotor_speeds(x, u, p, out):
 @njit
 def body_wrench(x, u, p, out):
     """Body force (0:3) and torque (3:6) of the fans, paper's body frame; returns the sum of rotor speeds."""
-    w = np.empty(3)
+    return body_wrench_into(x, u, p, out, np.empty(3))
+
+
+@njit
+def body_wrench_into(x, u, p, out, w):
+    """:func:`body_wrench` with the rotor speeds' room ``w`` (3) given: nothing allocated."""
     rotor_speeds(x, u, p, w)
     om = p[P_OMEGA_MAX]
     f0 = fan_thrust(p[P_ALPHA], w[0], om)
@@ -119,10 +124,18 @@ def rotation_columns(x, p, r):
 @njit
 def derivative(t, x, u, p):
     """dx/dt of the vehicle: rigid body (or the paper's simplified kinematics), fans, rotor lag."""
-    dx = np.zeros(N_STATE)
-    wr = np.empty(6)
-    wsum = body_wrench(x, u, p, wr)
-    r = np.empty((3, 3))
+    dx = np.empty(N_STATE)
+    derivative_into(t, x, u, p, dx, np.empty(6), np.empty(3), np.empty((3, 3)))
+    return dx
+
+
+@njit
+def derivative_into(t, x, u, p, dx, wr, w, r):
+    """:func:`derivative` into ``dx`` (N_STATE), with the room it works in given: the wrench ``wr`` (6), the
+    rotor speeds ``w`` (3), the rotation ``r`` (3x3). Nothing allocated: the integrator calls it four times a
+    step, and an allocation in compiled code costs as much as a good part of the arithmetic."""
+    dx[:] = 0.0
+    wsum = body_wrench_into(x, u, p, wr, w)
     rotation_columns(x, p, r)
     m = p[P_MASS]
     for i in range(3):
@@ -149,7 +162,6 @@ def derivative(t, x, u, p):
         for i in range(3):
             c = effective_command(u[i], u[5 + i], clip, p[P_OMEGA_MAX])
             dx[ROTOR + i] = lag_rate(x[ROTOR + i], c, p[P_LAG])
-    return dx
 
 
 @njit
