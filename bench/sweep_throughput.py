@@ -3,8 +3,10 @@
 - runs per minute of a 16-run sweep (the unmodeled case, both controllers, 2.2 simulated seconds each) with one
   worker, and with the local cluster as ``vtav sweep run`` sizes it (and with two workers when that is one);
 - the parallel efficiency: runs per minute with N workers / (N x runs per minute with one); where the runs'
-  processes outnumber the cores, the lockstep processes do not busy-poll (``VTAV_LOCKSTEP_SPIN_S`` = 0, as
-  ``vtav sweep`` sets it then), and the same campaign is also flown with the 1 ms busy-poll, for what it costs;
+  processes outnumber the cores, each worker's runs are pinned to a core of their own and the lockstep processes
+  do not busy-poll (``VTAV_RUN_CORE`` = 1, ``VTAV_LOCKSTEP_SPIN_S`` = 0, as ``vtav sweep`` sets them then), and
+  the same campaign is also flown unpinned, with and without the 1 ms busy-poll, for what each choice gains;
+  the configurations interleave over the rounds (``--rounds``), the medians are kept;
 - the fixed cost of a run as a ratio to its stepping time, as the run's metrics give them (``fixed_cost_s``: the
   start up to the first step, the stepping, the stop after the simulator's loop); after them come the metrics
   and the clean-up of the task.
@@ -20,7 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from plumbing.scheduling import LOCKSTEP_SPIN_S, SPIN_ENV
+from plumbing.scheduling import LOCKSTEP_SPIN_S, PIN_ENV, SPIN_ENV
 from vtav.sweep import points, results, spec
 from vtav.sweep.engine import local_workers, run_campaign
 from vtav.sweep.task import run_point
@@ -71,27 +73,50 @@ def fixed_cost(repeat: int) -> tuple[float, float, float, float]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.sweep_throughput", description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=3, help="short/long pairs for the fixed cost (median kept)")
+    ap.add_argument("--repeat", type=int, default=3, help="runs for the fixed cost (median kept)")
+    ap.add_argument("--rounds", type=int, default=2, help="rounds of the campaigns (medians kept)")
     args = ap.parse_args(argv)
     n = local_workers()
     sizes = sorted({1, n, 2 if n == 1 else n})
-    print(f"bench sweep_throughput: a 16-run sweep with {', '.join(map(str, sizes))} workers ...", flush=True)
-    rate = {}
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    # the configurations, interleaved over the rounds: where two runs' processes outnumber the cores, the
+    # campaign as vtav sweep flies it (each worker's runs pinned to a core, no busy-poll), and the two ways it
+    # was flown before, for what each choice gains: unpinned without the busy-poll, unpinned with it
+    configs = []
     for w in sizes:
-        t0 = time.monotonic()
-        rate[w], rows = campaign(w)
-        print(f"  {w} worker{'s' if w > 1 else ' '}: {rate[w]:6.1f} runs/min ({time.monotonic() - t0:.0f} s, "
-              f"median run {statistics.median(r['wall_time_s'] for r in rows):.2f} s)"
-              + ("" if w == 1 else f", parallel efficiency {rate[w] / (w * rate[1]):.2f} (target 0.8: 1.6x)"),
-              flush=True)
-        if 2 * w > (os.cpu_count() or 1):  # the same with the busy-poll, for what not spinning gains
-            os.environ[SPIN_ENV] = repr(LOCKSTEP_SPIN_S)
+        if w > 1 and 2 * w > cores:
+            configs += [(w, "pinned", {}), (w, "unpinned", {PIN_ENV: "0"}),
+                        (w, "unpinned, 1 ms busy-poll", {PIN_ENV: "0", SPIN_ENV: repr(LOCKSTEP_SPIN_S)})]
+        else:
+            configs.append((w, "", {}))
+    print(f"bench sweep_throughput: a 16-run sweep with {', '.join(map(str, sizes))} workers, {args.rounds} "
+          f"rounds ...", flush=True)
+    rates: dict[tuple, list[float]] = {}
+    for rnd in range(args.rounds):
+        for w, name, env in configs:
+            saved = {k: os.environ.get(k) for k in env}
+            os.environ.update(env)
             try:
-                spun, _ = campaign(w)
+                t0 = time.monotonic()
+                r, rows = campaign(w)
             finally:
-                del os.environ[SPIN_ENV]
-            print(f"    with the {LOCKSTEP_SPIN_S * 1e3:g} ms busy-poll: {spun:6.1f} runs/min, parallel efficiency "
-                  f"{spun / (w * rate[1]):.2f}", flush=True)
+                for k, v in saved.items():
+                    if v is None:
+                        os.environ.pop(k, None)
+                    else:
+                        os.environ[k] = v
+            rates.setdefault((w, name), []).append(r)
+            median_run = statistics.median(x["wall_time_s"] for x in rows)
+            print(f"  round {rnd + 1}: {w} worker{'s' if w > 1 else ' '} {name:26s} {r:6.1f} runs/min "
+                  f"({time.monotonic() - t0:.0f} s, median run {median_run:.2f} s, load {os.getloadavg()[0]:.2f})",
+                  flush=True)
+    one = statistics.median(rates[(1, "")])
+    print(f"  medians of {args.rounds} rounds:")
+    for (w, name), rs in rates.items():
+        r = statistics.median(rs)
+        eff = "" if w == 1 else (f", parallel efficiency {r / (w * one):.2f}"
+                                 + (" (target 0.8: 1.6x)" if name in ("", "pinned") else ""))
+        print(f"    {w} worker{'s' if w > 1 else ' '} {name:26s} {r:6.1f} runs/min{eff}", flush=True)
     start, step_s, stop, after = fixed_cost(args.repeat)
     print(f"  one run of {HOLD_S + DURATION_S:g} simulated s in a worker's code path: stepping {step_s:.2f} s, fixed "
           f"cost {start + stop:.2f} s (start {start:.2f} + stop {stop:.2f}) = {(start + stop) / step_s:.2f} x the "

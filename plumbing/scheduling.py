@@ -41,6 +41,29 @@ LOCKSTEP_SPIN_S = 0.001
 SPIN_ENV = "VTAV_LOCKSTEP_SPIN_S"
 
 
+#: A campaign's worker whose runs share the cores with other workers' runs pins each run to one core: the
+#: environment's ``VTAV_RUN_CORE`` is set to ``1`` by the local cluster then (``vtav/sweep/engine.py``), and
+#: ``pin_runs(index)`` keeps the worker's thread, and so every process it starts (the warm server and the
+#: runs' processes it forks inherit it), on the core of its index. A lockstep run is two processes that wait
+#: for each other: on one core, each hand-over is a switch on that core, where across cores it is a wake-up
+#: of the other core, and two runs on two cores then step side by side instead of four processes sharing two.
+PIN_ENV = "VTAV_RUN_CORE"
+
+
+def pin_runs(index: int) -> int | None:
+    """Pin the calling thread (and what it starts later) to one core of those it may use, chosen by ``index``
+    (a worker's number), when ``VTAV_RUN_CORE`` is 1 and the platform can; the core, or None."""
+    if os.environ.get(PIN_ENV) != "1" or not hasattr(os, "sched_setaffinity"):
+        return None
+    cores = sorted(os.sched_getaffinity(0))
+    core = cores[index % len(cores)]
+    try:
+        os.sched_setaffinity(0, {core})
+    except OSError:
+        return None
+    return core
+
+
 def lockstep_spin_s() -> float:
     """The lockstep busy-poll (s): ``VTAV_LOCKSTEP_SPIN_S`` when it is a number from 0 to 0.01, else 1 ms."""
     try:

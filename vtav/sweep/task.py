@@ -12,6 +12,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from plumbing.scheduling import pin_runs
 from plumbing.schema import ConfigError
 from vtav.runner import warm
 from vtav.runner.run import RunError, RunSpec, run
@@ -67,10 +68,22 @@ def _prepare_worker() -> None:
 _prepared = False
 
 
+def _worker_index() -> int:
+    """This Dask worker's number (a local cluster names its workers 0, 1, ...); 0 outside a worker."""
+    try:
+        from distributed import get_worker
+
+        name = get_worker().name
+    except (ImportError, ValueError):  # not in a worker
+        return 0
+    return name if isinstance(name, int) else int(name) if str(name).isdigit() else 0
+
+
 def run_point(task: dict, keep_logs: str | None = None) -> dict:
     """The result row of one run (``vtav.sweep.points.Point.task()``); never raises for a run that fails.
     ``keep_logs``: a folder to move the run's logs into (``KEY/``), else they are deleted."""
     global _prepared
+    pin_runs(_worker_index())  # before anything starts: the warm server and the runs inherit the core
     if not _prepared:
         _prepare_worker()
         _prepared = True
