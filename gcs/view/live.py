@@ -104,10 +104,12 @@ class LiveView:
         if scene is None:
             return
         try:
-            if what == "telemetry":
+            if what == "telemetry":  # counted per sample (a message may carry several, oldest first)
                 key = zk.telemetry_key(vid)
-                for one in zk.telemetry_samples(zk.decode(data, key), key):  # oldest first
+                for one in zk.telemetry_samples(zk.decode(data, key), key):
                     scene.telemetry(one)
+                    self.counts["telemetry"] += 1
+                return
             elif what == "events":
                 ev = zk.decode_event(data, zk.events_key(vid))
                 if ev["kind"] == "text":
