@@ -1,10 +1,33 @@
 """The SITL tests' runs (``vtav.runner.run.run`` in the test process) start cold by default; with
 ``VTAV_WARM_STARTS=1`` in the environment they start warm (vtav/runner/warm.py: one server per test process,
-started with its first run). tests/sitl/test_warm_starts.py checks both ways give the same run."""
+started with its first run). tests/sitl/test_warm_starts.py checks both ways give the same run.
+
+Under pytest-xdist with more processes of the stacks than cores (``make test``: two workers on two cores), each
+worker keeps to a core of its own and its lockstep stacks do not busy-poll, as a campaign's workers do
+(``plumbing.scheduling.pin_runs``, ``vtav/sweep/engine.py``): a lockstep stack's hand-overs are then switches
+on one core, and two stacks step side by side instead of four spinning processes sharing two cores. The
+environment's ``VTAV_RUN_CORE`` (0: not pinned) and ``VTAV_LOCKSTEP_SPIN_S`` are kept when set."""
 
 import os
 
 import pytest
+
+from plumbing import scheduling
+
+
+def _pin_this_worker() -> None:
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1)
+    if not worker.startswith("gw") or not hasattr(os, "sched_getaffinity"):
+        return
+    if 2 * count <= len(os.sched_getaffinity(0)):  # a core for each process of each stack: nothing to share
+        return
+    os.environ.setdefault(scheduling.PIN_ENV, "1")
+    os.environ.setdefault(scheduling.SPIN_ENV, "0")
+    scheduling.pin_runs(int(worker[2:] or 0))
+
+
+_pin_this_worker()  # before any test of this worker starts a process: they inherit the core
 
 
 @pytest.fixture(scope="session", autouse=True)
