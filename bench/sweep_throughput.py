@@ -1,11 +1,14 @@
 """`make bench`: the throughput of campaigns (``vtav sweep``), measured in the same run.
 
 - runs per minute of a 16-run sweep (the unmodeled case, both controllers, 2.2 simulated seconds each) with one
-  worker, and with the local cluster as ``vtav sweep run`` sizes it (and with two workers when that is one);
+  worker, and with the local cluster as ``vtav sweep run`` sizes it (and with two workers when that is one),
+  on a cluster already up whose workers have flown a run each (a worker's warm server starts with its first
+  run): the rate a campaign keeps; its start-up (the cluster's start, the first runs) is printed beside it, a
+  cost paid once per campaign (about 4 s here, against the 16 runs' 10 s, which it would otherwise swamp);
 - the parallel efficiency: runs per minute with N workers / (N x runs per minute with one); where the runs'
-  processes outnumber the cores, each worker's runs are pinned to a core of their own and the lockstep processes
-  do not busy-poll (``VTAV_RUN_CORE`` = 1, ``VTAV_LOCKSTEP_SPIN_S`` = 0, as ``vtav sweep`` sets them then), and
-  the same campaign is also flown unpinned, with and without the 1 ms busy-poll, for what each choice gains;
+  processes outnumber the cores, the lockstep processes do not busy-poll (``VTAV_LOCKSTEP_SPIN_S`` = 0, as
+  ``vtav sweep`` sets it then), and the same campaign is also flown with each worker's runs pinned to a core of
+  their own (``VTAV_RUN_CORE`` = 1) and with the 1 ms busy-poll, for what each choice gains;
   the configurations interleave over the rounds (``--rounds``), the medians are kept;
 - the fixed cost of a run as a ratio to its stepping time, as the run's metrics give them (``fixed_cost_s``: the
   start up to the first step, the stepping, the stop after the simulator's loop); after them come the metrics
@@ -37,19 +40,42 @@ def sweep_doc(gammas: int = 4) -> dict:
                      "autopilot.params.SAC_GAMMA": [300.0 + 200.0 * i for i in range(gammas)]}}
 
 
-def campaign(workers: int) -> tuple[float, list[dict]]:
-    """Runs per minute of the 16-run sweep on a local cluster of ``workers``, and its rows."""
-    runs = points.resolve(spec.parse(sweep_doc(), "bench"))
+def _campaign(runs, scheduler: str) -> tuple[float, list[dict]]:
     out = Path(tempfile.mkdtemp(prefix="vtav-bench-sweep-"))
     try:
-        s = run_campaign(runs, out, workers=workers, live=False)
+        s = run_campaign(runs, out, scheduler=scheduler, live=False)
         rows = results.read(out).to_dict("records")
     finally:
         shutil.rmtree(out, ignore_errors=True)
     errors = [r["error"] for r in rows if isinstance(r["error"], str)]  # null: NaN or None
     if errors:
         raise SystemExit(f"bench sweep_throughput: {len(errors)} runs failed, first: {errors[0]}")
-    return len(rows) / s.wall_s * 60.0, rows
+    return s.wall_s, rows
+
+
+def campaign(workers: int, env: dict) -> tuple[float, list[dict], float, float]:
+    """The 16-run sweep on a local cluster of ``workers`` made as ``vtav sweep`` makes it (its workers'
+    environment, and ``env`` over it), once the cluster is up and each worker has flown its first runs (the
+    warm server a worker keeps starts with its first run): its runs per minute and rows, and what came
+    before it, the cluster's start and the warm-up campaign (seconds): a campaign's start-up, paid once."""
+    import logging
+
+    from distributed import LocalCluster
+
+    from vtav.sweep.engine import worker_env
+
+    t0 = time.monotonic()
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                           dashboard_address=None, silence_logs=logging.ERROR, env={**worker_env(workers), **env})
+    try:
+        up = time.monotonic() - t0
+        warm_doc = sweep_doc()
+        warm_doc["axes"] = {"autopilot.params.SAC_GAMMA": [250.0 + i for i in range(workers)]}  # other keys
+        warm_s, _ = _campaign(points.resolve(spec.parse(warm_doc, "bench")), cluster.scheduler_address)
+        wall_s, rows = _campaign(points.resolve(spec.parse(sweep_doc(), "bench")), cluster.scheduler_address)
+    finally:
+        cluster.close()
+    return len(rows) / wall_s * 60.0, rows, up, warm_s
 
 
 def fixed_cost(repeat: int) -> tuple[float, float, float, float]:
@@ -80,13 +106,13 @@ def main(argv: list[str] | None = None) -> int:
     sizes = sorted({1, n, 2 if n == 1 else n})
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     # the configurations, interleaved over the rounds: where two runs' processes outnumber the cores, the
-    # campaign as vtav sweep flies it (each worker's runs pinned to a core, no busy-poll), and the two ways it
-    # was flown before, for what each choice gains: unpinned without the busy-poll, unpinned with it
+    # campaign as vtav sweep flies it (no busy-poll), and the other ways, for what each choice gains: each
+    # worker's runs pinned to a core of their own (VTAV_RUN_CORE=1), the busy-poll on
     configs = []
     for w in sizes:
         if w > 1 and 2 * w > cores:
-            configs += [(w, "pinned", {}), (w, "unpinned", {PIN_ENV: "0"}),
-                        (w, "unpinned, 1 ms busy-poll", {PIN_ENV: "0", SPIN_ENV: repr(LOCKSTEP_SPIN_S)})]
+            configs += [(w, "", {}), (w, "pinned to a core each", {PIN_ENV: "1"}),
+                        (w, "with the 1 ms busy-poll", {SPIN_ENV: repr(LOCKSTEP_SPIN_S)})]
         else:
             configs.append((w, "", {}))
     print(f"bench sweep_throughput: a 16-run sweep with {', '.join(map(str, sizes))} workers, {args.rounds} "
@@ -94,28 +120,18 @@ def main(argv: list[str] | None = None) -> int:
     rates: dict[tuple, list[float]] = {}
     for rnd in range(args.rounds):
         for w, name, env in configs:
-            saved = {k: os.environ.get(k) for k in env}
-            os.environ.update(env)
-            try:
-                t0 = time.monotonic()
-                r, rows = campaign(w)
-            finally:
-                for k, v in saved.items():
-                    if v is None:
-                        os.environ.pop(k, None)
-                    else:
-                        os.environ[k] = v
+            r, rows, up, warm_s = campaign(w, env)
             rates.setdefault((w, name), []).append(r)
             median_run = statistics.median(x["wall_time_s"] for x in rows)
             print(f"  round {rnd + 1}: {w} worker{'s' if w > 1 else ' '} {name:26s} {r:6.1f} runs/min "
-                  f"({time.monotonic() - t0:.0f} s, median run {median_run:.2f} s, load {os.getloadavg()[0]:.2f})",
-                  flush=True)
+                  f"(median run {median_run:.2f} s; before it: the cluster's start {up:.1f} s, {w} warm-up "
+                  f"run{'s' if w > 1 else ''} {warm_s:.1f} s; load {os.getloadavg()[0]:.2f})", flush=True)
     one = statistics.median(rates[(1, "")])
     print(f"  medians of {args.rounds} rounds:")
     for (w, name), rs in rates.items():
         r = statistics.median(rs)
         eff = "" if w == 1 else (f", parallel efficiency {r / (w * one):.2f}"
-                                 + (" (target 0.8: 1.6x)" if name in ("", "pinned") else ""))
+                                 + (" (target 0.8: 1.6x)" if name == "" else ""))
         print(f"    {w} worker{'s' if w > 1 else ' '} {name:26s} {r:6.1f} runs/min{eff}", flush=True)
     start, step_s, stop, after = fixed_cost(args.repeat)
     print(f"  one run of {HOLD_S + DURATION_S:g} simulated s in a worker's code path: stepping {step_s:.2f} s, fixed "

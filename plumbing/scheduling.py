@@ -41,12 +41,12 @@ LOCKSTEP_SPIN_S = 0.001
 SPIN_ENV = "VTAV_LOCKSTEP_SPIN_S"
 
 
-#: A campaign's worker whose runs share the cores with other workers' runs pins each run to one core: the
-#: environment's ``VTAV_RUN_CORE`` is set to ``1`` by the local cluster then (``vtav/sweep/engine.py``), and
-#: ``pin_runs(index)`` keeps the worker's thread, and so every process it starts (the warm server and the
-#: runs' processes it forks inherit it), on the core of its index. A lockstep run is two processes that wait
-#: for each other: on one core, each hand-over is a switch on that core, where across cores it is a wake-up
-#: of the other core, and two runs on two cores then step side by side instead of four processes sharing two.
+#: A campaign's worker may pin each of its runs to one core: with the environment's ``VTAV_RUN_CORE`` = 1,
+#: ``pin_runs(index)`` keeps the worker's task thread, and so every process it starts (the warm server and the
+#: runs' processes it forks inherit it), on the core of its index; make test's workers do likewise. A lockstep
+#: run is two processes that wait for each other: on one core each hand-over is a switch on that core instead
+#: of a wake-up across cores. Measured on 2 cores (``bench/sweep_throughput.py``), two pinned workers step no
+#: faster than two unpinned ones without the busy-poll, so nothing pins unless asked.
 PIN_ENV = "VTAV_RUN_CORE"
 
 

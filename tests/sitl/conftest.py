@@ -2,11 +2,11 @@
 ``VTAV_WARM_STARTS=1`` in the environment they start warm (vtav/runner/warm.py: one server per test process,
 started with its first run). tests/sitl/test_warm_starts.py checks both ways give the same run.
 
-Under pytest-xdist with more processes of the stacks than cores (``make test``: two workers on two cores), each
-worker keeps to a core of its own and its lockstep stacks do not busy-poll, as a campaign's workers do
-(``plumbing.scheduling.pin_runs``, ``vtav/sweep/engine.py``): a lockstep stack's hand-overs are then switches
-on one core, and two stacks step side by side instead of four spinning processes sharing two cores. The
-environment's ``VTAV_RUN_CORE`` (0: not pinned) and ``VTAV_LOCKSTEP_SPIN_S`` are kept when set."""
+Under pytest-xdist with more processes of the stacks than cores (``make test``: two workers on two cores), the
+workers' lockstep stacks do not busy-poll, as a campaign's workers do (``vtav/sweep/engine.py``): a process
+spinning there holds a core another stack's process waits for. The environment's ``VTAV_LOCKSTEP_SPIN_S`` is
+kept when set, and ``VTAV_RUN_CORE=1`` pins each worker to a core of its own
+(``plumbing.scheduling.pin_runs``)."""
 
 import os
 
@@ -22,12 +22,11 @@ def _pin_this_worker() -> None:
         return
     if 2 * count <= len(os.sched_getaffinity(0)):  # a core for each process of each stack: nothing to share
         return
-    os.environ.setdefault(scheduling.PIN_ENV, "1")
     os.environ.setdefault(scheduling.SPIN_ENV, "0")
     scheduling.pin_runs(int(worker[2:] or 0))
 
 
-_pin_this_worker()  # before any test of this worker starts a process: they inherit the core
+_pin_this_worker()  # before any test of this worker starts a process: they inherit it
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -12,7 +12,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from plumbing.scheduling import PIN_ENV, SPIN_ENV
+from plumbing.scheduling import SPIN_ENV
 from vtav.sweep import results
 from vtav.sweep.points import Point
 from vtav.sweep.task import error_row, run_point
@@ -29,12 +29,12 @@ def _cores() -> int:
 def worker_env(n: int, cores: int | None = None) -> dict[str, str]:
     """The environment of a local cluster's ``n`` workers: one thread for the numerical libraries, and, where
     the runs' processes (two a run) outnumber the cores, no lockstep busy-poll (``VTAV_LOCKSTEP_SPIN_S`` = 0,
-    unless this process's environment sets it) and each worker's runs pinned to one core
-    (``plumbing.scheduling.pin_runs``: ``VTAV_RUN_CORE`` = 1, likewise)."""
+    unless this process's environment sets it). Each worker's runs are pinned to a core of their own only when
+    the environment asks (``VTAV_RUN_CORE`` = 1, ``plumbing.scheduling.pin_runs``): measured, it gains nothing
+    here (``bench/sweep_throughput.py``)."""
     env = {"OMP_NUM_THREADS": "1"}
     if 2 * n > (cores or _cores()):
         env[SPIN_ENV] = os.environ.get(SPIN_ENV, "0")
-        env[PIN_ENV] = os.environ.get(PIN_ENV, "1")  # each worker's runs on a core of their own
     return env
 
 

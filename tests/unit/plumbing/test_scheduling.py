@@ -116,17 +116,6 @@ def test_a_campaign_whose_runs_outnumber_the_cores_does_not_busy_poll(monkeypatc
     assert worker_env(2, cores=2)[scheduling.SPIN_ENV] == "0.001"
 
 
-def test_a_campaign_whose_runs_outnumber_the_cores_pins_each_worker_s_runs(monkeypatch):
-    from vtav.sweep.engine import worker_env
-
-    monkeypatch.delenv(scheduling.PIN_ENV, raising=False)
-    assert scheduling.PIN_ENV not in worker_env(1, cores=2)
-    assert worker_env(2, cores=2)[scheduling.PIN_ENV] == "1"
-    assert scheduling.PIN_ENV not in worker_env(2, cores=4)
-    monkeypatch.setenv(scheduling.PIN_ENV, "0")  # asked for: kept
-    assert worker_env(2, cores=2)[scheduling.PIN_ENV] == "0"
-
-
 @pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="CPU affinity is Linux's")
 def test_pinned_runs_keep_to_the_core_of_their_worker_and_their_children_inherit_it(monkeypatch):
     """pin_runs pins the calling thread only (the worker's task thread), and the processes it starts inherit
