@@ -265,8 +265,6 @@ class ZenohNode:
         c0 = time.thread_time() if measure else 0.0
         samples = []
         while handed and len(samples) < zk.TEL_BATCH_MAX:
-            if samples:  # the interpreter's lock let go between samples: a loop waiting for it takes it now
-                time.sleep(0)
             one = handed.popleft()
             try:
                 samples.append({"vehicle": self.vid, "seq": self._tel_seq + 1, **telemetry_fields(*one)})
