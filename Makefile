@@ -27,7 +27,7 @@ test: $(STAMP)
 	@command -v chromium >/dev/null 2>&1 || [ "$$(id -u)" != 0 ] || { echo "installing chromium for the browser test"; \
 	apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
 	@export VTAV_WARM_STARTS=$${VTAV_WARM_STARTS:-1}; first=0; second=0; \
-	$(PY) -m pytest -m "not docker and not serial" -q -n $(TEST_WORKERS) --dist loadfile || first=$$?; \
+	$(PY) -m pytest -m "not docker and not serial" -q -n $(TEST_WORKERS) --dist loadfile --durations=15 || first=$$?; \
 	$(PY) -m pytest -m "serial and not docker" -q || second=$$?; \
 	[ $$first -ne 0 ] && exit $$first; exit $$second
 
