@@ -317,7 +317,10 @@ class Client:
     # --- streams -------------------------------------------------------------------------------------
     def telemetry(self, count: int | None = None, duration: float | None = None,
                   first_timeout: float | None = None) -> Iterator[dict]:
-        """Telemetry samples of the vehicle as they arrive, until ``count`` or ``duration`` (or forever).
+        """Telemetry samples of the vehicle as they arrive, until ``count`` or ``duration`` (or forever): the
+        newest of the first message received, then every sample after it, oldest first (a message may carry
+        several: ``zenoh_keys.TELEMETRY_EARLIER``; those before the first message's newest may predate the
+        subscription, and are not yielded).
 
         Raises Timeout when no sample arrives for ``first_timeout`` (default: the client timeout).
         """
@@ -350,7 +353,7 @@ class Client:
 
         sub = self.session.declare_subscriber(key, on_sample)
         try:
-            n = 0
+            n, started = 0, False
             end = time.monotonic() + duration if duration is not None else math.inf
             wait = self.timeout if first_timeout is None else first_timeout
             while (count is None or n < count) and time.monotonic() < end:
@@ -366,7 +369,10 @@ class Client:
                     msg = decode(data, key)
                 except zk.PayloadError:
                     continue  # not ours to judge; skip it
-                for one in (msg if isinstance(msg, list) else (msg,)):  # a message may carry several samples
+                if isinstance(msg, list):  # a message may carry several samples; a stream starts at the newest
+                    msg = msg if started else msg[-1:]
+                    started = True
+                for one in (msg if isinstance(msg, list) else (msg,)):
                     if count is not None and n >= count:
                         break
                     n += 1

@@ -310,6 +310,34 @@ def node():
     n.close()
 
 
+def test_a_client_s_telemetry_stream_starts_at_the_newest_sample_and_then_misses_none(node):
+    """Client.telemetry: the newest sample of the first message it receives (the earlier ones of that message
+    may predate the subscription), then every sample after it, in order, across batched messages."""
+    from gcs.client import Client
+
+    n, core, _, ep = node
+    core.params.set("TEL_RATE_HZ", 1000)  # a sample at every step
+    stop = threading.Event()
+
+    def steps():  # faster than the put rate: several samples a message
+        while not stop.is_set():
+            n._on_step(core)
+            time.sleep(0.0005)
+
+    t = threading.Thread(target=steps, daemon=True)
+    with Client(ep, vehicle="vunit", timeout=5.0) as c:
+        t.start()
+        try:
+            got = list(c.telemetry(count=120))
+        finally:
+            stop.set()
+            t.join(2)
+    seqs = [m["seq"] for m in got]
+    assert len(got) == 120 and seqs == list(range(seqs[0], seqs[0] + 120))
+    assert all(zk.TELEMETRY_EARLIER not in m and set(m) == set(zk.TELEMETRY_NAMES) for m in got)
+    assert n.stats.puts < n.stats.published  # the samples did share messages
+
+
 def test_node_snapshot_has_every_telemetry_field(node):
     from autopilot.links.zenoh_node import telemetry_snapshot
 
