@@ -180,7 +180,12 @@ def test_the_web_viewer_is_served_on_loopback_until_interrupted(flight):
         assert sorted(ours) == sorted(f"127.0.0.1:{p}" for p in ports), listening
     finally:
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=20)
+        try:
+            out, err = proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:  # a failure, but never one that leaves the viewer to the next tests
+            proc.kill()
+            subprocess.run(["pkill", "-KILL", "-f", "--", f"--web-viewer-port {ports[0]}"], check=False)
+            raise
     assert proc.returncode == 0, err
     left = subprocess.run(["ss", "-Hltn"], capture_output=True, text=True).stdout
     assert not any(ln.split()[3].endswith(f":{ports[0]}") for ln in left.splitlines()), left
