@@ -104,28 +104,26 @@ class LiveView:
         if scene is None:
             return
         try:
-            if what == "telemetry":  # counted per sample (a message may carry several, oldest first)
+            if what == "telemetry":  # a message may carry several samples, oldest first: each drawn is counted
                 key = zk.telemetry_key(vid)
                 for one in zk.telemetry_samples(zk.decode(data, key), key):
                     scene.telemetry(one)
                     self.counts["telemetry"] += 1
-                return
             elif what == "events":
                 ev = zk.decode_event(data, zk.events_key(vid))
                 if ev["kind"] == "text":
                     ev["level"] = LEVELS[ev["severity"]]
                 scene.event(ev)
+                self.counts["events"] += 1
             else:
                 scene.sim_event(zk.decode(data, zk.sim_events_key(vid)))
+                self.counts["sim_events"] += 1
         except zk.PayloadError:
             self.counts["refused"] += 1
-            return
         except Exception as e:  # what the scene could not draw: said once, counted, the view goes on
             self.counts["failed"] += 1
             if self.counts["failed"] == 1:
                 self.say(f"a {what} sample of {vid} was not drawn ({type(e).__name__}: {e}); counting the rest")
-            return
-        self.counts[what] += 1
 
     def run(self, duration: float | None = None) -> dict:
         """Show the vehicle(s) until :attr:`stop` is set or ``duration`` s have passed; what was shown."""
